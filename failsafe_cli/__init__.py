@@ -1,0 +1,1 @@
+"""failsafe: failsafe_cli package."""

@@ -1,0 +1,1 @@
+"""failsafe: planner package."""

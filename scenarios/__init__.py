@@ -1,0 +1,1 @@
+"""failsafe: scenarios package."""

@@ -1,0 +1,1 @@
+"""failsafe: server package."""
