@@ -1,12 +1,17 @@
-"""The ``failsafe`` command line."""
+"""The ``failsafe`` command line: ``failsafe --help`` lists the commands."""
 
 from __future__ import annotations
 
-import typer
+import importlib
+import pkgutil
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="Fail-safe trajectories for road vehicles.")
+import failsafe_cli
 
+from .app import app
 
-@app.callback()
-def main() -> None:
-    """Fail-safe trajectories for road vehicles."""
+# Every module failsafe_cli/commands_*.py registers its commands on ``app`` when imported.
+for _module in pkgutil.iter_modules(failsafe_cli.__path__):
+    if _module.name.startswith("commands_"):
+        importlib.import_module(f"failsafe_cli.{_module.name}")
+
+__all__ = ["app"]
