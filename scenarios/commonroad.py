@@ -1,0 +1,257 @@
+"""CommonRoad XML (2018b, 2020a) to :class:`~scenarios.model.Scenario`.
+
+The only module that imports commonroad-io (the optional extra ``failsafe[commonroad]``), and only inside
+:func:`load_commonroad`, so the rest of the package works without it.
+
+Mapping:
+
+- **Ego**: the planning problem's initial state (the first planning problem by id unless one is named):
+  position, orientation, velocity and yaw rate.  commonroad-io returns ``yaw_rate = 0`` for an initialState
+  without ``<acceleration>`` even when the XML gives ``<yawRate>`` (the NGSIM files do), so the yaw rate is
+  read from the XML itself whenever commonroad-io reports 0.
+- **Time**: ``t = (time_step - t0) * dt`` with ``t0`` the initial state's time step, so the ego starts at t = 0.
+- **Dynamic obstacles** keep their trajectory (initial state plus predicted states) and shape; they are absent
+  before their first and after their last state (CommonRoad semantics, ``hold_last = False``).  A dynamic
+  obstacle without a trajectory has one state, i.e. it is static.
+- **Static obstacles** have one state: static for all t.
+- **Shapes**: rectangles and circles map onto :class:`Rectangle` and :class:`Circle`; an offset shape, a
+  polygon or a composite shape maps onto a :class:`Polygon` in the obstacle's frame.
+- **Drivable area**: the union of all lanelet polygons (left bound, then right bound reversed), repaired with
+  ``make_valid`` where a lanelet self-intersects, and closed by :data:`GAP_CLOSING` so that the hair-line gaps
+  between adjacent lanelets of recorded maps do not become holes.  Remaining holes smaller than
+  :data:`MIN_HOLE_AREA` (1 m^2) are dropped too: the NGSIM maps have slivers of 0.01-0.17 m^2 between lanes
+  that would otherwise flag a lane change as leaving the road; real islands are far larger.
+- **Vehicle**: CommonRoad files do not name the ego vehicle; the default is the ``bmw_320i`` preset (CommonRoad
+  vehicle 2, the vehicle of most CommonRoad benchmark cost functions).  Pass ``vehicle=`` to change it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import xml.etree.ElementTree as ElementTree
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import shapely
+import shapely.affinity
+
+from primitives import State, VehicleParams
+
+from .errors import FileFormatError, InvalidValueError, ScenarioError
+from .model import CIRCLE_VERTICES, Circle, Obstacle, ObstacleState, Polygon, Rectangle, Road, Scenario, Shape
+
+DEFAULT_VEHICLE = "bmw_320i"
+GAP_CLOSING = 0.01  # [m], morphological closing radius applied to the lanelet union
+MIN_HOLE_AREA = 1.0  # [m^2], smaller holes in the lanelet union are dropped (slivers between lanelets)
+_OFFSET_TOLERANCE = 1e-9  # [m] / [rad], a shape offset below this counts as none
+
+
+@contextmanager
+def _quiet_commonroad():
+    """Silence commonroad-io's per-lanelet deprecation warnings (hundreds of lines for 2020a intersections)."""
+    logger = logging.getLogger("commonroad")
+    previous = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(previous)
+
+
+def load_commonroad(
+    path: str | Path,
+    *,
+    vehicle: VehicleParams | str = DEFAULT_VEHICLE,
+    planning_problem_id: int | None = None,
+) -> Scenario:
+    """Read a CommonRoad XML file (2018b or 2020a) as a :class:`Scenario`.
+
+    Parameters
+    ----------
+    path : path to the ``.xml`` file.
+    vehicle : VehicleParams or preset name
+        The ego vehicle (CommonRoad files do not say); default ``"bmw_320i"``.
+    planning_problem_id : int, optional
+        Which planning problem gives the ego start; default the one with the smallest id.
+    """
+    path = Path(path)
+    try:
+        from commonroad.common.file_reader import CommonRoadFileReader
+    except ImportError:
+        raise FileFormatError(
+            f"{path}: reading CommonRoad XML needs commonroad-io; install failsafe[commonroad]"
+        ) from None
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    try:
+        with _quiet_commonroad():
+            cr_scenario, problem_set = CommonRoadFileReader(str(path)).open()
+    except Exception as error:  # commonroad-io raises assorted types (AssertionError, KeyError, ParseError)
+        raise FileFormatError(f"{path}: not a readable CommonRoad 2018b/2020a file ({error})") from None
+
+    problems = problem_set.planning_problem_dict
+    if not problems:
+        raise FileFormatError(f"{path}: the file has no planning problem, so there is no ego start state")
+    if planning_problem_id is None:
+        planning_problem_id = min(problems)
+    if planning_problem_id not in problems:
+        raise InvalidValueError(
+            f"planning_problem_id must be one of {sorted(problems)}, got {planning_problem_id!r}",
+            "planning_problem_id",
+        )
+    initial = problems[planning_problem_id].initial_state
+    dt = float(cr_scenario.dt)
+    t0 = _time_step(initial.time_step)
+    yaw_rate = float(getattr(initial, "yaw_rate", 0.0) or 0.0)
+    if yaw_rate == 0.0:
+        yaw_rate = _xml_yaw_rate(path, planning_problem_id)
+    x, y = _point(initial.position)
+    try:
+        initial_state = State(x, y, float(initial.orientation), max(0.0, float(initial.velocity)), yaw_rate)
+    except ValueError as error:
+        raise InvalidValueError(f"{path}: initial_state.{error}", "initial_state") from None
+
+    obstacles = []
+    for cr_obstacle in sorted(cr_scenario.obstacles, key=lambda o: o.obstacle_id):
+        try:
+            obstacles.append(_obstacle(cr_obstacle, t0, dt))
+        except ScenarioError as error:
+            raise error.under(f"obstacle {cr_obstacle.obstacle_id}") from None
+
+    params = VehicleParams.preset(vehicle) if isinstance(vehicle, str) else vehicle
+    version = _format_version(path)
+    return Scenario(
+        name=str(cr_scenario.scenario_id) or path.stem,
+        vehicle=params,
+        initial_state=initial_state,
+        obstacles=tuple(obstacles),
+        road=_road(cr_scenario.lanelet_network.lanelets),
+        description=(f"CommonRoad {version} scenario {path.stem}, planning problem {planning_problem_id}, "
+                     f"dt = {dt} s; ego vehicle: {vehicle if isinstance(vehicle, str) else 'custom'}."),
+        source=f"commonroad:{path.name}",
+        vehicle_preset=vehicle if isinstance(vehicle, str) else None,
+    )
+
+
+def _format_version(path: Path) -> str:
+    """The root element's ``commonRoadVersion`` (2018b, 2020a), read without parsing the whole file."""
+    with path.open("rb") as handle:
+        for _event, element in ElementTree.iterparse(handle, events=("start",)):
+            return element.get("commonRoadVersion", "?")
+    return "?"
+
+
+def _time_step(value) -> int | float:
+    """A CommonRoad time step: an int, or an interval (uncertain time) whose midpoint is used."""
+    if hasattr(value, "start") and hasattr(value, "end"):
+        return 0.5 * (value.start + value.end)
+    return value
+
+
+def _point(position) -> tuple[float, float]:
+    """An exact position (ndarray) or a shape (its centre), [m]."""
+    if hasattr(position, "center"):
+        position = position.center
+    return float(position[0]), float(position[1])
+
+
+def _xml_yaw_rate(path: Path, planning_problem_id: int) -> float:
+    """The ``initialState/yawRate`` of one planning problem, read from the XML text; 0.0 when absent.
+
+    Only the ``<planningProblem>`` element is parsed (it sits at the end of the file and does not nest), which
+    costs microseconds instead of a second full parse of a multi-megabyte file.
+    """
+    text = path.read_text(encoding="utf-8", errors="replace")
+    start = text.find(f'<planningProblem id="{planning_problem_id}"')
+    end = text.find("</planningProblem>", start)
+    if start < 0 or end < 0:
+        return 0.0
+    element = ElementTree.fromstring(text[start:end + len("</planningProblem>")]).find("initialState/yawRate")
+    if element is None:
+        return 0.0
+    exact = element.find("exact")
+    if exact is not None:
+        return float(exact.text)
+    low, high = element.find("intervalStart"), element.find("intervalEnd")
+    return 0.5 * (float(low.text) + float(high.text)) if low is not None and high is not None else 0.0
+
+
+def _shape(cr_shape) -> Shape:
+    """Map a commonroad-io shape (2024.x ``geometry.shape`` or 2026.x ``obstacle_shapes``) onto ours."""
+    name = type(cr_shape).__name__
+    center = np.asarray(getattr(cr_shape, "center", (0.0, 0.0)), dtype=float)
+    shift = float(getattr(cr_shape, "origin_x_shift", 0.0) or 0.0)
+    orientation = float(getattr(cr_shape, "orientation", 0.0) or 0.0)
+    centred = (np.all(np.abs(center) < _OFFSET_TOLERANCE) and abs(shift) < _OFFSET_TOLERANCE
+               and abs(orientation) < _OFFSET_TOLERANCE)
+    if name in ("Rectangle", "RectObstacleShape"):
+        if centred:
+            return Rectangle(float(cr_shape.length), float(cr_shape.width))
+        # 2026.x: the rectangle centre sits at -origin_x_shift; 2024.x: at `center`, rotated by `orientation`.
+        polygon = shapely.box(-cr_shape.length / 2, -cr_shape.width / 2, cr_shape.length / 2, cr_shape.width / 2)
+        polygon = shapely.affinity.rotate(polygon, orientation, origin=(0, 0), use_radians=True)
+        return _polygon_shape(shapely.affinity.translate(polygon, center[0] - shift, center[1]))
+    if name in ("Circle", "CircleObstacleShape"):
+        if centred:
+            return Circle(float(cr_shape.radius))
+        polygon = shapely.Point(center).buffer(cr_shape.radius / math.cos(math.pi / CIRCLE_VERTICES),
+                                               quad_segs=CIRCLE_VERTICES // 4)
+        return _polygon_shape(polygon)
+    if name in ("Polygon", "PolygonObstacleShape"):
+        return _polygon_shape(shapely.Polygon(np.asarray(cr_shape.vertices, dtype=float)))
+    if name == "ShapeGroup":
+        parts = [_shape(part).local_polygon() for part in cr_shape.shapes]
+        return _polygon_shape(shapely.union_all(parts))
+    raise FileFormatError(f"shape type {name} is not supported (rectangle, circle, polygon, shape group)")
+
+
+def _polygon_shape(polygon) -> Polygon:
+    """A Polygon from shapely geometry; composite results are replaced by their convex hull (conservative)."""
+    if not isinstance(polygon, shapely.Polygon) or polygon.interiors:
+        polygon = polygon.convex_hull
+    return Polygon(tuple(map(tuple, np.asarray(polygon.exterior.coords)[:-1])))
+
+
+def _obstacle(cr_obstacle, t0: float, dt: float) -> Obstacle:
+    states = [cr_obstacle.initial_state]
+    prediction = getattr(cr_obstacle, "prediction", None)
+    if prediction is not None:
+        trajectory = getattr(prediction, "trajectory", None)
+        if trajectory is None:
+            raise FileFormatError(
+                f"prediction {type(prediction).__name__} is not supported (only trajectory predictions)"
+            )
+        states.extend(trajectory.state_list)
+    times = np.array([_time_step(s.time_step) for s in states], dtype=float)
+    # Some files repeat the initial state as the first trajectory state; keep strictly increasing times.
+    keep = np.concatenate([[True], np.diff(times) > 0])
+    obstacle_states = tuple(
+        ObstacleState((times[i] - t0) * dt, *_point(states[i].position), float(states[i].orientation))
+        for i in np.flatnonzero(keep)
+    )
+    return Obstacle(str(cr_obstacle.obstacle_id), _shape(cr_obstacle.obstacle_shape), obstacle_states)
+
+
+def _road(lanelets) -> Road | None:
+    """The union of the lanelet polygons, or None for a file without lanelets."""
+    polygons = []
+    for lanelet in lanelets:
+        ring = np.vstack([np.asarray(lanelet.left_vertices, float), np.asarray(lanelet.right_vertices, float)[::-1]])
+        polygon = shapely.Polygon(ring)
+        if not polygon.is_valid:
+            polygon = shapely.make_valid(polygon)
+        polygons.append(polygon)
+    if not polygons:
+        return None
+    union = shapely.union_all(polygons)
+    # Closing (grow, then shrink) fills slivers between lanelets that share a boundary only up to rounding.
+    union = union.buffer(GAP_CLOSING, join_style="mitre").buffer(-GAP_CLOSING, join_style="mitre")
+    parts = []
+    for part in getattr(union, "geoms", [union]):
+        if isinstance(part, shapely.Polygon) and part.area > 0:
+            # Sliver holes where recorded lanelets do not quite meet are map artefacts, not islands.
+            holes = [hole for hole in part.interiors if shapely.Polygon(hole).area >= MIN_HOLE_AREA]
+            parts.append(shapely.Polygon(part.exterior, holes))
+    return Road(tuple(parts))

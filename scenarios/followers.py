@@ -1,0 +1,80 @@
+"""Followers: vehicles behind the ego that would run into it when it brakes.
+
+In recorded traffic (NGSIM, SUMO replays) the other vehicles keep their recorded course whatever the ego does.
+A vehicle following the ego in its lane therefore rear-ends any ego that brakes harder than the recording did,
+and every fail-safe manoeuvre would count as a collision.  Traffic rules and the literature on fail-safe
+planning assign such a rear-end collision to the follower, who must keep a safe distance.
+
+Policy ``FollowerPolicy.IGNORE`` (the default, "ignore followers"): obstacles that are followers at the scenario
+start are excluded from the ego's collision check; collisions with them are the follower's and are not counted.
+Policy ``FollowerPolicy.COUNT`` ("count all"): every obstacle counts.
+
+An obstacle is a **follower** when, at t = 0 (the ego's initial state):
+
+- it moves (two or more states; static obstacles and world polygons never are) and is present at t = 0;
+- its centre is behind the ego: the longitudinal offset in the ego frame is < -length / 2 of the ego
+  (behind the ego's rear bumper line);
+- it is roughly in the ego's lane: |lateral offset| in the ego frame <= :data:`FOLLOWER_LATERAL_BOUND` (2.0 m,
+  a bit more than half a 3.5 m lane, so that a follower slightly off centre still counts, a vehicle in the
+  adjacent lane, about 3.5 m to the side, does not);
+- its heading is within :data:`FOLLOWER_HEADING_BOUND` (45 degrees) of the ego's (it drives the same way).
+
+A vehicle in the adjacent lane is not a follower: if the ego swerves into its path, that is the ego's doing
+and counts.  The classification is made once, at t = 0, and does not change during the manoeuvre.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+
+import numpy as np
+
+from .model import Scenario
+
+FOLLOWER_LATERAL_BOUND = 2.0  # [m], |lateral offset| of a follower's centre in the ego frame
+FOLLOWER_HEADING_BOUND = math.radians(45.0)  # [rad], largest heading difference of a follower
+
+
+class FollowerPolicy(str, Enum):
+    """How collisions with followers count: ``"ignore"`` (default, the follower's fault) or ``"count"``."""
+
+    IGNORE = "ignore"
+    COUNT = "count"
+
+
+DEFAULT_FOLLOWER_POLICY = FollowerPolicy.IGNORE
+
+
+def follower_ids(scenario: Scenario) -> frozenset[str]:
+    """Ids of the obstacles that are followers of the ego at t = 0 (see the module docstring)."""
+    ego = scenario.initial_state
+    cos_psi, sin_psi = math.cos(ego.psi), math.sin(ego.psi)
+    followers = set()
+    for obstacle in scenario.obstacles:
+        if obstacle.is_static:
+            continue
+        poses, present = obstacle.poses_at(np.zeros(1))
+        if not present[0]:
+            continue
+        x, y, psi = poses[0]
+        dx, dy = x - ego.x, y - ego.y
+        longitudinal = cos_psi * dx + sin_psi * dy
+        lateral = -sin_psi * dx + cos_psi * dy
+        heading_difference = abs(math.remainder(psi - ego.psi, 2.0 * math.pi))
+        if (longitudinal < -scenario.vehicle.length / 2 and abs(lateral) <= FOLLOWER_LATERAL_BOUND
+                and heading_difference <= FOLLOWER_HEADING_BOUND):
+            followers.add(obstacle.id)
+    return frozenset(followers)
+
+
+def excluded_ids(scenario: Scenario, policy: FollowerPolicy | str = DEFAULT_FOLLOWER_POLICY) -> frozenset[str]:
+    """Obstacle ids a collision check should skip under ``policy``: the followers, or none for ``"count"``."""
+    try:
+        policy = FollowerPolicy(policy)
+    except ValueError:
+        from .errors import InvalidValueError
+
+        options = ", ".join(p.value for p in FollowerPolicy)
+        raise InvalidValueError(f"follower policy must be one of {options}, got {policy!r}") from None
+    return follower_ids(scenario) if policy is FollowerPolicy.IGNORE else frozenset()

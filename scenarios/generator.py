@@ -1,0 +1,1 @@
+def generate_scenarios(*a, **k): raise NotImplementedError
