@@ -54,7 +54,8 @@ class Rule:
         return -self.v0 / self.a
 
     def v(self, t):
-        return self.v0 + self.a * np.asarray(t, dtype=float)
+        t = np.asarray(t, dtype=float)
+        return np.where(t >= self.t_stop, 0.0, np.maximum(self.v0 + self.a * t, 0.0))
 
     def envelope(self, t):
         v = self.v(t)
@@ -65,8 +66,14 @@ class Rule:
 def rule_from(state, params, b: float, s: int) -> Rule:
     a = b * params.a_max
     c = params.a_max * math.sqrt(max(0.0, 1.0 - b * b))
-    return Rule(v0=state.v, k0=s * state.yaw_rate / state.v, a=a, c=c,
-                rho=params.steer_rate_max / params.wheelbase, R=params.r_turn)
+    return Rule(
+        v0=state.v,
+        k0=s * state.yaw_rate / state.v,
+        a=a,
+        c=c,
+        rho=params.steer_rate_max / params.wheelbase,
+        R=params.r_turn,
+    )
 
 
 def rule_segments(rule: Rule, tol: float = ADMISSIBLE_RTOL):
@@ -186,10 +193,12 @@ def dense_breakpoints(t_grid, v0, k0, a, c, rho, R):
         lo, hi = t_grid[i], t_grid[i + 1]
         pair = (label[i], label[i + 1])
         if pair == (0, 1):  # T -> F: line k0 + rho t meets c/v^2
+
             def f(t):
                 return k0 + rho * t - c / rule.v(t) ** 2
         elif pair in ((0, 2), (1, 2)):  # T -> R or F -> R
             if pair == (1, 2):
+
                 def f(t):
                     return c / rule.v(t) ** 2 - 1.0 / R
             else:
@@ -198,11 +207,17 @@ def dense_breakpoints(t_grid, v0, k0, a, c, rho, R):
                 def f(t, off=off):
                     return off + rho * t - 1.0 / R
         elif pair == (1, 0):  # F -> T: slope of c/v^2 reaches rho
+
             def f(t):
                 return -2.0 * a * c / rule.v(t) ** 3 - rho
         else:
             out.append(("?", lo))
             continue
+        # tangential transitions (F -> T) are detected late on the grid, near-touching ones early: widen
+        width = hi - lo
+        while f(lo) * f(hi) > 0 and (lo > 0.0 or hi < t_grid[-1]):
+            width *= 2.0
+            lo, hi = max(0.0, lo - width), min(t_grid[-1], hi + width)
         t_b = brentq(f, lo, hi, xtol=1e-15) if f(lo) * f(hi) < 0 else lo
         out.append(("TFR"[pair[0]] + "TFR"[pair[1]], t_b))
     return out
@@ -320,6 +335,7 @@ def _ivp(state, rule: Rule, s: int, pieces, t_eval, rtol=1e-12, atol=1e-12):
     y = np.array([state.x, state.y, state.psi])
     assigned = np.zeros(t_eval.size, bool)
     for piece in pieces:
+
         def rhs(t, z, piece=piece):
             v = rule.v0 + rule.a * t
             return [v * math.cos(z[2]), v * math.sin(z[2]), s * float(_w(rule, piece, t))]
@@ -506,7 +522,7 @@ def basic_paper(state, params, b, t):
     psi_fr = float(psi_f(t_fr))
     c_xr = float(x_f(t_fr, psi_fr)) - r_turn * math.sin(psi_fr)  # (17)
     c_yr = float(y_f(t_fr, psi_fr)) + r_turn * math.cos(psi_fr)  # (22)
-    on_f = t <= t_fr
+    on_f = (t <= t_fr) & (t_fr > 0.0)
     tf = np.where(on_f, t, t_fr)
     with np.errstate(divide="ignore", invalid="ignore"):
         ps_f = psi_f(tf)
