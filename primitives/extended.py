@@ -1,0 +1,373 @@
+"""The Extended Model (paper Section IV): braking while steering from any stable start, to the stop.
+
+The model as one rule (MODEL-NOTES.md), in the "s-frame" where every turn is a left turn:
+    E(t) = min(a_max sqrt(1-b^2) / v(t)^2, 1/r_turn)          curvature envelope (friction circle, radius)
+    k(t) = min(k0 + rho t, min_{tau<=t} E(tau) + rho (t - tau))  steer towards s as fast as rho = steer_rate/L
+    yaw_rate(t) = s v(t) k(t),  v(t) = v0 + b a_max t
+The pieces of k are the paper's stretches T (slope rho), F (on the friction curve) and R (on 1/r_turn), always in
+the order T F T R with some left out, which gives the nine types A-I.  T stretches use the paper's chord
+linearization of the yaw rate (split at the parabola's apex); ``chords=k`` puts k chords on each part and
+converges to the exact rule.  Breakpoints are those of the exact rule.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InadmissibleStartError, InvalidParameterError, InvalidStateError
+from .params import VehicleParams
+from .pieces import KIND_F, KIND_R, KIND_T, PieceTable, RowParams
+from .primitive import Primitive
+from .state import State
+
+# Starts within this relative distance of a limit count as on it: a primitive that continues one which ended on
+# F or R must start on F or R, and rounding would otherwise put it a hair outside.
+LIMIT_TOLERANCE = 1e-9
+MAX_CHORDS = 4096
+
+_TYPE_BY_STRETCHES = {  # bits: T0 = 1, F = 2, T1 = 4, R = 8
+    1 | 2 | 8: "A", 1 | 2 | 4 | 8: "B", 1 | 8: "C", 2 | 4 | 8: "D", 2 | 8: "E",
+    8: "F", 1 | 2 | 4: "G", 2 | 4: "H", 1: "I",
+}
+
+
+# --- input handling -------------------------------------------------------------------------------------------
+
+
+def _start_rows(state) -> np.ndarray:
+    """``(K, 5)`` float array from a State, a (5,) or a (K, 5) array-like."""
+    if isinstance(state, State):
+        return state.as_array()[None, :]
+    rows = np.asarray(state, dtype=float)
+    if rows.ndim == 1:
+        rows = rows[None, :]
+    if rows.ndim != 2 or rows.shape[1] != 5:
+        raise InvalidStateError(f"state must be a State or an array of shape (5,) or (K, 5), got {rows.shape}")
+    return rows
+
+
+def _where(index: tuple[int, ...], size: int) -> str:
+    return f" (at index {index[0] if len(index) == 1 else index})" if size > 1 else ""
+
+
+def _first_bad(mask: np.ndarray) -> tuple[int, ...]:
+    return tuple(int(i) for i in np.argwhere(mask)[0])
+
+
+def validate_inputs(state, params: VehicleParams, b, s, *, check_admissible: bool = True):
+    """Broadcast and check the inputs of a batch of primitives.
+
+    Returns ``(starts (N, 5), b (N,), s (N,))``.  Raises InvalidParameterError for b and s,
+    InvalidStateError for the state and InadmissibleStartError for a start outside the stable region.
+    """
+    if not isinstance(params, VehicleParams):
+        raise InvalidParameterError(f"params must be a VehicleParams, got {type(params).__name__}")
+    starts = _start_rows(state)
+    b = np.asarray(b, dtype=float)
+    s = np.asarray(s, dtype=float)
+    shape = np.broadcast_shapes(starts.shape[:1] if starts.shape[0] > 1 else (), b.shape, s.shape)
+    size = int(np.prod(shape)) if shape else 1
+
+    bad = ~np.isfinite(b) | (b < -1.0) | (b >= 0.0)
+    if bad.any():
+        i = _first_bad(np.atleast_1d(bad))
+        raise InvalidParameterError(
+            f"b must be in [-1, 0) (a braking factor; 0 never stops), got {np.atleast_1d(b)[i]!r}"
+            f"{_where(i, b.size)}")
+    bad = (s != 1.0) & (s != -1.0)
+    if bad.any():
+        i = _first_bad(np.atleast_1d(bad))
+        raise InvalidParameterError(f"s must be +1 (left) or -1 (right), got {np.atleast_1d(s)[i]!r}"
+                                    f"{_where(i, s.size)}")
+    for column, name in enumerate(("x", "y", "psi", "v", "yaw_rate")):
+        bad = ~np.isfinite(starts[:, column])
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InvalidStateError(f"state.{name} must be finite, got {starts[i, column]!r}"
+                                    f"{_where((i,), starts.shape[0])}")
+    bad = starts[:, 3] <= 0.0
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InvalidStateError(f"state.v must be > 0 m/s for a braking primitive, got {starts[i, 3]!r}"
+                                f"{_where((i,), starts.shape[0])}")
+
+    starts = np.broadcast_to(starts, shape + (5,)).reshape(size, 5) if shape else starts
+    b = np.broadcast_to(b, shape).reshape(size)
+    s = np.broadcast_to(s, shape).reshape(size)
+    if check_admissible:
+        _check_admissible(starts, params, b)
+    return starts, b, s
+
+
+def _admissibility_excess(starts: np.ndarray, params: VehicleParams, b: np.ndarray):
+    """Relative excess of |yaw_rate| v over the friction limit and of |kappa| over 1/r_turn (<= 0: fine)."""
+    v, yaw_rate = starts[:, 3], starts[:, 4]
+    lateral = np.abs(yaw_rate) * v  # [m/s^2]
+    friction = params.a_max * np.sqrt(np.maximum(0.0, 1.0 - b * b))
+    curvature = np.abs(yaw_rate) / v
+    with np.errstate(divide="ignore", invalid="ignore"):
+        friction_excess = np.where(friction > 0, lateral / friction - 1.0, np.where(lateral > 0, np.inf, -1.0))
+    radius_excess = curvature * params.r_turn - 1.0
+    return friction_excess, radius_excess, lateral, friction, curvature
+
+
+def _check_admissible(starts: np.ndarray, params: VehicleParams, b: np.ndarray) -> None:
+    friction_excess, radius_excess, lateral, friction, curvature = _admissibility_excess(starts, params, b)
+    bad = friction_excess > LIMIT_TOLERANCE
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InadmissibleStartError(
+            f"state.yaw_rate = {starts[i, 4]!r} rad/s is inadmissible for b = {b[i]!r}: |yaw_rate| * v = "
+            f"{lateral[i]:.6g} m/s^2 exceeds the friction limit a_max * sqrt(1 - b^2) = {friction[i]:.6g} m/s^2 "
+            f"by {lateral[i] - friction[i]:.3g} m/s^2{_where((i,), b.size)}")
+    bad = radius_excess > LIMIT_TOLERANCE
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InadmissibleStartError(
+            f"state.yaw_rate = {starts[i, 4]!r} rad/s is inadmissible: |yaw_rate| / v = {curvature[i]:.6g} 1/m "
+            f"exceeds the turning radius limit 1 / r_turn = {1.0 / params.r_turn:.6g} 1/m by "
+            f"{curvature[i] - 1.0 / params.r_turn:.3g} 1/m{_where((i,), b.size)}")
+
+
+def is_admissible(state, params: VehicleParams, b, s=1) -> np.ndarray:
+    """Whether each start is stable for (b, s): |yaw_rate| v <= a_max sqrt(1-b^2) and |yaw_rate|/v <= 1/r_turn.
+
+    Returns a bool ndarray of the broadcast shape of (states, b, s), flattened to ``(N,)``.  Inputs that are
+    not even valid (NaN, b outside [-1, 0), v <= 0) raise as in :func:`extended_primitive`.
+    """
+    starts, b, _ = validate_inputs(state, params, b, s, check_admissible=False)
+    friction_excess, radius_excess, *_ = _admissibility_excess(starts, params, b)
+    return (friction_excess <= LIMIT_TOLERANCE) & (radius_excess <= LIMIT_TOLERANCE)
+
+
+def _check_chords(chords) -> int:
+    if isinstance(chords, bool) or not isinstance(chords, (int, np.integer)) or not 1 <= chords <= MAX_CHORDS:
+        raise InvalidParameterError(f"chords must be an integer in [1, {MAX_CHORDS}], got {chords!r}")
+    return int(chords)
+
+
+# --- breakpoints ----------------------------------------------------------------------------------------------
+
+
+def _first_friction_contact(v0, k0, a, friction, rho, t_ft):
+    """First time the line k0 + rho t meets the friction curve c / v(t)^2, for rows where it does in [0, t_FT].
+
+    In w = v / v0 the contact solves P w^3 - (kappa0 + P) w^2 + 1 = 0 (kappa0 = k0 / F0, P = rho t_stop / F0,
+    F0 = c / v0^2): the paper's cubic (eqs. 52-56) made dimensionless and normalised by its leading coefficient.
+    When the contact exists the cubic has three real roots, one negative and two in (0, 1); the larger of those
+    is the first contact.  Two safeguarded Newton steps on g(t) = c/v^2 - k0 - rho t polish it.
+    """
+    t_stop = -v0 / a
+    f0 = friction / (v0 * v0)
+    kappa0 = k0 / f0
+    p_ = rho * t_stop / f0
+    shift = (kappa0 + p_) / (3.0 * p_)  # w = y + shift; depressed cubic y^3 + p y + q
+    p = -3.0 * shift * shift
+    q = -2.0 * shift**3 + 1.0 / p_
+    radius = np.sqrt(np.maximum(-p / 3.0, 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos_arg = np.clip(-0.5 * q / np.maximum(radius**3, 1e-300), -1.0, 1.0)
+    w = 2.0 * radius * np.cos(np.arccos(cos_arg) / 3.0) + shift
+    t = np.clip(t_stop * (1.0 - w), 0.0, t_ft)
+    for _ in range(2):
+        v = v0 + a * t
+        g = friction / (v * v) - k0 - rho * t
+        slope = -2.0 * a * friction / v**3 - rho  # < 0 on [0, t_FT)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(slope < 0.0, g / slope, 0.0)
+        t = np.clip(t - step, 0.0, t_ft)
+    return t
+
+
+def stretch_boundaries(v0, k0, a, friction, rho, r_turn):
+    """Breakpoints of the exact rule, vectorized over rows.
+
+    Parameters (all ``(N,)``): v0 [m/s] > 0, k0 [1/m] start curvature in the s-frame (admissible), a [m/s^2] < 0,
+    friction = a_max sqrt(1-b^2) [m/s^2] (0 for b = -1), rho [1/(m s)], r_turn [m].
+
+    Returns ``(t_t0_end, t_f_end, t_t1_end, k0_used, k_t1)``: the stretches are T0 = [0, t_t0_end],
+    F = [t_t0_end, t_f_end], T1 = [t_f_end, t_t1_end], R = [t_t1_end, t_stop] (zero-length when absent);
+    k0_used is k0 snapped onto a limit it is within LIMIT_TOLERANCE of; k_t1 the curvature where T1 starts.
+    """
+    t_stop = -v0 / a
+    k_max = 1.0 / r_turn
+    f0 = friction / (v0 * v0)
+    straight = friction == 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v_ft = np.cbrt(-2.0 * a * friction / rho)  # friction curve's slope equals rho (paper eq. 28)
+        v_fr = np.sqrt(friction * r_turn)  # friction curve meets 1/r_turn (paper eqs. 69-70)
+    t_ft = (v_ft - v0) / a
+    t_fr = (v_fr - v0) / a
+
+    on_radius = ~straight & (k0 >= k_max * (1.0 - LIMIT_TOLERANCE))
+    on_friction = ~straight & ~on_radius & (k0 >= f0 * (1.0 - LIMIT_TOLERANCE)) & (t_ft > 0.0)
+    k0 = np.where(on_radius, k_max, np.where(on_friction, f0, k0))
+    t_tr0 = (k_max - k0) / rho  # the start line reaches 1/r_turn
+
+    candidate = ~straight & ~on_radius & ~on_friction & (t_ft > 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gap_at_ft = friction / (v_ft * v_ft) - k0 - rho * t_ft
+    candidate &= gap_at_ft <= 0.0
+    t_tf = np.full(v0.shape, np.inf)
+    if candidate.any():
+        t_tf[candidate] = _first_friction_contact(v0[candidate], k0[candidate], a[candidate],
+                                                  friction[candidate], rho[candidate], t_ft[candidate])
+    hits_friction = candidate & (t_tf < t_tr0)
+    has_friction = on_friction | hits_friction
+
+    f_start = np.where(on_friction, 0.0, t_tf)
+    to_radius = t_fr <= t_ft  # leaves F for R, else along the tangent line (T1)
+    f_end = np.where(to_radius, t_fr, t_ft)
+    with np.errstate(invalid="ignore"):
+        k_t1 = friction / (v_ft * v_ft)
+    t1_end = np.where(to_radius, f_end, np.minimum(t_ft + (k_max - k_t1) / rho, t_stop))
+
+    t0_end = np.where(has_friction, f_start, np.minimum(t_tr0, t_stop))
+    f_end = np.where(has_friction, f_end, t0_end)
+    t1_end = np.where(has_friction, t1_end, t0_end)
+    # straight braking: one F stretch on the zero friction curve; start on R: everything on R
+    t0_end = np.where(straight | on_radius, 0.0, t0_end)
+    f_end = np.where(straight, t_stop, np.where(on_radius, 0.0, f_end))
+    t1_end = np.where(straight, t_stop, np.where(on_radius, 0.0, t1_end))
+    return t0_end, f_end, t1_end, k0, np.where(has_friction & ~to_radius, k_t1, 0.0)
+
+
+def _chord_nodes(t_begin, t_end, k_begin, v0, a, rho, chords):
+    """Chord node times ``(N, 2 chords + 1)`` of a T stretch: apex split, then ``chords`` equal chords a part."""
+    duration = t_end - t_begin
+    v_begin = v0 + a * t_begin
+    apex = -(a * k_begin + rho * v_begin) / (2.0 * a * rho)  # paper eq. 35, from the stretch start
+    split = np.clip(apex, 0.0, duration)
+    fractions = np.linspace(0.0, 1.0, chords + 1)
+    first = t_begin[:, None] + split[:, None] * fractions[None, :]
+    second = (t_begin + split)[:, None] + (duration - split)[:, None] * fractions[None, 1:]
+    return np.concatenate([first, second], axis=1)
+
+
+def build_table(starts, params: VehicleParams, b, s, chords: int) -> tuple[PieceTable, np.ndarray]:
+    """Piece table and stretch-type code (bits T0=1, F=2, T1=4, R=8; 0 = straight) of validated inputs."""
+    n = starts.shape[0]
+    v0 = starts[:, 3]
+    a = b * params.a_max
+    friction = params.a_max * np.sqrt(np.maximum(0.0, 1.0 - b * b))
+    z = np.sqrt(np.maximum(0.0, 1.0 - b * b)) / b
+    rho = np.full(n, params.curvature_rate_max)
+    r_turn = np.full(n, params.r_turn)
+    k0 = s * starts[:, 4] / v0
+    t_stop = -v0 / a
+    t0_end, f_end, t1_end, k0, k_t1 = stretch_boundaries(v0, k0, a, friction, rho, r_turn)
+
+    nodes0 = _chord_nodes(np.zeros(n), t0_end, k0, v0, a, rho, chords)
+    nodes1 = _chord_nodes(f_end, t1_end, k_t1, v0, a, rho, chords)
+    yaw0 = (v0[:, None] + a[:, None] * nodes0) * (k0[:, None] + rho[:, None] * nodes0)
+    yaw1 = (v0[:, None] + a[:, None] * nodes1) * (k_t1[:, None] + rho[:, None] * (nodes1 - f_end[:, None]))
+
+    def chord_columns(nodes, yaw):
+        duration = np.diff(nodes, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slope = np.where(duration > 0.0, np.diff(yaw, axis=1) / duration, 0.0)
+        return nodes[:, :-1], duration, yaw[:, :-1], slope
+
+    c0 = chord_columns(nodes0, yaw0)
+    c1 = chord_columns(nodes1, yaw1)
+    single = np.zeros((n, 1))
+    start = np.concatenate([c0[0], t0_end[:, None], c1[0], t1_end[:, None]], axis=1)
+    duration = np.concatenate([c0[1], (f_end - t0_end)[:, None], c1[1], (t_stop - t1_end)[:, None]], axis=1)
+    yaw_start = np.concatenate([c0[2], single, c1[2], single], axis=1)
+    yaw_slope = np.concatenate([c0[3], single, c1[3], single], axis=1)
+    kind = np.concatenate([np.full((n, 2 * chords), KIND_T), np.full((n, 1), KIND_F),
+                           np.full((n, 2 * chords), KIND_T), np.full((n, 1), KIND_R)], axis=1).astype(np.int8)
+    rows = RowParams(x0=starts[:, 0].copy(), y0=starts[:, 1].copy(), psi0=starts[:, 2].copy(), v0=v0.copy(), a=a,
+                     friction=friction, z=z, r_turn=r_turn, s=s.astype(float))
+    table = PieceTable(rows, kind, start, duration, yaw_start, yaw_slope)
+    code = ((t0_end > 0) * 1 + (f_end > t0_end) * 2 + (t1_end > f_end) * 4 + (t_stop > t1_end) * 8)
+    return table, np.where(friction == 0.0, 0, code)
+
+
+def _segments(code: int, bounds: tuple[float, float, float, float]) -> tuple[tuple[str, float, float], ...]:
+    t0_end, f_end, t1_end, t_stop = bounds
+    if code == 0:
+        return (("F", 0.0, t_stop),)
+    spans = (("T", 0.0, t0_end, 1), ("F", t0_end, f_end, 2), ("T", f_end, t1_end, 4), ("R", t1_end, t_stop, 8))
+    return tuple((name, float(lo), float(hi)) for name, lo, hi, bit in spans if code & bit)
+
+
+def type_name(code: int) -> str:
+    """Paper type "A".."I" of a stretch code, "straight" for 0."""
+    return "straight" if code == 0 else _TYPE_BY_STRETCHES[int(code)]
+
+
+# --- public API -----------------------------------------------------------------------------------------------
+
+
+def extended_primitive(state: State, params: VehicleParams, b: float, s: int, chords: int = 1) -> Primitive:
+    """The Extended Model's primitive from ``state`` to the stop.
+
+    Parameters
+    ----------
+    state : State
+        Start (x [m], y [m], psi [rad], v [m/s] > 0, yaw_rate [rad/s]); must be admissible for b.
+    params : VehicleParams
+    b : float, [-]
+        Braking factor in [-1, 0): longitudinal acceleration b * a_max.  b = -1 brakes straight.
+    s : int
+        Steering direction, +1 left, -1 right.
+    chords : int
+        Chords per T stretch part (1 = the paper's linearization with the apex split).
+
+    Raises
+    ------
+    InvalidParameterError, InvalidStateError, InadmissibleStartError (all ValueError)
+    """
+    chords = _check_chords(chords)
+    if np.ndim(b) or np.ndim(s):
+        raise InvalidParameterError("b and s must be scalars for extended_primitive; "
+                                    "use extended_stop_states or extended_trajectories for arrays")
+    if not isinstance(state, State):
+        raise InvalidStateError(f"state must be a State, got {type(state).__name__}")
+    starts, b_arr, s_arr = validate_inputs(state, params, b, s)
+    table, code = build_table(starts, params, b_arr, s_arr, chords)
+    return _primitive_from_row(table, int(code[0]), state, params, float(b), int(s), chords)
+
+
+def _primitive_from_row(table: PieceTable, code: int, state, params, b, s, chords) -> Primitive:
+    t_stop = float(table.rows.t_stop[0])
+    p = table.shape[1]
+    half = (p - 2) // 2
+    bounds = (table.start[0, half], table.start[0, half + 1], table.start[0, p - 1], t_stop)
+    return Primitive(kind=type_name(code), t_stop=t_stop, segments=_segments(code, bounds), start=state,
+                     params=params, b=b, s=s, chords=chords, _table=table)
+
+
+def extended_stop_states(state, params: VehicleParams, b, s, chords: int = 1) -> np.ndarray:
+    """Stop states ``(N, 5)`` for arrays of b and s (and start states ``(K, 5)``), broadcast together."""
+    starts, b, s = validate_inputs(state, params, b, s)
+    table, _ = build_table(starts, params, b, s, _check_chords(chords))
+    return table.stop_states()
+
+
+def extended_states(state, params: VehicleParams, b, s, t, chords: int = 1) -> np.ndarray:
+    """States ``(N, M, 5)`` at times ``t`` [s] (``(M,)`` or ``(N, M)``, clipped to each primitive's stop)."""
+    starts, b, s = validate_inputs(state, params, b, s)
+    table, _ = build_table(starts, params, b, s, _check_chords(chords))
+    t = np.asarray(t, dtype=float)
+    if t.ndim not in (1, 2) or not np.all(np.isfinite(t)):
+        raise InvalidParameterError(f"t must be a finite (M,) or (N, M) array, got shape {t.shape}")
+    return table.states(t)
+
+
+def extended_trajectories(state, params: VehicleParams, b, s, n_samples: int = 250, chords: int = 1) -> np.ndarray:
+    """Trajectories ``(N, n_samples, 5)``, each sampled evenly on [0, its t_stop]."""
+    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
+        raise InvalidParameterError(f"n_samples must be an integer >= 2, got {n_samples!r}")
+    starts, b, s = validate_inputs(state, params, b, s)
+    table, _ = build_table(starts, params, b, s, _check_chords(chords))
+    t = table.rows.t_stop[:, None] * np.linspace(0.0, 1.0, int(n_samples))[None, :]
+    return table.states(t)
+
+
+def extended_kinds(state, params: VehicleParams, b, s) -> np.ndarray:
+    """Trajectory types ``(N,)`` ("A".."I", "straight") for arrays of b and s."""
+    starts, b, s = validate_inputs(state, params, b, s)
+    _, code = build_table(starts, params, b, s, 1)
+    return np.array([type_name(c) for c in code])
