@@ -9,7 +9,7 @@ Mapping:
   position, orientation, velocity and yaw rate.  commonroad-io returns ``yaw_rate = 0`` for an initialState
   without ``<acceleration>`` even when the XML gives ``<yawRate>`` (the NGSIM files do), so the yaw rate is
   read from the XML itself whenever commonroad-io reports 0.
-- **Time**: ``t = (time_step - t0) * dt`` with ``t0`` the initial state's time step, so the ego starts at t = 0.
+- **Time**: ``t = (time_step - t0) * dt`` with ``t0`` the initial state's time step: the ego starts at t = 0.
 - **Dynamic obstacles** keep their trajectory (initial state plus predicted states) and shape; they are absent
   before their first and after their last state (CommonRoad semantics, ``hold_last = False``).  A dynamic
   obstacle without a trajectory has one state, i.e. it is static.
@@ -21,8 +21,8 @@ Mapping:
   between adjacent lanelets of recorded maps do not become holes.  Remaining holes smaller than
   :data:`MIN_HOLE_AREA` (1 m^2) are dropped too: the NGSIM maps have slivers of 0.01-0.17 m^2 between lanes
   that would otherwise flag a lane change as leaving the road; real islands are far larger.
-- **Vehicle**: CommonRoad files do not name the ego vehicle; the default is the ``bmw_320i`` preset (CommonRoad
-  vehicle 2, the vehicle of most CommonRoad benchmark cost functions).  Pass ``vehicle=`` to change it.
+- **Vehicle**: CommonRoad files do not name the ego vehicle; the default is the ``bmw_320i`` preset
+  (CommonRoad vehicle 2, the vehicle of most CommonRoad benchmark cost functions).  ``vehicle=`` changes it.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ _OFFSET_TOLERANCE = 1e-9  # [m] / [rad], a shape offset below this counts as non
 
 @contextmanager
 def _quiet_commonroad():
-    """Silence commonroad-io's per-lanelet deprecation warnings (hundreds of lines for 2020a intersections)."""
+    """Silence commonroad-io's per-lanelet deprecation warnings (hundreds for 2020a intersections)."""
     logger = logging.getLogger("commonroad")
     previous = logger.level
     logger.setLevel(logging.ERROR)
@@ -128,8 +128,10 @@ def load_commonroad(
         initial_state=initial_state,
         obstacles=tuple(obstacles),
         road=_road(cr_scenario.lanelet_network.lanelets),
-        description=(f"CommonRoad {version} scenario {path.stem}, planning problem {planning_problem_id}, "
-                     f"dt = {dt} s; ego vehicle: {vehicle if isinstance(vehicle, str) else 'custom'}."),
+        description=(
+            f"CommonRoad {version} scenario {path.stem}, planning problem {planning_problem_id}, "
+            f"dt = {dt} s; ego vehicle: {vehicle if isinstance(vehicle, str) else 'custom'}."
+        ),
         source=f"commonroad:{path.name}",
         vehicle_preset=vehicle if isinstance(vehicle, str) else None,
     )
@@ -168,7 +170,7 @@ def _xml_yaw_rate(path: Path, planning_problem_id: int) -> float:
     end = text.find("</planningProblem>", start)
     if start < 0 or end < 0:
         return 0.0
-    element = ElementTree.fromstring(text[start:end + len("</planningProblem>")]).find("initialState/yawRate")
+    element = ElementTree.fromstring(text[start : end + len("</planningProblem>")]).find("initialState/yawRate")
     if element is None:
         return 0.0
     exact = element.find("exact")
@@ -184,8 +186,11 @@ def _shape(cr_shape) -> Shape:
     center = np.asarray(getattr(cr_shape, "center", (0.0, 0.0)), dtype=float)
     shift = float(getattr(cr_shape, "origin_x_shift", 0.0) or 0.0)
     orientation = float(getattr(cr_shape, "orientation", 0.0) or 0.0)
-    centred = (np.all(np.abs(center) < _OFFSET_TOLERANCE) and abs(shift) < _OFFSET_TOLERANCE
-               and abs(orientation) < _OFFSET_TOLERANCE)
+    centred = (
+        np.all(np.abs(center) < _OFFSET_TOLERANCE)
+        and abs(shift) < _OFFSET_TOLERANCE
+        and abs(orientation) < _OFFSET_TOLERANCE
+    )
     if name in ("Rectangle", "RectObstacleShape"):
         if centred:
             return Rectangle(float(cr_shape.length), float(cr_shape.width))
@@ -196,8 +201,9 @@ def _shape(cr_shape) -> Shape:
     if name in ("Circle", "CircleObstacleShape"):
         if centred:
             return Circle(float(cr_shape.radius))
-        polygon = shapely.Point(center).buffer(cr_shape.radius / math.cos(math.pi / CIRCLE_VERTICES),
-                                               quad_segs=CIRCLE_VERTICES // 4)
+        polygon = shapely.Point(center).buffer(
+            cr_shape.radius / math.cos(math.pi / CIRCLE_VERTICES), quad_segs=CIRCLE_VERTICES // 4
+        )
         return _polygon_shape(polygon)
     if name in ("Polygon", "PolygonObstacleShape"):
         return _polygon_shape(shapely.Polygon(np.asarray(cr_shape.vertices, dtype=float)))

@@ -1,8 +1,8 @@
 """Error types of the scenarios package.
 
 Every error is a ``ValueError`` subclass rooted at :class:`ScenarioError`, so callers that only know
-``ValueError`` still catch it.  Messages start with the field path (``obstacles[2].shape.radius``), then say the
-limit and the offending value, e.g. ``obstacles[2].shape.radius must be > 0 m, got -1.0``.
+``ValueError`` still catch it.  Messages start with the field path (``obstacles[2].shape.radius``), then say
+the limit and the offending value, e.g. ``obstacles[2].shape.radius must be > 0 m, got -1.0``.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ class ScenarioError(ValueError):
         path = f"{prefix}.{self.path}" if self.path else prefix
         message = str(self)
         if self.path and message.startswith(self.path):
-            message = path + message[len(self.path):]
+            message = path + message[len(self.path) :]
         else:
             message = f"{prefix}: {message}"
         return type(self)(message, path)
@@ -75,4 +75,4 @@ class FormatVersionError(ScenarioError):
 
 
 class FileFormatError(ScenarioError):
-    """A file cannot be read at all: unknown extension, not JSON, not CommonRoad XML, missing commonroad-io."""
+    """A file cannot be read: unknown extension, not JSON, not CommonRoad XML, commonroad-io missing."""

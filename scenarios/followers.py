@@ -5,8 +5,9 @@ A vehicle following the ego in its lane therefore rear-ends any ego that brakes 
 and every fail-safe manoeuvre would count as a collision.  Traffic rules and the literature on fail-safe
 planning assign such a rear-end collision to the follower, who must keep a safe distance.
 
-Policy ``FollowerPolicy.IGNORE`` (the default, "ignore followers"): obstacles that are followers at the scenario
-start are excluded from the ego's collision check; collisions with them are the follower's and are not counted.
+Policy ``FollowerPolicy.IGNORE`` (the default, "ignore followers"): obstacles that are followers at the
+scenario start are excluded from the ego's collision check; collisions with them are the follower's and are
+not counted.
 Policy ``FollowerPolicy.COUNT`` ("count all"): every obstacle counts.
 
 An obstacle is a **follower** when, at t = 0 (the ego's initial state):
@@ -26,7 +27,7 @@ and counts.  The classification is made once, at t = 0, and does not change duri
 from __future__ import annotations
 
 import math
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -36,7 +37,7 @@ FOLLOWER_LATERAL_BOUND = 2.0  # [m], |lateral offset| of a follower's centre in 
 FOLLOWER_HEADING_BOUND = math.radians(45.0)  # [rad], largest heading difference of a follower
 
 
-class FollowerPolicy(str, Enum):
+class FollowerPolicy(StrEnum):
     """How collisions with followers count: ``"ignore"`` (default, the follower's fault) or ``"count"``."""
 
     IGNORE = "ignore"
@@ -62,8 +63,11 @@ def follower_ids(scenario: Scenario) -> frozenset[str]:
         longitudinal = cos_psi * dx + sin_psi * dy
         lateral = -sin_psi * dx + cos_psi * dy
         heading_difference = abs(math.remainder(psi - ego.psi, 2.0 * math.pi))
-        if (longitudinal < -scenario.vehicle.length / 2 and abs(lateral) <= FOLLOWER_LATERAL_BOUND
-                and heading_difference <= FOLLOWER_HEADING_BOUND):
+        if (
+            longitudinal < -scenario.vehicle.length / 2
+            and abs(lateral) <= FOLLOWER_LATERAL_BOUND
+            and heading_difference <= FOLLOWER_HEADING_BOUND
+        ):
             followers.add(obstacle.id)
     return frozenset(followers)
 

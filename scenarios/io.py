@@ -3,14 +3,14 @@
 A JSON document is checked in three steps, and the first problem found is raised as ONE
 :class:`~scenarios.errors.ScenarioError` whose message starts with the field path:
 
-1. every number must be finite (Python's ``json`` accepts ``NaN`` and ``Infinity``; the schema cannot see them);
+1. every number must be finite (Python's ``json`` accepts ``NaN`` and ``Infinity``; the schema cannot tell);
 2. the published JSON Schema ``scenarios/schema/scenario.schema.json`` (structure, types, ranges, names);
 3. the dataclasses of :mod:`scenarios.model` (strictly increasing times, valid polygons, unique ids).
 
 :func:`scenario_to_dict` writes the *canonical* form: optional fields at their defaults are left out, numbers
 are floats, a vehicle built from a preset is written as ``{"preset": name, <fields that differ>}``.  For a
-canonical dict (all library and generated files are), ``scenario_to_dict(scenario_from_dict(d)) == d``, and for
-every scenario ``scenario_from_dict(scenario_to_dict(s)) == s``; floats survive unchanged because ``json``
+canonical dict (all library and generated files are), ``scenario_to_dict(scenario_from_dict(d)) == d``, and
+for every scenario ``scenario_from_dict(scenario_to_dict(s)) == s``; floats survive unchanged because ``json``
 writes the shortest repr that reads back to the same float.
 """
 
@@ -210,9 +210,7 @@ def _translate(error: jsonschema.ValidationError) -> ScenarioError:
     if error.validator == "additionalProperties":
         known = list(schema.get("properties", {}))
         extra = sorted(set(value) - set(known))
-        return UnknownFieldError(
-            f"{where}: unknown field(s) {extra}; valid fields: {', '.join(known)}", path
-        )
+        return UnknownFieldError(f"{where}: unknown field(s) {extra}; valid fields: {', '.join(known)}", path)
     if error.validator == "exclusiveMinimum":
         return InvalidValueError(f"{where} must be > {error.validator_value}{unit_text}, got {value!r}", path)
     if error.validator == "minimum":
@@ -269,8 +267,10 @@ def _vehicle_to_dict(vehicle: VehicleParams, preset: str | None) -> dict[str, An
     if preset is None:
         return {name: float(values[name]) for name in VEHICLE_FIELDS}
     reference = VehicleParams.preset(preset).to_dict()
-    return {"preset": preset, **{name: float(values[name]) for name in VEHICLE_FIELDS
-                                 if values[name] != reference[name]}}
+    return {
+        "preset": preset,
+        **{name: float(values[name]) for name in VEHICLE_FIELDS if values[name] != reference[name]},
+    }
 
 
 def _shape_to_dict(shape: Shape) -> dict[str, Any]:
@@ -297,7 +297,7 @@ def _polygon_to_json(rings) -> list:
 
 
 def save_scenario(scenario: Scenario, path: str | Path) -> Path:
-    """Write ``scenario`` as pretty-printed JSON (2-space indent, short lists on one line); return the path."""
+    """Write ``scenario`` as pretty-printed JSON (2-space indent, short lists on one line); return path."""
     path = Path(path)
     if path.suffix.lower() != ".json":
         raise FileFormatError(f"{path}: scenarios are written as .json, got {path.suffix!r}")
@@ -311,7 +311,7 @@ def dumps_pretty(value: Any, width: int = 110) -> str:
 
 
 def _pretty(value: Any, indent: int, width: int, lead: int = 0) -> str:
-    """Format ``value`` whose first line starts at column ``indent + lead`` and continuation lines at ``indent``."""
+    """Format ``value``; its first line starts at column ``indent + lead``, later lines at ``indent``."""
     compact = json.dumps(value, allow_nan=False, separators=(", ", ": "), ensure_ascii=False)
     if not isinstance(value, dict | list) or not value or indent + lead + len(compact) <= width:
         return compact
@@ -322,5 +322,21 @@ def _pretty(value: Any, indent: int, width: int, lead: int = 0) -> str:
             prefix = f"{json.dumps(key, ensure_ascii=False)}: "
             items.append(inner + prefix + _pretty(item, indent + 2, width, len(prefix)))
         return "{\n" + ",\n".join(items) + "\n" + " " * indent + "}"
+    if all(
+        not isinstance(item, dict) and not any(isinstance(part, dict | list) for part in item)
+        if isinstance(item, list)
+        else not isinstance(item, dict)
+        for item in value
+    ):
+        # A list of numbers or of points: fill lines instead of one short item per line.
+        lines, line = [], ""
+        for item in value:
+            text = json.dumps(item, allow_nan=False, separators=(", ", ": "), ensure_ascii=False)
+            if line and len(inner) + len(line) + len(text) + 2 > width:
+                lines.append(line + ",")
+                line = ""
+            line = f"{line}, {text}" if line else text
+        lines.append(line)
+        return "[\n" + "\n".join(inner + text for text in lines) + "\n" + " " * indent + "]"
     items = [inner + _pretty(item, indent + 2, width) for item in value]
     return "[\n" + ",\n".join(items) + "\n" + " " * indent + "]"

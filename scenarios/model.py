@@ -11,8 +11,8 @@ Obstacle semantics (CONTRACTS.md, made precise here):
   *before* its first state (it has not entered the scene yet, as in CommonRoad) and absent *after* its last
   state unless ``hold_last`` is true, in which case it stays at its last pose for all later t.
 - An obstacle with exactly one state is static at that pose for **all** t (also before the state's t).
-- A ``Polygon`` obstacle without states is static and its points are world coordinates.  Rectangles and circles
-  need at least one state, because they have no position of their own.
+- A ``Polygon`` obstacle without states is static and its points are world coordinates.  Rectangles and
+  circles need at least one state, because they have no position of their own.
 - For states, shape coordinates are in the obstacle's local frame: origin at (x, y), x axis along psi.
   Rectangles are centred on that origin and aligned with the x axis (the CommonRoad convention).
 """
@@ -44,9 +44,9 @@ from .errors import (
 )
 
 CIRCLE_VERTICES = 32
-"""Vertex count of :meth:`Circle.local_polygon`.  The polygon is circumscribed (its edges touch the circle), so it
-contains the true circle; its vertices lie at ``radius / cos(pi / 32)``, i.e. at most 0.48 % of the radius
-outside the circle (4.8 mm for a 1 m circle)."""
+"""Vertex count of :meth:`Circle.local_polygon`.  The polygon is circumscribed (its edges touch the circle),
+so it contains the true circle; its vertices lie at ``radius / cos(pi / 32)``, i.e. at most 0.48 % of the
+radius outside the circle (4.8 mm for a 1 m circle)."""
 
 MIN_POLYGON_AREA = 1e-6
 """Smallest area a polygon may have, [m^2]; anything smaller is treated as degenerate (collinear points)."""
@@ -57,7 +57,7 @@ EXPECTED_KEYS: tuple[str, ...] = ("status", "swerve", "note")
 
 
 def _finite(path: str, value: Any, unit: str = "") -> float:
-    """Return ``value`` as float or raise :class:`InvalidValueError` naming ``path`` when not a finite number."""
+    """Return ``value`` as float; raise :class:`InvalidValueError` naming ``path`` unless a finite number."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise InvalidValueError(f"{path} must be a number{_unit(unit)}, got {value!r}", path)
     value = float(value)
@@ -103,7 +103,8 @@ def _check_polygon(path: str, polygon: shapely.Polygon) -> None:
         raise InvalidGeometryError(f"{path} is not a valid polygon: {reason}", path)
     if polygon.area < MIN_POLYGON_AREA:
         raise InvalidGeometryError(
-            f"{path} must enclose an area >= {MIN_POLYGON_AREA:g} m^2, got {polygon.area!r} m^2 (degenerate)", path
+            f"{path} must enclose an area >= {MIN_POLYGON_AREA:g} m^2, got {polygon.area!r} m^2 (degenerate)",
+            path,
         )
 
 
@@ -157,7 +158,7 @@ class Circle:
         object.__setattr__(self, "radius", _positive("radius", self.radius, "m"))
 
     def local_polygon(self) -> shapely.Polygon:
-        """Return a regular :data:`CIRCLE_VERTICES`-gon circumscribing the circle (it contains the true disc)."""
+        """Return a regular :data:`CIRCLE_VERTICES`-gon circumscribing the circle (containing the disc)."""
         return self._polygon
 
     @cached_property
@@ -170,8 +171,8 @@ class Circle:
     def bounding_radius(self) -> float:
         """Radius of a disc about the origin containing :meth:`local_polygon` (hence the circle), [m].
 
-        This is the polygon's vertex radius ``radius / cos(pi / CIRCLE_VERTICES)``, slightly more than ``radius``,
-        so that a broad phase built on it never misses the polygon approximation either.
+        This is the polygon's vertex radius ``radius / cos(pi / CIRCLE_VERTICES)``, slightly more than
+        ``radius``, so that a broad phase built on it never misses the polygon approximation either.
         """
         return self.radius / math.cos(math.pi / CIRCLE_VERTICES)
 
@@ -272,19 +273,21 @@ class Obstacle:
         for index, state in enumerate(states):
             if not isinstance(state, ObstacleState):
                 raise InvalidValueError(
-                    f"states[{index}] must be an ObstacleState, got {type(state).__name__}", f"states[{index}]"
+                    f"states[{index}] must be an ObstacleState, got {type(state).__name__}",
+                    f"states[{index}]",
                 )
         for index in range(1, len(states)):
             if not states[index].t > states[index - 1].t:
                 path = f"states[{index}].t"
                 raise TimeOrderError(
-                    f"{path} must be > {states[index - 1].t!r} s (the previous state's t; times must be strictly "
-                    f"increasing), got {states[index].t!r}",
+                    f"{path} must be > {states[index - 1].t!r} s (the previous state's t; times must be "
+                    f"strictly increasing), got {states[index].t!r}",
                     path,
                 )
         if not states and not isinstance(self.shape, Polygon):
             raise MissingFieldError(
-                f"states: a {type(self.shape).__name__.lower()} obstacle needs at least one state (its pose); "
+                f"states: a {type(self.shape).__name__.lower()} obstacle needs at least one state (its pose);"
+                " "
                 "only a polygon may omit states (its points are then world coordinates)",
                 "states",
             )
@@ -324,8 +327,8 @@ class Obstacle:
         -------
         poses : (T, 3) ndarray
             x [m], y [m], psi [rad] of the local origin.  psi is continuous (unwrapped) from the first state's
-            value, not wrapped into (-pi, pi].  Where the obstacle is absent the pose is that of the nearest state
-            (finite, but meaningless).  A polygon without states has the identity pose (0, 0, 0).
+            value, not wrapped into (-pi, pi].  Where the obstacle is absent the pose is that of the nearest
+            state (finite, but meaningless).  A polygon without states has the identity pose (0, 0, 0).
         present : (T,) bool ndarray
             Whether the obstacle exists at each time.
         """
@@ -383,8 +386,9 @@ class Road:
     Attributes
     ----------
     drivable_area : tuple of polygons
-        Each polygon is stored as a tuple of rings, exterior first, then holes; each ring a tuple of (x, y) [m].
-        The constructor also accepts shapely (Multi)Polygons, plain point lists (no holes) and lists of rings.
+        Each polygon is stored as a tuple of rings, exterior first, then holes; a ring is a tuple of
+        (x, y), [m].  The constructor also accepts shapely (Multi)Polygons, plain point lists (no holes) and
+        lists of rings.
     """
 
     drivable_area: tuple[tuple[Ring, ...], ...]
@@ -489,9 +493,7 @@ class Scenario:
         if not isinstance(self.name, str) or not self.name:
             raise InvalidValueError(f"name must be a non-empty string, got {self.name!r}", "name")
         if not isinstance(self.vehicle, VehicleParams):
-            raise InvalidValueError(
-                f"vehicle must be a VehicleParams, got {type(self.vehicle).__name__}", "vehicle"
-            )
+            raise InvalidValueError(f"vehicle must be a VehicleParams, got {type(self.vehicle).__name__}", "vehicle")
         if not isinstance(self.initial_state, State):
             raise InvalidValueError(
                 f"initial_state must be a State, got {type(self.initial_state).__name__}", "initial_state"
@@ -501,12 +503,13 @@ class Scenario:
         for index, obstacle in enumerate(obstacles):
             if not isinstance(obstacle, Obstacle):
                 raise InvalidValueError(
-                    f"obstacles[{index}] must be an Obstacle, got {type(obstacle).__name__}", f"obstacles[{index}]"
+                    f"obstacles[{index}] must be an Obstacle, got {type(obstacle).__name__}",
+                    f"obstacles[{index}]",
                 )
             if obstacle.id in seen:
                 raise DuplicateIdError(
-                    f"obstacles[{index}].id {obstacle.id!r} is already used by obstacles[{seen[obstacle.id]}]; "
-                    "ids must be unique",
+                    f"obstacles[{index}].id {obstacle.id!r} is already used by "
+                    f"obstacles[{seen[obstacle.id]}]; ids must be unique",
                     f"obstacles[{index}].id",
                 )
             seen[obstacle.id] = index
