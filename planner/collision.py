@@ -1,0 +1,815 @@
+"""Space-time collision checking of batches of ego trajectories against static and moving obstacles.
+
+This is the only module of the project that imports ``fcl``.  Units: m, s, rad.
+
+What is checked
+---------------
+``check_trajectories(scenario_or_world, t, poses)`` takes K ego trajectories sampled at common times ``t`` (T,)
+and ``poses`` (K, T, 3) = x [m], y [m], psi [rad] of the ego reference point.  The ego footprint is the
+``length`` x ``width`` rectangle centred on the reference point and aligned with psi (the CommonRoad
+obstacle-shape convention).  Obstacles are rectangles, circles (exact discs: FCL cylinders) and polygons
+(non-convex ones are cut into convex pieces), static or moving (scenarios.model semantics: linear interpolation
+between states, absent before the first and after the last state unless ``hold_last``).
+
+Motion between samples (what "nothing slips through" is proven for)
+--------------------------------------------------------------------
+In each interval [t_i, t_i+1] the ego heading changes linearly by ``dpsi`` = the shortest signed angle from
+psi_i to psi_i+1 (|dpsi| <= pi), and the reference point moves at constant speed either along the chord or
+along the circular arc from c_i to c_i+1 that turns by ``dpsi`` (constant speed and yaw rate, CTRV).  Any
+reference path whose acceleration in normalised time s = (t - t_i) / dt is at most ``ell * |dpsi|`` is covered.
+Obstacles move exactly as their states say (piecewise linear, kinks included).
+
+The sweep and its margin
+------------------------
+For a pair (ego interval, obstacle) the ego footprint is expressed in the obstacle's local frame at both ends of
+the interval (eight corners Q0, Q1; for static obstacles this is the world frame).  Every corner q_v(s) of the
+relative footprint deviates from the linear interpolation of its end points, which lies in conv(Q0 u Q1), by
+at most max|q_v''| / 8 (the linear-interpolation error bound), and the relative footprint is the convex hull
+of its corners, so it lies inside ``conv(Q0 u Q1) (+) disc(margin)`` with
+
+    margin = (A + 2 |dphi| W1 + dphi^2 W0) / 8  +  e_pos + e_psi W0                    [m]
+
+    A   = ell |dpsi| + d dpsi^2           ego corner acceleration bound (d = ego half-diagonal,
+                                          ell = arc length = chord * (|dpsi|/2) / sin(|dpsi|/2))
+    W1  = ell + d |dpsi| + |do|           bound of |d/ds (corner - obstacle origin)|  (|do| = obstacle travel)
+    W0  = max_v (|w_v(0)| + |w_v(1)|)/2 + W1/2    bound of |corner - obstacle origin| over the interval
+    dphi                                  obstacle heading change in the interval
+    e_pos, e_psi                          largest deviation of the obstacle's true (kinked) pose from the chord of
+                                          its poses at t_i and t_i+1, at its state times inside the interval
+
+For a static obstacle dphi = |do| = e = 0 and the margin is the ego's own: ``(ell |dpsi| + d dpsi^2) / 8``
+(for a 4.5 x 1.8 m car turning 0.05 rad per step over a 1 m chord: 0.0067 m).  A pair collides when the
+distance between conv(Q0 u Q1) and the obstacle is <= margin + CONTACT_TOLERANCE (decided by ``fcl.distance``).
+
+Conservativeness, precisely: a reported collision in an interval means that the true footprint and obstacle
+come within ``margin + CONTACT_TOLERANCE`` plus the hull slack of each other; the hull slack is zero for pure
+translation (the swept area of a translating convex shape is the hull of its end shapes) and is bounded by the
+same interpolation bound otherwise, so false alarms happen only when the true distance in that interval is
+<= ``2 * margin + CONTACT_TOLERANCE`` (``CollisionReport.margin`` holds the per-trajectory largest margin of the
+pairs that were examined).  An obstacle counts in an interval when it is present at any time in it.  Collisions
+are never missed under the motion model above.
+
+Clearance
+---------
+``min_clearance`` is a signed **lower bound** of the true continuous-time clearance
+(``clearance_is_lower_bound`` is always True): min over intervals and obstacles of (SAT gap - margin), where the
+SAT gap is the largest separation of conv(Q0 u Q1) and the obstacle along the edge normals of both, the
+bridge directions of the hull and (for circles) the centre-to-corner directions.  It equals the Euclidean
+distance for discs and whenever the closest features are a vertex and an edge; for vertex-vertex contacts it
+underestimates.  Negative values mean collision: then its magnitude is the penetration depth of the inflated
+sweep (an over-estimate of the true depth).  Values are capped at ``clearance_horizon`` (pairs farther away
+are not examined): ``clearance_horizon`` means "at least this".
+
+Drivable area
+-------------
+``off_road[k]`` is True when the swept footprint (inflated by the ego margin) touches the boundary of the
+drivable area (exterior or hole rings, FCL distance against a wall mesh) or the first reference point is
+outside it.  Because consecutive sweeps overlap, a trajectory that starts inside and never touches the boundary
+stays inside.  ``first_off_road_time`` is t_i of the first such interval (0 for a start outside).
+
+Speed
+-----
+Everything is numpy over all K*(T-1) intervals: a trajectory-level then interval-level AABB broad phase (ego
+sweep AABBs vs obstacle-part AABBs per interval), then the numpy SAT gap on the candidate pairs (a proof of
+separation that never rejects a colliding pair), and FCL only on the pairs the SAT cannot separate, in time
+order, stopping at each trajectory's first collision.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import fcl
+import numpy as np
+import shapely
+
+CONTACT_TOLERANCE = 1e-5
+"""Added to every sweep margin, [m]: absorbs FCL's GJK tolerance (about 1e-6 m) and rounding, so that a
+grazing contact is reported as a collision rather than missed."""
+
+DEFAULT_CLEARANCE_HORIZON = 2.0
+"""Default cap of ``min_clearance``, [m]; obstacle pairs farther apart than this are not measured."""
+
+EGO_HALF_HEIGHT = 1.0  # [m], z half-extent of the ego prism: strictly more than the obstacles' so that 3D = 2D
+OBSTACLE_HALF_HEIGHT = 0.5  # [m]
+MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into triangles (keeps SAT arrays small)
+_ROAD = -1  # obstacle index of the road-boundary pseudo obstacle
+
+
+class CollisionInputError(ValueError):
+    """Bad input to the collision checker (shapes, NaN, times); the message names the argument and value."""
+
+
+# ----------------------------------------------------------------------------------------------- report
+
+
+@dataclass(frozen=True)
+class CollisionReport:
+    """Outcome of :func:`check_trajectories` for K trajectories.
+
+    Attributes
+    ----------
+    collides : (K,) bool ndarray
+    first_collision_time : (K,) float ndarray, [s]
+        t_i of the first sample interval whose sweep touches an obstacle; nan when clear.
+    obstacle_ids : list of (str or None)
+        The obstacle of that first collision.
+    min_clearance : (K,) float ndarray, [m]
+        Signed lower bound of the clearance (see the module docstring), capped at ``clearance_horizon``.
+    off_road : (K,) bool ndarray
+    first_off_road_time : (K,) float ndarray, [s]
+        nan when the trajectory stays on the road (or the scenario has no road).
+    margin : (K,) float ndarray, [m]
+        Largest sweep margin of the pairs examined for each trajectory (false alarms only within it, see above).
+    clearance_is_lower_bound : bool
+        Always True: ``min_clearance`` never exceeds the true clearance.
+    clearance_horizon : float, [m]
+    """
+
+    collides: np.ndarray
+    first_collision_time: np.ndarray
+    obstacle_ids: list[str | None]
+    min_clearance: np.ndarray
+    off_road: np.ndarray
+    first_off_road_time: np.ndarray
+    margin: np.ndarray
+    clearance_is_lower_bound: bool = True
+    clearance_horizon: float = DEFAULT_CLEARANCE_HORIZON
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(K,) bool: neither colliding nor off the road."""
+        return ~(self.collides | self.off_road)
+
+
+# ----------------------------------------------------------------------------------------- geometry helpers
+
+
+def _wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Map angles [rad] to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+
+
+def footprint_corners(poses: np.ndarray, length: float, width: float) -> np.ndarray:
+    """Corners of ``length`` x ``width`` rectangles centred on ``poses``.
+
+    Parameters
+    ----------
+    poses : (..., 3) ndarray
+        x [m], y [m], psi [rad].
+    length, width : float, [m]
+
+    Returns
+    -------
+    (..., 4, 2) ndarray
+        Counter-clockwise corners, front-left first.
+    """
+    half = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * (0.5 * length, 0.5 * width)
+    cos_psi = np.cos(poses[..., 2])[..., None]
+    sin_psi = np.sin(poses[..., 2])[..., None]
+    x = poses[..., 0:1] + cos_psi * half[:, 0] - sin_psi * half[:, 1]
+    y = poses[..., 1:2] + sin_psi * half[:, 0] + cos_psi * half[:, 1]
+    return np.stack([x, y], axis=-1)
+
+
+def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex hull (Andrew's monotone chain) of a few points (N, 2); used only for FCL shapes."""
+    pts = sorted(map(tuple, np.round(points, 12)))
+    if len(pts) <= 2:
+        return np.array(pts)
+
+    def half_chain(sequence: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:
+        chain: list[tuple[float, float]] = []
+        for p in sequence:
+            while len(chain) >= 2 and (
+                (chain[-1][0] - chain[-2][0]) * (p[1] - chain[-2][1])
+                - (chain[-1][1] - chain[-2][1]) * (p[0] - chain[-2][0])
+            ) <= 0.0:
+                chain.pop()
+            chain.append(p)
+        return chain
+
+    lower = half_chain(pts)
+    upper = half_chain(reversed(pts))
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _prism_convex(polygon_ccw: np.ndarray, half_height: float) -> fcl.Convex:
+    """FCL convex prism over a counter-clockwise convex polygon (N >= 3, [m]) from -half_height to +half_height."""
+    n = len(polygon_ccw)
+    vertices = np.vstack([
+        np.column_stack([polygon_ccw, np.full(n, -half_height)]),
+        np.column_stack([polygon_ccw, np.full(n, half_height)]),
+    ])
+    faces = [n, *range(n - 1, -1, -1), n, *range(n, 2 * n)]
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [4, i, j, n + j, n + i]
+    return fcl.Convex(vertices, n + 2, np.array(faces, dtype=np.int64))
+
+
+def _ego_sweep_object(points: np.ndarray) -> fcl.CollisionObject:
+    """FCL object of the convex hull of ego corner points (N, 2) in world coordinates, [m]."""
+    hull = _convex_hull_ccw(points)
+    if len(hull) < 3:  # a degenerate (zero-size) footprint cannot happen for length, width > 0
+        raise CollisionInputError(f"degenerate ego sweep with corners {points.tolist()}")
+    return fcl.CollisionObject(_prism_convex(hull, EGO_HALF_HEIGHT), fcl.Transform())
+
+
+def _transform(pose: np.ndarray) -> fcl.Transform:
+    """FCL transform of a planar pose (x [m], y [m], psi [rad])."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return fcl.Transform(rotation, np.array([pose[0], pose[1], 0.0]))
+
+
+def _convex_parts(polygon: shapely.Polygon) -> list[np.ndarray]:
+    """Convex pieces (each (n, 2), counter-clockwise, [m]) whose union is ``polygon``."""
+    polygon = shapely.normalize(shapely.simplify(polygon, 0.0))
+    ring = np.asarray(polygon.exterior.coords)[:-1]
+    is_convex = not polygon.interiors and abs(polygon.convex_hull.area - polygon.area) <= 1e-12 * max(
+        polygon.area, 1.0
+    )
+    if is_convex and len(ring) <= MAX_CONVEX_PART_VERTICES:
+        return [_convex_hull_ccw(ring)]
+    triangles = shapely.get_parts(shapely.constrained_delaunay_triangles(polygon))
+    return [_convex_hull_ccw(np.asarray(tri.exterior.coords)[:-1]) for tri in triangles if tri.area > 0.0]
+
+
+# ------------------------------------------------------------------------------------------------- world
+
+
+@dataclass
+class _TimeGridCache:
+    """Obstacle-side arrays for one time grid ``t`` (T,): computed once, reused by every call on that grid."""
+
+    poses: np.ndarray  # (N, T, 3) obstacle poses at t (clamped to the present interval)
+    interval_present: np.ndarray  # (N, T-1) bool: present at some time in [t_i, t_i+1]
+    kink_position: np.ndarray  # (N, T-1) [m] deviation of the true position from the chord
+    kink_heading: np.ndarray  # (N, T-1) [rad] deviation of the true heading from the chord
+    part_boxes: np.ndarray  # (P, T-1, 4) world AABB of each part over each interval (xmin, ymin, xmax, ymax)
+    part_total_boxes: np.ndarray  # (P, 4) union over the present intervals
+
+
+class CollisionWorld:
+    """The obstacle side of the check, built once per scenario.
+
+    Static obstacles live in an FCL ``DynamicAABBTreeCollisionManager`` at their world pose; moving obstacles
+    are FCL objects in their local frame that are placed at their pose for each time step they are tested at.
+    Each obstacle is also held as convex parts (vertices in the obstacle's local frame, radius > 0 for discs)
+    for the numpy broad phase and the SAT gap.
+
+    Parameters
+    ----------
+    obstacles : sequence of scenarios.model.Obstacle
+    road_geometry : shapely Polygon or MultiPolygon, optional
+        The drivable area; None means no road constraint.
+    vehicle_size : (length, width), [m], optional
+        The ego footprint used when a call does not give one.
+    """
+
+    def __init__(self, obstacles: Sequence[Any] = (), road_geometry: Any = None,
+                 vehicle_size: tuple[float, float] | None = None) -> None:
+        self.vehicle_size = None if vehicle_size is None else (float(vehicle_size[0]), float(vehicle_size[1]))
+        self.obstacles = tuple(obstacles)
+        self.ids: tuple[str, ...] = tuple(o.id for o in self.obstacles)
+        self.is_static = np.array([o.is_static for o in self.obstacles], dtype=bool)
+        part_vertices: list[np.ndarray] = []
+        part_radius: list[float] = []
+        part_obstacle: list[int] = []
+        self._fcl_parts: list[list[fcl.CollisionObject]] = []
+        self._fcl_geometries: list[list[Any]] = []
+        for index, obstacle in enumerate(self.obstacles):
+            pieces, geometries = self._obstacle_parts(obstacle)
+            for vertices, radius in pieces:
+                part_vertices.append(vertices)
+                part_radius.append(radius)
+                part_obstacle.append(index)
+            self._fcl_geometries.append(geometries)
+            self._fcl_parts.append([fcl.CollisionObject(g, fcl.Transform()) for g in geometries])
+        # Static obstacles: placed once, in a broadphase manager.
+        self._static_manager = fcl.DynamicAABBTreeCollisionManager()
+        self._geometry_owner: dict[int, int] = {}
+        static_objects = []
+        for index, obstacle in enumerate(self.obstacles):
+            if not self.is_static[index]:
+                continue
+            pose = self._static_pose(obstacle)
+            for obj, geometry in zip(self._fcl_parts[index], self._fcl_geometries[index], strict=True):
+                obj.setTransform(_transform(pose))
+                static_objects.append(obj)
+                # python-fcl hands the callback fresh CollisionObject wrappers but the original geometry
+                # objects in a DistanceResult, so obstacles are identified by their geometry.
+                self._geometry_owner[id(geometry)] = index
+        self._static_objects = static_objects  # keep the Python wrappers alive while the manager holds them
+        if static_objects:
+            self._static_manager.registerObjects(static_objects)
+            self._static_manager.setup()
+        # Road boundary: segments as two-vertex parts of the pseudo obstacle _ROAD, and an FCL wall mesh.
+        self.road_geometry = road_geometry
+        self._road_walls: fcl.CollisionObject | None = None
+        if road_geometry is not None:
+            segments = self._road_segments(road_geometry)
+            for a, b in segments:
+                part_vertices.append(np.array([a, b]))
+                part_radius.append(0.0)
+                part_obstacle.append(_ROAD)
+            self._road_walls = self._wall_mesh(segments)
+            shapely.prepare(road_geometry)
+        self.part_vertices = part_vertices
+        self.part_radius = np.array(part_radius, dtype=float)
+        self.part_obstacle = np.array(part_obstacle, dtype=np.int64)
+        self.part_count = np.array([len(v) for v in part_vertices], dtype=np.int64)
+        # Bounding radius of each part about its obstacle's local origin (for moving obstacles' AABBs), [m].
+        self.part_reach = np.array(
+            [float(np.max(np.hypot(*v.T))) + r for v, r in zip(part_vertices, part_radius, strict=True)]
+        ) if part_vertices else np.zeros(0)
+        self._grid_cache: OrderedDict[bytes, _TimeGridCache] = OrderedDict()
+
+    # -------------------------------------------------------------------------------------- construction
+
+    @classmethod
+    def from_scenario(cls, scenario: Any, *, exclude_ids: Iterable[str] = frozenset()) -> CollisionWorld:
+        """World of ``scenario``'s obstacles (minus ``exclude_ids``) and its road."""
+        excluded = frozenset(exclude_ids)
+        obstacles = [o for o in scenario.obstacles if o.id not in excluded]
+        road = None if scenario.road is None else scenario.road.geometry
+        return cls(obstacles, road, vehicle_size=(scenario.vehicle.length, scenario.vehicle.width))
+
+    @staticmethod
+    def _static_pose(obstacle: Any) -> np.ndarray:
+        if not obstacle.states:
+            return np.zeros(3)
+        s = obstacle.states[0]
+        return np.array([s.x, s.y, s.psi], dtype=float)
+
+    @staticmethod
+    def _obstacle_parts(obstacle: Any) -> tuple[list[tuple[np.ndarray, float]], list[Any]]:
+        """Convex parts (local vertices, radius) and FCL geometries (local frame) of an obstacle."""
+        shape = obstacle.shape
+        if hasattr(shape, "radius"):
+            radius = float(shape.radius)
+            return [(np.zeros((1, 2)), radius)], [fcl.Cylinder(radius, 2 * OBSTACLE_HALF_HEIGHT)]
+        if hasattr(shape, "length") and hasattr(shape, "width"):
+            a, b = 0.5 * float(shape.length), 0.5 * float(shape.width)
+            vertices = np.array([[a, b], [-a, b], [-a, -b], [a, -b]])
+            return [(vertices, 0.0)], [fcl.Box(2 * a, 2 * b, 2 * OBSTACLE_HALF_HEIGHT)]
+        pieces = _convex_parts(shapely.Polygon(shape.points))
+        return [(p, 0.0) for p in pieces], [_prism_convex(p, OBSTACLE_HALF_HEIGHT) for p in pieces]
+
+    @staticmethod
+    def _road_segments(geometry: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+        segments = []
+        for polygon in shapely.get_parts(geometry):
+            for ring in [polygon.exterior, *polygon.interiors]:
+                coords = np.asarray(ring.coords)
+                for a, b in zip(coords[:-1], coords[1:], strict=True):
+                    if np.any(a != b):
+                        segments.append((a, b))
+        return segments
+
+    @staticmethod
+    def _wall_mesh(segments: list[tuple[np.ndarray, np.ndarray]]) -> fcl.CollisionObject:
+        """A BVH mesh of vertical walls on the road boundary (2 triangles per segment)."""
+        h = OBSTACLE_HALF_HEIGHT
+        vertices = np.array([[*p, z] for a, b in segments for p, z in ((a, -h), (b, -h), (b, h), (a, h))])
+        base = 4 * np.arange(len(segments))[:, None]
+        triangles = np.vstack([base + [0, 1, 2], base + [0, 2, 3]])
+        mesh = fcl.BVHModel()
+        mesh.beginModel(len(vertices), len(triangles))
+        mesh.addSubModel(vertices, triangles)
+        mesh.endModel()
+        return fcl.CollisionObject(mesh, fcl.Transform())
+
+    # ----------------------------------------------------------------------------------- time-grid arrays
+
+    def time_grid(self, t: np.ndarray) -> _TimeGridCache:
+        """Obstacle poses, presence, kink deviations and part AABBs on the grid ``t`` (cached, LRU of 8)."""
+        key = t.tobytes()
+        cached = self._grid_cache.get(key)
+        if cached is not None:
+            self._grid_cache.move_to_end(key)
+            return cached
+        n_obstacles, n_times = len(self.obstacles), len(t)
+        poses = np.zeros((n_obstacles, n_times, 3))
+        interval_present = np.ones((n_obstacles, n_times - 1), dtype=bool)
+        kink_position = np.zeros((n_obstacles, n_times - 1))
+        kink_heading = np.zeros((n_obstacles, n_times - 1))
+        for j, obstacle in enumerate(self.obstacles):
+            if self.is_static[j]:
+                poses[j] = self._static_pose(obstacle)
+                continue
+            first, last = obstacle.present_interval
+            # Poses at clamped times: the obstacle model's own interpolation, held at its ends.
+            poses[j], _ = obstacle.poses_at(np.clip(t, first, obstacle.states[-1].t))
+            interval_present[j] = (t[1:] >= first) & (t[:-1] <= last)
+            # Kinks: state times strictly inside an interval, where the true path leaves the chord.
+            state_times = np.array([s.t for s in obstacle.states])
+            interval = np.searchsorted(t, state_times, side="right") - 1
+            inside = (interval >= 0) & (interval < n_times - 1)
+            inside &= state_times > t[np.clip(interval, 0, n_times - 1)]
+            if np.any(inside):
+                tau, i = state_times[inside], interval[inside]
+                s = ((tau - t[i]) / (t[i + 1] - t[i]))[:, None]
+                chord = (1.0 - s) * poses[j, i] + s * poses[j, i + 1]
+                true_pose, _ = obstacle.poses_at(tau)
+                np.maximum.at(kink_position[j], i, np.hypot(*(true_pose[:, :2] - chord[:, :2]).T))
+                np.maximum.at(kink_heading[j], i, np.abs(true_pose[:, 2] - chord[:, 2]))
+        part_boxes = np.zeros((len(self.part_vertices), n_times - 1, 4))
+        part_total = np.zeros((len(self.part_vertices), 4))
+        for p, vertices in enumerate(self.part_vertices):
+            j = self.part_obstacle[p]
+            if j == _ROAD or self.is_static[j]:
+                pose = np.zeros(3) if j == _ROAD else poses[j, 0]
+                c, s = math.cos(pose[2]), math.sin(pose[2])
+                world = vertices @ np.array([[c, s], [-s, c]]) + pose[:2]
+                r = self.part_radius[p]
+                box = np.concatenate([world.min(axis=0) - r, world.max(axis=0) + r])
+                part_boxes[p] = box
+                part_total[p] = box
+                continue
+            # Moving part: a disc of its reach about the obstacle origin, swept along the chord, plus the kink.
+            reach = self.part_reach[p] + kink_position[j] + self.part_reach[p] * np.minimum(kink_heading[j], 2.0)
+            start, end = poses[j, :-1, :2], poses[j, 1:, :2]
+            part_boxes[p, :, :2] = np.minimum(start, end) - reach[:, None]
+            part_boxes[p, :, 2:] = np.maximum(start, end) + reach[:, None]
+            present = interval_present[j]
+            if np.any(present):
+                part_total[p, :2] = part_boxes[p, present, :2].min(axis=0)
+                part_total[p, 2:] = part_boxes[p, present, 2:].max(axis=0)
+            else:  # never present: a box no query can reach
+                part_total[p] = (np.inf, np.inf, -np.inf, -np.inf)
+        cached = _TimeGridCache(poses, interval_present, kink_position, kink_heading, part_boxes, part_total)
+        self._grid_cache[key] = cached
+        if len(self._grid_cache) > 8:
+            self._grid_cache.popitem(last=False)
+        return cached
+
+
+# ---------------------------------------------------------------------------------------- input checking
+
+
+def _validate(t: Any, poses: Any) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or len(t) < 1:
+        raise CollisionInputError(f"t must be a 1-D array of at least 1 time [s], got shape {t.shape}")
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise CollisionInputError(f"t must be finite, got t[{bad[0]}] = {t[bad[0]]!r}")
+    if t[0] != 0.0:
+        raise CollisionInputError(f"t[0] must be 0 s, got {t[0]!r}")
+    steps = np.flatnonzero(np.diff(t) <= 0.0)
+    if steps.size:
+        i = steps[0] + 1
+        raise CollisionInputError(
+            f"t must be strictly increasing, got t[{i}] = {t[i]!r} <= t[{i - 1}] = {t[i - 1]!r}"
+        )
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 3 or poses.shape[1:] != (len(t), 3):
+        raise CollisionInputError(
+            f"poses must have shape (K, {len(t)}, 3) (x, y, psi at the {len(t)} times of t), got {poses.shape}"
+        )
+    bad_pose = np.argwhere(~np.isfinite(poses))
+    if len(bad_pose):
+        k, i, c = bad_pose[0]
+        raise CollisionInputError(f"poses must be finite, got poses[{k}, {i}, {c}] = {poses[k, i, c]!r}")
+    return t, poses
+
+
+# ------------------------------------------------------------------------------------------- the check
+
+_WORLD_CACHE: OrderedDict[int, tuple[Any, frozenset[str], CollisionWorld]] = OrderedDict()
+
+
+def _world_for(scenario: Any, exclude_ids: frozenset[str]) -> CollisionWorld:
+    """The world of ``scenario`` (cached by identity: the planner checks one scenario thousands of times)."""
+    entry = _WORLD_CACHE.get(id(scenario))
+    if entry is not None and entry[0] is scenario and entry[1] == exclude_ids:
+        _WORLD_CACHE.move_to_end(id(scenario))
+        return entry[2]
+    world = CollisionWorld.from_scenario(scenario, exclude_ids=exclude_ids)
+    _WORLD_CACHE[id(scenario)] = (scenario, exclude_ids, world)
+    if len(_WORLD_CACHE) > 16:
+        _WORLD_CACHE.popitem(last=False)
+    return world
+
+
+def check_trajectories(
+    scenario_or_world: Any,
+    t: Any,
+    poses: Any,
+    *,
+    exclude_ids: Iterable[str] | None = None,
+    vehicle_size: tuple[float, float] | None = None,
+    clearance_horizon: float = DEFAULT_CLEARANCE_HORIZON,
+) -> CollisionReport:
+    """Check K ego trajectories sampled at common times against obstacles and the road (see module docstring).
+
+    Parameters
+    ----------
+    scenario_or_world : scenarios.model.Scenario or CollisionWorld
+    t : (T,) array_like, [s]
+        Strictly increasing, t[0] == 0.
+    poses : (K, T, 3) array_like
+        x [m], y [m], psi [rad] of the ego reference point (the footprint centre).
+    exclude_ids : iterable of str, optional
+        Obstacles to ignore.  For a scenario, None means the default follower policy
+        (``scenarios.follower_ids``: vehicles behind the ego are not counted); for a world, None means none.
+    vehicle_size : (length, width), [m], optional
+        The ego footprint; defaults to the scenario's vehicle (required for a world built without one).
+    clearance_horizon : float, [m]
+        Cap of ``min_clearance``; larger values examine more pairs (slower).
+
+    Returns
+    -------
+    CollisionReport
+    """
+    t, poses = _validate(t, poses)
+    if not (clearance_horizon >= 0.0 and math.isfinite(clearance_horizon)):
+        raise CollisionInputError(f"clearance_horizon must be finite and >= 0 m, got {clearance_horizon!r}")
+    if isinstance(scenario_or_world, CollisionWorld):
+        world = scenario_or_world
+        excluded = frozenset(exclude_ids or ())
+    else:
+        if exclude_ids is None:
+            from scenarios import follower_ids
+
+            exclude_ids = follower_ids(scenario_or_world)
+        world = _world_for(scenario_or_world, frozenset(exclude_ids))
+        excluded = frozenset()
+    if vehicle_size is None:
+        if world.vehicle_size is None:
+            raise CollisionInputError("vehicle_size (length, width) is required for a world without a vehicle")
+        vehicle_size = world.vehicle_size
+    length, width = (float(v) for v in vehicle_size)
+    if not (length > 0.0 and width > 0.0 and math.isfinite(length) and math.isfinite(width)):
+        raise CollisionInputError(f"vehicle_size must be two finite sizes > 0 m, got {vehicle_size!r}")
+    if len(t) == 1:  # a single sample: one zero-length interval
+        t = np.array([0.0, 0.0])
+        poses = np.repeat(poses, 2, axis=1)
+        grid_t = np.array([0.0, 1.0])  # any increasing grid; only the pose at 0 matters
+    else:
+        grid_t = t
+    return _Checker(world, t, grid_t, poses, length, width, excluded, clearance_horizon).run()
+
+
+class _Checker:
+    """One call of :func:`check_trajectories` (holds the per-call arrays; not part of the API)."""
+
+    def __init__(self, world: CollisionWorld, t: np.ndarray, grid_t: np.ndarray, poses: np.ndarray,
+                 length: float, width: float, excluded: frozenset[str], horizon: float) -> None:
+        self.world, self.t, self.poses = world, t, poses
+        self.length, self.width, self.horizon = length, width, horizon
+        self.half_diagonal = 0.5 * math.hypot(length, width)
+        self.grid = world.time_grid(grid_t)
+        if len(grid_t) != len(t):  # single-sample call: use only the first grid pose
+            self.grid = _TimeGridCache(
+                self.grid.poses[:, :1].repeat(2, axis=1), self.grid.interval_present[:, :1],
+                np.zeros_like(self.grid.kink_position[:, :1]), np.zeros_like(self.grid.kink_heading[:, :1]),
+                self.grid.part_boxes[:, :1], self.grid.part_boxes[:, 0],
+            )
+        self.active_obstacle = np.array([i not in excluded for i in world.ids], dtype=bool)
+
+    def run(self) -> CollisionReport:
+        n_traj = self.poses.shape[0]
+        collides = np.zeros(n_traj, dtype=bool)
+        first_time = np.full(n_traj, np.nan)
+        ids: list[str | None] = [None] * n_traj
+        clearance = np.full(n_traj, self.horizon)
+        off_road = np.zeros(n_traj, dtype=bool)
+        first_off = np.full(n_traj, np.nan)
+        margin_out = np.zeros(n_traj)
+        if n_traj == 0:
+            return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
+                                   True, self.horizon)
+
+        corners = footprint_corners(self.poses, self.length, self.width)  # (K, T, 4, 2)
+        start, end = corners[:, :-1], corners[:, 1:]  # (K, T-1, 4, 2)
+        delta = self.poses[:, 1:] - self.poses[:, :-1]
+        dpsi = np.abs(_wrap_angle(delta[..., 2]))  # (K, T-1)
+        chord = np.hypot(delta[..., 0], delta[..., 1])
+        half_turn = 0.5 * dpsi
+        arc = chord * np.where(half_turn > 1e-9, half_turn / np.maximum(np.sin(half_turn), 1e-300), 1.0)
+        ego_accel = arc * dpsi + self.half_diagonal * dpsi**2  # A in the module docstring, [m]
+        ego_margin = ego_accel / 8.0
+        margin_out[:] = ego_margin.max(axis=1)
+
+        # ---- broad phase 1: trajectory AABBs vs part AABBs over all time
+        reach = ego_margin + CONTACT_TOLERANCE + self.horizon  # (K, T-1)
+        sweep_min = np.minimum(start.min(axis=2), end.min(axis=2)) - reach[..., None]  # (K, T-1, 2)
+        sweep_max = np.maximum(start.max(axis=2), end.max(axis=2)) + reach[..., None]
+        traj_min, traj_max = sweep_min.min(axis=1), sweep_max.max(axis=1)  # (K, 2)
+        world, grid = self.world, self.grid
+        part_obstacle = world.part_obstacle
+        part_active = np.ones(len(part_obstacle), dtype=bool)
+        obstacle_parts = part_obstacle >= 0
+        part_active[obstacle_parts] = self.active_obstacle[part_obstacle[obstacle_parts]]
+        totals = grid.part_total_boxes
+        overlap = (
+            (traj_min[:, None, 0] <= totals[None, :, 2]) & (traj_max[:, None, 0] >= totals[None, :, 0])
+            & (traj_min[:, None, 1] <= totals[None, :, 3]) & (traj_max[:, None, 1] >= totals[None, :, 1])
+            & part_active[None, :]
+        )
+        pair_k, pair_p = np.nonzero(overlap)
+
+        # ---- broad phase 2: interval AABBs of those pairs
+        boxes = grid.part_boxes[pair_p]  # (n_pairs, T-1, 4)
+        present = np.ones(boxes.shape[:2], dtype=bool)
+        moving_pair = (part_obstacle[pair_p] >= 0)
+        moving_pair[moving_pair] = ~world.is_static[part_obstacle[pair_p][moving_pair]]
+        if np.any(moving_pair):
+            present[moving_pair] = grid.interval_present[part_obstacle[pair_p][moving_pair]]
+        smin, smax = sweep_min[pair_k], sweep_max[pair_k]
+        hit = (
+            present & (smin[..., 0] <= boxes[..., 2]) & (smax[..., 0] >= boxes[..., 0])
+            & (smin[..., 1] <= boxes[..., 3]) & (smax[..., 1] >= boxes[..., 1])
+        )
+        which_pair, which_interval = np.nonzero(hit)
+        cand_k, cand_p, cand_i = pair_k[which_pair], pair_p[which_pair], which_interval
+
+        # ---- narrow phase in numpy: relative sweep, margin, SAT gap
+        gap, margin = self._sat_gaps(corners, ego_accel, cand_k, cand_i, cand_p, dpsi, arc)
+        is_road = part_obstacle[cand_p] == _ROAD
+        obstacle_cand = ~is_road
+        if np.any(obstacle_cand):
+            np.minimum.at(clearance, cand_k[obstacle_cand], (gap - margin)[obstacle_cand])
+            np.maximum.at(margin_out, cand_k[obstacle_cand], margin[obstacle_cand])
+        clearance = np.minimum(clearance, self.horizon)
+        suspect = gap <= margin + CONTACT_TOLERANCE
+
+        # ---- FCL narrow phase: in time order, first collision per trajectory
+        obstacle_suspect = np.flatnonzero(suspect & obstacle_cand)
+        order = obstacle_suspect[np.lexsort((cand_i[obstacle_suspect], cand_k[obstacle_suspect]))]
+        self._confirm_collisions(order, cand_k, cand_i, cand_p, margin, corners, collides, first_time, ids)
+        clearance[collides] = np.minimum(clearance[collides], 0.0)
+
+        if world.road_geometry is not None:
+            start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
+            off_road[~start_inside] = True
+            first_off[~start_inside] = 0.0
+            road_suspect = np.flatnonzero(suspect & is_road)
+            order = road_suspect[np.lexsort((cand_i[road_suspect], cand_k[road_suspect]))]
+            self._confirm_off_road(order, cand_k, cand_i, margin, corners, off_road, first_off)
+        return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
+                               True, self.horizon)
+
+    def _sat_gaps(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
+                  p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """SAT gap [m] between each candidate's relative sweep conv(Q0 u Q1) and its part, and the margin [m]."""
+        world, grid = self.world, self.grid
+        n = len(k)
+        gap = np.empty(n)
+        margin = np.empty(n)
+        if n == 0:
+            return gap, margin
+        j = world.part_obstacle[p]
+        road = j == _ROAD
+        j_safe = np.where(road, 0, j)
+        if len(world.obstacles):
+            pose0 = np.where(road[:, None], 0.0, grid.poses[j_safe, i])
+            pose1 = np.where(road[:, None], 0.0, grid.poses[j_safe, i + 1])
+            kink_pos = np.where(road, 0.0, grid.kink_position[j_safe, i])
+            kink_psi = np.where(road, 0.0, grid.kink_heading[j_safe, i])
+        else:
+            pose0 = pose1 = np.zeros((n, 3))
+            kink_pos = kink_psi = np.zeros(n)
+        q0 = self._to_local(corners[k, i], pose0)  # (n, 4, 2)
+        q1 = self._to_local(corners[k, i + 1], pose1)
+        # Margin of the relative sweep (module docstring).
+        dphi = np.abs(pose1[:, 2] - pose0[:, 2])
+        travel = np.hypot(*(pose1[:, :2] - pose0[:, :2]).T)
+        w1 = arc[k, i] + self.half_diagonal * dpsi[k, i] + travel
+        w0 = 0.5 * (np.hypot(*np.moveaxis(q0, -1, 0)) + np.hypot(*np.moveaxis(q1, -1, 0))).max(axis=1) + 0.5 * w1
+        margin[:] = (ego_accel[k, i] + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0 + kink_pos + kink_psi * w0
+        q = np.concatenate([q0, q1], axis=1)  # (n, 8, 2)
+        # Axes of the ego sweep: rectangle edge directions at both ends and the 16 corner-to-corner bridges.
+        ego_axes = np.concatenate([
+            q0[:, 1:3] - q0[:, 0:2], q1[:, 1:3] - q1[:, 0:2],
+            (q1[:, None, :, :] - q0[:, :, None, :]).reshape(n, 16, 2),
+        ], axis=1)
+        ego_normals = np.stack([-ego_axes[..., 1], ego_axes[..., 0]], axis=-1)  # (n, 20, 2)
+        counts = world.part_count[p]
+        for count in np.unique(counts):
+            sel = np.flatnonzero(counts == count)
+            vertices = np.stack([world.part_vertices[pp] for pp in p[sel]])  # (m, count, 2)
+            radius = world.part_radius[p[sel]]
+            axes = [ego_normals[sel]]
+            if count >= 2:
+                edges = np.roll(vertices, -1, axis=1) - vertices
+                axes.append(np.stack([-edges[..., 1], edges[..., 0]], axis=-1))
+            if count == 1:  # discs: the centre-to-corner directions make the gap the exact distance
+                axes.append(q[sel] - vertices)
+            axes_all = np.concatenate(axes, axis=1)
+            norm = np.hypot(axes_all[..., 0], axes_all[..., 1])
+            degenerate = norm < 1e-12
+            unit = axes_all / np.where(degenerate, 1.0, norm)[..., None]
+            axes_all = np.where(degenerate[..., None], (1.0, 0.0), unit)
+            proj_q = np.einsum("mad,mvd->mav", axes_all, q[sel])
+            proj_b = np.einsum("mad,mvd->mav", axes_all, vertices)
+            lo_q, hi_q = proj_q.min(axis=2), proj_q.max(axis=2)
+            lo_b, hi_b = proj_b.min(axis=2) - radius[:, None], proj_b.max(axis=2) + radius[:, None]
+            gap[sel] = np.maximum(lo_b - hi_q, lo_q - hi_b).max(axis=1)
+        return gap, margin
+
+    @staticmethod
+    def _to_local(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """World points (n, m, 2) into the frames of poses (n, 3)."""
+        c, s = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
+        dx = points[..., 0] - pose[:, None, 0]
+        dy = points[..., 1] - pose[:, None, 1]
+        return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
+
+    def _confirm_collisions(self, order: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, cand_p: np.ndarray,
+                            margin: np.ndarray, corners: np.ndarray, collides: np.ndarray,
+                            first_time: np.ndarray, ids: list[str | None]) -> None:
+        """Ask FCL about the suspect pairs in (trajectory, time) order; stop at each trajectory's first hit."""
+        world, grid = self.world, self.grid
+        tested_static: set[tuple[int, int]] = set()
+        request = fcl.DistanceRequest()
+        for c in order:
+            k, i = int(cand_k[c]), int(cand_i[c])
+            if collides[k]:
+                continue
+            j = int(world.part_obstacle[cand_p[c]])
+            threshold = margin[c] + CONTACT_TOLERANCE
+            points = np.concatenate([corners[k, i], corners[k, i + 1]])
+            if world.is_static[j]:
+                if (k, i) in tested_static:
+                    continue
+                tested_static.add((k, i))
+                hit_obstacle = self._static_query(points, threshold)
+            else:
+                # Per-time-step placement: the obstacle at its pose at t_i; the ego sweep is the relative sweep
+                # (corners in the obstacle frame at t_i and t_i+1) mapped back to the world with the t_i pose.
+                pose0, pose1 = grid.poses[j, i], grid.poses[j, i + 1]
+                local = np.concatenate([
+                    self._to_local(corners[k, i][None], pose0[None])[0],
+                    self._to_local(corners[k, i + 1][None], pose1[None])[0],
+                ])
+                c0, s0 = math.cos(pose0[2]), math.sin(pose0[2])
+                points = local @ np.array([[c0, s0], [-s0, c0]]) + pose0[:2]
+                ego = _ego_sweep_object(points)
+                hit_obstacle = None
+                for obj in world._fcl_parts[j]:
+                    obj.setTransform(_transform(pose0))
+                    if fcl.distance(ego, obj, request, fcl.DistanceResult()) <= threshold:
+                        hit_obstacle = j
+                        break
+            if hit_obstacle is not None:
+                collides[k] = True
+                first_time[k] = self.t[i]
+                ids[k] = world.ids[hit_obstacle]
+
+    def _static_query(self, points: np.ndarray, threshold: float) -> int | None:
+        """Nearest active static obstacle within ``threshold`` [m] of the sweep of ``points``, via the manager."""
+        world = self.world
+        ego = _ego_sweep_object(points)
+        best: list[Any] = [math.inf, None]
+        active = self.active_obstacle
+        request = fcl.DistanceRequest()
+
+        def callback(o1: fcl.CollisionObject, o2: fcl.CollisionObject, _data: Any) -> tuple[bool, float]:
+            result = fcl.DistanceResult()
+            distance = fcl.distance(o1, o2, request, result)
+            owner = world._geometry_owner.get(id(result.o1))
+            if owner is None:
+                owner = world._geometry_owner.get(id(result.o2))
+            if owner is None or not active[owner]:
+                return False, best[0]
+            if distance < best[0]:
+                best[0], best[1] = distance, owner
+            return best[0] <= threshold, best[0]  # stop early once within the threshold
+
+        world._static_manager.distance(ego, fcl.DistanceData(), callback)
+        return best[1] if best[0] <= threshold else None
+
+    def _confirm_off_road(self, order: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, margin: np.ndarray,
+                          corners: np.ndarray, off_road: np.ndarray, first_off: np.ndarray) -> None:
+        """FCL distance of suspect sweeps to the road's wall mesh, in time order per trajectory."""
+        walls = self.world._road_walls
+        request = fcl.DistanceRequest()
+        tested: set[tuple[int, int]] = set()
+        for c in order:
+            k, i = int(cand_k[c]), int(cand_i[c])
+            if (k, i) in tested or (off_road[k] and first_off[k] <= self.t[i]):
+                continue
+            tested.add((k, i))
+            ego = _ego_sweep_object(np.concatenate([corners[k, i], corners[k, i + 1]]))
+            if fcl.distance(ego, walls, request, fcl.DistanceResult()) <= margin[c] + CONTACT_TOLERANCE:
+                off_road[k] = True
+                first_off[k] = self.t[i] if np.isnan(first_off[k]) else min(first_off[k], self.t[i])
+
+
+__all__ = [
+    "CONTACT_TOLERANCE",
+    "DEFAULT_CLEARANCE_HORIZON",
+    "CollisionInputError",
+    "CollisionReport",
+    "CollisionWorld",
+    "check_trajectories",
+    "footprint_corners",
+]
