@@ -48,7 +48,7 @@ def _validate_basic(state, params, b, s):
     if bad.any():
         raise InadmissibleStartError(
             f"state.yaw_rate must be 0 rad/s for the Basic Model (a start without yaw rate), got "
-            f"{starts[int(np.argmax(bad)), 4]!r}; use extended_primitive for a start with yaw rate")
+            f"{float(starts[int(np.argmax(bad)), 4])!r}; use extended_primitive for a start with yaw rate")
     return starts, b, s
 
 

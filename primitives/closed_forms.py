@@ -48,14 +48,26 @@ def _powers(z: np.ndarray, count: int) -> np.ndarray:
     return out
 
 
+def _terms_needed(largest: float, available: int) -> int:
+    """Fewest terms of sum x^k / k! whose first omitted term is below 1e-17 for |x| <= largest."""
+    term, k = 1.0, 0
+    while term > 1e-17 and k < available:
+        k += 1
+        term *= largest / k
+    return max(k, 1)
+
+
 def _linear_yaw_series(v1, a, w1, m, tau):
     """Series form of the T displacement, accurate where |w1 tau| <= 1 and |m| tau^2 / 2 <= 0.05."""
     lam = w1 * tau
     mu = 0.5 * m * tau * tau
-    p_lin = _powers(1j * lam, _SERIES_LINEAR_TERMS)
-    p_quad = _powers(1j * mu, _SERIES_QUADRATIC_TERMS)
-    sum_a = ((p_quad @ _SERIES_A) * p_lin).sum(axis=-1)
-    sum_b = ((p_quad @ _SERIES_B) * p_lin).sum(axis=-1)
+    # Short steps (the common case when sampling) need far fewer terms than the worst case.
+    n_lin = _terms_needed(float(np.max(np.abs(lam), initial=0.0)), _SERIES_LINEAR_TERMS)
+    n_quad = _terms_needed(float(np.max(np.abs(mu), initial=0.0)), _SERIES_QUADRATIC_TERMS)
+    p_lin = _powers(1j * lam, n_lin)
+    p_quad = _powers(1j * mu, n_quad)
+    sum_a = ((p_quad @ _SERIES_A[:n_quad, :n_lin]) * p_lin).sum(axis=-1)
+    sum_b = ((p_quad @ _SERIES_B[:n_quad, :n_lin]) * p_lin).sum(axis=-1)
     return tau * (v1 * sum_a + a * tau * sum_b)
 
 

@@ -72,23 +72,23 @@ def validate_inputs(state, params: VehicleParams, b, s, *, check_admissible: boo
     if bad.any():
         i = _first_bad(np.atleast_1d(bad))
         raise InvalidParameterError(
-            f"b must be in [-1, 0) (a braking factor; 0 never stops), got {np.atleast_1d(b)[i]!r}"
+            f"b must be in [-1, 0) (a braking factor; 0 never stops), got {float(np.atleast_1d(b)[i])!r}"
             f"{_where(i, b.size)}")
     bad = (s != 1.0) & (s != -1.0)
     if bad.any():
         i = _first_bad(np.atleast_1d(bad))
-        raise InvalidParameterError(f"s must be +1 (left) or -1 (right), got {np.atleast_1d(s)[i]!r}"
+        raise InvalidParameterError(f"s must be +1 (left) or -1 (right), got {float(np.atleast_1d(s)[i])!r}"
                                     f"{_where(i, s.size)}")
     for column, name in enumerate(("x", "y", "psi", "v", "yaw_rate")):
         bad = ~np.isfinite(starts[:, column])
         if bad.any():
             i = int(np.argmax(bad))
-            raise InvalidStateError(f"state.{name} must be finite, got {starts[i, column]!r}"
+            raise InvalidStateError(f"state.{name} must be finite, got {float(starts[i, column])!r}"
                                     f"{_where((i,), starts.shape[0])}")
     bad = starts[:, 3] <= 0.0
     if bad.any():
         i = int(np.argmax(bad))
-        raise InvalidStateError(f"state.v must be > 0 m/s for a braking primitive, got {starts[i, 3]!r}"
+        raise InvalidStateError(f"state.v must be > 0 m/s for a braking primitive, got {float(starts[i, 3])!r}"
                                 f"{_where((i,), starts.shape[0])}")
 
     starts = np.broadcast_to(starts, shape + (5,)).reshape(size, 5) if shape else starts
@@ -117,14 +117,14 @@ def _check_admissible(starts: np.ndarray, params: VehicleParams, b: np.ndarray) 
     if bad.any():
         i = int(np.argmax(bad))
         raise InadmissibleStartError(
-            f"state.yaw_rate = {starts[i, 4]!r} rad/s is inadmissible for b = {b[i]!r}: |yaw_rate| * v = "
+            f"state.yaw_rate = {float(starts[i, 4])!r} rad/s is inadmissible for b = {float(b[i])!r}: |yaw_rate| * v = "
             f"{lateral[i]:.6g} m/s^2 exceeds the friction limit a_max * sqrt(1 - b^2) = {friction[i]:.6g} m/s^2 "
             f"by {lateral[i] - friction[i]:.3g} m/s^2{_where((i,), b.size)}")
     bad = radius_excess > LIMIT_TOLERANCE
     if bad.any():
         i = int(np.argmax(bad))
         raise InadmissibleStartError(
-            f"state.yaw_rate = {starts[i, 4]!r} rad/s is inadmissible: |yaw_rate| / v = {curvature[i]:.6g} 1/m "
+            f"state.yaw_rate = {float(starts[i, 4])!r} rad/s is inadmissible: |yaw_rate| / v = {curvature[i]:.6g} 1/m "
             f"exceeds the turning radius limit 1 / r_turn = {1.0 / params.r_turn:.6g} 1/m by "
             f"{curvature[i] - 1.0 / params.r_turn:.3g} 1/m{_where((i,), b.size)}")
 

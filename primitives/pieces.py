@@ -76,9 +76,10 @@ class PieceTable:
     def _start_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """Heading ``(N, P+1)`` [rad] and complex position ``(N, P+1)`` [m] at every piece start, and the end."""
         n, p = self.shape
-        params = _broadcast_rows(self.rows, p)
+        params = _row_columns(self.rows, (n, p))
         v_start = params["v0"] + params["a"] * self.start
-        dpsi, local = _piece_motion(self.kind, v_start, params, self.yaw_start, self.yaw_slope, self.duration)
+        dpsi = _piece_heading(self.kind, v_start, params, self.yaw_start, self.yaw_slope, self.duration)
+        local = _piece_displacement(self.kind, v_start, params, self.yaw_start, self.yaw_slope, self.duration)
         heading = np.empty((n, p + 1))
         heading[:, 0] = self.rows.psi0
         np.cumsum(params["s"] * dpsi, axis=1, out=heading[:, 1:])
@@ -100,39 +101,67 @@ class PieceTable:
         return out
 
     def states(self, t: np.ndarray) -> np.ndarray:
-        """States at times ``t`` [s], ``(N, M)`` (clipped to [0, t_stop] per row) -> ``(N, M, 5)``."""
+        """States at times ``t`` [s], ``(M,)`` or ``(N, M)`` (clipped to [0, t_stop] per row) -> ``(N, M, 5)``.
+
+        Positions are chained from sample to sample inside each piece: every closed form is then evaluated
+        over a short step, where it is cheapest and most accurate, and summed from the piece's start pose.
+        """
         n, p = self.shape
         t_stop = self.rows.t_stop
-        t = np.clip(np.broadcast_to(np.asarray(t, dtype=float), (n, np.shape(t)[-1])), 0.0, t_stop[:, None])
+        t = np.asarray(t, dtype=float)
+        t = np.clip(np.broadcast_to(t, (n, t.shape[-1])), 0.0, t_stop[:, None])
         m = t.shape[1]
+        is_sorted = bool(np.all(t[:, 1:] >= t[:, :-1]))
+        if not is_sorted:
+            order = np.argsort(t, axis=1, kind="stable")
+            t = np.take_along_axis(t, order, axis=1)
         # Row-wise searchsorted in one call: normalise each row's times to [0, 1] and offset row i by i.
         offsets = np.arange(n, dtype=float)[:, None]
         keys = (self.start / t_stop[:, None] + offsets).ravel()
-        queries = (t / t_stop[:, None] + offsets).ravel()
-        flat = np.searchsorted(keys, queries, side="right") - 1
-        col = np.clip(flat - np.repeat(np.arange(n) * p, m), 0, p - 1).reshape(n, m)
+        flat = np.searchsorted(keys, (t / t_stop[:, None] + offsets).ravel(), side="right") - 1
+        col = np.clip(flat.reshape(n, m) - np.arange(n)[:, None] * p, 0, p - 1)
         row = np.broadcast_to(np.arange(n)[:, None], (n, m))
-        tau = np.maximum(t - self.start[row, col], 0.0)
-        params = {name: value[row] for name, value in vars(self.rows).items()}
-        v_start = params["v0"] + params["a"] * self.start[row, col]
+
+        params = _row_columns(self.rows, (n, m))
         kind = self.kind[row, col]
-        dpsi, local = _piece_motion(kind, v_start, params, self.yaw_start[row, col], self.yaw_slope[row, col], tau)
+        yaw_start, yaw_slope = self.yaw_start[row, col], self.yaw_slope[row, col]
+        piece_start = self.start[row, col]
+        v_start = params["v0"] + params["a"] * piece_start
+        tau = np.maximum(t - piece_start, 0.0)
+        same_piece = np.zeros((n, m), dtype=bool)
+        same_piece[:, 1:] = col[:, 1:] == col[:, :-1]
+        anchor = np.zeros((n, m))  # time since the piece start of the previous sample in the same piece
+        anchor[:, 1:] = np.where(same_piece[:, 1:], tau[:, :-1], 0.0)
+
+        a = params["a"]
         heading, position = self._start_poses
         psi_start = heading[row, col]
+        psi_anchor = psi_start + params["s"] * _piece_heading(kind, v_start, params, yaw_start, yaw_slope, anchor)
+        step = _piece_displacement(kind, v_start + a * anchor, params, yaw_start + yaw_slope * anchor, yaw_slope,
+                                   tau - anchor)
+        world = np.exp(1j * psi_anchor) * _to_world_side(step, params["s"])
+        chained = np.cumsum(world, axis=1)
+        run_first = np.maximum.accumulate(np.where(same_piece, 0, np.arange(m)[None, :]), axis=1)
+        before_run = np.take_along_axis(chained, run_first, axis=1) - np.take_along_axis(world, run_first, axis=1)
+        xy = position[row, col] + (chained - before_run)
+
         out = np.empty((n, m, 5))
-        xy = position[row, col] + np.exp(1j * psi_start) * _to_world_side(local, params["s"])
         out[..., 0] = xy.real
         out[..., 1] = xy.imag
-        out[..., 2] = psi_start + params["s"] * dpsi
-        v = np.maximum(v_start + params["a"] * tau, 0.0)
+        out[..., 2] = psi_start + params["s"] * _piece_heading(kind, v_start, params, yaw_start, yaw_slope, tau)
+        v = np.maximum(v_start + a * tau, 0.0)
         out[..., 3] = v
-        out[..., 4] = params["s"] * _piece_yaw_rate(kind, v, params, self.yaw_start[row, col],
-                                                    self.yaw_slope[row, col], tau)
-        return out
+        out[..., 4] = params["s"] * _piece_yaw_rate(kind, v, params, yaw_start, yaw_slope, tau)
+        if is_sorted:
+            return out
+        unsorted = np.empty_like(out)
+        np.put_along_axis(unsorted, order[..., None], out, axis=1)
+        return unsorted
 
 
-def _broadcast_rows(rows: RowParams, columns: int) -> dict[str, np.ndarray]:
-    return {name: np.repeat(value[:, None], columns, axis=1) for name, value in vars(rows).items()}
+def _row_columns(rows: RowParams, shape: tuple[int, int]) -> dict[str, np.ndarray]:
+    """Per-row constants as read-only ``shape`` views (no copies)."""
+    return {name: np.broadcast_to(value[:, None], shape) for name, value in vars(rows).items()}
 
 
 def _to_world_side(local: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -140,30 +169,39 @@ def _to_world_side(local: np.ndarray, s: np.ndarray) -> np.ndarray:
     return np.where(s > 0, local, np.conj(local))
 
 
-def _piece_motion(kind, v_start, params, yaw_start, yaw_slope, tau):
-    """Heading change [rad] and local complex displacement [m] of each piece after ``tau`` [s] (s-frame)."""
+def _piece_heading(kind, v_start, params, yaw_start, yaw_slope, tau) -> np.ndarray:
+    """Heading change [rad] of each piece after ``tau`` [s] (s-frame)."""
     dpsi = np.zeros(kind.shape)
-    local = np.zeros(kind.shape, dtype=complex)
-    a = params["a"]
     for code in (KIND_T, KIND_F, KIND_R):
-        sel = (kind == code) & (tau > 0.0)  # zero-length slots move nothing
+        sel = (kind == code) & (tau > 0.0)  # zero-length steps turn nothing
         if not sel.any():
             continue
-        v1, a1, tau1 = v_start[sel], a[sel], tau[sel]
+        tau1 = tau[sel]
         if code == KIND_T:
-            w1, m1 = yaw_start[sel], yaw_slope[sel]
-            dpsi[sel] = linear_yaw_heading(w1, m1, tau1)
-            local[sel] = linear_yaw_displacement(v1, a1, w1, m1, tau1)
+            dpsi[sel] = linear_yaw_heading(yaw_start[sel], yaw_slope[sel], tau1)
         elif code == KIND_F:
-            z1 = params["z"][sel]
-            log_speed = friction_log_speed(v1, a1, tau1)
-            dpsi[sel] = friction_heading(z1, log_speed)
-            local[sel] = friction_displacement(v1, a1, z1, log_speed)
+            dpsi[sel] = friction_heading(params["z"][sel], friction_log_speed(v_start[sel], params["a"][sel], tau1))
         else:
-            phi = radius_heading(v1, a1, params["r_turn"][sel], tau1)
-            dpsi[sel] = phi
-            local[sel] = radius_displacement(params["r_turn"][sel], phi)
-    return dpsi, local
+            dpsi[sel] = radius_heading(v_start[sel], params["a"][sel], params["r_turn"][sel], tau1)
+    return dpsi
+
+
+def _piece_displacement(kind, v_start, params, yaw_start, yaw_slope, tau) -> np.ndarray:
+    """Local complex displacement [m] of each piece after ``tau`` [s] (s-frame, start heading 0)."""
+    local = np.zeros(kind.shape, dtype=complex)
+    for code in (KIND_T, KIND_F, KIND_R):
+        sel = (kind == code) & (tau > 0.0)  # zero-length steps move nothing
+        if not sel.any():
+            continue
+        v1, a1, tau1 = v_start[sel], params["a"][sel], tau[sel]
+        if code == KIND_T:
+            local[sel] = linear_yaw_displacement(v1, a1, yaw_start[sel], yaw_slope[sel], tau1)
+        elif code == KIND_F:
+            local[sel] = friction_displacement(v1, a1, params["z"][sel], friction_log_speed(v1, a1, tau1))
+        else:
+            r_turn = params["r_turn"][sel]
+            local[sel] = radius_displacement(r_turn, radius_heading(v1, a1, r_turn, tau1))
+    return local
 
 
 def _piece_yaw_rate(kind, v, params, yaw_start, yaw_slope, tau):

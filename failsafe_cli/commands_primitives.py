@@ -1,0 +1,131 @@
+"""``failsafe primitives`` and ``failsafe demo``: Extended-Model primitives from one start, printed and plotted."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from primitives import (
+    PRESET_NAMES,
+    InadmissibleStartError,
+    PrimitiveError,
+    State,
+    VehicleParams,
+    braking_area,
+    extended_primitive,
+)
+
+from .app import app, fail
+
+
+def _fan(start: State, params: VehicleParams, b_values: list[float], chords: int):
+    """Primitives for every (b, s) that is admissible from ``start``; skipped ones are reported, not hidden."""
+    fan, skipped = [], []
+    for b in b_values:
+        for s in ((1,) if b == -1.0 else (1, -1)):
+            try:
+                fan.append(extended_primitive(start, params, b, s, chords=chords))
+            except InadmissibleStartError as error:
+                skipped.append(f"b={b:g} s={s:+d}: {error}")
+    return fan, skipped
+
+
+def _plot(path: Path, start: State, params: VehicleParams, fan) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    area = braking_area(params, State(start.x, start.y, start.psi, start.v, 0.0), b_max=-0.3, n_b=40)
+    fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
+    colors = plt.get_cmap("viridis")
+    for p in fan:
+        path_states = p.states(np.linspace(0.0, p.t_stop, 200))
+        color = colors((p.b + 1.0) / 0.9)
+        ax.plot(path_states[:, 0], path_states[:, 1], color=color, lw=1.2)
+        ax.plot(*path_states[-1, :2], "o", color=color, ms=3)
+    for geom in getattr(area.union, "geoms", [area.union]):
+        ax.fill(*geom.exterior.xy, color="tab:orange", alpha=0.15, lw=0, label="braking area (Basic Model)")
+    ax.plot(start.x, start.y, "k^", ms=8, label="start")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"Extended-Model primitives, v0 = {start.v:g} m/s, yaw rate {start.yaw_rate:g} rad/s "
+                 "(colour: b from -1 dark to -0.2 light)", fontsize=9)
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=False))
+    ax.legend(unique.values(), unique.keys(), loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _run(vehicle: str, v0: float, yaw_rate: float, b_values: list[float], chords: int, plot: Path | None,
+         as_json: bool) -> None:
+    if vehicle not in PRESET_NAMES:
+        fail(f"--vehicle must be one of {', '.join(PRESET_NAMES)}, got {vehicle!r}")
+    if not v0 > 0.0:
+        fail(f"--v0 must be > 0 m/s, got {v0!r}")
+    try:
+        params = VehicleParams.preset(vehicle)
+        start = State(0.0, 0.0, 0.0, v0, yaw_rate)
+        fan, skipped = _fan(start, params, b_values, chords)
+    except PrimitiveError as error:
+        fail(str(error))
+    if as_json:
+        json.dump([{"b": p.b, "s": p.s, "kind": p.kind, "t_stop": p.t_stop,
+                    "segments": [list(seg) for seg in p.segments],
+                    "stop_state": dict(zip(("x", "y", "psi", "v", "yaw_rate"), p.stop_state.as_array().tolist(),
+                                           strict=True))} for p in fan], sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        typer.echo(f"{vehicle}: v0 = {v0:g} m/s, yaw rate = {yaw_rate:g} rad/s, chords = {chords}")
+        typer.echo(f"{'b':>6} {'s':>3} {'type':>8} {'segments':>9} {'t_stop [s]':>10} {'x_stop [m]':>10} "
+                   f"{'y_stop [m]':>10} {'psi_stop [rad]':>14}")
+        for p in fan:
+            stop = p.stop_state
+            names = "".join(name for name, _, _ in p.segments)
+            typer.echo(f"{p.b:6.2f} {p.s:+3d} {p.kind:>8} {names:>9} {p.t_stop:10.3f} {stop.x:10.3f} "
+                       f"{stop.y:10.3f} {stop.psi:14.4f}")
+    for line in skipped:
+        typer.echo(f"skipped (inadmissible start): {line}", err=True)
+    if plot is not None:
+        _plot(plot, start, params, fan)
+        typer.echo(f"wrote {plot}", err=True)
+
+
+def _parse_b(text: str) -> list[float]:
+    try:
+        values = [float(item) for item in text.split(",") if item.strip()]
+    except ValueError:
+        fail(f"--b must be a comma-separated list of numbers in [-1, 0), got {text!r}")
+    if not values:
+        fail("--b must name at least one braking factor")
+    return values
+
+
+@app.command("primitives")
+def primitives_command(
+    vehicle: str = typer.Option("bmw_320i", help=f"vehicle preset: {', '.join(PRESET_NAMES)}"),
+    v0: float = typer.Option(16.0, help="start speed [m/s]"),
+    yaw_rate: float = typer.Option(0.0, help="start yaw rate [rad/s], positive = left"),
+    b: str = typer.Option("-1,-0.9,-0.8,-0.7,-0.6,-0.5,-0.4,-0.3,-0.2", help="braking factors in [-1, 0)"),
+    chords: int = typer.Option(1, help="chords per T stretch part (1 = the paper's linearization)"),
+    plot: Path | None = typer.Option(None, help="write a PNG of the primitives and the braking area"),
+    as_json: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
+) -> None:
+    """Extended-Model primitives to the stop for a fan of braking factors, both steering directions."""
+    _run(vehicle, v0, yaw_rate, _parse_b(b), chords, plot, as_json)
+
+
+@app.command("demo")
+def demo_command(
+    plot: Path | None = typer.Option(Path("demo.png"), help="where to write the picture"),
+) -> None:
+    """The built-in example: a BMW 320i at 16 m/s, already turning left, brakes with every (b, s)."""
+    _run("bmw_320i", 16.0, 0.05, [-1.0, -0.95, -0.9, -0.8, -0.7, -0.6, -0.5, -0.4, -0.3, -0.2], 1, plot, False)
