@@ -447,3 +447,20 @@ def test_golden_stop_states(entry):
     np.testing.assert_allclose(p.stop_state.as_array()[:3], entry["stop_paper"], atol=1e-4)
     exact = extended_primitive(case.state, case.params, case.b, case.s, chords=512).stop_state
     np.testing.assert_allclose(exact.as_array()[:3], entry["stop_exact"], atol=1e-4)
+
+
+def test_extended_states_and_kinds_batch():
+    from primitives import extended_kinds, extended_states
+
+    params = VehicleParams.preset("bmw_320i")
+    st = State(0.0, 1.0, -0.4, 18.0, 0.0)
+    b = np.linspace(-1.0, -0.2, 12)
+    s = np.where(np.arange(b.size) % 2 == 0, 1, -1)
+    t = np.linspace(0.0, 3.0, 33)
+    got = extended_states(st, params, b, s, t, chords=2)
+    kinds = extended_kinds(st, params, b, s)
+    assert got.shape == (12, 33, 5) and kinds.shape == (12,)
+    for row, kind, bi, si in zip(got, kinds, b, s, strict=True):
+        p = extended_primitive(st, params, float(bi), int(si), chords=2)
+        np.testing.assert_allclose(row, p.states(t), rtol=1e-12, atol=1e-10)
+        assert kind == p.kind == rm.reference_kind(st, params, float(bi), int(si))
