@@ -41,13 +41,20 @@ For a static obstacle dphi = |do| = e = 0 and the margin is the ego's own: ``(el
 (for a 4.5 x 1.8 m car turning 0.05 rad per step over a 1 m chord: 0.0067 m).  A pair collides when the
 distance between conv(Q0 u Q1) and the obstacle is <= margin + CONTACT_TOLERANCE (decided by ``fcl.distance``).
 
-Conservativeness, precisely: a reported collision in an interval means that the true footprint and obstacle
-come within ``margin + CONTACT_TOLERANCE`` plus the hull slack of each other; the hull slack is zero for pure
-translation (the swept area of a translating convex shape is the hull of its end shapes) and is bounded by the
-same interpolation bound otherwise, so false alarms happen only when the true distance in that interval is
-<= ``2 * margin + CONTACT_TOLERANCE`` (``CollisionReport.margin`` holds the per-trajectory largest margin of the
-pairs that were examined).  An obstacle counts in an interval when it is present at any time in it.  Collisions
-are never missed under the motion model above.
+Conservativeness, precisely: a reported collision in an interval means that some point x of conv(Q0 u Q1) is
+within ``margin + CONTACT_TOLERANCE`` of the obstacle.  Write x = (1 - l) a + l b with a in the start and b in
+the end footprint (a = c0 + R0 u, b = c1 + R1 u'); the footprint at s = l contains y = c(l) + R(l)((1 - l) u +
+l u'), and |x - y| <= |chord error of the centre| + 2 l (1 - l) |dpsi_rel| d <= margin + d |dpsi_rel| / 2,
+where dpsi_rel = dpsi - dphi is the relative rotation.  So a false alarm happens only when the true distance in
+that interval is at most
+
+    false_alarm_bound = 2 margin + d |dpsi_rel| / 2 + CONTACT_TOLERANCE                  [m]
+
+(``CollisionReport.false_alarm_bound`` holds the per-trajectory largest value over the pairs examined; for pure
+translation it is just ``CONTACT_TOLERANCE``: the swept area of a translating convex shape is exactly the hull
+of its end shapes).  In addition, an obstacle counts in a whole interval when it is present at any time in it
+(an obstacle that appears or vanishes inside an interval is treated as present, held at its first or last pose,
+for the whole interval).  Collisions are never missed under the motion model above.
 
 Clearance
 ---------
@@ -124,7 +131,9 @@ class CollisionReport:
     first_off_road_time : (K,) float ndarray, [s]
         nan when the trajectory stays on the road (or the scenario has no road).
     margin : (K,) float ndarray, [m]
-        Largest sweep margin of the pairs examined for each trajectory (false alarms only within it, see above).
+        Largest sweep inflation of the pairs examined for each trajectory.
+    false_alarm_bound : (K,) float ndarray, [m]
+        A reported collision means the true footprint came within this distance of the obstacle (see above).
     clearance_is_lower_bound : bool
         Always True: ``min_clearance`` never exceeds the true clearance.
     clearance_horizon : float, [m]
@@ -137,6 +146,7 @@ class CollisionReport:
     off_road: np.ndarray
     first_off_road_time: np.ndarray
     margin: np.ndarray
+    false_alarm_bound: np.ndarray
     clearance_is_lower_bound: bool = True
     clearance_horizon: float = DEFAULT_CLEARANCE_HORIZON
 
@@ -583,9 +593,10 @@ class _Checker:
         off_road = np.zeros(n_traj, dtype=bool)
         first_off = np.full(n_traj, np.nan)
         margin_out = np.zeros(n_traj)
+        bound_out = np.full(n_traj, CONTACT_TOLERANCE)
         if n_traj == 0:
             return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
-                                   True, self.horizon)
+                                   bound_out, True, self.horizon)
 
         corners = footprint_corners(self.poses, self.length, self.width)  # (K, T, 4, 2)
         start, end = corners[:, :-1], corners[:, 1:]  # (K, T-1, 4, 2)
@@ -597,6 +608,7 @@ class _Checker:
         ego_accel = arc * dpsi + self.half_diagonal * dpsi**2  # A in the module docstring, [m]
         ego_margin = ego_accel / 8.0
         margin_out[:] = ego_margin.max(axis=1)
+        bound_out = (2.0 * ego_margin + 0.5 * self.half_diagonal * dpsi).max(axis=1) + CONTACT_TOLERANCE
 
         # ---- broad phase 1: trajectory AABBs vs part AABBs over all time
         reach = ego_margin + CONTACT_TOLERANCE + self.horizon  # (K, T-1)
@@ -632,12 +644,14 @@ class _Checker:
         cand_k, cand_p, cand_i = pair_k[which_pair], pair_p[which_pair], which_interval
 
         # ---- narrow phase in numpy: relative sweep, margin, SAT gap
-        gap, margin = self._sat_gaps(corners, ego_accel, cand_k, cand_i, cand_p, dpsi, arc)
+        gap, margin, relative_turn = self._sat_gaps(corners, ego_accel, cand_k, cand_i, cand_p, dpsi, arc)
         is_road = part_obstacle[cand_p] == _ROAD
         obstacle_cand = ~is_road
         if np.any(obstacle_cand):
             np.minimum.at(clearance, cand_k[obstacle_cand], (gap - margin)[obstacle_cand])
             np.maximum.at(margin_out, cand_k[obstacle_cand], margin[obstacle_cand])
+            pair_bound = 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE
+            np.maximum.at(bound_out, cand_k[obstacle_cand], pair_bound[obstacle_cand])
         clearance = np.minimum(clearance, self.horizon)
         suspect = gap <= margin + CONTACT_TOLERANCE
 
@@ -655,17 +669,17 @@ class _Checker:
             order = road_suspect[np.lexsort((cand_i[road_suspect], cand_k[road_suspect]))]
             self._confirm_off_road(order, cand_k, cand_i, margin, corners, off_road, first_off)
         return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
-                               True, self.horizon)
+                               bound_out, True, self.horizon)
 
     def _sat_gaps(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
-                  p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """SAT gap [m] between each candidate's relative sweep conv(Q0 u Q1) and its part, and the margin [m]."""
+                  p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """SAT gap [m] of each candidate's relative sweep conv(Q0 u Q1) and its part, margin [m], |dpsi_rel|."""
         world, grid = self.world, self.grid
         n = len(k)
         gap = np.empty(n)
         margin = np.empty(n)
         if n == 0:
-            return gap, margin
+            return gap, margin, np.empty(0)
         j = world.part_obstacle[p]
         road = j == _ROAD
         j_safe = np.where(road, 0, j)
@@ -680,7 +694,10 @@ class _Checker:
         q0 = self._to_local(corners[k, i], pose0)  # (n, 4, 2)
         q1 = self._to_local(corners[k, i + 1], pose1)
         # Margin of the relative sweep (module docstring).
-        dphi = np.abs(pose1[:, 2] - pose0[:, 2])
+        signed_dphi = pose1[:, 2] - pose0[:, 2]
+        dphi = np.abs(signed_dphi)
+        ego_turn = _wrap_angle(self.poses[k, i + 1, 2] - self.poses[k, i, 2])
+        relative_turn = np.abs(ego_turn - signed_dphi)
         travel = np.hypot(*(pose1[:, :2] - pose0[:, :2]).T)
         w1 = arc[k, i] + self.half_diagonal * dpsi[k, i] + travel
         w0 = 0.5 * (np.hypot(*np.moveaxis(q0, -1, 0)) + np.hypot(*np.moveaxis(q1, -1, 0))).max(axis=1) + 0.5 * w1
@@ -713,7 +730,7 @@ class _Checker:
             lo_q, hi_q = proj_q.min(axis=2), proj_q.max(axis=2)
             lo_b, hi_b = proj_b.min(axis=2) - radius[:, None], proj_b.max(axis=2) + radius[:, None]
             gap[sel] = np.maximum(lo_b - hi_q, lo_q - hi_b).max(axis=1)
-        return gap, margin
+        return gap, margin, relative_turn
 
     @staticmethod
     def _to_local(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
