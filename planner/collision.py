@@ -469,14 +469,14 @@ def _validate(t: Any, poses: Any) -> tuple[np.ndarray, np.ndarray]:
         raise CollisionInputError(f"t must be a 1-D array of at least 1 time [s], got shape {t.shape}")
     bad = np.flatnonzero(~np.isfinite(t))
     if bad.size:
-        raise CollisionInputError(f"t must be finite, got t[{bad[0]}] = {t[bad[0]]!r}")
+        raise CollisionInputError(f"t must be finite, got t[{bad[0]}] = {float(t[bad[0]])!r}")
     if t[0] != 0.0:
-        raise CollisionInputError(f"t[0] must be 0 s, got {t[0]!r}")
+        raise CollisionInputError(f"t[0] must be 0 s, got {float(t[0])!r}")
     steps = np.flatnonzero(np.diff(t) <= 0.0)
     if steps.size:
         i = steps[0] + 1
         raise CollisionInputError(
-            f"t must be strictly increasing, got t[{i}] = {t[i]!r} <= t[{i - 1}] = {t[i - 1]!r}"
+            f"t must be strictly increasing, got t[{i}] = {float(t[i])!r} <= t[{i - 1}] = {float(t[i - 1])!r}"
         )
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 3 or poses.shape[1:] != (len(t), 3):
@@ -486,7 +486,7 @@ def _validate(t: Any, poses: Any) -> tuple[np.ndarray, np.ndarray]:
     bad_pose = np.argwhere(~np.isfinite(poses))
     if len(bad_pose):
         k, i, c = bad_pose[0]
-        raise CollisionInputError(f"poses must be finite, got poses[{k}, {i}, {c}] = {poses[k, i, c]!r}")
+        raise CollisionInputError(f"poses must be finite, got poses[{k}, {i}, {c}] = {float(poses[k, i, c])!r}")
     return t, poses
 
 
