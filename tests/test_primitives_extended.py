@@ -464,3 +464,21 @@ def test_extended_states_and_kinds_batch():
         p = extended_primitive(st, params, float(bi), int(si), chords=2)
         np.testing.assert_allclose(row, p.states(t), rtol=1e-12, atol=1e-10)
         assert kind == p.kind == rm.reference_kind(st, params, float(bi), int(si))
+
+
+def test_restart_inside_friction_stretch_starts_on_f():
+    """D, E, H start on F: exactly what a primitive truncated inside an F stretch hands to the next one."""
+    seen = set()
+    for case in [c for c in cp.TYPE_CASES + RANDOM[:100] if c.b != -1.0]:  # straight: one "F" (E = 0)
+        p = extended_primitive(case.state, case.params, case.b, case.s)
+        for name, t0, t1 in p.segments:
+            if name != "F" or t1 - t0 < 1e-6 * p.t_stop:
+                continue
+            mid = p.state_at(0.5 * (t0 + t1))
+            assert is_admissible(mid, case.params, case.b, case.s).all(), case
+            q = extended_primitive(mid, case.params, case.b, case.s)
+            assert q.kind in ("D", "E", "H"), (case, q.kind)
+            assert q.kind == rm.reference_kind(mid, case.params, case.b, case.s)
+            assert q.segments[0][0] == "F"
+            seen.add(q.kind)
+    assert seen == {"D", "E", "H"}
