@@ -1,4 +1,4 @@
-"""``failsafe primitives`` and ``failsafe demo``: Extended-Model primitives from one start, printed and plotted."""
+"""``failsafe primitives``: Extended-Model primitives from one start, printed and plotted."""
 
 from __future__ import annotations
 
@@ -121,11 +121,3 @@ def primitives_command(
 ) -> None:
     """Extended-Model primitives to the stop for a fan of braking factors, both steering directions."""
     _run(vehicle, v0, yaw_rate, _parse_b(b), chords, plot, as_json)
-
-
-@app.command("demo")
-def demo_command(
-    plot: Path | None = typer.Option(Path("demo.png"), help="where to write the picture"),
-) -> None:
-    """The built-in example: a BMW 320i at 16 m/s, already turning left, brakes with every (b, s)."""
-    _run("bmw_320i", 16.0, 0.05, [-1.0, -0.95, -0.9, -0.8, -0.7, -0.6, -0.5, -0.4, -0.3, -0.2], 1, plot, False)

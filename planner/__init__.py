@@ -1,1 +1,28 @@
-"""failsafe: planner package."""
+"""The fail-safe planner: tree search (and an OMPL backend) over braking primitives, collision checking.
+
+Imports point one way: ``planner`` uses ``primitives`` and ``scenarios``; ``server`` uses ``planner``.
+"""
+
+from .api import plan
+from .collision import CollisionReport, CollisionWorld, check_trajectories
+from .options import ActionSet, CostWeights, PlanOptions, PlanOptionsError
+from .result import Budget, Contact, PlanResult, PlanStatus, PrimitiveStep, Termination
+from .tree import TreePlanner
+
+__all__ = [
+    "ActionSet",
+    "Budget",
+    "CollisionReport",
+    "CollisionWorld",
+    "Contact",
+    "CostWeights",
+    "PlanOptions",
+    "PlanOptionsError",
+    "PlanResult",
+    "PlanStatus",
+    "PrimitiveStep",
+    "Termination",
+    "TreePlanner",
+    "check_trajectories",
+    "plan",
+]

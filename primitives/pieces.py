@@ -149,9 +149,11 @@ class PieceTable:
         out[..., 0] = xy.real
         out[..., 1] = xy.imag
         out[..., 2] = psi_start + params["s"] * _piece_heading(kind, v_start, params, yaw_start, yaw_slope, tau)
-        v = np.maximum(v_start + a * tau, 0.0)
+        at_rest = t >= t_stop[:, None]  # exactly at rest from t_stop on, not a rounding residue away
+        v = np.where(at_rest, 0.0, np.maximum(v_start + a * tau, 0.0))
         out[..., 3] = v
-        out[..., 4] = params["s"] * _piece_yaw_rate(kind, v, params, yaw_start, yaw_slope, tau)
+        out[..., 4] = np.where(at_rest, 0.0,
+                               params["s"] * _piece_yaw_rate(kind, v, params, yaw_start, yaw_slope, tau))
         if is_sorted:
             return out
         unsorted = np.empty_like(out)

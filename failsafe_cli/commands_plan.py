@@ -1,0 +1,69 @@
+"""``failsafe plan SCENARIO``: plan a fail-safe trajectory and print the result JSON."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import typer
+
+from planner import PlanOptionsError, plan
+from primitives import PrimitiveError
+from scenarios import ScenarioError, library_paths, load_scenario
+
+from .app import app, fail
+
+DEMO_SCENARIO = "stopped-car-ahead-swerve-left"
+
+
+def run_plan(scenario_path: Path, *, planner: str, budget_ms: float, out: str, plot: Path | None) -> None:
+    """Load, plan, write the JSON to ``out`` ("-" = stdout) and optionally a picture; one-line errors."""
+    try:
+        scenario = load_scenario(scenario_path)
+    except (ScenarioError, OSError) as error:
+        fail(f"cannot load scenario {scenario_path}: {error}")
+    try:
+        result = plan(scenario, planner=planner, budget_ms=budget_ms)
+    except (PlanOptionsError, PrimitiveError) as error:
+        fail(str(error))
+    text = json.dumps(result.to_dict(), indent=2)
+    if out == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        Path(out).write_text(text + "\n")
+    summary = f"{scenario.name}: {result.status.value} ({result.termination.value}, {result.timing_ms['total']:.1f} ms)"
+    if result.contact is not None:
+        summary += f", first contact {result.contact.obstacle_id} at {result.contact.speed:.2f} m/s"
+    if result.reason:
+        summary += f": {result.reason}"
+    typer.echo(summary, err=True)
+    if plot is not None:
+        from .plotting import plot_plan
+
+        plot_plan(scenario, result, plot)
+        typer.echo(f"wrote {plot}", err=True)
+
+
+@app.command("plan")
+def plan_command(
+    scenario: Path = typer.Argument(..., help="scenario file: our JSON format or CommonRoad XML"),
+    planner: str = typer.Option("tree", help="search backend: tree or ompl"),
+    budget_ms: float = typer.Option(100.0, help="time budget [ms]"),
+    out: str = typer.Option("-", help="where to write the result JSON ('-' = stdout)"),
+    plot: Path | None = typer.Option(None, help="write a picture (PNG/SVG) of the scene and the plan"),
+) -> None:
+    """Plan a fail-safe trajectory to standstill for SCENARIO and print the plan result (JSON)."""
+    if planner not in ("tree", "ompl"):
+        fail(f"--planner must be 'tree' or 'ompl', got {planner!r}")
+    run_plan(scenario, planner=planner, budget_ms=budget_ms, out=out, plot=plot)
+
+
+@app.command("demo")
+def demo_command(
+    plot: Path = typer.Option(Path("demo.png"), help="where to write the picture"),
+    out: str = typer.Option("demo.json", help="where to write the result JSON ('-' = stdout)"),
+) -> None:
+    """The built-in example: plan the library scenario 'stopped-car-ahead-swerve-left' and draw it."""
+    path = next(p for p in library_paths() if p.stem == DEMO_SCENARIO)
+    run_plan(path, planner="tree", budget_ms=100.0, out=out, plot=plot)

@@ -1,0 +1,89 @@
+"""Pictures of a scenario and a plan: road, obstacles over time, the chosen trajectory, the tree, the braking area.
+
+Plotting stays out of the model and planner modules; matplotlib (the ``plot`` extra) is imported lazily.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import shapely
+
+from primitives import State, braking_area
+
+
+def _rectangle(x: float, y: float, psi: float, length: float, width: float) -> np.ndarray:
+    corners = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5], [0.5, 0.5]]) * [length, width]
+    rotation = np.array([[np.cos(psi), -np.sin(psi)], [np.sin(psi), np.cos(psi)]])
+    return corners @ rotation.T + [x, y]
+
+
+def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None:
+    """Write a PNG (or SVG, by the suffix) of ``scenario`` and the plan ``result`` to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 6), dpi=120)
+    if scenario.road is not None:
+        for polygon in getattr(scenario.road.geometry, "geoms", [scenario.road.geometry]):
+            ax.fill(*polygon.exterior.xy, color="0.92", zorder=0)
+            for hole in polygon.interiors:
+                ax.fill(*hole.xy, color="white", zorder=0)
+    trajectory = result.trajectory
+    t_end = float(trajectory[-1, 0]) if trajectory.size else 3.0
+    times = np.linspace(0.0, max(t_end, 1e-3), snapshots)
+    cmap = plt.get_cmap("autumn")
+    for obstacle in scenario.obstacles:
+        poses, present = obstacle.poses_at(times)
+        local = obstacle.shape.local_polygon()
+        for i, (pose, here) in enumerate(zip(poses, present, strict=True)):
+            if not here:
+                continue
+            if obstacle.is_static and i > 0:
+                break
+            moved = shapely.affinity.rotate(local, pose[2], origin=(0, 0), use_radians=True)
+            moved = shapely.affinity.translate(moved, pose[0], pose[1])
+            if i == 0:
+                label_at = moved.centroid
+                ax.annotate(obstacle.id, (label_at.x, label_at.y), fontsize=6, zorder=5)
+            color = "0.35" if obstacle.is_static else cmap(i / max(1, snapshots - 1))
+            ax.fill(*moved.exterior.xy, color=color, alpha=0.35 if obstacle.is_static else 0.5, lw=0.5,
+                    ec="k", zorder=2)
+    for edge in result.tree_edges:
+        ax.plot(edge[:, 0], edge[:, 1], color="tab:blue", lw=0.4, alpha=0.35, zorder=3)
+    start = scenario.initial_state
+    if start.v > 0:
+        area = braking_area(scenario.vehicle, State(start.x, start.y, start.psi, start.v, 0.0), b_max=-0.3, n_b=40)
+        for polygon in getattr(area.union, "geoms", [area.union]):
+            if polygon.geom_type == "Polygon":
+                ax.plot(*polygon.exterior.xy, color="tab:green", lw=0.8, ls="--", zorder=3)
+    if trajectory.size:
+        color = {"collision_free": "tab:blue", "impact_minimized": "tab:red"}.get(result.status.value, "k")
+        ax.plot(trajectory[:, 1], trajectory[:, 2], color=color, lw=2, zorder=4, label=f"plan: {result.status.value}")
+        for t in times:
+            row = trajectory[min(np.searchsorted(trajectory[:, 0], t), len(trajectory) - 1)]
+            ax.plot(*_rectangle(row[1], row[2], row[3], scenario.vehicle.length, scenario.vehicle.width).T,
+                    color=color, lw=0.8, zorder=4)
+        if result.contact is not None:
+            row = trajectory[min(np.searchsorted(trajectory[:, 0], result.contact.time), len(trajectory) - 1)]
+            ax.plot(row[1], row[2], "kx", ms=10, zorder=6,
+                    label=f"first contact: {result.contact.obstacle_id} at {result.contact.speed:.1f} m/s")
+    if trajectory.size:  # frame the plan, not the whole road
+        span = max(10.0, 0.6 * float(np.ptp(trajectory[:, 1]) + np.ptp(trajectory[:, 2])))
+        ax.set_xlim(trajectory[:, 1].min() - span, trajectory[:, 1].max() + span)
+        ax.set_ylim(trajectory[:, 2].min() - span, trajectory[:, 2].max() + span)
+    ax.plot([], [], color="tab:green", ls="--", lw=0.8, label="braking area (Basic Model)")
+    ax.plot([], [], color="tab:blue", lw=0.4, label="explored tree")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{scenario.name}: obstacles at t = {', '.join(f'{t:.1f}' for t in times)} s (yellow = later)",
+                 fontsize=9)
+    ax.legend(loc="best", fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

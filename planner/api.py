@@ -1,0 +1,29 @@
+"""``plan(scenario, **options)``: the one entry point that turns a scenario into a fail-safe trajectory."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .options import PlanOptions
+from .result import Budget, PlanResult
+from .tree import TreePlanner
+
+
+def plan(scenario, options: PlanOptions | None = None, **kwargs: Any) -> PlanResult:
+    """Plan a fail-safe trajectory for ``scenario`` (a ``scenarios.Scenario``).
+
+    Options are a :class:`PlanOptions` or keyword arguments (``planner``, ``budget_ms``, ``dt``, ``max_depth``,
+    ``max_expansions``, ``seed``, ``validate``, ``count_followers``, ``count_after_stop``, ``actions``,
+    ``weights``, or the flat action keys ``b_values``, ``steering``, ``durations``, ``chords``).
+    Bad options raise :class:`planner.options.PlanOptionsError` (a ValueError).
+    """
+    if options is None:
+        options = PlanOptions.from_kwargs(**kwargs)
+    elif kwargs:
+        raise TypeError("pass either a PlanOptions or keyword options, not both")
+    budget = Budget(options.budget_ms)
+    if options.planner == "ompl":
+        from .ompl_backend import solve_with_ompl
+
+        return solve_with_ompl(scenario, options, budget)
+    return TreePlanner(scenario, options).solve(budget)

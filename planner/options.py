@@ -1,0 +1,174 @@
+"""Planner options: the action set, the cost weights and the search limits, validated at the edge."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+
+class PlanOptionsError(ValueError):
+    """A planner option is out of range; the message names the option, the limit and the value."""
+
+
+def _finite(name: str, value: Any) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise PlanOptionsError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise PlanOptionsError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+def _number_tuple(name: str, values: Any) -> tuple[float, ...]:
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        values = (values,)
+    out = tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(values))
+    if not out:
+        raise PlanOptionsError(f"{name} must not be empty")
+    return out
+
+
+@dataclass(frozen=True)
+class ActionSet:
+    """The discrete actions of the search.
+
+    Attributes
+    ----------
+    b_values : tuple of float, [-]
+        Braking factors in [-1, 0); each node tries every admissible one.
+    steering : tuple of int
+        Steering directions from {+1 (left), -1 (right)}.
+    durations : tuple of float, [s]
+        Edge durations before the next primitive starts; multiples of ``PlanOptions.dt``.
+    chords : int
+        Chords per T stretch part of the Extended Model (1 = the paper's linearization).
+    """
+
+    b_values: tuple[float, ...] = (-1.0, -0.95, -0.85, -0.7, -0.5, -0.3)
+    steering: tuple[int, ...] = (1, -1)
+    durations: tuple[float, ...] = (0.25, 0.5, 1.0)
+    chords: int = 1
+
+    def __post_init__(self) -> None:
+        b_values = _number_tuple("b_values", self.b_values)
+        for i, b in enumerate(b_values):
+            if not -1.0 <= b < 0.0:
+                raise PlanOptionsError(f"b_values[{i}] must be in [-1, 0), got {b!r}")
+        object.__setattr__(self, "b_values", tuple(sorted(set(b_values))))
+        steering = _number_tuple("steering", self.steering)
+        for i, s in enumerate(steering):
+            if s not in (1.0, -1.0):
+                raise PlanOptionsError(f"steering[{i}] must be +1 or -1, got {s!r}")
+        object.__setattr__(self, "steering", tuple(sorted({int(s) for s in steering}, reverse=True)))
+        durations = _number_tuple("durations", self.durations)
+        for i, d in enumerate(durations):
+            if not 0.0 < d <= 10.0:
+                raise PlanOptionsError(f"durations[{i}] must be in (0, 10] s, got {d!r}")
+        object.__setattr__(self, "durations", tuple(sorted(set(durations))))
+        if isinstance(self.chords, bool) or not isinstance(self.chords, int) or not 1 <= self.chords <= 64:
+            raise PlanOptionsError(f"chords must be an integer in [1, 64], got {self.chords!r}")
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the documented cost (see :mod:`planner.tree`).
+
+    cost = time * t_stop [s] + clearance * max(0, clearance_target - min_clearance) [m]
+           + steering * integral |yaw_rate| dt [rad]
+    """
+
+    time: float = 1.0  # [1/s]: a quick stop first
+    clearance: float = 0.5  # [1/m]
+    clearance_target: float = 1.0  # [m]: clearance beyond this earns nothing
+    steering: float = 0.05  # [1/rad]
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = _finite(f.name, getattr(self, f.name))
+            if value < 0.0:
+                raise PlanOptionsError(f"weights.{f.name} must be >= 0, got {value!r}")
+            object.__setattr__(self, f.name, value)
+        if self.time <= 0.0:
+            raise PlanOptionsError(f"weights.time must be > 0 (the stop comes first), got {self.time!r}")
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """Everything ``plan`` accepts besides the scenario.
+
+    planner : "tree" | "ompl";  budget_ms : [ms] time budget;  dt : [s] sample step of the trajectory and of the
+    collision check;  max_depth : primitives before the final to-stop completion;  max_expansions : a
+    deterministic limit on expanded nodes;  seed : for the randomized (OMPL) backend;  validate : run the ST check;
+    count_followers : count collisions with vehicles behind the ego (default: assigned to the follower, ignored);
+    count_after_stop : count collisions while the ego already stands still (default: no, the ego is at rest).
+    """
+
+    planner: str = "tree"
+    budget_ms: float = 100.0
+    dt: float = 0.05
+    max_depth: int = 3
+    max_expansions: int = 400
+    seed: int = 0
+    validate: bool = True
+    count_followers: bool = False
+    count_after_stop: bool = False
+    actions: ActionSet = field(default_factory=ActionSet)
+    weights: CostWeights = field(default_factory=CostWeights)
+    ompl_planner: str = "KPIECE1"
+
+    def __post_init__(self) -> None:
+        if self.planner not in ("tree", "ompl"):
+            raise PlanOptionsError(f"planner must be 'tree' or 'ompl', got {self.planner!r}")
+        budget = _finite("budget_ms", self.budget_ms)
+        if not 1.0 <= budget <= 60_000.0:
+            raise PlanOptionsError(f"budget_ms must be in [1, 60000] ms, got {budget!r}")
+        object.__setattr__(self, "budget_ms", budget)
+        dt = _finite("dt", self.dt)
+        if not 0.005 <= dt <= 0.5:
+            raise PlanOptionsError(f"dt must be in [0.005, 0.5] s, got {dt!r}")
+        object.__setattr__(self, "dt", dt)
+        for name, lo, hi in (("max_depth", 0, 8), ("max_expansions", 1, 100_000), ("seed", 0, 2**31 - 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                raise PlanOptionsError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+        for name in ("validate", "count_followers", "count_after_stop"):
+            if not isinstance(getattr(self, name), bool):
+                raise PlanOptionsError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.ompl_planner not in ("KPIECE1", "RRT", "EST"):
+            raise PlanOptionsError(f"ompl_planner must be one of KPIECE1, RRT, EST, got {self.ompl_planner!r}")
+        for i, d in enumerate(self.actions.durations):
+            steps = d / dt
+            if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+                raise PlanOptionsError(f"actions.durations[{i}] = {d!r} s must be a positive multiple of dt = {dt!r} s")
+
+    @classmethod
+    def from_kwargs(cls, **options: Any) -> PlanOptions:
+        """Options from keyword arguments; ``actions`` and ``weights`` may be dicts; flat action keys
+        (b_values, steering, durations, chords) are accepted too."""
+        known = {f.name for f in fields(cls)}
+        action_keys = {f.name for f in fields(ActionSet)}
+        actions = options.pop("actions", None)
+        weights = options.pop("weights", None)
+        flat_actions = {key: options.pop(key) for key in list(options) if key in action_keys}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise PlanOptionsError(f"unknown option(s) {unknown}; valid options: {sorted(known | action_keys)}")
+        if isinstance(actions, ActionSet):
+            actions = replace(actions, **flat_actions) if flat_actions else actions
+        else:
+            actions = _build(ActionSet, {**(actions or {}), **flat_actions}, "actions")
+        if not isinstance(weights, CostWeights):
+            weights = _build(CostWeights, weights or {}, "weights")
+        return cls(actions=actions, weights=weights, **options)
+
+
+def _build(kind, values: Any, name: str):
+    if not isinstance(values, dict):
+        raise PlanOptionsError(f"{name} must be an object, got {values!r}")
+    valid = {f.name for f in fields(kind)}
+    unknown = sorted(set(values) - valid)
+    if unknown:
+        raise PlanOptionsError(f"unknown {name} field(s) {unknown}; valid: {sorted(valid)}")
+    return kind(**values)

@@ -1,0 +1,267 @@
+"""Best-first, anytime tree search over Extended-Model primitives to a standstill.
+
+Nodes are states on the way (with their time offset t0).  From every node, the closed-form *to-stop
+completions* for all admissible (b, s) of the action set are evaluated in one batch and collision-checked in
+one call: a clear completion is a solution at once.  The same batch tells which edges (the completions
+truncated after each duration of the action set) are clear, and the states where they end are the children.
+
+Cost of a solution (lower is better; weights in ``CostWeights``)::
+
+    cost = w_time * t_stop  +  w_clearance * max(0, clearance_target - min_clearance)  +  w_steering * int |yaw_rate| dt
+
+A quick stop comes first (t_stop [s]: every second costs w_time), then clearance [m] and steering effort [rad].
+The lower bound of a node is w_time * (t0 + v / a_max) + w_steering * (effort so far): no completion can stop
+sooner than full straight braking.  Nodes are expanded in the order of their lower bound (ties: creation
+order); the search stops when the best cost is at or below every open bound (optimal for the action set and
+depth), when nothing is left, after ``max_expansions`` expansions, or when the time budget runs out.  Only the
+last of these depends on the clock; the first three give identical results for identical input.
+
+Collisions while the ego already stands still are not counted by default (``count_after_stop``): the ego is at
+rest.  Vehicles behind the ego are excluded by the follower policy (``scenarios.follower_ids``) unless
+``count_followers``.  Leaving the drivable area counts as a contact with the obstacle id "road".
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from primitives import PrimitiveError, State, extended_primitive, extended_states, is_admissible
+from scenarios import follower_ids
+
+from .collision import CollisionWorld, check_trajectories
+from .options import PlanOptions
+from .result import Budget, Contact, PlanResult, PlanStatus, PrimitiveStep, Termination
+
+ROAD_ID = "road"
+COST_TIE = 1e-9  # cost differences below this are rounding, not improvements
+MIN_CHILD_SPEED = 0.5  # [m/s]: below this a further branch cannot change the outcome measurably
+
+
+@dataclass(frozen=True, eq=False)
+class _Node:
+    steps: int  # t0 = steps * dt
+    path: np.ndarray  # (steps + 1, 5) states x, y, psi, v, yaw_rate at 0, dt, ..., t0
+    actions: tuple[tuple[float, int, float], ...]  # (b, s, duration) of the edges from the root
+    effort: float  # [rad] int |yaw_rate| dt so far
+    lower_bound: float
+
+    @property
+    def state(self) -> np.ndarray:
+        return self.path[-1]
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """A complete trajectory: a node's path plus one to-stop completion."""
+
+    node: _Node
+    b: float
+    s: int
+    completion: np.ndarray  # (n, 5) states at t0 + k dt, clipped at the stop
+    t_stop: float  # [s] since the node
+    cost: float
+    min_clearance: float
+    contact: Contact | None
+
+
+class TreePlanner:
+    """The tree search for one scenario; ``solve(budget)`` may be called repeatedly."""
+
+    def __init__(self, scenario, options: PlanOptions):
+        self.scenario = scenario
+        self.options = options
+        self.params = scenario.vehicle
+        excluded = frozenset() if options.count_followers else follower_ids(scenario)
+        self.world = CollisionWorld.from_scenario(scenario, exclude_ids=excluded)
+        self.vehicle_size = (self.params.length, self.params.width)
+        actions = options.actions
+        pairs = [(b, s) for b in actions.b_values for s in actions.steering if b > -1.0 or s == actions.steering[0]]
+        self._b = np.array([b for b, _ in pairs])
+        self._s = np.array([s for _, s in pairs], dtype=float)
+        self._duration_steps = [int(round(d / options.dt)) for d in actions.durations]
+
+    # ------------------------------------------------------------------------------------------------ search
+
+    def solve(self, budget: Budget) -> PlanResult:
+        budget.start()
+        opts = self.options
+        start = self.scenario.initial_state
+        root_path = start.as_array()[None, :]
+        if start.v <= 0.0:
+            return self._standing_result(root_path, budget)
+        admissible = is_admissible(start, self.params, self._b, self._s)
+        if not admissible.any():
+            return self._no_solution(self._inadmissible_reason(start), budget)
+
+        counter = itertools.count()
+        root = _Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
+        open_nodes: list[tuple[float, int, _Node]] = [(root.lower_bound, next(counter), root)]
+        best: _Candidate | None = None
+        best_impact: _Candidate | None = None
+        edges: list[np.ndarray] = []
+        expansions = 0
+        termination = Termination.EXHAUSTED
+        while open_nodes:
+            if best is not None and best.cost <= open_nodes[0][0]:
+                termination = Termination.OPTIMAL
+                break
+            if expansions >= opts.max_expansions:
+                termination = Termination.EXPANSION_LIMIT
+                break
+            if expansions > 0 and budget.expired():
+                termination = Termination.TIMEOUT
+                break
+            _, _, node = heapq.heappop(open_nodes)
+            expansions += 1
+            solutions, impacts, children = self._expand(node, best.cost if best else math.inf)
+            for candidate in solutions:
+                # a strictly better cost only: equal trajectories reached through more primitives lose the tie
+                if best is None or candidate.cost < best.cost - COST_TIE:
+                    best = candidate
+            for candidate in impacts:
+                if best_impact is None or _impact_key(candidate) < _impact_key(best_impact):
+                    best_impact = candidate
+            for child, edge in children:
+                if best is None or child.lower_bound < best.cost:
+                    heapq.heappush(open_nodes, (child.lower_bound, next(counter), child))
+                    edges.append(edge)
+        if termination is Termination.EXHAUSTED and best is not None:
+            termination = Termination.OPTIMAL  # nothing left to expand: the best is optimal for the action set
+        stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges)}
+        chosen = best if best is not None else best_impact
+        status = PlanStatus.COLLISION_FREE if best is not None else PlanStatus.IMPACT_MINIMIZED
+        return self._result(chosen, status, termination, budget, stats, tuple(edges))
+
+    def _expand(self, node: _Node, best_cost: float):
+        """Completions of ``node`` for every admissible (b, s), checked in one batch; returns
+        (clear solutions, colliding candidates, children with their edge paths)."""
+        opts = self.options
+        dt = opts.dt
+        state = node.state
+        ok = is_admissible(state, self.params, self._b, self._s)
+        b, s = self._b[ok], self._s[ok]
+        if b.size == 0:
+            return [], [], []
+        t_stop = -state[3] / (b * self.params.a_max)
+        n_samples = int(math.ceil(t_stop.max() / dt - 1e-9)) + 1
+        completion = extended_states(state, self.params, b, s, np.arange(n_samples) * dt, chords=opts.actions.chords)
+        prefix = np.broadcast_to(node.path[None, :, :3], (b.size,) + node.path[:, :3].shape)
+        poses = np.concatenate([prefix, completion[:, 1:, :3]], axis=1)
+        t0 = node.steps * dt
+        report = check_trajectories(self.world, np.arange(poses.shape[1]) * dt, poses,
+                                    vehicle_size=self.vehicle_size)
+        collision_time = np.where(report.collides, report.first_collision_time, np.inf)
+        off_road_time = np.where(report.off_road, report.first_off_road_time, np.inf)
+        contact_time = np.minimum(collision_time, off_road_time)
+        if not opts.count_after_stop:
+            contact_time = np.where(contact_time >= t0 + t_stop, np.inf, contact_time)
+        yaw = np.abs(completion[:, :, 4])
+        effort = node.effort + dt * (yaw.sum(axis=1) - 0.5 * (yaw[:, 0] + yaw[:, -1]))
+        weights = opts.weights
+        cost = (weights.time * (t0 + t_stop)
+                + weights.clearance * np.maximum(0.0, weights.clearance_target - report.min_clearance)
+                + weights.steering * effort)
+
+        solutions, impacts = [], []
+        for k in range(b.size):
+            if math.isinf(contact_time[k]):
+                if cost[k] < best_cost:
+                    solutions.append(_Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
+                                                float(cost[k]), float(report.min_clearance[k]), None))
+                continue
+            index = min(max(int(round((contact_time[k] - t0) / dt)), 0), n_samples - 1)
+            hit_road = off_road_time[k] <= collision_time[k]
+            obstacle = ROAD_ID if hit_road else (report.obstacle_ids[k] or "unknown")
+            contact = Contact(float(contact_time[k]), obstacle, float(completion[k, index, 3]))
+            impacts.append(_Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
+                                      float(cost[k]), float(report.min_clearance[k]), contact))
+
+        children = []
+        if len(node.actions) < opts.max_depth:
+            for k in range(b.size):
+                for steps in self._duration_steps:
+                    duration = steps * dt
+                    if duration >= t_stop[k] - dt or contact_time[k] < t0 + duration:
+                        continue
+                    child_state = completion[k, steps]
+                    if child_state[3] < MIN_CHILD_SPEED:
+                        continue
+                    segment = completion[k, 1:steps + 1]
+                    yaw_edge = np.abs(completion[k, :steps + 1, 4])
+                    child_effort = node.effort + dt * (yaw_edge.sum() - 0.5 * (yaw_edge[0] + yaw_edge[-1]))
+                    bound = (weights.time * (t0 + duration + child_state[3] / self.params.a_max)
+                             + weights.steering * child_effort)
+                    if bound >= best_cost:
+                        continue
+                    child = _Node(node.steps + steps, np.concatenate([node.path, segment]),
+                                  node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound)
+                    children.append((child, completion[k, :steps + 1, :2].copy()))
+        return solutions, impacts, children
+
+    # ------------------------------------------------------------------------------------------------ results
+
+    def _result(self, chosen: _Candidate | None, status: PlanStatus, termination: Termination, budget: Budget,
+                stats: dict[str, int], edges: tuple[np.ndarray, ...]) -> PlanResult:
+        if chosen is None:
+            return self._no_solution("no admissible primitive from any node", budget)
+        dt = self.options.dt
+        node = chosen.node
+        t0 = node.steps * dt
+        tail_steps = int(math.ceil(chosen.t_stop / dt - 1e-9))
+        tail = chosen.completion[1:tail_steps + 1]
+        tail_t = np.minimum(np.arange(1, tail_steps + 1) * dt, chosen.t_stop) + t0
+        head_t = np.arange(node.path.shape[0]) * dt
+        trajectory = np.column_stack([np.concatenate([head_t, tail_t]), np.concatenate([node.path, tail])])
+        trajectory[-1, 4:] = 0.0  # exactly at rest
+        steps = []
+        for i, (b, s, duration) in enumerate(node.actions + ((chosen.b, chosen.s, chosen.t_stop),)):
+            step_start = int(round(sum(a[2] for a in node.actions[:i]) / dt))
+            steps.append(PrimitiveStep(b, s, duration, self._kind(trajectory[step_start, 1:], b, s)))
+        total = budget.elapsed_ms()
+        return PlanResult(status=status, trajectory=trajectory, primitives=tuple(steps),
+                          min_clearance=chosen.min_clearance, cost=chosen.cost, contact=chosen.contact,
+                          termination=termination, planner="tree", timing_ms={"search": total, "total": total},
+                          stats=stats, tree_edges=edges)
+
+    def _kind(self, state_row: np.ndarray, b: float, s: int) -> str:
+        try:
+            return extended_primitive(State.from_array(state_row), self.params, b, s).kind
+        except PrimitiveError:
+            return "?"
+
+    def _inadmissible_reason(self, start: State) -> str:
+        weakest = float(self._b.max())
+        try:
+            extended_primitive(start, self.params, weakest, int(self._s[0]))
+        except PrimitiveError as error:
+            return f"inadmissible start for every braking factor of the action set: {error}"
+        return "inadmissible start"
+
+    def _no_solution(self, reason: str, budget: Budget) -> PlanResult:
+        total = budget.elapsed_ms()
+        return PlanResult(status=PlanStatus.NO_SOLUTION, trajectory=np.zeros((0, 6)), reason=reason,
+                          termination=Termination.INVALID_START, timing_ms={"search": total, "total": total})
+
+    def _standing_result(self, path: np.ndarray, budget: Budget) -> PlanResult:
+        report = check_trajectories(self.world, np.array([0.0]), path[None, :, :3], vehicle_size=self.vehicle_size)
+        clear = bool(report.valid[0])
+        contact = None
+        if not clear:
+            contact = Contact(0.0, ROAD_ID if report.off_road[0] else (report.obstacle_ids[0] or "unknown"), 0.0)
+        total = budget.elapsed_ms()
+        trajectory = np.column_stack([[0.0], path])
+        trajectory[:, 5] = 0.0
+        return PlanResult(status=PlanStatus.COLLISION_FREE if clear else PlanStatus.IMPACT_MINIMIZED,
+                          trajectory=trajectory, min_clearance=float(report.min_clearance[0]), contact=contact,
+                          cost=0.0, termination=Termination.OPTIMAL, timing_ms={"search": total, "total": total})
+
+
+def _impact_key(candidate: _Candidate) -> tuple[float, float, float]:
+    """Lowest contact speed first, then the latest contact, then the cost."""
+    contact = candidate.contact
+    return (contact.speed, -contact.time, candidate.cost)
