@@ -65,7 +65,9 @@ bridge directions of the hull and (for circles) the centre-to-corner directions.
 distance for discs and whenever the closest features are a vertex and an edge; for vertex-vertex contacts it
 underestimates.  Negative values mean collision: then its magnitude is the penetration depth of the inflated
 sweep (an over-estimate of the true depth).  Values are capped at ``clearance_horizon`` (pairs farther away
-are not examined): ``clearance_horizon`` means "at least this".
+are not examined): ``clearance_horizon`` means "at least this".  Candidates are processed in blocks of
+sample intervals and a trajectory leaves the check after its first collision, so for a colliding trajectory
+``min_clearance`` (<= 0) covers the intervals up to that block only.
 
 Drivable area
 -------------
@@ -103,6 +105,7 @@ DEFAULT_CLEARANCE_HORIZON = 2.0
 
 EGO_HALF_HEIGHT = 1.0  # [m], z half-extent of the ego prism: strictly more than the obstacles' so that 3D = 2D
 OBSTACLE_HALF_HEIGHT = 0.5  # [m]
+_INTERVALS_PER_BLOCK = 4  # sample intervals per narrow-phase block (early exit after a trajectory's first hit)
 MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into triangles (keeps SAT arrays small)
 _ROAD = -1  # obstacle index of the road-boundary pseudo obstacle
 
@@ -208,18 +211,30 @@ def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
     return np.array(lower[:-1] + upper[:-1])
 
 
+def _prism_faces(n: int) -> np.ndarray:
+    """FCL face list of an n-gon prism (vertices 0..n-1 bottom, n..2n-1 top), cached per n."""
+    faces = _PRISM_FACES.get(n)
+    if faces is None:
+        flat = [n, *range(n - 1, -1, -1), n, *range(n, 2 * n)]
+        for i in range(n):
+            j = (i + 1) % n
+            flat += [4, i, j, n + j, n + i]
+        faces = _PRISM_FACES[n] = np.array(flat, dtype=np.int64)
+    return faces
+
+
+_PRISM_FACES: dict[int, np.ndarray] = {}
+
+
 def _prism_convex(polygon_ccw: np.ndarray, half_height: float) -> fcl.Convex:
     """FCL convex prism over a counter-clockwise convex polygon (N >= 3, [m]) from -half_height to +half_height."""
     n = len(polygon_ccw)
-    vertices = np.vstack([
-        np.column_stack([polygon_ccw, np.full(n, -half_height)]),
-        np.column_stack([polygon_ccw, np.full(n, half_height)]),
-    ])
-    faces = [n, *range(n - 1, -1, -1), n, *range(n, 2 * n)]
-    for i in range(n):
-        j = (i + 1) % n
-        faces += [4, i, j, n + j, n + i]
-    return fcl.Convex(vertices, n + 2, np.array(faces, dtype=np.int64))
+    vertices = np.empty((2 * n, 3))
+    vertices[:n, :2] = polygon_ccw
+    vertices[n:, :2] = polygon_ccw
+    vertices[:n, 2] = -half_height
+    vertices[n:, 2] = half_height
+    return fcl.Convex(vertices, n + 2, _prism_faces(n))
 
 
 def _ego_sweep_object(points: np.ndarray) -> fcl.CollisionObject:
@@ -643,43 +658,56 @@ class _Checker:
         which_pair, which_interval = np.nonzero(hit)
         cand_k, cand_p, cand_i = pair_k[which_pair], pair_p[which_pair], which_interval
 
-        # ---- narrow phase in numpy: relative sweep, margin, SAT gap
-        gap, margin, relative_turn = self._sat_gaps(corners, ego_accel, cand_k, cand_i, cand_p, dpsi, arc)
+        # ---- narrow phases, in blocks of sample intervals so that a trajectory stops at its first collision
         is_road = part_obstacle[cand_p] == _ROAD
-        obstacle_cand = ~is_road
-        if np.any(obstacle_cand):
-            np.minimum.at(clearance, cand_k[obstacle_cand], (gap - margin)[obstacle_cand])
-            np.maximum.at(margin_out, cand_k[obstacle_cand], margin[obstacle_cand])
-            pair_bound = 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE
-            np.maximum.at(bound_out, cand_k[obstacle_cand], pair_bound[obstacle_cand])
-        clearance = np.minimum(clearance, self.horizon)
-        suspect = gap <= margin + CONTACT_TOLERANCE
-
-        # ---- FCL narrow phase: in time order, first collision per trajectory
-        obstacle_suspect = np.flatnonzero(suspect & obstacle_cand)
-        order = obstacle_suspect[np.lexsort((cand_i[obstacle_suspect], cand_k[obstacle_suspect]))]
-        self._confirm_collisions(order, cand_k, cand_i, cand_p, margin, corners, collides, first_time, ids)
-        clearance[collides] = np.minimum(clearance[collides], 0.0)
-
+        order = np.argsort(cand_i, kind="stable")
+        cand_k, cand_p, cand_i, is_road = cand_k[order], cand_p[order], cand_i[order], is_road[order]
+        block_starts = np.searchsorted(cand_i, np.arange(0, len(self.t) - 1, _INTERVALS_PER_BLOCK))
+        block_ends = np.append(block_starts[1:], len(cand_i))
         if world.road_geometry is not None:
             start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
             off_road[~start_inside] = True
             first_off[~start_inside] = 0.0
-            road_suspect = np.flatnonzero(suspect & is_road)
-            order = road_suspect[np.lexsort((cand_i[road_suspect], cand_k[road_suspect]))]
-            self._confirm_off_road(order, cand_k, cand_i, margin, corners, off_road, first_off)
+        for lo, hi in zip(block_starts, block_ends, strict=True):
+            if lo == hi:
+                continue
+            k, p, i, road = cand_k[lo:hi], cand_p[lo:hi], cand_i[lo:hi], is_road[lo:hi]
+            keep = np.where(road, ~off_road[k], ~collides[k])
+            if not np.any(keep):
+                continue
+            k, p, i, road = k[keep], p[keep], i[keep], road[keep]
+            gap, margin, relative_turn, q = self._sat_gaps(corners, ego_accel, k, i, p, dpsi, arc)
+            on_obstacle = ~road
+            if np.any(on_obstacle):
+                np.minimum.at(clearance, k[on_obstacle], (gap - margin)[on_obstacle])
+                np.maximum.at(margin_out, k[on_obstacle], margin[on_obstacle])
+                pair_bound = 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE
+                np.maximum.at(bound_out, k[on_obstacle], pair_bound[on_obstacle])
+            suspect = gap <= margin + CONTACT_TOLERANCE
+            # FCL narrow phase on what the SAT cannot separate, in (trajectory, time) order.
+            chosen = np.flatnonzero(suspect & on_obstacle)
+            chosen = chosen[np.lexsort((i[chosen], k[chosen]))]
+            self._confirm_collisions(chosen, k, i, p, margin, q, corners, collides, first_time, ids)
+            if world.road_geometry is not None:
+                chosen = np.flatnonzero(suspect & road)
+                chosen = chosen[np.lexsort((i[chosen], k[chosen]))]
+                self._confirm_off_road(chosen, k, i, margin, corners, off_road, first_off)
+        clearance = np.minimum(clearance, self.horizon)
+        clearance[collides] = np.minimum(clearance[collides], 0.0)
         return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
                                bound_out, True, self.horizon)
 
     def _sat_gaps(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
-                  p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """SAT gap [m] of each candidate's relative sweep conv(Q0 u Q1) and its part, margin [m], |dpsi_rel|."""
+                  p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """SAT gap [m] of each candidate's relative sweep conv(Q0 u Q1) and its part, margin [m], |dpsi_rel|,
+        and the relative corners Q (n, 8, 2) [m] in the obstacle frame."""
         world, grid = self.world, self.grid
         n = len(k)
         gap = np.empty(n)
         margin = np.empty(n)
         if n == 0:
-            return gap, margin, np.empty(0)
+            return gap, margin, np.empty(0), np.empty((0, 8, 2))
         j = world.part_obstacle[p]
         road = j == _ROAD
         j_safe = np.where(road, 0, j)
@@ -725,12 +753,13 @@ class _Checker:
             degenerate = norm < 1e-12
             unit = axes_all / np.where(degenerate, 1.0, norm)[..., None]
             axes_all = np.where(degenerate[..., None], (1.0, 0.0), unit)
-            proj_q = np.einsum("mad,mvd->mav", axes_all, q[sel])
-            proj_b = np.einsum("mad,mvd->mav", axes_all, vertices)
+            qs = q[sel]
+            proj_q = axes_all[..., 0:1] * qs[:, None, :, 0] + axes_all[..., 1:2] * qs[:, None, :, 1]
+            proj_b = axes_all[..., 0:1] * vertices[:, None, :, 0] + axes_all[..., 1:2] * vertices[:, None, :, 1]
             lo_q, hi_q = proj_q.min(axis=2), proj_q.max(axis=2)
             lo_b, hi_b = proj_b.min(axis=2) - radius[:, None], proj_b.max(axis=2) + radius[:, None]
             gap[sel] = np.maximum(lo_b - hi_q, lo_q - hi_b).max(axis=1)
-        return gap, margin, relative_turn
+        return gap, margin, relative_turn, q
 
     @staticmethod
     def _to_local(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -741,7 +770,7 @@ class _Checker:
         return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
 
     def _confirm_collisions(self, order: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, cand_p: np.ndarray,
-                            margin: np.ndarray, corners: np.ndarray, collides: np.ndarray,
+                            margin: np.ndarray, q: np.ndarray, corners: np.ndarray, collides: np.ndarray,
                             first_time: np.ndarray, ids: list[str | None]) -> None:
         """Ask FCL about the suspect pairs in (trajectory, time) order; stop at each trajectory's first hit."""
         world, grid = self.world, self.grid
@@ -753,26 +782,21 @@ class _Checker:
                 continue
             j = int(world.part_obstacle[cand_p[c]])
             threshold = margin[c] + CONTACT_TOLERANCE
-            points = np.concatenate([corners[k, i], corners[k, i + 1]])
             if world.is_static[j]:
                 if (k, i) in tested_static:
                     continue
                 tested_static.add((k, i))
-                hit_obstacle = self._static_query(points, threshold)
+                hit_obstacle = self._static_query(np.concatenate([corners[k, i], corners[k, i + 1]]), threshold)
             else:
                 # Per-time-step placement: the obstacle at its pose at t_i; the ego sweep is the relative sweep
                 # (corners in the obstacle frame at t_i and t_i+1) mapped back to the world with the t_i pose.
-                pose0, pose1 = grid.poses[j, i], grid.poses[j, i + 1]
-                local = np.concatenate([
-                    self._to_local(corners[k, i][None], pose0[None])[0],
-                    self._to_local(corners[k, i + 1][None], pose1[None])[0],
-                ])
+                pose0 = grid.poses[j, i]
                 c0, s0 = math.cos(pose0[2]), math.sin(pose0[2])
-                points = local @ np.array([[c0, s0], [-s0, c0]]) + pose0[:2]
-                ego = _ego_sweep_object(points)
+                ego = _ego_sweep_object(q[c] @ np.array([[c0, s0], [-s0, c0]]) + pose0[:2])
+                placement = _transform(pose0)
                 hit_obstacle = None
                 for obj in world._fcl_parts[j]:
-                    obj.setTransform(_transform(pose0))
+                    obj.setTransform(placement)
                     if fcl.distance(ego, obj, request, fcl.DistanceResult()) <= threshold:
                         hit_obstacle = j
                         break
