@@ -15,3 +15,6 @@ for _module in pkgutil.iter_modules(failsafe_cli.__path__):
         importlib.import_module(f"failsafe_cli.{_module.name}")
 
 __all__ = ["app"]
+
+if __name__ == "__main__":
+    app()

@@ -107,7 +107,7 @@ class TreePlanner:
         expansions = 0
         termination = Termination.EXHAUSTED
         while open_nodes:
-            if best is not None and best.cost <= open_nodes[0][0]:
+            if best is not None and best.cost <= open_nodes[0][0] + COST_TIE:
                 termination = Termination.OPTIMAL
                 break
             if expansions >= opts.max_expansions:
@@ -127,7 +127,7 @@ class TreePlanner:
                 if best_impact is None or _impact_key(candidate) < _impact_key(best_impact):
                     best_impact = candidate
             for child, edge in children:
-                if best is None or child.lower_bound < best.cost:
+                if best is None or child.lower_bound < best.cost - COST_TIE:
                     heapq.heappush(open_nodes, (child.lower_bound, next(counter), child))
                     edges.append(edge)
         if termination is Termination.EXHAUSTED and best is not None:
@@ -196,7 +196,7 @@ class TreePlanner:
                     child_effort = node.effort + dt * (yaw_edge.sum() - 0.5 * (yaw_edge[0] + yaw_edge[-1]))
                     bound = (weights.time * (t0 + duration + child_state[3] / self.params.a_max)
                              + weights.steering * child_effort)
-                    if bound >= best_cost:
+                    if bound >= best_cost - COST_TIE:
                         continue
                     child = _Node(node.steps + steps, np.concatenate([node.path, segment]),
                                   node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound)
