@@ -1,0 +1,522 @@
+"""The OMPL backend: the tree search's problem solved with OMPL's control planners (KPIECE1, RRT, EST).
+
+This is the only module of the project that imports ``ompl`` (and only inside the worker process).
+
+The problem is exactly the tree search's (:mod:`planner.tree`): the same action set, the same edges, the same
+to-stop completions, the same collision check and the same cost.  Only the choice of which node to grow and
+with which action is OMPL's.
+
+State space
+    ``RealVectorStateSpace(6)``: x [m], y [m], psi [rad], v [m/s], yaw_rate [rad/s], t [s] (time since the
+    start).  Bounds: a box around the reachable stopping region (start +- v0^2 / (2 |b_weakest| a_max) + one
+    vehicle length), v in [0, v0], |yaw_rate| <= max(|yaw_rate0|, v0 / r_turn), t in [0, v0 / (|b_weakest|
+    a_max)], psi within the largest turn reachable in that time.  Default projection (KPIECE1, EST): x, y.
+Control space and quantization
+    ``RealVectorControlSpace(2)`` with both components in [0, 1].  OMPL cannot take a custom control sampler
+    from Python, so the propagator quantizes: u0 picks one of the (b, s) pairs of ``options.actions`` that are
+    admissible from the start state (``floor(u0 * n)``), u1 one of ``options.actions.durations``.  The
+    propagation step size is 1 and the control duration is fixed at 1 step: one OMPL control application is
+    one edge of the quantized duration.  OMPL's own control durations are therefore meaningless; the real
+    time is the state's t.
+Propagator
+    The Extended Model from the start state with the quantized (b, s), for the quantized duration: the child
+    of the tree search's expansion of that state (``TreePlanner._expand``), whose completions were sampled at
+    ``options.dt`` and collision-checked on the whole path from t = 0.  An edge that is not a child there
+    (inadmissible, colliding, reaching the stop, too slow, beyond ``max_depth``) leaves the state unchanged
+    with v = -1, which the validity checker rejects.
+Motion check
+    ``check_trajectories`` accepts only time grids from t = 0, so every OMPL state carries (Python side, keyed
+    by the state's six floats, which OMPL copies bit for bit) its tree node with the sampled path from the
+    start.  Each state's expansion checks its to-stop completions as prefix + completion from t = 0, exactly
+    as the tree does, so moving obstacles are met at the right times.  The edges to the children are the
+    completions' prefixes: they are clear exactly when the completion is clear up to the edge's end.
+Goal
+    An ``ob.Goal`` satisfied when a clear to-stop completion exists from the state (all admissible (b, s) in
+    one batch).  The best completion of every expanded state is kept, and so is the colliding completion with
+    the lowest contact speed.  The start is checked before OMPL runs: straight braking (or any other
+    completion from the start) may already be clear.  OMPL stops at the first goal state; the result is the
+    lowest-cost clear candidate seen.
+Worker process
+    ``solve`` never releases the GIL, so planning runs in a persistent worker process (``spawn`` start method,
+    started lazily, one per seed, shut down at exit).  The parent passes the scenario and the options, waits
+    for at most the remaining budget plus ``HARD_TIMEOUT_MARGIN_S``, and kills a worker that does not answer
+    (then it answers itself from the start's completions, ``termination = timeout``).  Calls are serialized per
+    worker.  The first call (or the first with a new seed) also pays the worker start-up, reported as
+    ``timing_ms["worker_start"]`` and not charged to the budget; call :func:`start_worker` ahead of time.
+Seed and reproducibility
+    ``ou.RNG.setSeed(seed)`` works only before the first planner exists in a process, so it is set when the
+    worker starts and applies per worker: the first call on a fresh worker with a given seed is reproducible
+    when it does not end by the clock (e.g. ``max_expansions`` or a goal reached before the budget); later
+    calls continue that worker's random stream, and time-limited runs are not reproducible.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import os
+import pickle
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field, replace
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .options import PlanOptions
+from .result import Budget, PlanResult, PlanStatus, Termination
+from .tree import TreePlanner, _impact_key
+
+HARD_TIMEOUT_MARGIN_S = 0.25
+"""Extra wait [s] beyond the remaining budget before the parent gives the worker up and kills it."""
+
+WORKER_START_TIMEOUT_S = 60.0  # [s]: importing numpy, fcl, shapely and ompl in a fresh interpreter
+ASSEMBLY_RESERVE_S = 0.003  # [s]: kept free at the end of the budget for building and sending the result
+MAX_WORKERS = 2  # persistent workers kept at once (one per recently used seed)
+
+# Why the search stopped when OMPL reached the goal before the budget ran out and the result is not proven
+# optimal.  ``Termination`` has no value for "first solution" yet (see the module report); until it has,
+# "exhausted" is used and ``stats["goal_reached"]`` tells the two apart.
+_GOAL_REACHED = getattr(Termination, "SOLVED", Termination.EXHAUSTED)
+
+
+# ============================================================================================ parent side
+
+
+def solve_with_ompl(scenario, options: PlanOptions, budget: Budget) -> PlanResult:
+    """Plan a fail-safe stop for ``scenario`` with OMPL's ``options.ompl_planner`` in a worker process.
+
+    Parameters
+    ----------
+    scenario : scenarios.Scenario
+    options : PlanOptions
+        The same options as the tree search; ``ompl_planner`` in {"KPIECE1", "RRT", "EST"}, ``seed`` for the
+        worker's OMPL random generator (see the module docstring: it applies per worker).
+    budget : Budget
+        Started here, after the worker is ready.  The result arrives within the budget plus the transfer
+        overhead (``timing_ms["overhead"]``); a worker that has not answered after the budget plus
+        ``HARD_TIMEOUT_MARGIN_S`` is killed.
+
+    Returns
+    -------
+    PlanResult
+        ``planner = "ompl"``.  Time-limited runs are not reproducible.
+    """
+    worker, start_ms = _worker_for(options.seed)
+    budget.start()
+    with worker.lock:
+        deadline = time.monotonic() + budget.remaining_s()
+        try:
+            reply = worker.request((scenario, options, deadline), budget.remaining_s() + HARD_TIMEOUT_MARGIN_S)
+        except _WorkerTimeout:
+            _discard(worker)
+            return _fallback(scenario, options, budget, start_ms,
+                             f"the OMPL worker did not answer within {budget.milliseconds:.0f} ms + "
+                             f"{HARD_TIMEOUT_MARGIN_S * 1000:.0f} ms and was stopped")
+        except _WorkerDied as error:
+            _discard(worker)
+            return _fallback(scenario, options, budget, start_ms, f"the OMPL worker died: {error}")
+    kind, payload = reply
+    if kind == "error":
+        raise payload
+    result: PlanResult = payload
+    total = budget.elapsed_ms()
+    search = result.timing_ms.get("search", 0.0)
+    timing = {"search": search, "overhead": max(0.0, total - search), "total": total}
+    if start_ms:
+        timing["worker_start"] = start_ms
+    return replace(result, timing_ms=timing)
+
+
+def start_worker(seed: int = 0) -> float:
+    """Start (if needed) the worker for ``seed`` and wait until it is ready; returns the start-up time [ms]
+    (0 when it was running already).  Servers and benchmarks call this before the first timed request."""
+    return _worker_for(seed)[1]
+
+
+def shutdown_workers() -> None:
+    """Stop every worker this process started (also registered with ``atexit``)."""
+    with _WORKERS_LOCK:
+        workers = list(_WORKERS.values())
+        _WORKERS.clear()
+    for worker in workers:
+        worker.stop()
+
+
+class _WorkerTimeout(Exception):
+    pass
+
+
+class _WorkerDied(Exception):
+    pass
+
+
+class _Worker:
+    """One worker process (``python -m planner.ompl_backend``) with a request and a reply pipe.
+
+    A fresh interpreter is started rather than ``multiprocessing``'s "spawn", which re-imports the caller's
+    ``__main__`` (and so breaks scripts without an ``if __name__ == "__main__"`` guard); no fork happens after
+    OMPL or FCL have been initialised in the parent."""
+
+    def __init__(self, seed: int) -> None:
+        self.seed = seed
+        self.lock = threading.Lock()
+        started = time.perf_counter()
+        request_read, request_write = os.pipe()
+        reply_read, reply_write = os.pipe()
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
+        try:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "planner.ompl_backend", str(request_read), str(reply_write), str(seed)],
+                pass_fds=(request_read, reply_write), stdin=subprocess.DEVNULL, env=env)
+        finally:
+            os.close(request_read)
+            os.close(reply_write)
+        self.requests = Connection(request_write, readable=False)
+        self.replies = Connection(reply_read, writable=False)
+        try:
+            ready = self.replies.recv() if self.replies.poll(WORKER_START_TIMEOUT_S) else "no answer"
+        except (EOFError, OSError) as error:
+            ready = repr(error)
+        if ready != "ready":
+            self.stop()
+            raise RuntimeError(f"the OMPL worker failed to start: {ready}")
+        self.start_ms = (time.perf_counter() - started) * 1000.0
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def request(self, message: Any, timeout_s: float) -> Any:
+        try:
+            self.requests.send(message)
+            if not self.replies.poll(timeout_s):
+                raise _WorkerTimeout
+            return self.replies.recv()
+        except (EOFError, OSError) as error:
+            raise _WorkerDied(repr(error)) from None
+
+    def stop(self) -> None:
+        for connection in (self.requests, self.replies) if hasattr(self, "requests") else ():
+            connection.close()
+        if self.process.poll() is None:
+            self.process.kill()
+        self.process.wait(timeout=5.0)
+
+
+_WORKERS: dict[int, _Worker] = {}
+_WORKERS_LOCK = threading.Lock()
+
+
+def _worker_for(seed: int) -> tuple[_Worker, float]:
+    """The running worker for ``seed`` and its start-up time [ms] if it was started by this call, else 0."""
+    with _WORKERS_LOCK:
+        worker = _WORKERS.get(seed)
+        if worker is not None and worker.alive():
+            _WORKERS[seed] = _WORKERS.pop(seed)  # most recently used last
+            return worker, 0.0
+        if worker is not None:
+            _WORKERS.pop(seed).stop()
+        while len(_WORKERS) >= MAX_WORKERS:
+            _WORKERS.pop(next(iter(_WORKERS))).stop()
+        worker = _Worker(seed)
+        _WORKERS[seed] = worker
+        return worker, worker.start_ms
+
+
+def _discard(worker: _Worker) -> None:
+    with _WORKERS_LOCK:
+        if _WORKERS.get(worker.seed) is worker:
+            del _WORKERS[worker.seed]
+    worker.stop()
+
+
+def _fallback(scenario, options: PlanOptions, budget: Budget, start_ms: float, reason: str) -> PlanResult:
+    """The answer when the worker fails: the start's completions only (straight braking included)."""
+    root_only = TreePlanner(scenario, replace(options, max_expansions=1)).solve(Budget(options.budget_ms))
+    total = budget.elapsed_ms()
+    timing = {"search": 0.0, "overhead": total, "total": total}
+    if start_ms:
+        timing["worker_start"] = start_ms
+    termination = Termination.INVALID_START if root_only.status == PlanStatus.NO_SOLUTION else Termination.TIMEOUT
+    return replace(root_only, planner="ompl", termination=termination, timing_ms=timing,
+                   reason=root_only.reason or reason, stats={"ompl_states": 0, "worker_failed": 1},
+                   tree_edges=())
+
+
+atexit.register(shutdown_workers)
+
+
+# ============================================================================================ worker side
+
+
+def _worker_main(requests: Connection, replies: Connection, seed: int) -> None:
+    """Worker process: seed OMPL's generator before anything else of OMPL exists, then serve requests."""
+    try:
+        from ompl import util as ou
+
+        ou.RNG.setSeed(int(seed) + 1)  # OMPL rejects 0
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    except Exception as error:  # pragma: no cover - a broken installation
+        replies.send(f"{type(error).__name__}: {error}")
+        return
+    replies.send("ready")
+    while True:
+        try:
+            scenario, options, deadline = requests.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            reply = ("ok", _OmplSearch(scenario, options).solve(deadline))
+        except Exception as error:
+            error.add_note("in the OMPL worker:\n" + traceback.format_exc())
+            try:
+                pickle.dumps(error)
+            except Exception:
+                error = RuntimeError(f"{type(error).__name__}: {error}\n{traceback.format_exc()}")
+            reply = ("error", error)
+        try:
+            replies.send(reply)
+        except OSError:
+            return
+
+
+@dataclass
+class _Expansion:
+    """What the tree search's expansion of one node gave."""
+
+    pairs: list[tuple[float, int]]  # admissible (b, s), in the action set's order
+    children: dict[tuple[float, int, int], Any]  # (b, s, duration steps) -> (child node, edge xy path)
+    best: Any = None  # lowest-cost clear candidate from this node
+
+
+@dataclass
+class _Counters:
+    propagations: int = 0
+    invalid_propagations: int = 0
+    expansions: int = 0
+    goal_checks: int = 0
+    edges: list[np.ndarray] = field(default_factory=list)
+
+
+class _OmplSearch:
+    """One OMPL planning run in the worker (the tree's nodes, expansions and results, OMPL's choices)."""
+
+    def __init__(self, scenario, options: PlanOptions) -> None:
+        self.scenario = scenario
+        self.options = options
+        self.tree = TreePlanner(scenario, options)
+        self.params = scenario.vehicle
+        self.dt = options.dt
+        self.duration_steps = [int(round(d / options.dt)) for d in options.actions.durations]
+        self.nodes: dict[tuple[float, ...], Any] = {}
+        self.expansions: dict[tuple[float, ...], _Expansion] = {}
+        self.best = None
+        self.best_impact = None
+        self.root = None
+        self.counters = _Counters()
+        self.expansion_seconds = 0.0  # longest single expansion so far (the overrun an expansion may cause)
+
+    # ----------------------------------------------------------------------------------- nodes and edges
+
+    def _key(self, node) -> tuple[float, ...]:
+        return (*(float(v) for v in node.state), node.steps * self.dt)
+
+    def _expand(self, key: tuple[float, ...]) -> _Expansion | None:
+        expansion = self.expansions.get(key)
+        if expansion is not None:
+            return expansion
+        node = self.nodes.get(key)
+        if node is None:
+            return None
+        started = time.perf_counter()
+        solutions, impacts, children = self.tree._expand(node, math.inf)
+        self.expansion_seconds = max(self.expansion_seconds, time.perf_counter() - started)
+        self.counters.expansions += 1
+        order = {(float(b), int(s)): i for i, (b, s) in enumerate(zip(self.tree._b, self.tree._s, strict=True))}
+        pairs = sorted({(c.b, c.s) for c in (*solutions, *impacts)}, key=order.__getitem__)
+        by_action = {}
+        for child, edge in children:
+            b, s, duration = child.actions[-1]
+            by_action[(b, s, int(round(duration / self.dt)))] = (child, edge)
+        expansion = _Expansion(pairs, by_action, min(solutions, key=lambda c: c.cost, default=None))
+        self.expansions[key] = expansion
+        if expansion.best is not None and (self.best is None or expansion.best.cost < self.best.cost):
+            self.best = expansion.best
+        for candidate in impacts:
+            if self.best_impact is None or _impact_key(candidate) < _impact_key(self.best_impact):
+                self.best_impact = candidate
+        return expansion
+
+    def propagate(self, start, control, _duration, result) -> None:
+        """OMPL propagator: one edge of the quantized (b, s, duration); reads everything before writing."""
+        self.counters.propagations += 1
+        key = tuple(start[i] for i in range(6))
+        u0, u1 = control[0], control[1]
+        expansion = self._expand(key)
+        target = None
+        if expansion is not None and expansion.pairs:
+            b, s = expansion.pairs[min(int(u0 * len(expansion.pairs)), len(expansion.pairs) - 1)]
+            steps = self.duration_steps[min(int(u1 * len(self.duration_steps)), len(self.duration_steps) - 1)]
+            target = expansion.children.get((b, s, steps))
+        if target is None:
+            self.counters.invalid_propagations += 1
+            for i in range(6):
+                result[i] = key[i]
+            result[3] = -1.0  # rejected by the validity checker
+            return
+        child, edge = target
+        child_key = self._key(child)
+        if child_key not in self.nodes:
+            self.nodes[child_key] = child
+            self.counters.edges.append(edge)
+        for i in range(6):
+            result[i] = child_key[i]
+
+    @staticmethod
+    def is_valid(state) -> bool:
+        """OMPL validity checker: edges were checked in the propagator; v < 0 marks a rejected edge."""
+        return bool(state[3] >= 0.0)
+
+    def goal_satisfied(self, state) -> bool:
+        """A clear to-stop completion exists from ``state``."""
+        self.counters.goal_checks += 1
+        expansion = self._expand(tuple(state[i] for i in range(6)))
+        return expansion is not None and expansion.best is not None
+
+    # ------------------------------------------------------------------------------------------- the run
+
+    def solve(self, deadline: float) -> PlanResult:
+        budget = Budget(max(0.0, deadline - time.monotonic()) * 1000.0).start()
+        start = self.scenario.initial_state
+        if start.v <= 0.0:
+            return replace(self.tree._standing_result(start.as_array()[None, :], budget), planner="ompl")
+        root = self._root_node(start)
+        if root is None:
+            return replace(self.tree._no_solution(self.tree._inadmissible_reason(start), budget), planner="ompl")
+        self.root = root
+        root_key = self._key(root)
+        self.nodes[root_key] = root
+        self._expand(root_key)
+        ompl_status = "not run"
+        ompl_states = 1
+        if self.best is None and time.monotonic() < deadline - ASSEMBLY_RESERVE_S:
+            ompl_status, ompl_states = self._run_ompl(root, deadline)
+        return self._result(budget, deadline, ompl_status, ompl_states)
+
+    def _root_node(self, start):
+        """The tree search's root node, or None for an inadmissible start."""
+        from primitives import is_admissible
+
+        if not is_admissible(start, self.params, self.tree._b, self.tree._s).any():
+            return None
+        from .tree import _Node
+
+        return _Node(0, start.as_array()[None, :], (), 0.0,
+                     self.options.weights.time * start.v / self.params.a_max)
+
+    def _run_ompl(self, root, deadline: float) -> tuple[str, int]:
+        from ompl import base as ob
+        from ompl import control as oc
+
+        space = ob.RealVectorStateSpace(6)
+        bounds = ob.RealVectorBounds(6)
+        for i, (low, high) in enumerate(self._state_bounds()):
+            bounds.setLow(i, low)
+            bounds.setHigh(i, high)
+        space.setBounds(bounds)
+        space.registerDefaultProjection(ob.RealVectorOrthogonalProjectionEvaluator(space, [0, 1]))
+        controls = oc.RealVectorControlSpace(space, 2)
+        control_bounds = ob.RealVectorBounds(2)
+        control_bounds.setLow(0.0)
+        control_bounds.setHigh(1.0)
+        controls.setBounds(control_bounds)
+        si = oc.SpaceInformation(space, controls)
+        si.setStateValidityChecker(self.is_valid)
+        si.setStatePropagator(self.propagate)
+        si.setPropagationStepSize(1.0)
+        si.setMinMaxControlDuration(1, 1)
+        si.setup()
+
+        search = self
+
+        class StopGoal(ob.Goal):
+            def isSatisfied(self, state, *_distance) -> bool:  # noqa: N802 - OMPL's name
+                return search.goal_satisfied(state)
+
+        problem = ob.ProblemDefinition(si)
+        start_state = si.allocState()
+        for i, value in enumerate(self._key(root)):
+            start_state[i] = value
+        problem.addStartState(start_state)
+        goal = StopGoal(si)
+        problem.setGoal(goal)
+        planner = {"KPIECE1": oc.KPIECE1, "RRT": oc.RRT, "EST": oc.EST}[self.options.ompl_planner](si)
+        planner.setProblemDefinition(problem)
+        planner.setup()
+        max_expansions = self.options.max_expansions
+
+        def stop() -> bool:
+            reserve = ASSEMBLY_RESERVE_S + self.expansion_seconds
+            return (time.monotonic() >= deadline - reserve or self.counters.expansions >= max_expansions
+                    or self._exhausted())
+
+        status = planner.solve(ob.PlannerTerminationCondition(stop))
+        data = ob.PlannerData(si)
+        planner.getPlannerData(data)
+        return str(status), int(data.numVertices())
+
+    def _exhausted(self) -> bool:
+        """Every node reachable within max_depth was reached and expanded (the finite graph is explored)."""
+        if len(self.expansions) < len(self.nodes):
+            return False
+        return all(self._key(child) in self.nodes for expansion in self.expansions.values()
+                   for child, _ in expansion.children.values())
+
+    def _state_bounds(self) -> list[tuple[float, float]]:
+        start, params = self.scenario.initial_state, self.params
+        weakest = abs(max(self.options.actions.b_values))
+        reach = start.v**2 / (2.0 * weakest * params.a_max) + params.length
+        t_max = start.v / (weakest * params.a_max)
+        yaw_max = max(abs(start.yaw_rate), start.v / params.r_turn) * 1.01 + 1e-3
+        turn = min(yaw_max * t_max, 2.0 * math.pi) + 0.1
+        return [(start.x - reach, start.x + reach), (start.y - reach, start.y + reach),
+                (start.psi - turn, start.psi + turn), (0.0, start.v), (-yaw_max, yaw_max), (0.0, t_max + self.dt)]
+
+    def _result(self, budget: Budget, deadline: float, ompl_status: str, ompl_states: int) -> PlanResult:
+        counters = self.counters
+        if self.best is not None:
+            chosen, status = self.best, PlanStatus.COLLISION_FREE
+            optimal = chosen.cost <= self.root.lower_bound + 1e-9
+            termination = Termination.OPTIMAL if optimal else _GOAL_REACHED
+        else:
+            chosen, status = self.best_impact, PlanStatus.IMPACT_MINIMIZED
+            if self._exhausted():
+                termination = Termination.EXHAUSTED
+            elif counters.expansions >= self.options.max_expansions:
+                termination = Termination.EXPANSION_LIMIT
+            else:
+                termination = Termination.TIMEOUT
+        stats = {
+            "ompl_states": ompl_states,
+            "nodes": len(self.nodes),
+            "expansions": counters.expansions,
+            "propagations": counters.propagations,
+            "invalid_propagations": counters.invalid_propagations,
+            "goal_checks": counters.goal_checks,
+            "goal_reached": int(self.best is not None),
+            "ompl_exact_solution": int(ompl_status == "Exact solution"),
+        }
+        result = self.tree._result(chosen, status, termination, budget, stats, tuple(counters.edges))
+        return replace(result, planner="ompl")
+
+
+if __name__ == "__main__":  # the worker process: python -m planner.ompl_backend REQUEST_FD REPLY_FD SEED
+    _worker_main(Connection(int(sys.argv[1]), writable=False), Connection(int(sys.argv[2]), readable=False),
+                 int(sys.argv[3]))
