@@ -317,6 +317,7 @@ class _OmplSearch:
         self.duration_steps = [int(round(d / options.dt)) for d in options.actions.durations]
         self.nodes: dict[tuple[float, ...], Any] = {}
         self.expansions: dict[tuple[float, ...], _Expansion] = {}
+        self.unreached: set[tuple[float, ...]] = set()  # children known from an expansion, not yet an OMPL state
         self.best = None
         self.best_impact = None
         self.root = None
@@ -345,6 +346,9 @@ class _OmplSearch:
         for child, edge in children:
             b, s, duration = child.actions[-1]
             by_action[(b, s, int(round(duration / self.dt)))] = (child, edge)
+            child_key = self._key(child)
+            if child_key not in self.nodes:
+                self.unreached.add(child_key)
         expansion = _Expansion(pairs, by_action, min(solutions, key=lambda c: c.cost, default=None))
         self.expansions[key] = expansion
         if expansion.best is not None and (self.best is None or expansion.best.cost < self.best.cost):
@@ -375,6 +379,7 @@ class _OmplSearch:
         child_key = self._key(child)
         if child_key not in self.nodes:
             self.nodes[child_key] = child
+            self.unreached.discard(child_key)
             self.counters.edges.append(edge)
         for i in range(6):
             result[i] = child_key[i]
@@ -408,7 +413,7 @@ class _OmplSearch:
         ompl_states = 1
         if self.best is None and time.monotonic() < deadline - ASSEMBLY_RESERVE_S:
             ompl_status, ompl_states = self._run_ompl(root, deadline)
-        return self._result(budget, deadline, ompl_status, ompl_states)
+        return self._result(budget, ompl_status, ompl_states)
 
     def _root_node(self, start):
         """The tree search's root node, or None for an inadmissible start."""
@@ -474,10 +479,7 @@ class _OmplSearch:
 
     def _exhausted(self) -> bool:
         """Every node reachable within max_depth was reached and expanded (the finite graph is explored)."""
-        if len(self.expansions) < len(self.nodes):
-            return False
-        return all(self._key(child) in self.nodes for expansion in self.expansions.values()
-                   for child, _ in expansion.children.values())
+        return not self.unreached and len(self.expansions) == len(self.nodes)
 
     def _state_bounds(self) -> list[tuple[float, float]]:
         start, params = self.scenario.initial_state, self.params
@@ -489,7 +491,7 @@ class _OmplSearch:
         return [(start.x - reach, start.x + reach), (start.y - reach, start.y + reach),
                 (start.psi - turn, start.psi + turn), (0.0, start.v), (-yaw_max, yaw_max), (0.0, t_max + self.dt)]
 
-    def _result(self, budget: Budget, deadline: float, ompl_status: str, ompl_states: int) -> PlanResult:
+    def _result(self, budget: Budget, ompl_status: str, ompl_states: int) -> PlanResult:
         counters = self.counters
         if self.best is not None:
             chosen, status = self.best, PlanStatus.COLLISION_FREE
