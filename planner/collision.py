@@ -105,7 +105,6 @@ DEFAULT_CLEARANCE_HORIZON = 2.0
 
 EGO_HALF_HEIGHT = 1.0  # [m], z half-extent of the ego prism: strictly more than the obstacles' so that 3D = 2D
 OBSTACLE_HALF_HEIGHT = 0.5  # [m]
-_INTERVALS_PER_BLOCK = 4  # sample intervals per narrow-phase block (early exit after a trajectory's first hit)
 MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into triangles (keeps SAT arrays small)
 _ROAD = -1  # obstacle index of the road-boundary pseudo obstacle
 
@@ -353,6 +352,31 @@ class CollisionWorld:
         self.part_reach = np.array(
             [float(np.max(np.hypot(*v.T))) + r for v, r in zip(part_vertices, part_radius, strict=True)]
         ) if part_vertices else np.zeros(0)
+        # Vertices by part count, (P, count, 2), rows of other counts zero: the SAT gathers them by part index.
+        self._vertices_by_count = {
+            int(n): np.array([v if len(v) == n else np.zeros((n, 2)) for v in part_vertices])
+            for n in np.unique(self.part_count)
+        }
+        # Unit edge normals by part count, (2, P, count): x and y components.
+        self._normals_by_count = {}
+        for n, vertices in self._vertices_by_count.items():
+            edges = np.roll(vertices, -1, axis=1) - vertices
+            length = np.hypot(edges[..., 0], edges[..., 1])
+            length[length < 1e-12] = 1.0
+            self._normals_by_count[n] = np.stack([-edges[..., 1], edges[..., 0]]) / length
+        # Two pre-filter axes per part (unit, in the obstacle's local frame) and the part's extent along each:
+        # the local x and y axes, or for road segments their normal and direction.
+        self.prefilter_axes = np.zeros((len(part_vertices), 2, 2))
+        self.prefilter_extent = np.zeros((len(part_vertices), 2, 2))  # (P, axis, lo/hi), [m]
+        for p, (v, r) in enumerate(zip(part_vertices, part_radius, strict=True)):
+            axes = np.eye(2)
+            if part_obstacle[p] == _ROAD:
+                d = (v[1] - v[0]) / np.hypot(*(v[1] - v[0]))
+                axes = np.array([[-d[1], d[0]], d])
+            proj = v @ axes.T  # (n, 2)
+            self.prefilter_axes[p] = axes
+            self.prefilter_extent[p, :, 0] = proj.min(axis=0) - r
+            self.prefilter_extent[p, :, 1] = proj.max(axis=0) + r
         self._grid_cache: OrderedDict[bytes, _TimeGridCache] = OrderedDict()
 
     # -------------------------------------------------------------------------------------- construction
@@ -531,6 +555,7 @@ def check_trajectories(
     exclude_ids: Iterable[str] | None = None,
     vehicle_size: tuple[float, float] | None = None,
     clearance_horizon: float = DEFAULT_CLEARANCE_HORIZON,
+    t_offset: float = 0.0,
 ) -> CollisionReport:
     """Check K ego trajectories sampled at common times against obstacles and the road (see module docstring).
 
@@ -548,6 +573,10 @@ def check_trajectories(
         The ego footprint; defaults to the scenario's vehicle (required for a world built without one).
     clearance_horizon : float, [m]
         Cap of ``min_clearance``; larger values examine more pairs (slower).
+    t_offset : float, [s]
+        Absolute (scenario) time of ``t[0]``: the obstacles are taken at ``t_offset + t`` and the reported
+        times (``first_collision_time``, ``first_off_road_time``) are absolute.  Lets a caller check only the
+        part of a trajectory after a known-clear prefix.
 
     Returns
     -------
@@ -556,6 +585,9 @@ def check_trajectories(
     t, poses = _validate(t, poses)
     if not (clearance_horizon >= 0.0 and math.isfinite(clearance_horizon)):
         raise CollisionInputError(f"clearance_horizon must be finite and >= 0 m, got {clearance_horizon!r}")
+    if not math.isfinite(t_offset):
+        raise CollisionInputError(f"t_offset must be finite, got {t_offset!r}")
+    t_offset = float(t_offset)
     if isinstance(scenario_or_world, CollisionWorld):
         world = scenario_or_world
         excluded = frozenset(exclude_ids or ())
@@ -576,18 +608,19 @@ def check_trajectories(
     if len(t) == 1:  # a single sample: one zero-length interval
         t = np.array([0.0, 0.0])
         poses = np.repeat(poses, 2, axis=1)
-        grid_t = np.array([0.0, 1.0])  # any increasing grid; only the pose at 0 matters
+        grid_t = np.array([0.0, 1.0]) + t_offset  # any increasing grid; only the pose at t_offset matters
     else:
-        grid_t = t
-    return _Checker(world, t, grid_t, poses, length, width, excluded, clearance_horizon).run()
+        grid_t = t + t_offset if t_offset else t
+    return _Checker(world, t, grid_t, poses, length, width, excluded, clearance_horizon, t_offset).run()
 
 
 class _Checker:
     """One call of :func:`check_trajectories` (holds the per-call arrays; not part of the API)."""
 
     def __init__(self, world: CollisionWorld, t: np.ndarray, grid_t: np.ndarray, poses: np.ndarray,
-                 length: float, width: float, excluded: frozenset[str], horizon: float) -> None:
+                 length: float, width: float, excluded: frozenset[str], horizon: float, t_offset: float) -> None:
         self.world, self.t, self.poses = world, t, poses
+        self.times = t + t_offset  # absolute sample times, [s] (what the report gives)
         self.length, self.width, self.horizon = length, width, horizon
         self.half_diagonal = 0.5 * math.hypot(length, width)
         self.grid = world.time_grid(grid_t)
@@ -600,21 +633,18 @@ class _Checker:
         self.active_obstacle = np.array([i not in excluded for i in world.ids], dtype=bool)
 
     def run(self) -> CollisionReport:
-        n_traj = self.poses.shape[0]
+        n_traj, n_intervals = self.poses.shape[0], len(self.t) - 1
+        world = self.world
         collides = np.zeros(n_traj, dtype=bool)
         first_time = np.full(n_traj, np.nan)
         ids: list[str | None] = [None] * n_traj
-        clearance = np.full(n_traj, self.horizon)
         off_road = np.zeros(n_traj, dtype=bool)
         first_off = np.full(n_traj, np.nan)
-        margin_out = np.zeros(n_traj)
-        bound_out = np.full(n_traj, CONTACT_TOLERANCE)
         if n_traj == 0:
-            return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
-                                   bound_out, True, self.horizon)
+            return CollisionReport(collides, first_time, ids, np.zeros(0), off_road, first_off, np.zeros(0),
+                                   np.zeros(0), True, self.horizon)
 
         corners = footprint_corners(self.poses, self.length, self.width)  # (K, T, 4, 2)
-        start, end = corners[:, :-1], corners[:, 1:]  # (K, T-1, 4, 2)
         delta = self.poses[:, 1:] - self.poses[:, :-1]
         dpsi = np.abs(_wrap_angle(delta[..., 2]))  # (K, T-1)
         chord = np.hypot(delta[..., 0], delta[..., 1])
@@ -622,92 +652,138 @@ class _Checker:
         arc = chord * np.where(half_turn > 1e-9, half_turn / np.maximum(np.sin(half_turn), 1e-300), 1.0)
         ego_accel = arc * dpsi + self.half_diagonal * dpsi**2  # A in the module docstring, [m]
         ego_margin = ego_accel / 8.0
-        margin_out[:] = ego_margin.max(axis=1)
+        margin_out = ego_margin.max(axis=1)
         bound_out = (2.0 * ego_margin + 0.5 * self.half_diagonal * dpsi).max(axis=1) + CONTACT_TOLERANCE
 
-        # ---- broad phase 1: trajectory AABBs vs part AABBs over all time
-        reach = ego_margin + CONTACT_TOLERANCE + self.horizon  # (K, T-1)
-        sweep_min = np.minimum(start.min(axis=2), end.min(axis=2)) - reach[..., None]  # (K, T-1, 2)
-        sweep_max = np.maximum(start.max(axis=2), end.max(axis=2)) + reach[..., None]
-        traj_min, traj_max = sweep_min.min(axis=1), sweep_max.max(axis=1)  # (K, 2)
+        k, i, p = self._broad_phase(corners, ego_margin)
+        q, margin, relative_turn = self._relative(corners, ego_accel, k, i, p, dpsi, arc)
+        threshold = margin + CONTACT_TOLERANCE
+        lower = self._prefilter_gap(q, p)  # a lower bound of the SAT gap, [m]
+        road = world.part_obstacle[p] == _ROAD
+        on_obstacle = ~road
+
+        # ---- stage 1: the exact SAT on every pair the pre-filter cannot separate within the contact threshold
+        gap = np.full(len(k), np.inf)
+        computed = lower <= threshold
+        gap[computed] = self._sat(q[computed], p[computed])
+        overlapping = gap <= 0.0  # the SAT is exact for overlap: these pairs touch or intersect
+        near = computed & ~overlapping & (gap <= threshold)  # 0 < SAT gap <= threshold: FCL decides
+
+        first_hit = np.full(n_traj, n_intervals)  # interval of the first collision (n_intervals: none)
+        sat_hit = overlapping & on_obstacle
+        np.minimum.at(first_hit, k[sat_hit], i[sat_hit])
+        owner = np.full(n_traj, -1)
+        self._confirm_collisions(np.flatnonzero(near & on_obstacle), k, i, p, gap, margin, q, corners,
+                                 first_hit, owner)
+        # The obstacle of a collision the SAT decided: the deepest overlapping pair in that interval.
+        decided = sat_hit & (i == first_hit[k]) & (owner[k] < 0)
+        if np.any(decided):
+            index = np.flatnonzero(decided)
+            index = index[np.lexsort((gap[index] - margin[index], k[index]))]
+            first_k, at = np.unique(k[index], return_index=True)
+            owner[first_k] = world.part_obstacle[p[index[at]]]
+        collides[:] = first_hit < n_intervals
+        first_time[collides] = self.times[first_hit[collides]]
+        for kk in np.flatnonzero(collides):
+            ids[kk] = world.ids[owner[kk]]
+
+        if world.road_geometry is not None:
+            first_off_i = np.full(n_traj, n_intervals)
+            start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
+            first_off_i[~start_inside] = 0  # reported at t[0]
+            road_hit = overlapping & road
+            np.minimum.at(first_off_i, k[road_hit], i[road_hit])
+            self._confirm_off_road(np.flatnonzero(near & road), k, i, gap, margin, corners, first_off_i)
+            off_road[:] = first_off_i < n_intervals
+            first_off[off_road] = self.times[first_off_i[off_road]]
+
+        # ---- clearance: min over the obstacle pairs (up to a colliding trajectory's first collision interval)
+        examined = on_obstacle & (i <= first_hit[k])
+        np.maximum.at(margin_out, k[examined], margin[examined])
+        pair_bound = 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE
+        np.maximum.at(bound_out, k[examined], pair_bound[examined])
+        clearance = np.full(n_traj, self.horizon)
+        value = gap - margin
+        done = examined & computed
+        np.minimum.at(clearance, k[done], value[done])
+        # Pairs whose pre-filter bound (lower - margin) is not below the current minimum cannot lower it: the
+        # SAT runs first on each trajectory's most promising pair, then on what can still lower the minimum.
+        lower_value = lower - margin
+        for pass_ in range(2):
+            todo = np.flatnonzero(examined & ~computed & (lower_value < clearance[k]))
+            if todo.size == 0:
+                break
+            if pass_ == 0:
+                todo = todo[np.lexsort((lower_value[todo], k[todo]))]
+                todo = todo[np.unique(k[todo], return_index=True)[1]]
+            gap[todo] = self._sat(q[todo], p[todo])
+            computed[todo] = True
+            np.minimum.at(clearance, k[todo], gap[todo] - margin[todo])
+        clearance = np.minimum(clearance, self.horizon)
+        clearance[collides] = np.minimum(clearance[collides], 0.0)
+        return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
+                               bound_out, True, self.horizon)
+
+    def _broad_phase(self, corners: np.ndarray, ego_margin: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidate (trajectory, interval, part) triples whose AABBs overlap: the ego sweep AABB inflated by
+        the contact threshold against the part's interval AABB inflated by the clearance horizon (obstacle
+        parts only: the road needs no clearance)."""
         world, grid = self.world, self.grid
         part_obstacle = world.part_obstacle
-        part_active = np.ones(len(part_obstacle), dtype=bool)
-        obstacle_parts = part_obstacle >= 0
-        part_active[obstacle_parts] = self.active_obstacle[part_obstacle[obstacle_parts]]
-        totals = grid.part_total_boxes
+        n_parts = len(part_obstacle)
+        empty = np.zeros(0, dtype=np.int64)
+        if n_parts == 0:
+            return empty, empty, empty
+        reach = ego_margin + CONTACT_TOLERANCE  # (K, T-1)
+        sweep_min = np.minimum(corners[:, :-1].min(axis=2), corners[:, 1:].min(axis=2)) - reach[..., None]
+        sweep_max = np.maximum(corners[:, :-1].max(axis=2), corners[:, 1:].max(axis=2)) + reach[..., None]
+        is_obstacle = part_obstacle >= 0
+        part_active = np.ones(n_parts, dtype=bool)
+        part_active[is_obstacle] = self.active_obstacle[part_obstacle[is_obstacle]]
+        grow = np.where(is_obstacle, self.horizon, 0.0)
+        totals = grid.part_total_boxes + grow[:, None] * np.array([-1.0, -1.0, 1.0, 1.0])
+        traj_min, traj_max = sweep_min.min(axis=1), sweep_max.max(axis=1)  # (K, 2)
         overlap = (
             (traj_min[:, None, 0] <= totals[None, :, 2]) & (traj_max[:, None, 0] >= totals[None, :, 0])
             & (traj_min[:, None, 1] <= totals[None, :, 3]) & (traj_max[:, None, 1] >= totals[None, :, 1])
             & part_active[None, :]
         )
         pair_k, pair_p = np.nonzero(overlap)
-
-        # ---- broad phase 2: interval AABBs of those pairs
-        boxes = grid.part_boxes[pair_p]  # (n_pairs, T-1, 4)
-        present = np.ones(boxes.shape[:2], dtype=bool)
-        moving_pair = (part_obstacle[pair_p] >= 0)
-        moving_pair[moving_pair] = ~world.is_static[part_obstacle[pair_p][moving_pair]]
-        if np.any(moving_pair):
-            present[moving_pair] = grid.interval_present[part_obstacle[pair_p][moving_pair]]
-        smin, smax = sweep_min[pair_k], sweep_max[pair_k]
-        hit = (
-            present & (smin[..., 0] <= boxes[..., 2]) & (smax[..., 0] >= boxes[..., 0])
-            & (smin[..., 1] <= boxes[..., 3]) & (smax[..., 1] >= boxes[..., 1])
-        )
-        which_pair, which_interval = np.nonzero(hit)
-        cand_k, cand_p, cand_i = pair_k[which_pair], pair_p[which_pair], which_interval
-
-        # ---- narrow phases, in blocks of sample intervals so that a trajectory stops at its first collision
-        is_road = part_obstacle[cand_p] == _ROAD
-        order = np.argsort(cand_i, kind="stable")
-        cand_k, cand_p, cand_i, is_road = cand_k[order], cand_p[order], cand_i[order], is_road[order]
-        block_starts = np.searchsorted(cand_i, np.arange(0, len(self.t) - 1, _INTERVALS_PER_BLOCK))
-        block_ends = np.append(block_starts[1:], len(cand_i))
-        if world.road_geometry is not None:
-            start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
-            off_road[~start_inside] = True
-            first_off[~start_inside] = 0.0
-        for lo, hi in zip(block_starts, block_ends, strict=True):
-            if lo == hi:
+        if pair_k.size == 0:
+            return empty, empty, empty
+        moving_part = np.zeros(n_parts, dtype=bool)
+        moving_part[is_obstacle] = ~world.is_static[part_obstacle[is_obstacle]]
+        out_k, out_i, out_p = [], [], []
+        for moving in (False, True):
+            sel = moving_part[pair_p] == moving
+            if not np.any(sel):
                 continue
-            k, p, i, road = cand_k[lo:hi], cand_p[lo:hi], cand_i[lo:hi], is_road[lo:hi]
-            keep = np.where(road, ~off_road[k], ~collides[k])
-            if not np.any(keep):
-                continue
-            k, p, i, road = k[keep], p[keep], i[keep], road[keep]
-            gap, margin, relative_turn, q = self._sat_gaps(corners, ego_accel, k, i, p, dpsi, arc)
-            on_obstacle = ~road
-            if np.any(on_obstacle):
-                np.minimum.at(clearance, k[on_obstacle], (gap - margin)[on_obstacle])
-                np.maximum.at(margin_out, k[on_obstacle], margin[on_obstacle])
-                pair_bound = 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE
-                np.maximum.at(bound_out, k[on_obstacle], pair_bound[on_obstacle])
-            suspect = gap <= margin + CONTACT_TOLERANCE
-            # FCL narrow phase on what the SAT cannot separate, in (trajectory, time) order.
-            chosen = np.flatnonzero(suspect & on_obstacle)
-            chosen = chosen[np.lexsort((i[chosen], k[chosen]))]
-            self._confirm_collisions(chosen, k, i, p, margin, q, corners, collides, first_time, ids)
-            if world.road_geometry is not None:
-                chosen = np.flatnonzero(suspect & road)
-                chosen = chosen[np.lexsort((i[chosen], k[chosen]))]
-                self._confirm_off_road(chosen, k, i, margin, corners, off_road, first_off)
-        clearance = np.minimum(clearance, self.horizon)
-        clearance[collides] = np.minimum(clearance[collides], 0.0)
-        return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
-                               bound_out, True, self.horizon)
+            pk, pp = pair_k[sel], pair_p[sel]
+            smin, smax = sweep_min[pk], sweep_max[pk]  # (n, T-1, 2)
+            g = grow[pp]
+            if moving:
+                boxes = grid.part_boxes[pp]  # (n, T-1, 4)
+                hit = grid.interval_present[part_obstacle[pp]].copy()
+            else:  # static parts and the road: one box for all intervals
+                boxes = grid.part_boxes[pp, 0][:, None, :]
+                hit = np.ones(smin.shape[:2], dtype=bool)
+            hit &= (smin[..., 0] <= boxes[..., 2] + g[:, None]) & (smax[..., 0] >= boxes[..., 0] - g[:, None])
+            hit &= (smin[..., 1] <= boxes[..., 3] + g[:, None]) & (smax[..., 1] >= boxes[..., 1] - g[:, None])
+            which, interval = np.nonzero(hit)
+            out_k.append(pk[which])
+            out_i.append(interval)
+            out_p.append(pp[which])
+        return np.concatenate(out_k), np.concatenate(out_i), np.concatenate(out_p)
 
-    def _sat_gaps(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
-                  p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """SAT gap [m] of each candidate's relative sweep conv(Q0 u Q1) and its part, margin [m], |dpsi_rel|,
-        and the relative corners Q (n, 8, 2) [m] in the obstacle frame."""
+    def _relative(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
+                  p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Relative corners Q (n, 8, 2) [m] of each candidate in its obstacle's frame (start then end), the
+        margin of the relative sweep [m] and |dpsi_rel| [rad]."""
         world, grid = self.world, self.grid
         n = len(k)
-        gap = np.empty(n)
-        margin = np.empty(n)
         if n == 0:
-            return gap, margin, np.empty(0), np.empty((0, 8, 2))
+            return np.zeros((0, 8, 2)), np.zeros(0), np.zeros(0)
         j = world.part_obstacle[p]
         road = j == _ROAD
         j_safe = np.where(road, 0, j)
@@ -729,37 +805,64 @@ class _Checker:
         travel = np.hypot(*(pose1[:, :2] - pose0[:, :2]).T)
         w1 = arc[k, i] + self.half_diagonal * dpsi[k, i] + travel
         w0 = 0.5 * (np.hypot(*np.moveaxis(q0, -1, 0)) + np.hypot(*np.moveaxis(q1, -1, 0))).max(axis=1) + 0.5 * w1
-        margin[:] = (ego_accel[k, i] + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0 + kink_pos + kink_psi * w0
-        q = np.concatenate([q0, q1], axis=1)  # (n, 8, 2)
-        # Axes of the ego sweep: rectangle edge directions at both ends and the 16 corner-to-corner bridges.
+        margin = (ego_accel[k, i] + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0 + kink_pos + kink_psi * w0
+        return np.concatenate([q0, q1], axis=1), margin, relative_turn
+
+    def _prefilter_gap(self, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Separation [m] of the relative sweep and its part along the part's two pre-filter axes: a lower
+        bound of the SAT gap (and so of the distance)."""
+        if len(p) == 0:
+            return np.zeros(0)
+        world = self.world
+        proj = np.matmul(world.prefilter_axes[p], q.transpose(0, 2, 1))  # (n, 2, 8)
+        extent = world.prefilter_extent[p]  # (n, 2, 2)
+        separation = np.maximum(extent[..., 0] - proj.max(axis=2), proj.min(axis=2) - extent[..., 1])
+        return separation.max(axis=1)
+
+    def _sat(self, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """SAT gap [m] of each relative sweep conv(Q) (n, 8, 2) and its part p (n,): the largest separation
+        along the edge normals of both, the bridge directions of the hull and, for discs, the centre-to-corner
+        directions (a lower bound of the distance; <= 0 exactly when they intersect or touch)."""
+        world = self.world
+        n = len(p)
+        gap = np.empty(n)
+        if n == 0:
+            return gap
+        q0, q1 = q[:, :4], q[:, 4:]
+        # Axes of the ego sweep: rectangle edge directions at both ends and the 16 corner-to-corner bridges
+        # (the hull's edges are among them); their normals are the ego-side SAT axes.
         ego_axes = np.concatenate([
             q0[:, 1:3] - q0[:, 0:2], q1[:, 1:3] - q1[:, 0:2],
             (q1[:, None, :, :] - q0[:, :, None, :]).reshape(n, 16, 2),
         ], axis=1)
-        ego_normals = np.stack([-ego_axes[..., 1], ego_axes[..., 0]], axis=-1)  # (n, 20, 2)
+        ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 20)
+        qx, qy = q[..., 0].T, q[..., 1].T  # (8, n): point-major, so that min/max reduce over the first axis
         counts = world.part_count[p]
-        for count in np.unique(counts):
-            sel = np.flatnonzero(counts == count)
-            vertices = np.stack([world.part_vertices[pp] for pp in p[sel]])  # (m, count, 2)
-            radius = world.part_radius[p[sel]]
-            axes = [ego_normals[sel]]
+        groups = np.unique(counts)
+        for count in groups:
+            sel = np.flatnonzero(counts == count) if len(groups) > 1 else slice(None)
+            ps = p[sel]
+            vertices = world._vertices_by_count[int(count)][ps]  # (m, count, 2)
             if count >= 2:
-                edges = np.roll(vertices, -1, axis=1) - vertices
-                axes.append(np.stack([-edges[..., 1], edges[..., 0]], axis=-1))
-            if count == 1:  # discs: the centre-to-corner directions make the gap the exact distance
-                axes.append(q[sel] - vertices)
-            axes_all = np.concatenate(axes, axis=1)
-            norm = np.hypot(axes_all[..., 0], axes_all[..., 1])
+                extra_x, extra_y = world._normals_by_count[int(count)][:, ps]  # (2, m, count) unit edge normals
+            else:  # discs: the centre-to-corner directions make the gap the exact distance
+                extra_x, extra_y = (qx[:, sel] - vertices[:, 0, 0]).T, (qy[:, sel] - vertices[:, 0, 1]).T
+            ax = np.concatenate([ego_x[sel], extra_x], axis=1)  # (m, A)
+            ay = np.concatenate([ego_y[sel], extra_y], axis=1)
+            norm = np.hypot(ax, ay)
             degenerate = norm < 1e-12
-            unit = axes_all / np.where(degenerate, 1.0, norm)[..., None]
-            axes_all = np.where(degenerate[..., None], (1.0, 0.0), unit)
-            qs = q[sel]
-            proj_q = axes_all[..., 0:1] * qs[:, None, :, 0] + axes_all[..., 1:2] * qs[:, None, :, 1]
-            proj_b = axes_all[..., 0:1] * vertices[:, None, :, 0] + axes_all[..., 1:2] * vertices[:, None, :, 1]
-            lo_q, hi_q = proj_q.min(axis=2), proj_q.max(axis=2)
-            lo_b, hi_b = proj_b.min(axis=2) - radius[:, None], proj_b.max(axis=2) + radius[:, None]
-            gap[sel] = np.maximum(lo_b - hi_q, lo_q - hi_b).max(axis=1)
-        return gap, margin, relative_turn, q
+            norm[degenerate] = 1.0
+            ax /= norm
+            ay /= norm
+            ax[degenerate] = 1.0
+            proj_q = qx[:, sel, None] * ax + qy[:, sel, None] * ay  # (8, m, A)
+            vx, vy = vertices[..., 0].T, vertices[..., 1].T  # (count, m)
+            proj_b = vx[:, :, None] * ax + vy[:, :, None] * ay  # (count, m, A)
+            radius = world.part_radius[ps][:, None]
+            separation = np.maximum(proj_b.min(axis=0) - radius - proj_q.max(axis=0),
+                                    proj_q.min(axis=0) - proj_b.max(axis=0) - radius)
+            gap[sel] = separation.max(axis=1)
+        return gap
 
     @staticmethod
     def _to_local(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -769,16 +872,21 @@ class _Checker:
         dy = points[..., 1] - pose[:, None, 1]
         return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
 
-    def _confirm_collisions(self, order: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, cand_p: np.ndarray,
-                            margin: np.ndarray, q: np.ndarray, corners: np.ndarray, collides: np.ndarray,
-                            first_time: np.ndarray, ids: list[str | None]) -> None:
-        """Ask FCL about the suspect pairs in (trajectory, time) order; stop at each trajectory's first hit."""
+    def _confirm_collisions(self, near: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, cand_p: np.ndarray,
+                            gap: np.ndarray, margin: np.ndarray, q: np.ndarray, corners: np.ndarray,
+                            first_hit: np.ndarray, owner: np.ndarray) -> None:
+        """FCL on the near pairs (0 < SAT gap <= threshold) before each trajectory's first SAT-decided
+        collision, in (trajectory, time, gap) order; stop at each trajectory's first hit."""
+        near = near[cand_i[near] < first_hit[cand_k[near]]]
+        if near.size == 0:
+            return
+        near = near[np.lexsort((gap[near], cand_i[near], cand_k[near]))]
         world, grid = self.world, self.grid
         tested_static: set[tuple[int, int]] = set()
         request = fcl.DistanceRequest()
-        for c in order:
+        for c in near:
             k, i = int(cand_k[c]), int(cand_i[c])
-            if collides[k]:
+            if i >= first_hit[k]:
                 continue
             j = int(world.part_obstacle[cand_p[c]])
             threshold = margin[c] + CONTACT_TOLERANCE
@@ -801,9 +909,8 @@ class _Checker:
                         hit_obstacle = j
                         break
             if hit_obstacle is not None:
-                collides[k] = True
-                first_time[k] = self.t[i]
-                ids[k] = world.ids[hit_obstacle]
+                first_hit[k] = i
+                owner[k] = hit_obstacle
 
     def _static_query(self, points: np.ndarray, threshold: float) -> int | None:
         """Nearest active static obstacle within ``threshold`` [m] of the sweep of ``points``, via the manager."""
@@ -828,21 +935,25 @@ class _Checker:
         world._static_manager.distance(ego, fcl.DistanceData(), callback)
         return best[1] if best[0] <= threshold else None
 
-    def _confirm_off_road(self, order: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, margin: np.ndarray,
-                          corners: np.ndarray, off_road: np.ndarray, first_off: np.ndarray) -> None:
-        """FCL distance of suspect sweeps to the road's wall mesh, in time order per trajectory."""
+    def _confirm_off_road(self, near: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, gap: np.ndarray,
+                          margin: np.ndarray, corners: np.ndarray, first_off: np.ndarray) -> None:
+        """FCL distance of the near sweeps to the road's wall mesh, in time order per trajectory, before each
+        trajectory's first off-road interval found so far."""
+        near = near[cand_i[near] < first_off[cand_k[near]]]
+        if near.size == 0:
+            return
+        near = near[np.lexsort((gap[near], cand_i[near], cand_k[near]))]
         walls = self.world._road_walls
         request = fcl.DistanceRequest()
         tested: set[tuple[int, int]] = set()
-        for c in order:
+        for c in near:
             k, i = int(cand_k[c]), int(cand_i[c])
-            if (k, i) in tested or (off_road[k] and first_off[k] <= self.t[i]):
+            if (k, i) in tested or i >= first_off[k]:
                 continue
             tested.add((k, i))
             ego = _ego_sweep_object(np.concatenate([corners[k, i], corners[k, i + 1]]))
             if fcl.distance(ego, walls, request, fcl.DistanceResult()) <= margin[c] + CONTACT_TOLERANCE:
-                off_road[k] = True
-                first_off[k] = self.t[i] if np.isnan(first_off[k]) else min(first_off[k], self.t[i])
+                first_off[k] = i
 
 
 __all__ = [
