@@ -105,6 +105,7 @@ DEFAULT_CLEARANCE_HORIZON = 2.0
 
 EGO_HALF_HEIGHT = 1.0  # [m], z half-extent of the ego prism: strictly more than the obstacles' so that 3D = 2D
 OBSTACLE_HALF_HEIGHT = 0.5  # [m]
+_FIRST_WINDOW = 6  # sample intervals of the first SAT round (from each trajectory's first near pair)
 MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into triangles (keeps SAT arrays small)
 _ROAD = -1  # obstacle index of the road-boundary pseudo obstacle
 
@@ -662,16 +663,33 @@ class _Checker:
         road = world.part_obstacle[p] == _ROAD
         on_obstacle = ~road
 
-        # ---- stage 1: the exact SAT on every pair the pre-filter cannot separate within the contact threshold
+        # ---- stage 1: the exact SAT on the pairs the pre-filter cannot separate within the contact threshold,
+        # first in a window of intervals from each trajectory's first such pair, then (for the trajectories
+        # not decided in that window) on the pairs before the first overlap found.
+        first_off_i = np.full(n_traj, n_intervals)  # interval of the first off-road sweep (n_intervals: none)
+        if world.road_geometry is not None:
+            start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
+            first_off_i[~start_inside] = 0  # reported at t[0]
         gap = np.full(len(k), np.inf)
-        computed = lower <= threshold
-        gap[computed] = self._sat(q[computed], p[computed])
-        overlapping = gap <= 0.0  # the SAT is exact for overlap: these pairs touch or intersect
+        computed = np.zeros(len(k), dtype=bool)
+        wanted = (lower <= threshold) & ~(road & (first_off_i[k] == 0))
+        start = np.full(n_traj, n_intervals)
+        np.minimum.at(start, k[wanted], i[wanted])
+        first_hit = np.full(n_traj, n_intervals)  # interval of the first collision (n_intervals: none)
+        for window in (_FIRST_WINDOW, None):
+            if window is None:
+                todo = wanted & ~computed & (i < np.where(road, first_off_i[k], first_hit[k]))
+            else:
+                todo = wanted & (i < start[k] + window)
+            gap[todo] = self._sat(q[todo], p[todo])
+            computed |= todo
+            overlap = todo & (gap <= 0.0)  # the SAT is exact for overlap: these pairs touch or intersect
+            np.minimum.at(first_hit, k[overlap & on_obstacle], i[overlap & on_obstacle])
+            np.minimum.at(first_off_i, k[overlap & road], i[overlap & road])
+        overlapping = gap <= 0.0
         near = computed & ~overlapping & (gap <= threshold)  # 0 < SAT gap <= threshold: FCL decides
 
-        first_hit = np.full(n_traj, n_intervals)  # interval of the first collision (n_intervals: none)
         sat_hit = overlapping & on_obstacle
-        np.minimum.at(first_hit, k[sat_hit], i[sat_hit])
         owner = np.full(n_traj, -1)
         self._confirm_collisions(np.flatnonzero(near & on_obstacle), k, i, p, gap, margin, q, corners,
                                  first_hit, owner)
@@ -688,11 +706,6 @@ class _Checker:
             ids[kk] = world.ids[owner[kk]]
 
         if world.road_geometry is not None:
-            first_off_i = np.full(n_traj, n_intervals)
-            start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
-            first_off_i[~start_inside] = 0  # reported at t[0]
-            road_hit = overlapping & road
-            np.minimum.at(first_off_i, k[road_hit], i[road_hit])
             self._confirm_off_road(np.flatnonzero(near & road), k, i, gap, margin, corners, first_off_i)
             off_road[:] = first_off_i < n_intervals
             first_off[off_road] = self.times[first_off_i[off_road]]
@@ -804,7 +817,9 @@ class _Checker:
         relative_turn = np.abs(ego_turn - signed_dphi)
         travel = np.hypot(*(pose1[:, :2] - pose0[:, :2]).T)
         w1 = arc[k, i] + self.half_diagonal * dpsi[k, i] + travel
-        w0 = 0.5 * (np.hypot(*np.moveaxis(q0, -1, 0)) + np.hypot(*np.moveaxis(q1, -1, 0))).max(axis=1) + 0.5 * w1
+        radius = np.hypot(q0[..., 0], q0[..., 1]) + np.hypot(q1[..., 0], q1[..., 1])  # (n, 4)
+        radius = np.maximum(np.maximum(radius[:, 0], radius[:, 1]), np.maximum(radius[:, 2], radius[:, 3]))
+        w0 = 0.5 * radius + 0.5 * w1
         margin = (ego_accel[k, i] + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0 + kink_pos + kink_psi * w0
         return np.concatenate([q0, q1], axis=1), margin, relative_turn
 
@@ -814,10 +829,14 @@ class _Checker:
         if len(p) == 0:
             return np.zeros(0)
         world = self.world
-        proj = np.matmul(world.prefilter_axes[p], q.transpose(0, 2, 1))  # (n, 2, 8)
-        extent = world.prefilter_extent[p]  # (n, 2, 2)
-        separation = np.maximum(extent[..., 0] - proj.max(axis=2), proj.min(axis=2) - extent[..., 1])
-        return separation.max(axis=1)
+        axes, extent = world.prefilter_axes[p], world.prefilter_extent[p]  # (n, 2, 2) each
+        qx, qy = q[..., 0].T, q[..., 1].T  # (8, n): point-major, so that min/max reduce over the first axis
+        result = np.full(len(p), -np.inf)
+        for a in range(2):
+            proj = qx * axes[:, a, 0] + qy * axes[:, a, 1]  # (8, n)
+            np.maximum(result, extent[:, a, 0] - proj.max(axis=0), out=result)
+            np.maximum(result, proj.min(axis=0) - extent[:, a, 1], out=result)
+        return result
 
     def _sat(self, q: np.ndarray, p: np.ndarray) -> np.ndarray:
         """SAT gap [m] of each relative sweep conv(Q) (n, 8, 2) and its part p (n,): the largest separation
