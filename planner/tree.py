@@ -40,6 +40,7 @@ from .result import Budget, Contact, PlanResult, PlanStatus, PrimitiveStep, Term
 ROAD_ID = "road"
 COST_TIE = 1e-9  # cost differences below this are rounding, not improvements
 MIN_CHILD_SPEED = 0.5  # [m/s]: below this a further branch cannot change the outcome measurably
+MAX_VALIDATION_CANDIDATES = 8  # next-best clear candidates tried when the best one fails ST validation
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,6 +105,7 @@ class TreePlanner:
         best: _Candidate | None = None
         best_impact: _Candidate | None = None
         edges: list[np.ndarray] = []
+        solutions_seen: list[_Candidate] = []
         expansions = 0
         termination = Termination.EXHAUSTED
         while open_nodes:
@@ -120,6 +122,7 @@ class TreePlanner:
             expansions += 1
             solutions, impacts, children = self._expand(node, best.cost if best else math.inf)
             for candidate in solutions:
+                solutions_seen.append(candidate)
                 # a strictly better cost only: equal trajectories reached through more primitives lose the tie
                 if best is None or candidate.cost < best.cost - COST_TIE:
                     best = candidate
@@ -132,10 +135,15 @@ class TreePlanner:
                     edges.append(edge)
         if termination is Termination.EXHAUSTED and best is not None:
             termination = Termination.OPTIMAL  # nothing left to expand: the best is optimal for the action set
-        stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges)}
-        chosen = best if best is not None else best_impact
-        status = PlanStatus.COLLISION_FREE if best is not None else PlanStatus.IMPACT_MINIMIZED
-        return self._result(chosen, status, termination, budget, stats, tuple(edges))
+        stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges),
+                 "solutions": len(solutions_seen)}
+        if best is not None:
+            ranked = sorted(solutions_seen, key=lambda c: c.cost)
+            return self._validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, tuple(edges))
+        if best_impact is not None:
+            return self._validated_result([best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats,
+                                          tuple(edges))
+        return self._no_solution("no admissible primitive from any node", budget)
 
     def _expand(self, node: _Node, best_cost: float):
         """Completions of ``node`` for every admissible (b, s), checked in one batch; returns
@@ -205,10 +213,8 @@ class TreePlanner:
 
     # ------------------------------------------------------------------------------------------------ results
 
-    def _result(self, chosen: _Candidate | None, status: PlanStatus, termination: Termination, budget: Budget,
-                stats: dict[str, int], edges: tuple[np.ndarray, ...]) -> PlanResult:
-        if chosen is None:
-            return self._no_solution("no admissible primitive from any node", budget)
+    def _trajectory(self, chosen: _Candidate) -> tuple[np.ndarray, tuple[PrimitiveStep, ...]]:
+        """(N, 6) t, x, y, psi, v, yaw_rate of a candidate, ending exactly at the stop, and its primitives."""
         dt = self.options.dt
         node = chosen.node
         t0 = node.steps * dt
@@ -222,11 +228,45 @@ class TreePlanner:
         for i, (b, s, duration) in enumerate(node.actions + ((chosen.b, chosen.s, chosen.t_stop),)):
             step_start = int(round(sum(a[2] for a in node.actions[:i]) / dt))
             steps.append(PrimitiveStep(b, s, duration, self._kind(trajectory[step_start, 1:], b, s)))
+        return trajectory, tuple(steps)
+
+    def _validated_result(self, ranked: list[_Candidate], status: PlanStatus, termination: Termination,
+                          budget: Budget, stats: dict[str, int], edges: tuple[np.ndarray, ...]) -> PlanResult:
+        """The first candidate (by cost) whose ST validation passes, trying the next ones while the budget
+        lasts; without validation, or when none passes, the best one (its validation says so)."""
+        search_ms = budget.elapsed_ms()
+        chosen, validation, tried = ranked[0], None, 0
+        if self.options.validate:
+            from .validation import ValidationError, validate_trajectory
+
+            first_report = None
+            for candidate in ranked[:MAX_VALIDATION_CANDIDATES]:
+                if tried > 0 and budget.expired():
+                    break
+                trajectory, _ = self._trajectory(candidate)
+                try:
+                    report = validate_trajectory(self.scenario, trajectory, world=self.world,
+                                                 count_after_stop=self.options.count_after_stop)
+                except ValidationError as error:
+                    validation = {"model": "ST", "passed": None, "reason": f"not validated: {error}"}
+                    break
+                tried += 1
+                first_report = first_report or report
+                if report.passed:
+                    chosen, validation = candidate, report.to_dict()
+                    break
+            if validation is None and first_report is not None:
+                validation = first_report.to_dict()
+                validation["reason"] = (f"no candidate passed ({tried} tried); best: {first_report.reason}")
+            if validation is not None:
+                validation["candidates_tried"] = tried
+        trajectory, steps = self._trajectory(chosen)
         total = budget.elapsed_ms()
-        return PlanResult(status=status, trajectory=trajectory, primitives=tuple(steps),
+        return PlanResult(status=status, trajectory=trajectory, primitives=steps,
                           min_clearance=chosen.min_clearance, cost=chosen.cost, contact=chosen.contact,
-                          termination=termination, planner="tree", timing_ms={"search": total, "total": total},
-                          stats=stats, tree_edges=edges)
+                          termination=termination, planner="tree",
+                          timing_ms={"search": search_ms, "validation": total - search_ms, "total": total},
+                          stats=stats, validation=validation, tree_edges=edges)
 
     def _kind(self, state_row: np.ndarray, b: float, s: int) -> str:
         try:

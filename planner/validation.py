@@ -1,0 +1,332 @@
+"""Validate a planned trajectory by forward-simulating the CommonRoad single-track (ST) model.
+
+This is the only module of the project that imports ``vehiclemodels`` (commonroad-vehicle-models).
+
+What happens
+------------
+1. The vehicle's ST parameters come from the matching CommonRoad vehicle (1 ford_escort, 2 bmw_320i,
+   3 vw_vanagon; matched by the preset name or by wheelbase, length and width); a custom vehicle must pass its
+   own ``st_parameters`` (a ``vehiclemodels`` parameter object) or validation raises :class:`ValidationError`.
+2. The ST state ``[x, y, delta, v, psi, yaw_rate, beta]`` starts at the plan's start as the vehicle-models
+   document prescribes: position, heading, speed and yaw rate as given, slip angle beta = 0; the steering
+   angle (not part of the plan) is the one at which beta stays 0 at the start, so the ST vehicle starts on the
+   planned course (kinematic delta = L * kappa0 below the ST's 0.1 m/s switch).
+   The ST reference point is the centre of gravity; we identify it with the plan's reference point (the
+   footprint centre).
+3. A tracking controller runs every ``control_dt`` (0.02 s): steering velocity = feed-forward from the planned
+   curvature (d/dt of L kappa_ref) + a steering-angle loop towards ``L (kappa_ref - 2 y / d^2)``, where y is the
+   lateral offset of a look-ahead point d = max(3 m, 0.4 s * v) ahead (pure pursuit on the error), cut to the
+   ST limit +-v_delta,max; longitudinal acceleration = the planned one
+   (b a_max) + k_speed (v_ref - v), cut at v = 0 so that the model does not reverse.
+4. The ST model is integrated by classical Runge-Kutta 4 on each control step, sub-stepped where the model is
+   stiff (its lateral modes scale like 1/v near standstill), until the vehicle stands still.
+5. The report compares the ST path with the plan (time-indexed: lateral, heading and stop-position errors),
+   judges the plan's peak combined acceleration sqrt(a_lon^2 + (v yaw_rate)^2) against mu g (= the vehicle's
+   a_max; the ST model's linear tyres never saturate, so it cannot judge friction itself: its own peak, a
+   0.2 s sliding mean of sqrt(a_lon^2 + (v d(psi + beta)/dt)^2), is reported), and checks the ST vehicle's
+   swept footprint with the planner's own collision checker (obstacles, road, the same follower and
+   after-stop policies).
+
+Pass (defaults in :class:`ValidationThresholds`): max lateral error <= 0.5 m, the plan's combined acceleration
+<= mu g (1 % rounding slack), the ST path collision-free and on the road.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from vehiclemodels.parameters_vehicle1 import parameters_vehicle1
+from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
+from vehiclemodels.parameters_vehicle3 import parameters_vehicle3
+from vehiclemodels.vehicle_dynamics_st import vehicle_dynamics_st
+
+from primitives import VehicleParams
+
+GRAVITY = 9.81  # [m/s^2], as in vehiclemodels
+ACCELERATION_WINDOW = 0.2  # [s] sliding mean over which the combined acceleration is compared with mu g
+_COMMONROAD_VEHICLES = {"ford_escort": parameters_vehicle1, "bmw_320i": parameters_vehicle2,
+                        "vw_vanagon": parameters_vehicle3}
+
+
+class ValidationError(ValueError):
+    """Validation cannot run (no ST parameters for a custom vehicle, a malformed trajectory)."""
+
+
+@dataclass(frozen=True)
+class ValidationThresholds:
+    """Pass criteria: ST lateral error [m], the plan's combined acceleration as a multiple of mu g [-], and a
+    collision-free, on-road ST path."""
+
+    max_lateral_error: float = 0.5
+    max_acceleration_ratio: float = 1.01  # the plan's combined acceleration over mu g (rounding slack only)
+    require_collision_free: bool = True
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    """Tracking controller: preview time [s], shortest look-ahead [m], steering-angle loop gain [1/s],
+    speed loop gain [1/s]."""
+
+    preview: float = 0.4
+    min_look_ahead: float = 3.0
+    steering: float = 15.0
+    speed: float = 1.0
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    """Outcome of :func:`validate_trajectory` (all lengths [m], angles [rad], accelerations [m/s^2])."""
+
+    passed: bool
+    max_lateral_error: float
+    max_heading_error: float
+    stop_position_error: float
+    peak_acceleration: float  # of the ST vehicle (0.2 s sliding mean); its linear tyres never saturate
+    planned_peak_acceleration: float  # of the plan, judged against mu g
+    friction_limit: float
+    collision_free: bool
+    on_road: bool
+    reason: str
+    model: str = "ST"
+    duration_ms: float = 0.0
+    st_path: np.ndarray | None = None  # (M, 4) t, x, y, psi of the simulated vehicle
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out.pop("st_path")
+        return out
+
+
+# ------------------------------------------------------------------------------------------- parameters
+
+
+def st_parameters_for(vehicle: VehicleParams, preset: str | None = None):
+    """The CommonRoad ST parameter object for ``vehicle`` (matched by preset name or geometry)."""
+    if preset in _COMMONROAD_VEHICLES:
+        return _COMMONROAD_VEHICLES[preset]()
+    for name, factory in _COMMONROAD_VEHICLES.items():
+        reference = VehicleParams.preset(name)
+        if all(math.isclose(getattr(vehicle, f), getattr(reference, f), rel_tol=1e-9)
+               for f in ("wheelbase", "length", "width")):
+            return factory()
+    raise ValidationError(
+        "no ST parameters for a custom vehicle (wheelbase, length and width match none of the CommonRoad "
+        "vehicles ford_escort, bmw_320i, vw_vanagon); pass st_parameters=<vehiclemodels parameter object>")
+
+
+def _stiffness_rate(p) -> float:
+    """Largest eigenvalue scale [m/s^2] of the ST lateral dynamics: |lambda| ~ rate / v."""
+    mu = p.tire.p_dy1
+    c_sf = c_sr = -p.tire.p_ky1 / p.tire.p_dy1
+    lf, lr, wheelbase = p.a, p.b, p.a + p.b
+    yaw = mu * p.m * (lf**2 * c_sf * GRAVITY * lr + lr**2 * c_sr * GRAVITY * lf) / (p.I_z * wheelbase)
+    slip = mu * (c_sr * GRAVITY * lf + c_sf * GRAVITY * lr) / wheelbase
+    return max(yaw, slip)
+
+
+# ------------------------------------------------------------------------------------------- simulation
+
+
+def _rk4_step(x: list[float], u: list[float], p, h: float) -> list[float]:
+    k1 = vehicle_dynamics_st(x, u, p)
+    k2 = vehicle_dynamics_st([xi + 0.5 * h * ki for xi, ki in zip(x, k1, strict=True)], u, p)
+    k3 = vehicle_dynamics_st([xi + 0.5 * h * ki for xi, ki in zip(x, k2, strict=True)], u, p)
+    k4 = vehicle_dynamics_st([xi + h * ki for xi, ki in zip(x, k3, strict=True)], u, p)
+    return [xi + h / 6.0 * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)]
+
+
+def simulate_st(x0, inputs, duration: float, p, *, step: float = 0.01) -> np.ndarray:
+    """Integrate ``vehicle_dynamics_st`` from ``x0`` with constant ``inputs`` [steer rate, acceleration] for
+    ``duration`` [s]; returns the ``(7,)`` end state.  (The bare model, without the controller or the cut at
+    v = 0: for reproducing vehiclemodels' own examples.)"""
+    x = [float(v) for v in x0]
+    u = [float(v) for v in inputs]
+    rate = _stiffness_rate(p)
+    t = 0.0
+    while t < duration - 1e-12:
+        h = min(step, duration - t)
+        if abs(x[3]) >= 0.1:  # dynamic branch: stiff like rate / v
+            h = min(h, 2.0 * abs(x[3]) / rate)
+        x = _rk4_step(x, u, p, h)
+        t += h
+    return np.array(x)
+
+
+def _reference(trajectory: np.ndarray, wheelbase: float):
+    """Reference arrays t, x, y, psi, v, steering angle delta_ref = L kappa_ref from a (N, 6) trajectory."""
+    t, x, y, psi, v, yaw = (trajectory[:, i] for i in range(6))
+    moving = v > 1e-6
+    kappa = np.zeros_like(v)
+    kappa[moving] = yaw[moving] / v[moving]
+    if moving.any() and not moving.all():  # hold the last curvature through the stop
+        last = np.flatnonzero(moving)[-1]
+        kappa[last + 1:] = kappa[last]
+    return t, x, y, psi, v, wheelbase * kappa
+
+
+def _initial_steering(v: float, yaw_rate: float, accel: float, p, wheelbase: float) -> float:
+    """Steering angle [rad] at which the ST slip angle does not move at the start (d beta/dt = 0 with beta = 0),
+    so that the ST vehicle starts on the planned course; kinematic L kappa below the ST's 0.1 m/s switch."""
+    if v < 0.1:
+        return wheelbase * (yaw_rate / v if v > 0 else 0.0)
+    mu = p.tire.p_dy1
+    c_sf = c_sr = -p.tire.p_ky1 / p.tire.p_dy1
+    lf, lr, h = p.a, p.b, p.h_s
+    front = c_sf * (GRAVITY * lr - accel * h)
+    rear = c_sr * (GRAVITY * lf + accel * h)
+    yaw_term = (mu / (v * v * (lr + lf)) * (rear * lr - front * lf) - 1.0) * yaw_rate
+    return -yaw_term * v * (lr + lf) / (mu * front)
+
+
+def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params, *, control_dt: float = 0.02,
+                      gains: ControllerGains = ControllerGains()) -> np.ndarray:
+    """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model; returns (M, 9) rows of
+    t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still."""
+    t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref = (arr.tolist() for arr in
+                                                      _reference(trajectory, vehicle.wheelbase))
+    # planned acceleration per sample interval (exact for constant-acceleration primitives)
+    a_ref = (np.diff(trajectory[:, 4]) / np.diff(trajectory[:, 0])).tolist()
+    n = len(t_ref)
+    t_end = t_ref[-1]
+    dt_ref = t_ref[1] - t_ref[0]
+    v_delta_max = st_params.steering.v_max
+    rate = _stiffness_rate(st_params)
+
+    def ref_at(t: float):
+        # uniform samples except a shorter last interval that ends exactly at the stop
+        i = min(max(int((t - t_ref[0]) / dt_ref), 0), n - 2)
+        if t > t_ref[i + 1]:
+            i = min(i + 1, n - 2)
+        j = i + 1
+        f = min(max((t - t_ref[i]) / (t_ref[j] - t_ref[i]), 0.0), 1.0)
+        dpsi = math.remainder(psi_ref[j] - psi_ref[i], math.tau)
+        return (x_ref[i] + f * (x_ref[j] - x_ref[i]), y_ref[i] + f * (y_ref[j] - y_ref[i]), psi_ref[i] + f * dpsi,
+                v_ref[i] + f * (v_ref[j] - v_ref[i]), delta_ref[i] + f * (delta_ref[j] - delta_ref[i]), a_ref[i])
+
+    start = trajectory[0]
+    steering0 = _initial_steering(start[4], start[5], a_ref[0], st_params, vehicle.wheelbase)
+    state = [start[1], start[2], steering0, start[4], start[3], start[5], 0.0]
+    rows = []
+    t = t_ref[0]
+    while True:
+        xr, yr, pr, vr, dr, ar = ref_at(t)
+        dx, dy = state[0] - xr, state[1] - yr
+        e_lat = -math.sin(pr) * dx + math.cos(pr) * dy
+        e_psi = math.remainder(state[4] - pr, math.tau)
+        rows.append((t, state[0], state[1], state[4], state[3], state[5], state[6], e_lat, e_psi))
+        if state[3] <= 0.0 or t > t_end + 5.0:
+            break
+        h = control_dt
+        dr_next = ref_at(t + h)[4]
+        # preview (pure-pursuit-like) feedback: steer the look-ahead point, v * preview ahead, onto the path
+        look_ahead = max(gains.min_look_ahead, state[3] * gains.preview)
+        course_error = e_psi + state[6]  # the ST vehicle moves along psi + beta, not psi
+        offset = e_lat + look_ahead * math.sin(course_error)
+        target = dr - vehicle.wheelbase * 2.0 * offset / (look_ahead * look_ahead)
+        steer_rate = (dr_next - dr) / h + gains.steering * (target - state[2])
+        steer_rate = max(-v_delta_max, min(v_delta_max, steer_rate))
+        accel = ar + gains.speed * (vr - state[3])
+        if accel < 0.0:  # cut at v = 0: stop exactly instead of driving into reverse
+            h = min(h, state[3] / -accel)
+        remaining = h
+        while remaining > 1e-12:
+            sub = remaining
+            if state[3] >= 0.1:
+                sub = min(sub, 2.0 * state[3] / rate)
+            state = _rk4_step(state, [steer_rate, accel], st_params, sub)
+            remaining -= sub
+        if accel < 0.0 and h < control_dt:
+            state[3] = 0.0
+        t += h
+    return np.array(rows)
+
+
+# ------------------------------------------------------------------------------------------- validation
+
+
+def _planned_peak_acceleration(trajectory: np.ndarray) -> float:
+    """Largest sqrt(a_lon^2 + (v yaw_rate)^2) [m/s^2] of the plan (a_lon per sample interval)."""
+    a_lon = np.diff(trajectory[:, 4]) / np.diff(trajectory[:, 0])
+    lateral = trajectory[:, 4] * trajectory[:, 5]
+    return float(max(np.max(np.hypot(a_lon, lateral[:-1])), np.max(np.hypot(a_lon, lateral[1:]))))
+
+
+def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
+                        thresholds: ValidationThresholds = ValidationThresholds(),
+                        gains: ControllerGains = ControllerGains(), world=None, count_after_stop: bool = False,
+                        exclude_ids=None) -> ValidationReport:
+    """Validate a plan (a PlanResult or an (N, 6) array t, x, y, psi, v, yaw_rate) against the ST model.
+
+    ``world`` may be the planner's CollisionWorld (saves rebuilding it); otherwise it is built from the
+    scenario with the default follower policy.  Raises ValidationError when it cannot run.
+    """
+    import time
+
+    from .collision import CollisionWorld, check_trajectories
+
+    started = time.perf_counter()
+    trajectory = getattr(result_or_trajectory, "trajectory", result_or_trajectory)
+    trajectory = np.asarray(trajectory, dtype=float)
+    if trajectory.ndim != 2 or trajectory.shape[1] != 6 or len(trajectory) < 2:
+        raise ValidationError(f"trajectory must be an (N >= 2, 6) array of t, x, y, psi, v, yaw_rate, "
+                              f"got shape {trajectory.shape}")
+    if not np.all(np.isfinite(trajectory)):
+        raise ValidationError("trajectory must be finite")
+    if np.any(np.diff(trajectory[:, 0]) <= 0):
+        raise ValidationError("trajectory times must be strictly increasing")
+    vehicle = scenario.vehicle
+    st_params = st_parameters if st_parameters is not None else st_parameters_for(
+        vehicle, getattr(scenario, "vehicle_preset", None))
+
+    sim = simulate_tracking(trajectory, vehicle, st_params, gains=gains)
+    max_lateral = float(np.max(np.abs(sim[:, 7])))
+    max_heading = float(np.max(np.abs(sim[:, 8])))
+    stop_error = float(math.hypot(sim[-1, 1] - trajectory[-1, 1], sim[-1, 2] - trajectory[-1, 2]))
+    speed = sim[:, 4]
+    a_lon = np.gradient(speed, sim[:, 0])
+    # centripetal acceleration = v * d(course)/dt, course = psi + beta (the direction the vehicle moves)
+    course_rate = sim[:, 5] + np.gradient(sim[:, 6], sim[:, 0])
+    combined = np.hypot(a_lon, speed * course_rate)
+    # tyres carry force through a relaxation length, not instantaneously: judge the peak of a sliding mean
+    window = max(1, int(round(ACCELERATION_WINDOW / max(float(np.median(np.diff(sim[:, 0]))), 1e-6))))
+    peak = float(np.max(np.convolve(combined, np.ones(window) / window, mode="valid"))
+                 if len(combined) >= window else combined.mean())
+    friction = vehicle.a_max
+
+    # The ST vehicle's footprint over time, on the checker's grid (t from 0, the plan's step).
+    dt = float(trajectory[1, 0] - trajectory[0, 0])
+    grid = np.append(np.arange(0.0, sim[-1, 0], dt), sim[-1, 0])
+    poses = np.column_stack([np.interp(grid, sim[:, 0], sim[:, i]) for i in (1, 2)]
+                            + [np.interp(grid, sim[:, 0], np.unwrap(sim[:, 3]))])
+    if world is None:
+        if exclude_ids is None:
+            from scenarios import follower_ids
+
+            exclude_ids = follower_ids(scenario)
+        world = CollisionWorld.from_scenario(scenario, exclude_ids=exclude_ids)
+    report = check_trajectories(world, grid, poses[None], vehicle_size=(vehicle.length, vehicle.width),
+                                clearance_horizon=0.0)
+    collided = bool(report.collides[0])
+    off_road = bool(report.off_road[0])
+    if not count_after_stop:  # the checker reports the start of the first touching interval
+        collided = collided and report.first_collision_time[0] < grid[-1] - 1e-9
+        off_road = off_road and report.first_off_road_time[0] < grid[-1] - 1e-9
+    planned_peak = _planned_peak_acceleration(trajectory)
+    reasons = []
+    if max_lateral > thresholds.max_lateral_error:
+        reasons.append(f"lateral error {max_lateral:.3f} m exceeds {thresholds.max_lateral_error} m")
+    if planned_peak > thresholds.max_acceleration_ratio * friction:
+        reasons.append(f"the plan's combined acceleration {planned_peak:.2f} m/s^2 exceeds mu g = "
+                       f"{friction:.2f} m/s^2 (x {thresholds.max_acceleration_ratio:g} allowed)")
+    if thresholds.require_collision_free and collided:
+        reasons.append(f"the ST path hits {report.obstacle_ids[0]} at t = {report.first_collision_time[0]:.2f} s")
+    if thresholds.require_collision_free and off_road:
+        reasons.append(f"the ST path leaves the road at t = {report.first_off_road_time[0]:.2f} s")
+    return ValidationReport(
+        passed=not reasons, max_lateral_error=max_lateral, max_heading_error=max_heading,
+        stop_position_error=stop_error, peak_acceleration=peak, planned_peak_acceleration=planned_peak,
+        friction_limit=friction,
+        collision_free=not collided, on_road=not off_road, reason="; ".join(reasons),
+        duration_ms=(time.perf_counter() - started) * 1000.0, st_path=sim[:, :4])

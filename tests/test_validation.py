@@ -1,0 +1,193 @@
+"""ST-model validation: the simulator against vehiclemodels' own numbers and scipy, tracking of every
+primitive type, infeasible plans, a plan that is clear but whose ST path is not, and the planner's use of it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
+from vehiclemodels.vehicle_dynamics_st import vehicle_dynamics_st
+
+from planner import PlanStatus, check_trajectories, plan
+from planner.validation import (
+    ValidationError,
+    simulate_st,
+    simulate_tracking,
+    st_parameters_for,
+    validate_trajectory,
+)
+from primitives import InadmissibleStartError, State, VehicleParams, extended_primitive
+from scenarios import Circle, Obstacle, ObstacleState, Scenario, load_library
+
+BMW = VehicleParams.preset("bmw_320i")
+G = 9.81
+
+
+def _open_scenario(start: State, vehicle: VehicleParams = BMW, obstacles=()) -> Scenario:
+    return Scenario(name="open", vehicle=vehicle, initial_state=start, obstacles=tuple(obstacles),
+                    vehicle_preset="bmw_320i" if vehicle == BMW else None)
+
+
+def _trajectory(primitive, dt: float = 0.05) -> np.ndarray:
+    t = np.append(np.arange(0.0, primitive.t_stop, dt), primitive.t_stop)
+    return np.column_stack([t, primitive.states(t)])
+
+
+# --- the simulator itself ---------------------------------------------------------------------------------------
+
+
+def test_st_reproduces_vehiclemodels_example_numbers():
+    """vehiclemodels' unit test (test_zeroInitialVelocity): from rest, 1 s of constant inputs, odeint."""
+    p = parameters_vehicle2()
+    accelerate = simulate_st([0, 0, 0, 0, 0, 0, 0], [0.15, 0.63 * G], 1.0, p)
+    expected = [3.0731976046859715, 0.2869835398304389, 0.15, 6.1802999999999999, 0.1097747074946325,
+                0.3248268063223301, 0.0697547542798040]
+    assert np.allclose(accelerate, expected, atol=5e-5)
+    decelerate = simulate_st([0, 0, 0, 0, 0, 0, 0], [0.0, -0.7 * G], 1.0, p)  # the bare model drives backwards
+    assert np.allclose(decelerate, [-3.4335, 0, 0, -6.867, 0, 0, 0], atol=1e-9)
+
+
+def test_st_integration_matches_scipy_at_speed():
+    """Our sub-stepped RK4 against LSODA with tight tolerances on a braking-while-steering manoeuvre."""
+    p = parameters_vehicle2()
+    x0 = [0.0, 0.0, 0.02, 15.0, 0.1, 0.12, 0.0]
+    u = [0.1, -5.0]
+    reference = solve_ivp(lambda t, x: vehicle_dynamics_st(x, u, p), (0.0, 1.5), x0, method="LSODA",
+                          rtol=1e-11, atol=1e-11).y[:, -1]
+    ours = simulate_st(x0, u, 1.5, p, step=0.01)
+    assert np.allclose(ours, reference, atol=2e-6)
+
+
+# --- tracking -----------------------------------------------------------------------------------------------------
+
+
+def test_straight_braking_is_tracked_exactly():
+    start = State(0.0, 0.0, 0.3, 20.0, 0.0)
+    primitive = extended_primitive(start, BMW, -1.0, 1)
+    report = validate_trajectory(_open_scenario(start), _trajectory(primitive))
+    assert report.passed and report.reason == ""
+    assert report.max_lateral_error < 1e-9 and report.stop_position_error < 1e-6
+    assert report.peak_acceleration == pytest.approx(BMW.a_max, rel=1e-6)
+
+
+def _primitives_of_every_type(rng, per_type: int = 3, v_range=(3.0, 14.0)):
+    """Seeded random BMW primitives grouped by type A-I; starts on the friction limit give D, E, H."""
+    found: dict[str, list] = {}
+    for _ in range(20_000):
+        v0 = rng.uniform(*v_range)
+        b = -rng.uniform(0.1, 0.99)
+        s = int(rng.choice([-1, 1]))
+        limit = min(BMW.a_max * math.sqrt(1 - b * b) / v0, v0 / BMW.r_turn)
+        fraction = rng.choice([rng.uniform(-1, 1), 1 - 1e-12])
+        try:
+            primitive = extended_primitive(State(0, 0, 0, v0, s * fraction * limit), BMW, b, s)
+        except InadmissibleStartError:
+            continue
+        bucket = found.setdefault(primitive.kind, [])
+        if len(bucket) < per_type:
+            bucket.append(primitive)
+        if len(found) == 9 and all(len(v) == per_type for v in found.values()):
+            break
+    return found
+
+
+def test_every_primitive_type_is_tracked_within_the_thresholds():
+    found = _primitives_of_every_type(np.random.default_rng(7))
+    assert set(found) == set("ABCDEFGHI"), f"types found: {sorted(found)}"
+    worst = {}
+    for kind, primitives in found.items():
+        for primitive in primitives:
+            report = validate_trajectory(_open_scenario(primitive.start), _trajectory(primitive))
+            assert report.passed, f"type {kind} {primitive}: {report.reason}"
+            worst[kind] = max(worst.get(kind, 0.0), report.max_lateral_error)
+    print("worst lateral error by type [m]:", {k: round(v, 3) for k, v in sorted(worst.items())})
+
+
+def test_a_curvature_jump_the_steering_cannot_follow_fails():
+    # straight for 0.5 s, then suddenly the tightest circle while braking gently from 10 m/s
+    dt, v0, a = 0.05, 10.0, -1.0
+    t = np.arange(0.0, v0 / -a, dt)
+    v = v0 + a * t
+    kappa = np.where(t < 0.5, 0.0, 1.0 / BMW.r_turn)
+    yaw = v * kappa
+    psi = np.concatenate([[0.0], np.cumsum(0.5 * (yaw[1:] + yaw[:-1]) * dt)])
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.cos(psi[1:]) + v[:-1] * np.cos(psi[:-1])) * dt)])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.sin(psi[1:]) + v[:-1] * np.sin(psi[:-1])) * dt)])
+    trajectory = np.column_stack([t, x, y, psi, v, yaw])
+    report = validate_trajectory(_open_scenario(State(0, 0, 0, v0, 0)), trajectory)
+    assert not report.passed
+    assert "lateral error" in report.reason and report.max_lateral_error > 0.5
+
+
+def test_braking_harder_than_friction_allows_fails():
+    dt, v0, a = 0.05, 15.0, -12.5  # 12.5 m/s^2 > 1.1 mu g = 11.3 m/s^2
+    t = np.append(np.arange(0.0, v0 / -a, dt), v0 / -a)
+    v = np.maximum(v0 + a * t, 0.0)
+    trajectory = np.column_stack([t, v0 * t + 0.5 * a * t * t, 0 * t, 0 * t, v, 0 * t])
+    report = validate_trajectory(_open_scenario(State(0, 0, 0, v0, 0)), trajectory)
+    assert not report.passed
+    assert "combined acceleration" in report.reason and report.planned_peak_acceleration > 12.0
+
+
+def test_plan_clear_but_st_path_clipping_an_obstacle_fails():
+    # a circle the plan avoids by construction but the ST vehicle, lagging behind a curvature jump, cuts
+    dt, v0, a = 0.05, 10.0, -1.0
+    t = np.arange(0.0, v0 / -a, dt)
+    v = v0 + a * t
+    kappa = np.where(t < 0.5, 0.0, 0.1)
+    yaw = v * kappa
+    psi = np.concatenate([[0.0], np.cumsum(0.5 * (yaw[1:] + yaw[:-1]) * dt)])
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.cos(psi[1:]) + v[:-1] * np.cos(psi[:-1])) * dt)])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.sin(psi[1:]) + v[:-1] * np.sin(psi[:-1])) * dt)])
+    trajectory = np.column_stack([t, x, y, psi, v, yaw])
+    start = State(0, 0, 0, v0, 0)
+    sim = simulate_tracking(trajectory, BMW, st_parameters_for(BMW))
+    assert np.max(np.abs(sim[:, 7])) > 1.0
+    # a small post where the ST vehicle is when it first runs a footprint's width off the plan
+    k = int(np.argmax(np.abs(sim[:, 7]) > BMW.width + 0.3))
+    post = sim[k, 1:3]
+    obstacle = Obstacle("post", Circle(0.05), (ObstacleState(0.0, float(post[0]), float(post[1]), 0.0),))
+    scenario = _open_scenario(start, obstacles=[obstacle])
+    planned = check_trajectories(scenario, trajectory[:, 0], trajectory[None, :, 1:4])
+    assert not planned.collides[0], "the plan itself must be clear"
+    report = validate_trajectory(scenario, trajectory)
+    assert not report.passed and not report.collision_free
+    assert "hits post" in report.reason
+
+
+def test_custom_vehicle_needs_st_parameters():
+    custom = VehicleParams(a_max=9.0, r_turn=6.0, wheelbase=3.1, steer_rate_max=0.5, length=5.0, width=2.0)
+    start = State(0, 0, 0, 10.0, 0.0)
+    primitive = extended_primitive(start, custom, -1.0, 1)
+    with pytest.raises(ValidationError, match="no ST parameters for a custom vehicle"):
+        validate_trajectory(_open_scenario(start, vehicle=custom), _trajectory(primitive))
+    report = validate_trajectory(_open_scenario(start, vehicle=custom), _trajectory(primitive),
+                                 st_parameters=parameters_vehicle2())
+    assert report.passed
+    result = plan(_open_scenario(start, vehicle=custom), budget_ms=500)
+    assert result.validation["passed"] is None and "no ST parameters" in result.validation["reason"]
+
+
+def test_bad_trajectory_input_is_rejected():
+    with pytest.raises(ValidationError, match=r"\(N >= 2, 6\)"):
+        validate_trajectory(_open_scenario(State(0, 0, 0, 5, 0)), np.zeros((3, 4)))
+    bad = np.zeros((3, 6))
+    bad[:, 0] = [0.0, 0.1, 0.1]
+    with pytest.raises(ValidationError, match="strictly increasing"):
+        validate_trajectory(_open_scenario(State(0, 0, 0, 5, 0)), bad)
+
+
+# --- the planner uses it ------------------------------------------------------------------------------------------
+
+
+def test_planner_reports_validation_and_can_switch_it_off():
+    scenario = load_library()["stopped-car-ahead-swerve-left"]
+    result = plan(scenario, budget_ms=1000)
+    assert result.status is PlanStatus.COLLISION_FREE
+    validation = result.to_dict()["validation"]
+    assert validation["model"] == "ST" and validation["passed"] is True
+    assert validation["max_lateral_error"] <= 0.5 and validation["collision_free"] is True
+    assert plan(scenario, budget_ms=200, validate=False).validation is None
