@@ -1,0 +1,261 @@
+"""``failsafe batch PATH...``: evaluate the planner over many scenarios, with numbers and pictures.
+
+Runs :func:`planner.batch.evaluate` (local process pool by default, Dask with ``--backend dask``), shows a
+progress bar, prints the summary table and writes into ``--out DIR``: ``results.jsonl`` (streamed, one line
+per scenario), ``results.csv``, ``summary.md`` and ``plots/``:
+
+- ``plots/planning_time_hist.png``: the planning-time distribution by outcome, median and p95 marked;
+- ``plots/success_by_class.png``: outcome shares per scenario class (see ``summary.md`` for what a class is);
+- ``plots/failures/NNN-<name>.png``: :func:`failsafe_cli.plotting.plot_plan` of failed scenarios
+  (impact_minimized, no_solution, or a plan that failed the ST validation), at most ``--max-failure-plots``.
+
+Exit status: 0 when every scenario has a row (error rows included), 2 for bad options, 130 when interrupted
+(rerun with ``--resume`` to finish).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from planner import Contact, PlanOptionsError, PlanResult, PlanStatus, PrimitiveStep, Termination
+from planner.batch import (
+    BatchConfig,
+    BatchConfigError,
+    BatchInputError,
+    BatchResults,
+    BatchRow,
+    ResultsFileError,
+    evaluate,
+)
+from planner.batch_report import write_report
+from planner.batch_work import TRAJECTORY_COLUMNS
+
+from .app import app, fail
+
+STATUS_COLORS = {"collision_free": "tab:green", "impact_minimized": "tab:orange", "no_solution": "tab:purple",
+                 "error": "tab:red"}
+
+
+def _parse_options(values: list[str]) -> dict:
+    """``KEY=VALUE`` pairs; VALUE is JSON (``200``, ``true``, ``[-1, -0.5]``) or else a plain string."""
+    options = {}
+    for text in values:
+        key, sep, raw = text.partition("=")
+        if not sep or not key.strip():
+            fail(f"--option must look like KEY=VALUE, got {text!r}")
+        try:
+            options[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            options[key.strip()] = raw
+    return options
+
+
+@app.command("batch")
+def batch_command(
+    paths: Annotated[list[Path], typer.Argument(help="scenario files (.json, CommonRoad .xml) or folders of them")],
+    backend: Annotated[str | None, typer.Option(help="local (process pool) or dask [default: local; dask "
+                                                     "when --scheduler is given]")] = None,
+    workers: Annotated[int | None, typer.Option(help="worker processes [default: CPU count]")] = None,
+    scheduler: Annotated[str | None, typer.Option(help="existing Dask scheduler, tcp://HOST:PORT")] = None,
+    out: Annotated[Path, typer.Option(help="output directory")] = Path("batch-out"),
+    resume: Annotated[bool, typer.Option("--resume", help="finish the run already in --out")] = False,
+    budget_ms: Annotated[float, typer.Option(help="planner time budget per scenario [ms]")] = 100.0,
+    planner: Annotated[str, typer.Option(help="search backend: tree or ompl")] = "tree",
+    seed: Annotated[int, typer.Option(help="planner seed")] = 0,
+    max_expansions: Annotated[int | None, typer.Option(help="deterministic node limit of the tree search")] = None,
+    option: Annotated[list[str] | None, typer.Option(help="further planner option KEY=VALUE (JSON value); "
+                                                          "repeatable")] = None,
+    plots: Annotated[bool, typer.Option(help="draw plots/ (matplotlib)")] = True,
+    max_failure_plots: Annotated[int, typer.Option(help="at most this many per-scenario failure plots")] = 20,
+    progress: Annotated[bool, typer.Option(help="show a progress bar on stderr")] = True,
+) -> None:
+    """Plan every scenario under PATH... and report success rates, planning times and failures."""
+    if backend is None:
+        backend = "dask" if scheduler is not None else "local"
+    if backend not in ("local", "dask"):
+        fail(f"--backend must be 'local' or 'dask', got {backend!r}")
+    if scheduler is not None and backend != "dask":
+        fail("--scheduler needs --backend dask")
+    if scheduler is not None and workers is not None:
+        fail("--workers sizes the local pool or a LocalCluster; an existing cluster (--scheduler) has its own")
+    if workers is not None and workers < 1:
+        fail(f"--workers must be >= 1, got {workers}")
+    if planner not in ("tree", "ompl"):
+        fail(f"--planner must be 'tree' or 'ompl', got {planner!r}")
+    if max_failure_plots < 0:
+        fail(f"--max-failure-plots must be >= 0, got {max_failure_plots}")
+    plan_options = _parse_options(option or [])
+    if max_expansions is not None:
+        plan_options["max_expansions"] = max_expansions
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out} exists and is not a directory")
+    try:
+        config = BatchConfig(backend=backend, workers=workers, scheduler=scheduler, budget_ms=budget_ms,
+                             planner=planner, seed=seed, resume=resume, plan_options=plan_options)
+    except (BatchConfigError, PlanOptionsError) as error:
+        fail(_cli_names(str(error)))
+    try:
+        results = evaluate(paths, config, out_dir=out, progress=progress)
+    except (BatchInputError, ResultsFileError) as error:
+        fail(str(error).replace("resume it", "pass --resume to finish it").replace("another output", "another --out"))
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted; the finished rows are in {out / 'results.jsonl'}: rerun with --resume", err=True)
+        raise typer.Exit(code=130) from None
+    written: list[str] = []
+    if plots:
+        written = write_plots(results, out, max_failure_plots=max_failure_plots)
+        write_report(results.summary, [r.to_dict() for r in results.rows], out, settings=results.settings,
+                     plots=written)
+    print_summary(results)
+    typer.echo(f"wrote {out}/results.jsonl, results.csv, summary.md" + (f" and {len(written)} plot(s)" if written
+                                                                          else ""), err=True)
+
+
+def _cli_names(message: str) -> str:
+    for name in ("budget_ms", "max_expansions", "workers", "scheduler", "planner", "seed", "backend"):
+        if message.startswith(name):
+            return "--" + name.replace("_", "-") + message[len(name):]
+    return message
+
+
+def print_summary(results: BatchResults) -> None:
+    """The summary table (and outcome by class) on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    table = Table(title="batch summary")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for metric, value in results.summary.table():
+        table.add_row(metric, value)
+    console.print(table)
+    if len(results.summary.by_class) > 1:
+        by_class = Table(title="by scenario class")
+        for column in ("class", "scenarios", "success rate", "impact_minimized", "no_solution", "errors"):
+            by_class.add_column(column, justify="left" if column == "class" else "right")
+        for name, c in results.summary.by_class.items():
+            by_class.add_row(name, str(c.count), f"{100 * c.success_rate:.1f} %", str(c.impact_minimized),
+                             str(c.no_solution), str(c.errors))
+        console.print(by_class)
+
+
+# ------------------------------------------------------------------------------------------------ plots
+
+
+def plan_result_of(row: BatchRow) -> PlanResult:
+    """A :class:`PlanResult` rebuilt from a row (the trajectory is kept for failures only), for plot_plan."""
+    trajectory = np.empty((0, 6))
+    if row.trajectory and row.trajectory.get("t"):
+        trajectory = np.column_stack([np.asarray(row.trajectory[c], float) for c in TRAJECTORY_COLUMNS])
+    contact = Contact(**row.contact) if row.contact else None
+    return PlanResult(
+        status=PlanStatus(row.status),
+        trajectory=trajectory,
+        primitives=tuple(PrimitiveStep(**p) for p in row.primitives),
+        min_clearance=row.min_clearance,
+        cost=row.cost,
+        contact=contact,
+        reason=row.reason or "",
+        termination=Termination(row.termination) if row.termination else Termination.EXHAUSTED,
+        planner=row.planner or "tree",
+        validation=row.validation,
+    )
+
+
+def write_plots(results: BatchResults, out_dir: Path, *, max_failure_plots: int = 20) -> list[str]:
+    """Draw the batch pictures into ``out_dir/plots``; return their paths relative to ``out_dir``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plots_dir = Path(out_dir) / "plots"
+    plots_dir.mkdir(parents=True, exist_ok=True)
+    written = [_time_histogram(results, plots_dir / "planning_time_hist.png", plt),
+               _class_bars(results, plots_dir / "success_by_class.png", plt)]
+    written += _failure_plots(results, plots_dir / "failures", max_failure_plots)
+    return [str(Path(p).relative_to(out_dir)) for p in written if p is not None]
+
+
+def _time_histogram(results: BatchResults, path: Path, plt) -> Path:
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    planned = [r for r in results.rows if not r.is_error and r.plan_ms is not None]
+    times = np.array([r.plan_ms for r in planned], float)
+    if times.size:
+        bins = np.linspace(0.0, max(float(times.max()) * 1.02, 1.0), 40)
+        groups = [(s, np.array([r.plan_ms for r in planned if r.status == s], float))
+                  for s in ("collision_free", "impact_minimized", "no_solution")]
+        groups = [(s, t) for s, t in groups if t.size]
+        ax.hist([t for _, t in groups], bins=bins, stacked=True, label=[s for s, _ in groups],
+                color=[STATUS_COLORS[s] for s, _ in groups])
+        summary = results.summary
+        for value, label, style in ((summary.plan_ms_median, "median", "--"), (summary.plan_ms_p95, "p95", ":")):
+            ax.axvline(value, color="k", ls=style, lw=1, label=f"{label} {value:.1f} ms")
+        budget = results.settings.get("budget_ms")
+        if budget:
+            ax.axvline(budget, color="tab:red", lw=1, alpha=0.6, label=f"budget {budget:g} ms")
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no planned scenarios", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("planning time per scenario [ms] (wall clock of plan() in the worker)")
+    ax.set_ylabel("scenarios")
+    ax.set_title(f"planning time, {times.size} planned scenario(s)", fontsize=10)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _class_bars(results: BatchResults, path: Path, plt) -> Path:
+    classes = results.summary.by_class
+    names = list(classes)
+    fig, ax = plt.subplots(figsize=(8, 1.6 + 0.45 * max(1, len(names))), dpi=110)
+    left = np.zeros(len(names))
+    for status, attribute in (("collision_free", "collision_free"), ("impact_minimized", "impact_minimized"),
+                              ("no_solution", "no_solution"), ("error", "errors")):
+        share = np.array([getattr(classes[n], attribute) / classes[n].count for n in names], float)
+        ax.barh(names, share, left=left, color=STATUS_COLORS[status], label=status)
+        left += share
+    for i, name in enumerate(names):
+        c = classes[name]
+        ax.text(1.01, i, f"{100 * c.success_rate:.0f} % of {c.count}", va="center", fontsize=8)
+    ax.set_xlim(0, 1.18)
+    ax.set_xlabel("share of scenarios (success rate = collision_free share)")
+    ax.invert_yaxis()
+    ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncols=4, frameon=False,
+              title="outcome by scenario class", title_fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _failure_plots(results: BatchResults, folder: Path, limit: int) -> list[Path]:
+    from scenarios import ScenarioError, load_scenario
+
+    from .plotting import plot_plan
+
+    written = []
+    for row in results.failures[:limit]:
+        scenario = results.scenarios.get(row.id)
+        if scenario is None and row.source:
+            try:
+                scenario = load_scenario(row.source)
+            except (ScenarioError, OSError):
+                continue
+        if scenario is None:
+            continue
+        folder.mkdir(parents=True, exist_ok=True)
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", row.name or Path(row.id).stem)[:80]
+        path = folder / f"{row.index:04d}-{name}.png"
+        plot_plan(scenario, plan_result_of(row), path)
+        written.append(path)
+    return written
