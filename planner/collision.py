@@ -656,7 +656,12 @@ class _Checker:
         margin_out = ego_margin.max(axis=1)
         bound_out = (2.0 * ego_margin + 0.5 * self.half_diagonal * dpsi).max(axis=1) + CONTACT_TOLERANCE
 
-        k, i, p = self._broad_phase(corners, ego_margin)
+        k, i, p, sep = self._broad_phase(corners, ego_margin)
+        # Pairs within the contact threshold by their AABBs decide collisions; the others (obstacle pairs within
+        # the clearance horizon only) matter for the clearance alone and are examined lazily below.
+        contact = sep <= 0.0
+        far_k, far_i, far_p, far_sep = k[~contact], i[~contact], p[~contact], sep[~contact]
+        k, i, p, sep = k[contact], i[contact], p[contact], sep[contact]
         q, margin, relative_turn = self._relative(corners, ego_accel, k, i, p, dpsi, arc)
         threshold = margin + CONTACT_TOLERANCE
         lower = self._prefilter_gap(q, p)  # a lower bound of the SAT gap, [m]
@@ -711,43 +716,71 @@ class _Checker:
             first_off[off_road] = self.times[first_off_i[off_road]]
 
         # ---- clearance: min over the obstacle pairs (up to a colliding trajectory's first collision interval)
+        # of the pair's separation bound minus its margin; the bound is the largest of the SAT gap, the
+        # pre-filter separation and the AABB separation (each a lower bound of the distance, see the module
+        # docstring), and a pair is examined only as far as needed to know that it cannot lower the minimum.
         examined = on_obstacle & (i <= first_hit[k])
-        np.maximum.at(margin_out, k[examined], margin[examined])
-        pair_bound = 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE
-        np.maximum.at(bound_out, k[examined], pair_bound[examined])
+        self._update_bounds(margin_out, bound_out, k[examined], margin[examined], relative_turn[examined])
         clearance = np.full(n_traj, self.horizon)
-        value = gap - margin
+        lower_value = np.maximum(lower - margin, sep)
         done = examined & computed
-        np.minimum.at(clearance, k[done], value[done])
-        # Pairs whose pre-filter bound (lower - margin) is not below the current minimum cannot lower it: the
-        # SAT runs first on each trajectory's most promising pair, then on what can still lower the minimum.
-        lower_value = lower - margin
-        for pass_ in range(2):
-            todo = np.flatnonzero(examined & ~computed & (lower_value < clearance[k]))
-            if todo.size == 0:
-                break
-            if pass_ == 0:
-                todo = todo[np.lexsort((lower_value[todo], k[todo]))]
-                todo = todo[np.unique(k[todo], return_index=True)[1]]
-            gap[todo] = self._sat(q[todo], p[todo])
-            computed[todo] = True
-            np.minimum.at(clearance, k[todo], gap[todo] - margin[todo])
+        np.minimum.at(clearance, k[done], np.maximum(gap[done] - margin[done], lower_value[done]))
+        self._lower_minimum(clearance, k, p, q, margin, lower_value, examined & ~computed)
+        far = np.flatnonzero((far_i <= first_hit[far_k]) & (far_sep < clearance[far_k]))
+        if far.size:
+            # The nearest far pair of each trajectory by its AABB first, then the others that may lower the min.
+            order = far[np.lexsort((far_sep[far], far_k[far]))]
+            firsts = np.zeros(len(far_k), dtype=bool)
+            firsts[order[np.unique(far_k[order], return_index=True)[1]]] = True
+            for subset in (firsts, ~firsts):
+                sel = np.zeros(len(far_k), dtype=bool)
+                sel[far] = True
+                sel &= subset & (far_sep < clearance[far_k])
+                if not np.any(sel):
+                    continue
+                fk, fi, fp = far_k[sel], far_i[sel], far_p[sel]
+                fq, f_margin, f_turn = self._relative(corners, ego_accel, fk, fi, fp, dpsi, arc)
+                self._update_bounds(margin_out, bound_out, fk, f_margin, f_turn)
+                f_lower = np.maximum(self._prefilter_gap(fq, fp) - f_margin, far_sep[sel])
+                self._lower_minimum(clearance, fk, fp, fq, f_margin, f_lower, np.ones(len(fk), dtype=bool))
         clearance = np.minimum(clearance, self.horizon)
         clearance[collides] = np.minimum(clearance[collides], 0.0)
         return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
                                bound_out, True, self.horizon)
 
+    def _update_bounds(self, margin_out: np.ndarray, bound_out: np.ndarray, k: np.ndarray, margin: np.ndarray,
+                       relative_turn: np.ndarray) -> None:
+        """Per-trajectory largest margin and false-alarm bound over the examined pairs (in place)."""
+        np.maximum.at(margin_out, k, margin)
+        np.maximum.at(bound_out, k, 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE)
+
+    def _lower_minimum(self, clearance: np.ndarray, k: np.ndarray, p: np.ndarray, q: np.ndarray,
+                       margin: np.ndarray, lower_value: np.ndarray, pending: np.ndarray) -> None:
+        """Lower ``clearance`` (K,) in place by the pending pairs whose lower bound ``lower_value`` is below it:
+        the SAT runs first on each trajectory's most promising pair, then on what can still lower the minimum."""
+        for pass_ in range(2):
+            todo = np.flatnonzero(pending & (lower_value < clearance[k]))
+            if todo.size == 0:
+                break
+            if pass_ == 0:
+                todo = todo[np.lexsort((lower_value[todo], k[todo]))]
+                todo = todo[np.unique(k[todo], return_index=True)[1]]
+            gap = self._sat(q[todo], p[todo])
+            pending[todo] = False
+            np.minimum.at(clearance, k[todo], np.maximum(gap - margin[todo], lower_value[todo]))
+
     def _broad_phase(self, corners: np.ndarray, ego_margin: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Candidate (trajectory, interval, part) triples whose AABBs overlap: the ego sweep AABB inflated by
         the contact threshold against the part's interval AABB inflated by the clearance horizon (obstacle
-        parts only: the road needs no clearance)."""
+        parts only: the road needs no clearance), and their AABB separation [m] (<= 0: within contact reach;
+        a lower bound of the true distance of the ego and the part over the interval)."""
         world, grid = self.world, self.grid
         part_obstacle = world.part_obstacle
         n_parts = len(part_obstacle)
         empty = np.zeros(0, dtype=np.int64)
         if n_parts == 0:
-            return empty, empty, empty
+            return empty, empty, empty, np.zeros(0)
         reach = ego_margin + CONTACT_TOLERANCE  # (K, T-1)
         sweep_min = np.minimum(corners[:, :-1].min(axis=2), corners[:, 1:].min(axis=2)) - reach[..., None]
         sweep_max = np.maximum(corners[:, :-1].max(axis=2), corners[:, 1:].max(axis=2)) + reach[..., None]
@@ -764,10 +797,10 @@ class _Checker:
         )
         pair_k, pair_p = np.nonzero(overlap)
         if pair_k.size == 0:
-            return empty, empty, empty
+            return empty, empty, empty, np.zeros(0)
         moving_part = np.zeros(n_parts, dtype=bool)
         moving_part[is_obstacle] = ~world.is_static[part_obstacle[is_obstacle]]
-        out_k, out_i, out_p = [], [], []
+        out_k, out_i, out_p, out_sep = [], [], [], []
         for moving in (False, True):
             sel = moving_part[pair_p] == moving
             if not np.any(sel):
@@ -781,13 +814,16 @@ class _Checker:
             else:  # static parts and the road: one box for all intervals
                 boxes = grid.part_boxes[pp, 0][:, None, :]
                 hit = np.ones(smin.shape[:2], dtype=bool)
-            hit &= (smin[..., 0] <= boxes[..., 2] + g[:, None]) & (smax[..., 0] >= boxes[..., 0] - g[:, None])
-            hit &= (smin[..., 1] <= boxes[..., 3] + g[:, None]) & (smax[..., 1] >= boxes[..., 1] - g[:, None])
+            # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's box, [m]
+            sep = np.maximum(np.maximum(boxes[..., 0] - smax[..., 0], smin[..., 0] - boxes[..., 2]),
+                             np.maximum(boxes[..., 1] - smax[..., 1], smin[..., 1] - boxes[..., 3]))
+            hit &= sep <= g[:, None]
             which, interval = np.nonzero(hit)
             out_k.append(pk[which])
             out_i.append(interval)
             out_p.append(pp[which])
-        return np.concatenate(out_k), np.concatenate(out_i), np.concatenate(out_p)
+            out_sep.append(np.broadcast_to(sep, hit.shape)[which, interval])
+        return np.concatenate(out_k), np.concatenate(out_i), np.concatenate(out_p), np.concatenate(out_sep)
 
     def _relative(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
                   p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
