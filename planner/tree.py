@@ -161,8 +161,10 @@ class TreePlanner:
         prefix = np.broadcast_to(node.path[None, :, :3], (b.size,) + node.path[:, :3].shape)
         poses = np.concatenate([prefix, completion[:, 1:, :3]], axis=1)
         t0 = node.steps * dt
+        # clearance beyond the cost's target earns nothing: measuring it further would only cost time
         report = check_trajectories(self.world, np.arange(poses.shape[1]) * dt, poses,
-                                    vehicle_size=self.vehicle_size)
+                                    vehicle_size=self.vehicle_size,
+                                    clearance_horizon=opts.weights.clearance_target)
         collision_time = np.where(report.collides, report.first_collision_time, np.inf)
         off_road_time = np.where(report.off_road, report.first_off_road_time, np.inf)
         contact_time = np.minimum(collision_time, off_road_time)

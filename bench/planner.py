@@ -1,0 +1,129 @@
+"""Planner benchmark: the tree search against its baselines on three scenario sets.
+
+Sets: the scenario library, a seeded generated set (default 500) and the shared CommonRoad scenarios.
+Planners, all in the same run:
+  tree       the tree search, default options, 100 ms budget
+  straight   straight full braking only (b = -1, no concatenation)
+  single     the best single full-stop primitive (all (b, s) of the action set, depth 0)
+  ompl       the OMPL backend (KPIECE1), same budget
+  reference  a fine action set, deeper, a 10 s budget: tells whether a clear stop exists
+Success rate = clear stops found / clear stops that exist, where "exist" = the reference or any planner found one.
+
+    .venv/bin/python -m bench.planner [--generated 500] [--reference-budget-ms 10000] [--jobs 2] [--skip-ompl]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+SHARED_COMMONROAD = Path(__file__).resolve().parents[1].parent / "shared" / "scenarios" / "commonroad"
+BUDGET_MS = 100.0
+FINE_ACTIONS = {"b_values": (-1.0, -0.975, -0.95, -0.9, -0.85, -0.8, -0.7, -0.6, -0.5, -0.4, -0.3, -0.2),
+                "durations": (0.2, 0.4, 0.6, 0.8, 1.2, 1.6)}
+
+
+def _planners(reference_budget_ms: float, skip_ompl: bool) -> dict[str, dict]:
+    planners = {
+        "tree": {"budget_ms": BUDGET_MS},
+        "straight": {"budget_ms": BUDGET_MS, "b_values": (-1.0,), "steering": (1,), "max_depth": 0},
+        "single": {"budget_ms": BUDGET_MS, "max_depth": 0},
+        "ompl": {"budget_ms": BUDGET_MS, "planner": "ompl"},
+        "reference": {"budget_ms": reference_budget_ms, "max_depth": 4, "max_expansions": 20_000,
+                      "validate": False, **FINE_ACTIONS},
+    }
+    if skip_ompl:
+        planners.pop("ompl")
+    return planners
+
+
+def _load_sets(generated: int):
+    from scenarios import generate_scenarios, load_library, load_scenario
+
+    sets = {"library": list(load_library().values()), "generated": generate_scenarios(seed=2026, count=generated)}
+    if SHARED_COMMONROAD.is_dir():
+        sets["commonroad"] = [load_scenario(p) for p in sorted(SHARED_COMMONROAD.glob("*.xml"))]
+    return sets
+
+
+def _run_one(job):
+    """Plan one scenario with one planner configuration in a worker; a compact record back."""
+    set_name, index, scenario, planner_name, options = job
+    from planner import plan
+
+    start = time.perf_counter()
+    try:
+        result = plan(scenario, **options)
+    except Exception as error:  # a benchmark records failures instead of stopping
+        return (set_name, index, planner_name, "error", float("nan"), float("nan"), None, repr(error))
+    wall_ms = (time.perf_counter() - start) * 1000.0
+    t_stop = float(result.trajectory[-1, 0]) if result.trajectory.size else float("nan")
+    passed = (result.validation or {}).get("passed")
+    return (set_name, index, planner_name, result.status.value, wall_ms, t_stop, passed, "")
+
+
+def _pctl(values, q):
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--generated", type=int, default=500)
+    parser.add_argument("--reference-budget-ms", type=float, default=10_000.0)
+    parser.add_argument("--jobs", type=int, default=2, help="parallel processes (each plans one scenario)")
+    parser.add_argument("--skip-ompl", action="store_true")
+    args = parser.parse_args()
+
+    sets = _load_sets(args.generated)
+    planners = _planners(args.reference_budget_ms, args.skip_ompl)
+    jobs = [(set_name, i, scenario, name, options) for set_name, scenarios in sets.items()
+            for i, scenario in enumerate(scenarios) for name, options in planners.items()]
+    started = time.perf_counter()
+    if args.jobs > 1:
+        import multiprocessing
+
+        with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            records = list(pool.map(_run_one, jobs, chunksize=4))
+    else:
+        records = [_run_one(job) for job in jobs]
+    elapsed = time.perf_counter() - started
+
+    by_key = {(r[0], r[1], r[2]): r for r in records}
+    print(f"planner benchmark: budget {BUDGET_MS:.0f} ms, reference budget {args.reference_budget_ms:.0f} ms, "
+          f"{args.jobs} processes, {os.cpu_count()} cores, wall {elapsed:.0f} s")
+    print("success = clear stops found / clear stops known to exist (reference or any planner found one)\n")
+    header = (f"{'set':<11} {'planner':<10} {'n':>4} {'clear':>6} {'exist':>6} {'success':>8} {'impact':>7} "
+              f"{'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'t_stop s':>9} {'ST pass':>8}")
+    print(header)
+    print("-" * len(header))
+    for set_name, scenarios in sets.items():
+        n = len(scenarios)
+        exists = [any(by_key[(set_name, i, p)][3] == "collision_free" for p in planners) for i in range(n)]
+        for name in planners:
+            rows = [by_key[(set_name, i, name)] for i in range(n)]
+            clear = [r[3] == "collision_free" for r in rows]
+            found = sum(c and e for c, e in zip(clear, exists, strict=True))
+            times = [r[4] for r in rows if r[3] != "error"]
+            t_stop = [r[5] for r in rows if r[3] == "collision_free"]
+            validated = [r[6] for r in rows if r[3] == "collision_free" and r[6] is not None]
+            impact = sum(r[3] == "impact_minimized" for r in rows)
+            success = found / max(1, sum(exists))
+            st = f"{100 * sum(validated) / len(validated):.1f}%" if validated else "-"
+            print(f"{set_name:<11} {name:<10} {n:>4} {sum(clear):>6} {sum(exists):>6} {100 * success:>7.1f}% "
+                  f"{impact:>7} {statistics.median(times) if times else float('nan'):>10.1f} "
+                  f"{_pctl(times, 95):>8.1f} {max(times) if times else float('nan'):>8.1f} "
+                  f"{statistics.fmean(t_stop) if t_stop else float('nan'):>9.2f} {st:>8}")
+        print()
+    errors = [r for r in records if r[3] == "error"]
+    if errors:
+        print(f"{len(errors)} errors, first: {errors[0]}")
+
+
+if __name__ == "__main__":
+    main()
