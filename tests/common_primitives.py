@@ -34,7 +34,8 @@ class Case:
 
 
 def load_golden():
-    return json.loads(GOLDEN_PATH.read_text())["cases"]
+    """The shared golden cases; empty (their tests are then skipped as empty) without ../shared beside the repo."""
+    return json.loads(GOLDEN_PATH.read_text())["cases"] if GOLDEN_PATH.is_file() else []
 
 
 def golden_case(entry) -> Case:
