@@ -13,17 +13,21 @@ State space
     a_max)], psi within the largest turn reachable in that time.  Default projection (KPIECE1, EST): x, y.
 Control space and quantization
     ``RealVectorControlSpace(2)`` with both components in [0, 1].  OMPL cannot take a custom control sampler
-    from Python, so the propagator quantizes: u0 picks one of the (b, s) pairs of ``options.actions`` that are
-    admissible from the start state (``floor(u0 * n)``), u1 one of ``options.actions.durations``.  The
-    propagation step size is 1 and the control duration is fixed at 1 step: one OMPL control application is
-    one edge of the quantized duration.  OMPL's own control durations are therefore meaningless; the real
-    time is the state's t.
+    from Python, so the propagator quantizes u0 onto the action set: onto the *open* edges of the start state,
+    i.e. the (b, s, duration) of ``options.actions`` whose edge from that state is valid (admissible, clear
+    up to its end, not reaching the stop, child faster than ``MIN_CHILD_SPEED``, within ``max_depth``: the
+    children of the tree search's expansion) and whose child is not yet in OMPL's tree, in the action set's
+    order, ``floor(u0 * n)``; u1 is unused.  Quantizing onto all (b, s) x durations instead (u0 -> (b, s),
+    u1 -> duration) spends most propagations on invalid or duplicate edges: KPIECE1 needed 339,000
+    propagations and 1.7 s to explore the 12 nodes of boxed-in-no-escape, against 700 and 90 ms this way;
+    success on the library plus 60 generated scenarios at 100 ms was the same within noise.  The propagation
+    step size is 1 and the control duration is fixed at 1 step: one OMPL control application is one edge.
+    OMPL's own control durations are therefore meaningless; the real time is the state's t.
 Propagator
-    The Extended Model from the start state with the quantized (b, s), for the quantized duration: the child
-    of the tree search's expansion of that state (``TreePlanner._expand``), whose completions were sampled at
-    ``options.dt`` and collision-checked on the whole path from t = 0.  An edge that is not a child there
-    (inadmissible, colliding, reaching the stop, too slow, beyond ``max_depth``) leaves the state unchanged
-    with v = -1, which the validity checker rejects.
+    The Extended Model from the start state with the quantized (b, s) for the quantized duration: the child
+    state of the tree search's expansion (``TreePlanner._expand``), whose completions were sampled at
+    ``options.dt`` with the Extended Model and collision-checked on the whole path from t = 0.  When the
+    state has no open edge, the state is left unchanged with v = -1, which the validity checker rejects.
 Motion check
     ``check_trajectories`` accepts only time grids from t = 0, so every OMPL state carries (Python side, keyed
     by the state's six floats, which OMPL copies bit for bit) its tree node with the sampled path from the
@@ -32,17 +36,27 @@ Motion check
     completions' prefixes: they are clear exactly when the completion is clear up to the edge's end.
 Goal
     An ``ob.Goal`` satisfied when a clear to-stop completion exists from the state (all admissible (b, s) in
-    one batch).  The best completion of every expanded state is kept, and so is the colliding completion with
-    the lowest contact speed.  The start is checked before OMPL runs: straight braking (or any other
-    completion from the start) may already be clear.  OMPL stops at the first goal state; the result is the
-    lowest-cost clear candidate seen.
+    one batch, one ``check_trajectories`` call, as the tree expands a node).  OMPL goal-checks every state it
+    adds to its tree, which is also how this module knows the tree's states.  The best completion of every
+    expanded state is kept, and so is the colliding completion with the lowest contact speed (the
+    impact_minimized answer when nothing clear is found).  The start is checked before OMPL runs: straight
+    braking (or another completion from the start) may already be clear, and then OMPL is not run.
+Termination
+    OMPL stops at the first goal state (the result is the lowest-cost clear candidate seen: ``optimal`` when
+    its cost equals the start's lower bound, else see ``_GOAL_REACHED``), when the budget is spent minus the
+    longest expansion so far (``timeout``), after ``max_expansions`` expansions (``expansion_limit``), or when
+    every node of the finite graph is in the tree (``exhausted``).
 Worker process
-    ``solve`` never releases the GIL, so planning runs in a persistent worker process (``spawn`` start method,
-    started lazily, one per seed, shut down at exit).  The parent passes the scenario and the options, waits
-    for at most the remaining budget plus ``HARD_TIMEOUT_MARGIN_S``, and kills a worker that does not answer
-    (then it answers itself from the start's completions, ``termination = timeout``).  Calls are serialized per
-    worker.  The first call (or the first with a new seed) also pays the worker start-up, reported as
-    ``timing_ms["worker_start"]`` and not charged to the budget; call :func:`start_worker` ahead of time.
+    ``solve`` never releases the GIL, so planning runs in a persistent worker process: a fresh interpreter
+    (``python -m planner.ompl_backend``, talking pickles over two pipes; not a fork after FCL/OMPL were
+    initialised, and not multiprocessing's "spawn", which re-imports the caller's ``__main__``), started
+    lazily, one per seed (at most ``MAX_WORKERS``), shut down at exit.  The parent passes the scenario, the
+    options and the deadline (``time.monotonic``, system-wide), waits for at most the remaining budget plus
+    ``HARD_TIMEOUT_MARGIN_S``, and kills a worker that does not answer; then it answers itself from the
+    start's completions (``termination = timeout``, ``stats["worker_failed"] = 1``).  Calls are serialized
+    per worker.  The first call (or the first with a new seed) also pays the worker start-up (about 0.5 s),
+    reported as ``timing_ms["worker_start"]`` and not charged to the budget: call :func:`start_worker` ahead.
+    ``timing_ms["overhead"]`` is the transfer cost of a call (about 2 ms).
 Seed and reproducibility
     ``ou.RNG.setSeed(seed)`` works only before the first planner exists in a process, so it is set when the
     worker starts and applies per worker: the first call on a fresh worker with a given seed is reproducible
@@ -79,9 +93,9 @@ WORKER_START_TIMEOUT_S = 60.0  # [s]: importing numpy, fcl, shapely and ompl in 
 ASSEMBLY_RESERVE_S = 0.003  # [s]: kept free at the end of the budget for building and sending the result
 MAX_WORKERS = 2  # persistent workers kept at once (one per recently used seed)
 
-# Why the search stopped when OMPL reached the goal before the budget ran out and the result is not proven
-# optimal.  ``Termination`` has no value for "first solution" yet (see the module report); until it has,
-# "exhausted" is used and ``stats["goal_reached"]`` tells the two apart.
+# Why the search stopped when a goal state was reached and its best completion is not proven optimal.
+# ``Termination`` has no value for "a solution, not proven optimal" yet; until it has one ("solved"),
+# "exhausted" stands in and ``stats["goal_reached"] == 1`` tells the two apart.
 _GOAL_REACHED = getattr(Termination, "SOLVED", Termination.EXHAUSTED)
 
 
@@ -291,8 +305,7 @@ def _worker_main(requests: Connection, replies: Connection, seed: int) -> None:
 class _Expansion:
     """What the tree search's expansion of one node gave."""
 
-    pairs: list[tuple[float, int]]  # admissible (b, s), in the action set's order
-    children: dict[tuple[float, int, int], Any]  # (b, s, duration steps) -> (child node, edge xy path)
+    children: list[tuple[float, ...]]  # keys of the valid edges' child nodes, in the action set's order
     best: Any = None  # lowest-cost clear candidate from this node
 
 
@@ -314,10 +327,10 @@ class _OmplSearch:
         self.tree = TreePlanner(scenario, options)
         self.params = scenario.vehicle
         self.dt = options.dt
-        self.duration_steps = [int(round(d / options.dt)) for d in options.actions.durations]
-        self.nodes: dict[tuple[float, ...], Any] = {}
+        self.nodes: dict[tuple[float, ...], Any] = {}  # every node known (the start and expansions' children)
+        self.edge_to: dict[tuple[float, ...], np.ndarray] = {}  # (x, y) path of the edge that leads to a node
+        self.in_tree: set[tuple[float, ...]] = set()  # the nodes OMPL added to its tree (it goal-checks each)
         self.expansions: dict[tuple[float, ...], _Expansion] = {}
-        self.unreached: set[tuple[float, ...]] = set()  # children known from an expansion, not yet an OMPL state
         self.best = None
         self.best_impact = None
         self.root = None
@@ -340,16 +353,14 @@ class _OmplSearch:
         solutions, impacts, children = self.tree._expand(node, math.inf)
         self.expansion_seconds = max(self.expansion_seconds, time.perf_counter() - started)
         self.counters.expansions += 1
-        order = {(float(b), int(s)): i for i, (b, s) in enumerate(zip(self.tree._b, self.tree._s, strict=True))}
-        pairs = sorted({(c.b, c.s) for c in (*solutions, *impacts)}, key=order.__getitem__)
-        by_action = {}
-        for child, edge in children:
-            b, s, duration = child.actions[-1]
-            by_action[(b, s, int(round(duration / self.dt)))] = (child, edge)
+        child_keys = []
+        for child, edge in children:  # in the action set's order: (b, s), then duration
             child_key = self._key(child)
+            child_keys.append(child_key)
             if child_key not in self.nodes:
-                self.unreached.add(child_key)
-        expansion = _Expansion(pairs, by_action, min(solutions, key=lambda c: c.cost, default=None))
+                self.nodes[child_key] = child
+                self.edge_to[child_key] = edge
+        expansion = _Expansion(child_keys, min(solutions, key=lambda c: c.cost, default=None))
         self.expansions[key] = expansion
         if expansion.best is not None and (self.best is None or expansion.best.cost < self.best.cost):
             self.best = expansion.best
@@ -359,28 +370,22 @@ class _OmplSearch:
         return expansion
 
     def propagate(self, start, control, _duration, result) -> None:
-        """OMPL propagator: one edge of the quantized (b, s, duration); reads everything before writing."""
+        """OMPL propagator: one edge of the quantized (b, s, duration); reads everything before writing.
+
+        The child is not yet in OMPL's tree (KPIECE1 keeps only "interesting" motions): the goal check, which
+        OMPL runs on every state it adds, records that."""
         self.counters.propagations += 1
         key = tuple(start[i] for i in range(6))
-        u0, u1 = control[0], control[1]
+        u0 = control[0]
         expansion = self._expand(key)
-        target = None
-        if expansion is not None and expansion.pairs:
-            b, s = expansion.pairs[min(int(u0 * len(expansion.pairs)), len(expansion.pairs) - 1)]
-            steps = self.duration_steps[min(int(u1 * len(self.duration_steps)), len(self.duration_steps) - 1)]
-            target = expansion.children.get((b, s, steps))
-        if target is None:
+        open_edges = [] if expansion is None else [k for k in expansion.children if k not in self.in_tree]
+        if not open_edges:
             self.counters.invalid_propagations += 1
             for i in range(6):
                 result[i] = key[i]
             result[3] = -1.0  # rejected by the validity checker
             return
-        child, edge = target
-        child_key = self._key(child)
-        if child_key not in self.nodes:
-            self.nodes[child_key] = child
-            self.unreached.discard(child_key)
-            self.counters.edges.append(edge)
+        child_key = open_edges[min(int(u0 * len(open_edges)), len(open_edges) - 1)]
         for i in range(6):
             result[i] = child_key[i]
 
@@ -392,8 +397,14 @@ class _OmplSearch:
     def goal_satisfied(self, state) -> bool:
         """A clear to-stop completion exists from ``state``."""
         self.counters.goal_checks += 1
-        expansion = self._expand(tuple(state[i] for i in range(6)))
-        return expansion is not None and expansion.best is not None
+        key = tuple(state[i] for i in range(6))
+        if key not in self.nodes:
+            return False
+        if key not in self.in_tree:  # OMPL checks every state it adds: the node has entered OMPL's tree
+            self.in_tree.add(key)
+            self.counters.edges.append(self.edge_to[key])
+        expansion = self._expand(key)
+        return expansion.best is not None
 
     # ------------------------------------------------------------------------------------------- the run
 
@@ -408,6 +419,7 @@ class _OmplSearch:
         self.root = root
         root_key = self._key(root)
         self.nodes[root_key] = root
+        self.in_tree.add(root_key)
         self._expand(root_key)
         ompl_status = "not run"
         ompl_states = 1
@@ -473,13 +485,11 @@ class _OmplSearch:
                     or self._exhausted())
 
         status = planner.solve(ob.PlannerTerminationCondition(stop))
-        data = ob.PlannerData(si)
-        planner.getPlannerData(data)
-        return str(status), int(data.numVertices())
+        return str(status), len(self.in_tree)
 
     def _exhausted(self) -> bool:
         """Every node reachable within max_depth was reached and expanded (the finite graph is explored)."""
-        return not self.unreached and len(self.expansions) == len(self.nodes)
+        return len(self.in_tree) == len(self.nodes)  # every node in the tree is expanded by its goal check
 
     def _state_bounds(self) -> list[tuple[float, float]]:
         start, params = self.scenario.initial_state, self.params
@@ -507,7 +517,6 @@ class _OmplSearch:
                 termination = Termination.TIMEOUT
         stats = {
             "ompl_states": ompl_states,
-            "nodes": len(self.nodes),
             "expansions": counters.expansions,
             "propagations": counters.propagations,
             "invalid_propagations": counters.invalid_propagations,
