@@ -94,8 +94,10 @@ class ValidationReport:
     st_path: np.ndarray | None = None  # (M, 4) t, x, y, psi of the simulated vehicle
 
     def to_dict(self) -> dict:
+        """JSON-ready fields (without the ST path and the run time, which depends on the machine)."""
         out = asdict(self)
         out.pop("st_path")
+        out.pop("duration_ms")
         return out
 
 
