@@ -1,0 +1,387 @@
+"""The FastAPI application: ``create_app(settings)`` builds routes, limits, error handlers and the worker pool.
+
+Handlers are thin: validate (pydantic, :mod:`server.schemas`), check limits and convert (:mod:`server.convert`),
+hand the work to a worker process (:mod:`server.workers`, :mod:`server.tasks`), answer.  Every bad input becomes
+a 422 (or 413 for an oversized body) that names the field, the limit and the value.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import secrets
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from importlib import metadata
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Body, Depends, FastAPI, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from . import convert, tasks
+from .convert import Rejected
+from .errors import ApiError, Failure, FieldError, from_validation_errors
+from .middleware import BodyLimitMiddleware, RequestContextMiddleware, configure_logging
+from .schemas import (
+    BatchRequest,
+    BatchResponse,
+    BrakingAreaOut,
+    BrakingAreaRequest,
+    ErrorResponse,
+    HealthResponse,
+    PlanResponse,
+    PrimitiveBatchOut,
+    PrimitiveOut,
+    PrimitivesBody,
+    ScenarioIn,
+)
+from .settings import Settings, get_settings
+from .workers import WorkerPool, WorkerTimeout, WorkerUnavailable
+
+log = logging.getLogger("failsafe.server")
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+PICTURE_MEDIA = {"png": "image/png", "svg": "image/svg+xml"}
+SAMPLE_MARGIN_S = 5.0  # [s] hard guard of the (fast) primitive and braking-area tasks
+
+
+def _version() -> str:
+    try:
+        return metadata.version("failsafe")
+    except metadata.PackageNotFoundError:
+        return "0.1.0"
+
+
+def _error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    texts = {401: "Missing or wrong API key", 413: "Request body too large", 422: "Bad input: field, limit, value",
+             503: "Worker pool unavailable", 504: "No answer within budget + margin"}
+    return {code: {"model": ErrorResponse, "description": texts[code]} for code in codes}
+
+
+def _pool(request: Request) -> WorkerPool:
+    pool = getattr(request.app.state, "pool", None)
+    if pool is None or not pool.alive:
+        raise ApiError(Failure(503, "the worker pool is not running (the app's lifespan has not started)"))
+    return pool
+
+
+async def _run(request: Request, fn: Any, *args: Any, timeout_s: float, **kwargs: Any) -> tasks.TaskResult:
+    try:
+        result: tasks.TaskResult = await _pool(request).run(fn, *args, timeout_s=timeout_s, **kwargs)
+    except WorkerTimeout as error:
+        raise ApiError(Failure(504, f"the worker did not answer in time: {error} (budget + hard_timeout_margin_ms)"))\
+            from None
+    except WorkerUnavailable as error:
+        raise ApiError(Failure(503, str(error))) from None
+    timing = result.timing_ms
+    request.state.planning_ms = request.state._state.get("planning_ms", 0.0) + timing.get("planning", 0.0)
+    if "queue" in timing:
+        request.state.queue_ms = timing["queue"]
+    if result.failure is not None:
+        raise ApiError(result.failure)
+    return result
+
+
+def _wanted_picture(format_: str | None, accept: str) -> str | None:
+    """``png``/``svg`` when the query asks for it or the Accept header prefers a picture over JSON."""
+    if format_ is not None:
+        return None if format_ == "json" else format_
+    best, best_q = None, 0.0
+    for part in accept.split(","):
+        media, *params = (p.strip() for p in part.split(";"))
+        q = 1.0
+        for param in params:
+            if param.startswith("q="):
+                try:
+                    q = float(param[2:])
+                except ValueError:
+                    q = 0.0
+        kind = {"image/png": "png", "image/svg+xml": "svg", "application/json": "json"}.get(media.lower())
+        if kind is not None and q > best_q:
+            best, best_q = kind, q
+    return best if best in PICTURE_MEDIA else None
+
+
+# ---------------------------------------------------------------------------------------------------- auth
+
+
+def _require_api_key(request: Request, settings: SettingsDep) -> None:
+    key = settings.api_key
+    if key is None:
+        return
+    given = request.headers.get("x-api-key")
+    if given is None:
+        authorization = request.headers.get("authorization", "")
+        scheme, _, token = authorization.partition(" ")
+        given = token.strip() if scheme.lower() == "bearer" else None
+    if given is None or not secrets.compare_digest(given.encode(), key.get_secret_value().encode()):
+        item = FieldError(("header", "x-api-key"), "X-API-Key", "a valid API key is required: send it as "
+                          "'X-API-Key: <key>' or 'Authorization: Bearer <key>'", "unauthorized")
+        raise ApiError(Failure(401, item.msg, (item,)))
+
+
+# -------------------------------------------------------------------------------------------------- routes
+
+
+def _build_router(settings: Settings) -> APIRouter:
+    router = APIRouter(prefix="/v1", tags=["planning"])
+
+    @router.post(
+        "/fail-safe",
+        response_model=PlanResponse,
+        summary="Plan a fail-safe trajectory to standstill",
+        description=(
+            "The body is a scenario file (format_version 1, as in scenarios/library/) plus optional `options`. "
+            "The budget counts from the arrival of the request; when it runs out the best plan so far is "
+            "returned with `termination: timeout`. `?format=png|svg` or `Accept: image/png` returns a picture "
+            f"of the scene and the plan. Limits: budget_ms <= {settings.max_budget_ms:g} (default "
+            f"{settings.default_budget_ms:g}), {settings.max_obstacles} obstacles, {settings.max_states} states "
+            f"per obstacle, {settings.max_points} points per polygon. An inadmissible start (yaw rate beyond the "
+            "friction or turning limit for every action) is a 422 naming initial_state.yaw_rate."),
+        responses={200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}},
+                                     "image/svg+xml": {"schema": {"type": "string"}}},
+                         "description": "The plan result (JSON), or a picture"},
+                   **_error_responses(413, 422, 503, 504)},
+    )
+    async def fail_safe(
+        request: Request,
+        settings: SettingsDep,
+        body: Annotated[ScenarioIn, Body(openapi_examples={"stopped car": {"value": convert_example()}})],
+        format: Annotated[Literal["json", "png", "svg"] | None,
+                          Query(description="Answer with JSON (default) or a picture")] = None,
+    ) -> Any:
+        picture = _wanted_picture(format, request.headers.get("accept", ""))
+        try:
+            document = convert.scenario_document(body)
+            convert.check_scenario_limits(document, settings)
+            options = convert.plan_options(body.options, settings)
+        except Rejected as rejected:
+            raise ApiError(rejected.failure) from None
+        arrived = request.state._state.get("arrived", time.monotonic())
+        deadline = arrived + options["budget_ms"] / 1000.0
+        margin = settings.hard_timeout_margin_ms + (settings.plot_margin_ms if picture else 0.0)
+        timeout_s = deadline + margin / 1000.0 - time.monotonic()
+        result = await _run(request, tasks.plan_task, document, options, settings, deadline=deadline,
+                            submitted=time.monotonic(), picture=picture, timeout_s=timeout_s)
+        if picture is not None:
+            return Response(content=result.value, media_type=PICTURE_MEDIA[picture])
+        return result.value
+
+    @router.post(
+        "/primitives",
+        response_model=PrimitiveOut | PrimitiveBatchOut,
+        summary="Sample Extended-Model braking primitives",
+        description=("`{vehicle, state, b, s, chords?, dt?}` -> one primitive; "
+                     "`{vehicle, state, actions: [{b, s}, ...]}`"
+                     f" -> `{{primitives: [...]}}` in the order of the actions (at most {settings.max_actions}). "
+                     f"Each trajectory has at most {settings.max_samples} samples (t_stop / dt)."),
+        responses=_error_responses(413, 422, 503, 504),
+    )
+    async def primitives(request: Request, settings: SettingsDep, body: Annotated[PrimitivesBody, Body()]) -> Any:
+        result = await _run(request, tasks.primitives_task, body, settings, timeout_s=SAMPLE_MARGIN_S)
+        return result.value
+
+    @router.post(
+        "/braking-area",
+        response_model=BrakingAreaOut,
+        summary="Braking area under interval uncertainty (GeoJSON)",
+        description=("The Basic Model's stop positions over b in [-1, b_max] and both steering directions, for every "
+                     "combination of the sampled intervals: the union of the areas and the convex hull, as GeoJSON "
+                     f"geometries in planar metres. At most {settings.max_area_combinations} combinations."),
+        responses=_error_responses(413, 422, 503, 504),
+    )
+    async def braking_area(request: Request, settings: SettingsDep, body: BrakingAreaRequest) -> Any:
+        result = await _run(request, tasks.braking_area_task, body, settings,
+                            timeout_s=SAMPLE_MARGIN_S + settings.hard_timeout_margin_ms / 1000.0)
+        return result.value
+
+    @router.post(
+        "/batch",
+        response_model=BatchResponse,
+        summary="Plan several scenarios",
+        description=("Results in the order of `scenarios`; a scenario that cannot be planned (bad geometry, "
+                     "non-monotone times, inadmissible start, no answer in time) is an error item with the status "
+                     "code it would have had alone, and does not affect the others. Each item's budget counts from "
+                     f"when a worker starts it. At most {settings.max_batch_items} items; a body that does not match "
+                     "the schema is rejected as a whole (422)."),
+        responses=_error_responses(413, 422, 503),
+    )
+    async def batch(request: Request, settings: SettingsDep, body: BatchRequest) -> Any:
+        try:
+            convert.check_batch_limits(body, settings)
+        except Rejected as rejected:
+            raise ApiError(rejected.failure) from None
+        prepared: list[tuple[dict, dict, str] | Failure] = []
+        for i, item in enumerate(body.scenarios):
+            prefix = f"scenarios[{i}]"
+            try:
+                document = convert.scenario_document(item)
+                convert.check_scenario_limits(document, settings, prefix)
+                options_prefix = f"{prefix}.options" if item.options is not None else "options"
+                options = convert.plan_options(item.options or body.options, settings, options_prefix)
+                prepared.append((document, options, options_prefix))
+            except Rejected as rejected:
+                prepared.append(rejected.failure)
+        rounds = math.ceil(len(prepared) / _pool(request).size)
+        longest = max((p[1]["budget_ms"] for p in prepared if not isinstance(p, Failure)), default=0.0)
+        timeout_s = rounds * (longest + settings.hard_timeout_margin_ms) / 1000.0
+
+        async def one(i: int, item: Any) -> dict[str, Any]:
+            if isinstance(item, Failure):
+                return _batch_error(i, item)
+            document, options, options_prefix = item
+            try:
+                result = await _run(request, tasks.plan_task, document, options, settings, timeout_s=timeout_s,
+                                    prefix=f"scenarios[{i}]", options_prefix=options_prefix)
+            except ApiError as error:
+                return _batch_error(i, error.failure)
+            return {"index": i, "ok": True, "status_code": 200, "result": result.value}
+
+        results = await asyncio.gather(*(one(i, item) for i, item in enumerate(prepared)))
+        return {"results": results}
+
+    return router
+
+
+def _batch_error(index: int, failure: Failure) -> dict[str, Any]:
+    return {"index": index, "ok": False, "status_code": failure.status_code, "error": failure.to_dict()}
+
+
+def convert_example() -> dict[str, Any]:
+    from .schemas import SCENARIO_EXAMPLE
+
+    return SCENARIO_EXAMPLE
+
+
+# ------------------------------------------------------------------------------------------------- openapi
+
+
+def _array_branch(schema: dict[str, Any]) -> dict[str, Any] | None:
+    if schema.get("type") == "array":
+        return schema
+    for branch in schema.get("anyOf", []):
+        if branch.get("type") == "array":
+            return branch
+    return None
+
+
+def _publish_limits(document: dict[str, Any], settings: Settings) -> None:
+    """Put the settings' count limits and the budget cap into the OpenAPI schemas (maxItems, maximum)."""
+    components = document.get("components", {}).get("schemas", {})
+    limits = [("ScenarioIn", "obstacles", settings.max_obstacles), ("ObstacleIn", "states", settings.max_states),
+              ("PolygonIn", "points", settings.max_points), ("RoadIn", "drivable_area", settings.max_polygons),
+              ("BatchRequest", "scenarios", settings.max_batch_items),
+              ("PrimitiveBatchRequest", "actions", settings.max_actions)]
+    for model, prop, limit in limits:
+        schema = components.get(model, {}).get("properties", {}).get(prop)
+        branch = _array_branch(schema) if schema else None
+        if branch is not None:
+            branch["maxItems"] = limit
+    budget = components.get("PlanOptionsIn", {}).get("properties", {}).get("budget_ms")
+    if budget is not None:
+        for branch in [budget, *budget.get("anyOf", [])]:
+            if branch.get("type") == "number":
+                branch["maximum"] = settings.max_budget_ms
+
+
+# ----------------------------------------------------------------------------------------------- factory
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The application for ``settings`` (default: read from the FAILSAFE_* environment now)."""
+    settings = settings if settings is not None else Settings()
+    configure_logging(settings.log_level)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        pool = await WorkerPool(settings.workers, retire_grace_s=(settings.max_budget_ms
+                                                                  + settings.hard_timeout_margin_ms) / 1000.0).start()
+        app.state.pool = pool
+        log.info("worker pool started", extra={"fields": {"workers": settings.workers}})
+        try:
+            yield
+        finally:
+            await pool.close()
+            app.state.pool = None
+
+    app = FastAPI(
+        title="failsafe",
+        version=_version(),
+        summary="Fail-safe trajectories for road vehicles: plans to standstill, braking primitives, braking areas.",
+        description=("Units: m, s, rad, m/s, m/s^2, rad/s (each number's unit is in its description and in "
+                     "`x-unit`). Errors: `{message, detail: [{loc, field, msg, type, limit, value}]}`."
+                     + (" Every endpoint except /healthz requires the API key (X-API-Key or Bearer)."
+                        if settings.api_key else "")),
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+        openapi_url=None,
+    )
+    app.state.settings = settings
+    app.state.pool = None
+    auth = [Depends(_require_api_key)] if settings.api_key is not None else []
+    app.include_router(_build_router(settings), dependencies=auth, responses=_error_responses(401) if auth else None)
+
+    @app.get("/healthz", response_model=HealthResponse, tags=["service"], summary="Liveness and worker pool state")
+    async def healthz(request: Request, settings: SettingsDep) -> Any:
+        pool = getattr(request.app.state, "pool", None)
+        status = "ok" if pool is not None and pool.alive else "degraded"
+        return {"status": status, "workers": settings.workers, "version": _version()}
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            document = get_openapi(title=app.title, version=app.version, summary=app.summary,
+                                   description=app.description, routes=app.routes)
+            _publish_limits(document, settings)
+            app.openapi_schema = document
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+    @app.get("/openapi.json", include_in_schema=False, dependencies=auth)
+    async def openapi_json() -> JSONResponse:
+        return JSONResponse(app.openapi())
+
+    @app.get("/docs", include_in_schema=False, dependencies=auth)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(openapi_url="/openapi.json", title="failsafe API")
+
+    _install_error_handlers(app)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST"],
+                           allow_headers=["content-type", "x-api-key", "authorization", "x-request-id"],
+                           expose_headers=["x-request-id"])
+    app.add_middleware(RequestContextMiddleware)
+    return app
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        failure = from_validation_errors(list(exc.errors()), exc.body)
+        return JSONResponse(failure.to_dict(), status_code=422)
+
+    async def api_error(request: Request, exc: ApiError) -> JSONResponse:
+        return JSONResponse(exc.failure.to_dict(), status_code=exc.failure.status_code)
+
+    async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return JSONResponse({"message": str(exc.detail), "detail": []}, status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))
+
+    async def unexpected(request: Request, exc: Exception) -> JSONResponse:
+        # A bug, never the answer to bad input (those are mapped above); logged with the traceback.
+        request_id = request.state._state.get("request_id", "")
+        log.error("unhandled error", exc_info=exc, extra={"fields": {"request_id": request_id}})
+        return JSONResponse({"message": f"internal error (request id {request_id})", "detail": []}, status_code=500)
+
+    app.add_exception_handler(RequestValidationError, validation_error)  # type: ignore[arg-type]
+    app.add_exception_handler(ApiError, api_error)  # type: ignore[arg-type]
+    app.add_exception_handler(StarletteHTTPException, http_error)  # type: ignore[arg-type]
+    app.add_exception_handler(Exception, unexpected)

@@ -1,0 +1,308 @@
+"""The one place where request models become domain objects and domain results become response dicts.
+
+Requests: :class:`~server.schemas.ScenarioIn` -> the scenario file dict -> :func:`scenarios.scenario_from_dict`;
+vehicles -> :class:`primitives.VehicleParams`; states -> :class:`primitives.State`; options ->
+:class:`planner.PlanOptions` keyword arguments.  Service limits (counts, budget, samples) are checked here too.
+Responses: :class:`planner.PlanResult`, :class:`primitives.Primitive` and braking areas -> JSON-ready dicts with
+finite numbers only.  Domain errors come back as :class:`~server.errors.Failure` values naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import shapely
+
+from planner import PlanOptions, PlanOptionsError, PlanResult
+from primitives import PrimitiveError, State, UnknownPresetError, VehicleParams
+from scenarios import Scenario, ScenarioError, scenario_from_dict
+
+from .errors import Failure, error_kind, field_of_message, limit_error, lookup, message_error, parse_path
+from .schemas import (
+    BatchRequest,
+    BrakingAreaRequest,
+    PlanOptionsIn,
+    PrimitiveBatchRequest,
+    PrimitiveRequest,
+    ScenarioIn,
+)
+from .settings import Settings
+
+TRAJECTORY_COLUMNS = ("t", "x", "y", "psi", "v", "yaw_rate")
+ACTION_FIELDS = ("b_values", "steering", "durations", "chords")
+VEHICLE_FIELDS = ("a_max", "r_turn", "wheelbase", "steer_rate_max", "length", "width")
+
+
+class Rejected(Exception):
+    """A request (or batch item) that cannot be planned; carries the :class:`Failure` to answer with."""
+
+    def __init__(self, failure: Failure) -> None:
+        super().__init__(failure.message)
+        self.failure = failure
+
+
+# ------------------------------------------------------------------------------------------------ requests
+
+
+def scenario_document(body: ScenarioIn) -> dict[str, Any]:
+    """The scenario file dict of a request (options removed, absent fields left out)."""
+    document = body.model_dump(exclude_none=True, by_alias=True)
+    document.pop("options", None)
+    return document
+
+
+def check_scenario_limits(document: dict[str, Any], settings: Settings, prefix: str = "") -> None:
+    """Raise :class:`Rejected` (422) when the scenario exceeds the service's count limits."""
+    def where(path: str) -> str:
+        return f"{prefix}.{path}" if prefix else path
+
+    obstacles = document.get("obstacles", [])
+    if len(obstacles) > settings.max_obstacles:
+        raise Rejected(limit_error(where("obstacles"), settings.max_obstacles, len(obstacles),
+                                   f"has {len(obstacles)} obstacles; the limit is {settings.max_obstacles} "
+                                   "(max_obstacles)"))
+    for i, obstacle in enumerate(obstacles):
+        states = obstacle.get("states", [])
+        if len(states) > settings.max_states:
+            raise Rejected(limit_error(where(f"obstacles[{i}].states"), settings.max_states, len(states),
+                                       f"has {len(states)} states; the limit is {settings.max_states} per obstacle "
+                                       "(max_states)"))
+        points = obstacle["shape"].get("points", [])
+        if len(points) > settings.max_points:
+            raise Rejected(limit_error(where(f"obstacles[{i}].shape.points"), settings.max_points, len(points),
+                                       f"has {len(points)} points; the limit is {settings.max_points} "
+                                       "(max_points)"))
+    area = document.get("road", {}).get("drivable_area", [])
+    if len(area) > settings.max_polygons:
+        raise Rejected(limit_error(where("road.drivable_area"), settings.max_polygons, len(area),
+                                   f"has {len(area)} polygons; the limit is {settings.max_polygons} (max_polygons)"))
+    for i, polygon in enumerate(area):
+        rings = polygon if polygon and isinstance(polygon[0][0], list) else [polygon]
+        if len(rings) > settings.max_polygons:
+            raise Rejected(limit_error(where(f"road.drivable_area[{i}]"), settings.max_polygons, len(rings),
+                                       f"has {len(rings)} rings; the limit is {settings.max_polygons} "
+                                       "(max_polygons)"))
+        for j, ring in enumerate(rings):
+            if len(ring) > settings.max_points:
+                path = f"road.drivable_area[{i}]" + (f"[{j}]" if rings is polygon else "")
+                raise Rejected(limit_error(where(path), settings.max_points, len(ring),
+                                           f"has {len(ring)} points; the limit is {settings.max_points} "
+                                           "(max_points)"))
+
+
+def check_batch_limits(body: BatchRequest, settings: Settings) -> None:
+    if len(body.scenarios) > settings.max_batch_items:
+        raise Rejected(limit_error("scenarios", settings.max_batch_items, len(body.scenarios),
+                                   f"has {len(body.scenarios)} items; the limit is {settings.max_batch_items} "
+                                   "(max_batch_items)"))
+
+
+def plan_options(options: PlanOptionsIn | None, settings: Settings, prefix: str = "options") -> dict[str, Any]:
+    """Keyword options for :func:`planner.plan` (validated by :class:`PlanOptions`), budget from the settings."""
+    values = options.model_dump(exclude_none=True, by_alias=True) if options is not None else {}
+    budget = values.get("budget_ms", settings.default_budget_ms)
+    if budget > settings.max_budget_ms:
+        raise Rejected(limit_error(f"{prefix}.budget_ms", settings.max_budget_ms, budget,
+                                   f"must be <= {settings.max_budget_ms:g} ms (max_budget_ms of this service), "
+                                   f"got {budget:g}"))
+    values["budget_ms"] = float(budget)
+    try:
+        PlanOptions.from_kwargs(**dict(values))
+    except PlanOptionsError as error:
+        raise Rejected(options_failure(error, values, prefix)) from None
+    return values
+
+
+def options_failure(error: PlanOptionsError, values: dict[str, Any], prefix: str = "options") -> Failure:
+    name = field_of_message(str(error))
+    if name.split("[")[0] in ACTION_FIELDS:
+        name = f"actions.{name}"
+    path = f"{prefix}.{name}" if name else prefix
+    value = lookup(values, parse_path(name)) if name else None
+    return message_error(error, field_path=path, kind="plan_options_error", value=value)
+
+
+def check_samples(scenario: Scenario, options: dict[str, Any], settings: Settings, prefix: str = "options") -> None:
+    """Raise when the longest trajectory the planner may sample has more than ``max_samples`` steps."""
+    plan_opts = PlanOptions.from_kwargs(**dict(options))
+    actions = plan_opts.actions
+    weakest = min(abs(b) for b in actions.b_values)
+    t_stop = scenario.initial_state.v / (weakest * scenario.vehicle.a_max)
+    horizon = t_stop + plan_opts.max_depth * max(actions.durations)
+    samples = horizon / plan_opts.dt
+    if samples > settings.max_samples:
+        raise Rejected(limit_error(
+            f"{prefix}.dt", settings.max_samples, round(samples),
+            f"the plan could need {samples:.0f} samples of dt = {plan_opts.dt:g} s (stop after up to "
+            f"{horizon:.4g} s with the weakest braking b = {-weakest:g}); the limit is {settings.max_samples} "
+            "(max_samples): raise dt, use stronger b_values or a lower speed"))
+
+
+def scenario_from_document(document: dict[str, Any], prefix: str = "") -> Scenario:
+    """:func:`scenarios.scenario_from_dict`, its errors as :class:`Rejected` with the field path."""
+    try:
+        return scenario_from_dict(document)
+    except ScenarioError as error:
+        path = error.path or ""
+        full = f"{prefix}.{path}" if prefix and path else (prefix or path)
+        value = lookup(document, parse_path(path)) if path else None
+        raise Rejected(message_error(error, field_path=full, kind=error_kind(error), value=value)) from None
+
+
+def vehicle_params(vehicle: Any, prefix: str = "vehicle") -> VehicleParams:
+    values = vehicle.model_dump(exclude_none=True)
+    preset = values.pop("preset", None)
+    try:
+        if preset is None:
+            return VehicleParams(**values)
+        return VehicleParams.preset(preset, **values)
+    except UnknownPresetError as error:
+        raise Rejected(message_error(error, field_path=f"{prefix}.preset", kind=error_kind(error))) from None
+    except PrimitiveError as error:
+        name = field_of_message(str(error))
+        raise Rejected(message_error(error, field_path=f"{prefix}.{name}" if name else prefix,
+                                     kind=error_kind(error))) from None
+
+
+def state(value: Any, prefix: str = "state") -> State:
+    try:
+        return State(value.x, value.y, value.psi, value.v, value.yaw_rate)
+    except PrimitiveError as error:
+        name = field_of_message(str(error))
+        raise Rejected(message_error(error, field_path=f"{prefix}.{name}", kind=error_kind(error))) from None
+
+
+def primitive_failure(error: PrimitiveError, action_prefix: str = "", document: Any = None) -> Failure:
+    """Name the field of a primitive error: ``b``/``s`` (of ``actions[i]``), ``state.*``, ``vehicle.*``."""
+    name = field_of_message(str(error))
+    if name.startswith("state."):
+        path = name
+    elif name in ("b", "s"):
+        path = f"{action_prefix}{name}"
+    elif name in VEHICLE_FIELDS:
+        path = f"vehicle.{name}"
+    else:
+        path = name or "body"
+    value = lookup(document, parse_path(path)) if document is not None else None
+    failure = message_error(error, field_path=path, kind=error_kind(error), value=value)
+    if action_prefix and not path.startswith(action_prefix):
+        item = failure.detail[0]
+        msg = f"{failure.message} ({action_prefix.rstrip('.')})"
+        failure = Failure(422, msg, (type(item)(item.loc, item.field, msg, item.type, item.limit, item.value),))
+    return failure
+
+
+def primitive_requests(body: PrimitiveRequest | PrimitiveBatchRequest) -> list[tuple[float, int, str]]:
+    """``(b, s, field prefix)`` of every primitive of a request."""
+    if isinstance(body, PrimitiveBatchRequest):
+        return [(a.b, a.s, f"actions[{i}].") for i, a in enumerate(body.actions)]
+    return [(body.b, body.s, "")]
+
+
+def braking_area_arguments(body: BrakingAreaRequest) -> dict[str, Any]:
+    intervals = body.intervals.model_dump(exclude_none=True) if body.intervals is not None else {}
+    return {**{k: tuple(v) for k, v in intervals.items()}, "samples": body.samples, "b_max": body.b_max,
+            "n_b": body.n_b}
+
+
+# ----------------------------------------------------------------------------------------------- responses
+
+
+def _finite_or_none(value: Any) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def trajectory_dict(rows: np.ndarray) -> dict[str, list[float]]:
+    """``(N, 6)`` t, x, y, psi, v, yaw_rate -> the parallel-array JSON of CONTRACTS.md."""
+    rows = np.asarray(rows, dtype=float).reshape(-1, 6)
+    return {name: rows[:, i].tolist() for i, name in enumerate(TRAJECTORY_COLUMNS)}
+
+
+def _json_clean(value: Any) -> Any:
+    """Non-finite floats -> None, numpy scalars -> Python, recursively (validation dicts come from elsewhere)."""
+    if isinstance(value, dict):
+        return {str(k): _json_clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_clean(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_clean(value.tolist())
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        return _finite_or_none(value)
+    return value
+
+
+def plan_response(result: PlanResult, extra_timing: dict[str, float] | None = None) -> dict[str, Any]:
+    """The plan-result JSON (:meth:`PlanResult.to_dict`) with finite numbers only."""
+    out = result.to_dict()
+    if result.trajectory.size and not np.all(np.isfinite(result.trajectory)):
+        raise ValueError("the planner returned a non-finite trajectory")
+    for key in ("min_clearance", "cost"):
+        out[key] = _finite_or_none(out.get(key))
+    out["validation"] = _json_clean(out.get("validation"))
+    out["timing_ms"] = {k: float(v) for k, v in out.get("timing_ms", {}).items() if math.isfinite(float(v))}
+    out["timing_ms"].update(extra_timing or {})
+    out["stats"] = {k: float(v) for k, v in out.get("stats", {}).items() if math.isfinite(float(v))}
+    if "contact" in out:
+        contact = out["contact"]
+        out["contact"] = {"time": float(contact["time"]), "obstacle_id": str(contact["obstacle_id"]),
+                          "speed": float(contact["speed"])}
+    return out
+
+
+def primitive_response(primitive: Any, dt: float) -> dict[str, Any]:
+    """A primitive sampled every ``dt`` [s] (always including the stop)."""
+    states = primitive.sample(dt)
+    t = np.append(np.arange(0.0, primitive.t_end, dt), primitive.t_end)[: states.shape[0]]
+    rows = np.column_stack([t, states])
+    stop = primitive.stop_state
+    return {
+        "kind": primitive.kind,
+        "b": float(primitive.b),
+        "s": int(primitive.s),
+        "t_stop": float(primitive.t_stop),
+        "segments": [{"name": name, "t_start": float(a), "t_end": float(b)} for name, a, b in primitive.segments],
+        "trajectory": trajectory_dict(rows),
+        "stop_state": {"x": stop.x, "y": stop.y, "psi": stop.psi, "v": stop.v, "yaw_rate": stop.yaw_rate},
+    }
+
+
+def _polygons(geometry: Any) -> list[shapely.Polygon]:
+    if geometry is None or geometry.is_empty:
+        return []
+    if isinstance(geometry, shapely.Polygon):
+        return [geometry]
+    if hasattr(geometry, "geoms"):
+        return [p for part in geometry.geoms for p in _polygons(part)]
+    return []
+
+
+def _ring(coords: Any) -> list[list[float]]:
+    return [[float(x), float(y)] for x, y, *_ in coords]
+
+
+def geojson(geometry: Any) -> dict[str, Any]:
+    """A GeoJSON Polygon (one part) or MultiPolygon (several, or none) of the polygonal parts of ``geometry``."""
+    polygons = _polygons(geometry)
+    rings = [[_ring(p.exterior.coords), *(_ring(h.coords) for h in p.interiors)] for p in polygons]
+    if len(rings) == 1:
+        return {"type": "Polygon", "coordinates": rings[0]}
+    return {"type": "MultiPolygon", "coordinates": rings}
+
+
+def braking_area_response(area: Any) -> dict[str, Any]:
+    return {
+        "area": geojson(area.union),
+        "hull": geojson(area.hull),
+        "area_m2": float(area.union.area),
+        "hull_area_m2": float(area.hull.area),
+        "combinations": int(area.combinations),
+    }

@@ -1,0 +1,238 @@
+"""Errors as values and their HTTP form: every bad input becomes a 422 naming the field, the limit and the value.
+
+``{"message": "<first problem>", "detail": [{"loc", "field", "msg", "type", "limit", "value"}, ...]}`` is the body
+of every error response (401, 413, 422, 503, 504).  Domain errors (``ScenarioError`` with its ``.path``,
+``PrimitiveError`` and ``PlanOptionsError`` whose messages start with the field name) and pydantic's validation
+errors are translated here, so that handlers and worker tasks never format errors themselves.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+VALUE_TEXT_MAX = 200  # characters of an offending value echoed back
+
+_FIELD = re.compile(r"^(?P<field>[A-Za-z_][\w]*(?:\[\d+\])?(?:\.[A-Za-z_]\w*(?:\[\d+\])?)*)\b")
+_LIMIT = re.compile(r"must (?:be|have|enclose)\s+(?P<limit>.+?),? got\b|exceeds the (?P<limit2>.+?) by\b")
+_VALUE = re.compile(r"\bgot (?P<value>.+?)(?: \(|; |$)")
+
+
+@dataclass(frozen=True)
+class FieldError:
+    """One problem: ``loc`` (``["body", "obstacles", 0, ...]``), the dotted ``field``, a message naming the field
+    and the limit, a machine-readable ``type``, the ``limit`` and the offending ``value`` (abridged)."""
+
+    loc: tuple[str | int, ...]
+    field: str
+    msg: str
+    type: str
+    limit: Any = None
+    value: Any = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["loc"] = list(self.loc)
+        out["value"] = json_safe(self.value)
+        out["limit"] = json_safe(self.limit)
+        return out
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A request that cannot be answered with a result: status code, one-line message, field errors.
+
+    Worker tasks return it as a value (it pickles), handlers raise it wrapped in :class:`ApiError`.
+    """
+
+    status_code: int
+    message: str
+    detail: tuple[FieldError, ...] = field(default=())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"message": self.message, "detail": [item.to_dict() for item in self.detail]}
+
+
+class ApiError(Exception):
+    """Raised by handlers; the app's exception handler turns it into the JSON error response."""
+
+    def __init__(self, failure: Failure) -> None:
+        super().__init__(failure.message)
+        self.failure = failure
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+
+
+def json_safe(value: Any, depth: int = 0) -> Any:
+    """``value`` with non-finite floats as strings ("NaN", "Infinity") and large containers abridged."""
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "NaN"
+        if math.isinf(value):
+            return "Infinity" if value > 0 else "-Infinity"
+        return value
+    if value is None or isinstance(value, bool | int):
+        return value
+    if isinstance(value, str):
+        return value if len(value) <= VALUE_TEXT_MAX else value[:VALUE_TEXT_MAX] + "..."
+    if isinstance(value, dict):
+        if depth > 2 or len(value) > 20:
+            return f"<object with {len(value)} fields>"
+        return {str(k): json_safe(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        if depth > 2 or len(value) > 20:
+            return f"<array of {len(value)} items>"
+        return [json_safe(v, depth + 1) for v in value]
+    text = repr(value)
+    return text if len(text) <= VALUE_TEXT_MAX else text[:VALUE_TEXT_MAX] + "..."
+
+
+def dotted(loc: tuple[str | int, ...] | list[str | int]) -> str:
+    """``("obstacles", 2, "shape", "radius")`` -> ``"obstacles[2].shape.radius"``."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def parse_path(path: str) -> tuple[str | int, ...]:
+    """``"obstacles[2].shape.radius"`` -> ``("obstacles", 2, "shape", "radius")``."""
+    parts: list[str | int] = []
+    for token in re.findall(r"[^.\[\]]+|\[\d+\]", path):
+        parts.append(int(token[1:-1]) if token.startswith("[") else token)
+    return tuple(parts)
+
+
+def lookup(document: Any, loc: tuple[str | int, ...]) -> Any:
+    """The value at ``loc`` in ``document``, or None when the path does not exist."""
+    value = document
+    for part in loc:
+        if isinstance(part, int) and isinstance(value, list) and -len(value) <= part < len(value):
+            value = value[part]
+        elif isinstance(part, str) and isinstance(value, dict) and part in value:
+            value = value[part]
+        else:
+            return None
+    return value
+
+
+def limit_error(path: str, limit: Any, value: Any, what: str, *, status_code: int = 422) -> Failure:
+    """A service limit was exceeded: ``obstacles has 300 items; the limit is 200 (max_obstacles)``."""
+    msg = f"{path}: {what}"
+    item = FieldError(("body", *parse_path(path)), path, msg, "limit_exceeded", limit, value)
+    return Failure(status_code, msg, (item,))
+
+
+def message_error(exc: Exception, *, field_path: str, kind: str, value: Any = None,
+                  prefix: tuple[str | int, ...] = ("body",)) -> Failure:
+    """A domain error whose message names the field: message kept, limit and value (when not given) parsed out of
+    it."""
+    text = str(exc)
+    limit_match = _LIMIT.search(text)
+    limit = (limit_match.group("limit") or limit_match.group("limit2")) if limit_match else None
+    loc = parse_path(field_path)
+    if value is None:
+        value_match = _VALUE.search(text)
+        value = value_match.group("value") if value_match else None
+    msg = text if text.startswith(field_path) or not field_path else f"{field_path}: {text}"
+    item = FieldError((*prefix, *loc), field_path, msg, kind, limit, value)
+    return Failure(422, msg, (item,))
+
+
+def field_of_message(text: str) -> str:
+    """The field a domain message starts with (``"state.yaw_rate = 1.2 rad/s is ..."`` -> ``state.yaw_rate``)."""
+    match = _FIELD.match(text)
+    return match.group("field") if match else ""
+
+
+def _snake(name: str) -> str:
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
+
+
+def error_kind(exc: Exception) -> str:
+    return _snake(type(exc).__name__)
+
+
+# ---------------------------------------------------------------------------------------- pydantic errors
+
+_CTX_LIMITS = ("gt", "ge", "lt", "le", "min_length", "max_length", "expected", "multiple_of", "pattern")
+_SYMBOLS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+
+
+def _clean_loc(loc: tuple[Any, ...], body: Any) -> tuple[str | int, ...]:
+    """Drop union tags pydantic puts into ``loc`` (``shape.circle.radius`` -> ``shape.radius``)."""
+    if not loc or loc[0] != "body":
+        return tuple(loc)
+    out: list[str | int] = ["body"]
+    value = body
+    rest = list(loc[1:])
+    for index, part in enumerate(rest):
+        last = index == len(rest) - 1
+        if isinstance(value, dict):
+            if isinstance(part, str) and (part in value or last):
+                out.append(part)
+                value = value.get(part)
+            continue  # a tag: not a key of the object
+        if isinstance(value, list):
+            if isinstance(part, int):
+                out.append(part)
+                value = value[part] if -len(value) <= part < len(value) else None
+            continue
+        out.append(part)
+        value = None
+    return tuple(out)
+
+
+def from_validation_errors(errors: list[dict[str, Any]], body: Any) -> Failure:
+    """pydantic / FastAPI validation errors -> one 422 failure with every problem."""
+    items = []
+    seen = set()
+    for error in errors:
+        loc = _clean_loc(tuple(error.get("loc", ())), body)
+        where = dotted(loc[1:]) if loc and loc[0] == "body" else dotted(loc)
+        where = where or (str(loc[0]) if loc else "body")
+        ctx = error.get("ctx") or {}
+        limit = None
+        for key in _CTX_LIMITS:
+            if key in ctx:
+                limit = f"{_SYMBOLS[key]} {ctx[key]}" if key in _SYMBOLS else (
+                    f"{key} {ctx[key]}" if key in ("min_length", "max_length") else ctx[key])
+                break
+        kind = error.get("type", "value_error")
+        value = error.get("input")
+        if kind == "missing":
+            value = None
+            msg = f"{where}: field required"
+        elif kind == "extra_forbidden":
+            msg = f"{where}: unknown field (not part of the format; scenarios are inline JSON, no file paths)"
+        elif kind == "json_invalid":
+            msg = f"body: invalid JSON ({ctx.get('error', 'decode error')}) at position {loc[-1] if loc else 0}"
+        else:
+            base = str(error.get("msg", "invalid value"))
+            msg = f"{where}: {base}, got {json_safe(value)!r}"
+            if kind == "finite_number":
+                msg = f"{where}: must be a finite number (NaN and Infinity are not allowed), got {json_safe(value)!r}"
+        key = (tuple(loc), kind)
+        if key in seen:
+            continue
+        seen.add(key)
+        items.append(FieldError(tuple(loc), where, msg, kind, limit, value))
+    items = _prefer_specific(items)
+    return Failure(422, items[0].msg if items else "invalid request", tuple(items))
+
+
+def _prefer_specific(items: list[FieldError]) -> list[FieldError]:
+    """Drop generic errors about a container when a more specific one points inside it."""
+    out = []
+    for item in items:
+        deeper = any(other is not item and len(other.loc) > len(item.loc) and other.loc[:len(item.loc)] == item.loc
+                     for other in items)
+        if not deeper or item.type not in ("union_tag_invalid", "model_type", "dict_type"):
+            out.append(item)
+    return out or items

@@ -1,0 +1,463 @@
+"""Request and response models of the HTTP API (pydantic at the edge; the domain lives in planner/primitives).
+
+Every number carries its unit (``x-unit`` and the description) and its range; the ranges are the domain's
+(``scenarios/schema/scenario.schema.json``, :class:`planner.PlanOptions`) plus the service's own bounds that keep
+one request's work finite (coordinates within 1e6 m, speeds up to 100 m/s, ...).  Models are strict (a number
+is a JSON number, not a string) and closed (unknown fields are rejected, which is also how file-system paths
+are kept out: there is no field that takes one).  Count limits (obstacles, states, batch items) come from the
+settings; they are checked in :mod:`server.convert` and published in the OpenAPI document by the app factory.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+
+COORDINATE_MAX = 1e6  # [m] |x|, |y| of any point
+ANGLE_MAX = 1e3  # [rad] |psi|
+TIME_MAX = 1e4  # [s] |t| of obstacle states
+SPEED_MAX = 100.0  # [m/s] ego speed (360 km/h)
+YAW_RATE_MAX = 10.0  # [rad/s]
+SIZE_MAX = 1e4  # [m] obstacle sizes
+
+PRESETS = ("ford_escort", "bmw_320i", "vw_vanagon")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+def _number(description: str, unit: str, *, default: Any = ..., examples: list[Any] | None = None, **limits: Any):
+    text = f"{description} [{unit}]" if unit else description
+    extra = {"x-unit": unit} if unit else None
+    return Field(default, description=text, examples=examples, json_schema_extra=extra, **limits)
+
+
+def _coordinate(description: str, examples: list[float] | None = None):
+    return _number(description, "m", ge=-COORDINATE_MAX, le=COORDINATE_MAX, examples=examples)
+
+
+Point = Annotated[
+    list[Annotated[float, Field(ge=-COORDINATE_MAX, le=COORDINATE_MAX)]],
+    Field(min_length=2, max_length=2, description="A point [x, y] [m].", examples=[[10.0, 4.0]],
+          json_schema_extra={"x-unit": "m"}),
+]
+Ring = Annotated[list[Point], Field(min_length=3, description="A ring of >= 3 points; closing it is optional.")]
+
+
+# ------------------------------------------------------------------------------------------------- vehicle
+
+
+class _VehicleFields(_Model):
+    a_max: float = _number("Friction circle radius: the largest admissible acceleration magnitude", "m/s^2",
+                           gt=0.0, le=30.0, examples=[10.29])
+    r_turn: float = _number("Minimum turning radius of the reference point", "m", ge=0.5, le=1000.0, examples=[5.0])
+    wheelbase: float = _number("Wheelbase L (curvature = steering angle / L)", "m", ge=0.1, le=20.0, examples=[2.58])
+    steer_rate_max: float = _number("Largest steering-angle rate", "rad/s", ge=0.01, le=10.0, examples=[0.4])
+    length: float = _number("Body length (rectangle centred on the reference point)", "m", gt=0.0, le=50.0,
+                            examples=[4.5])
+    width: float = _number("Body width", "m", gt=0.0, le=20.0, examples=[1.8])
+
+
+class PresetVehicle(_Model):
+    """A CommonRoad vehicle preset, optionally with field overrides."""
+
+    preset: Literal["ford_escort", "bmw_320i", "vw_vanagon"] = Field(
+        description="CommonRoad vehicle 1, 2 or 3 (see primitives/params.py for the values).", examples=["bmw_320i"])
+    a_max: float | None = _number("Override: friction circle radius", "m/s^2", default=None, gt=0.0, le=30.0)
+    r_turn: float | None = _number("Override: minimum turning radius", "m", default=None, ge=0.5, le=1000.0)
+    wheelbase: float | None = _number("Override: wheelbase", "m", default=None, ge=0.1, le=20.0)
+    steer_rate_max: float | None = _number("Override: steering-angle rate limit", "rad/s", default=None,
+                                           ge=0.01, le=10.0)
+    length: float | None = _number("Override: body length", "m", default=None, gt=0.0, le=50.0)
+    width: float | None = _number("Override: body width", "m", default=None, gt=0.0, le=20.0)
+
+
+class CustomVehicle(_VehicleFields):
+    """All six VehicleParams fields, no preset."""
+
+
+def _vehicle_kind(value: Any) -> str:
+    if isinstance(value, dict):
+        return "preset" if "preset" in value else "custom"
+    return "preset" if getattr(value, "preset", None) is not None else "custom"
+
+
+Vehicle = Annotated[
+    Annotated[PresetVehicle, Tag("preset")] | Annotated[CustomVehicle, Tag("custom")],
+    Discriminator(_vehicle_kind, custom_error_type="vehicle_type",
+                  custom_error_message="vehicle must be an object: a preset or all VehicleParams fields"),
+    Field(description="A preset name (plus optional overrides) or the full VehicleParams fields.",
+          examples=[{"preset": "bmw_320i"}]),
+]
+
+
+# --------------------------------------------------------------------------------------------------- states
+
+
+class StateIn(_Model):
+    """The ego reference point (vehicle centre)."""
+
+    x: float = _coordinate("Position x", [0.0])
+    y: float = _coordinate("Position y", [0.0])
+    psi: float = _number("Heading, counter-clockwise from the x axis", "rad", ge=-ANGLE_MAX, le=ANGLE_MAX,
+                         examples=[0.0])
+    v: float = _number("Speed", "m/s", ge=0.0, le=SPEED_MAX, examples=[16.0])
+    yaw_rate: float = _number("Yaw rate, positive to the left", "rad/s", ge=-YAW_RATE_MAX, le=YAW_RATE_MAX,
+                              examples=[0.0])
+
+
+class MovingStateIn(StateIn):
+    """A start state of a braking primitive: the speed must be > 0."""
+
+    v: float = _number("Speed (> 0: a primitive brakes to the stop)", "m/s", gt=0.0, le=SPEED_MAX, examples=[16.0])
+
+
+class ObstacleStateIn(_Model):
+    t: float = _number("Time relative to the scenario start", "s", ge=-TIME_MAX, le=TIME_MAX, examples=[0.0])
+    x: float = _coordinate("Position x of the shape's local origin", [30.0])
+    y: float = _coordinate("Position y", [0.0])
+    psi: float = _number("Heading", "rad", ge=-ANGLE_MAX, le=ANGLE_MAX, examples=[0.0])
+
+
+# --------------------------------------------------------------------------------------------------- shapes
+
+
+class RectangleIn(_Model):
+    type: Literal["rectangle"]
+    length: float = _number("Along the local x axis", "m", gt=0.0, le=SIZE_MAX, examples=[4.5])
+    width: float = _number("Along the local y axis", "m", gt=0.0, le=SIZE_MAX, examples=[1.8])
+
+
+class CircleIn(_Model):
+    type: Literal["circle"]
+    radius: float = _number("Radius about the local origin", "m", gt=0.0, le=SIZE_MAX, examples=[0.4])
+
+
+class PolygonIn(_Model):
+    type: Literal["polygon"]
+    points: Ring = Field(description="Simple polygon, local frame with states, world frame without [m].",
+                         examples=[[[10.0, 4.0], [40.0, 4.0], [40.0, 5.0], [10.0, 5.0]]])
+
+
+Shape = Annotated[RectangleIn | CircleIn | PolygonIn, Field(discriminator="type")]
+
+
+class ObstacleIn(_Model):
+    """With states: moves (linear interpolation), absent before the first and after the last state unless
+    hold_last; one state: static.  A polygon without states is static in world coordinates."""
+
+    id: str = Field(min_length=1, max_length=200, description="Unique within the scenario.", examples=["car-1"])
+    shape: Shape
+    states: list[ObstacleStateIn] | None = Field(None, description="Strictly increasing in t.")
+    hold_last: bool | None = Field(None, description="Stay at the last pose after the last state.")
+
+
+class RoadIn(_Model):
+    drivable_area: list[Ring | list[Ring]] = Field(
+        min_length=1,
+        description="Polygons whose union is drivable; each a ring of points or a list of rings (exterior first, "
+                    "then holes).",
+        examples=[[[[-10.0, -5.0], [100.0, -5.0], [100.0, 5.0], [-10.0, 5.0]]]])
+
+
+class ExpectedIn(_Model):
+    status: Literal["collision_free", "impact_minimized", "no_solution"]
+    swerve: Literal["left", "right", "straight", "any"] | None = None
+    note: str | None = Field(None, max_length=10_000)
+
+
+# -------------------------------------------------------------------------------------------------- options
+
+
+class ActionsIn(_Model):
+    """The discrete actions of the tree search (planner.ActionSet)."""
+
+    b_values: list[Annotated[float, Field(ge=-1.0, lt=0.0)]] | None = Field(
+        None, min_length=1, max_length=32, description="Braking factors in [-1, 0) [-].", examples=[[-1.0, -0.7]])
+    steering: list[Literal[1, -1]] | None = Field(None, min_length=1, max_length=2,
+                                                  description="Steering directions: +1 left, -1 right.")
+    durations: list[Annotated[float, Field(gt=0.0, le=10.0)]] | None = Field(
+        None, min_length=1, max_length=16, description="Edge durations, multiples of dt [s].",
+        json_schema_extra={"x-unit": "s"}, examples=[[0.25, 0.5, 1.0]])
+    chords: int | None = Field(None, ge=1, le=64, description="Chords per T stretch (1 = the paper's).")
+
+
+class WeightsIn(_Model):
+    """Cost weights (planner.CostWeights)."""
+
+    time: float | None = _number("Weight of t_stop", "1/s", default=None, gt=0.0, le=1e6)
+    clearance: float | None = _number("Weight of the clearance shortfall", "1/m", default=None, ge=0.0, le=1e6)
+    clearance_target: float | None = _number("Clearance beyond this earns nothing", "m", default=None,
+                                             ge=0.0, le=1e3)
+    steering: float | None = _number("Weight of the steering effort", "1/rad", default=None, ge=0.0, le=1e6)
+
+
+class PlanOptionsIn(_Model):
+    """Planner options (planner.PlanOptions); absent fields take the planner's defaults."""
+
+    planner: Literal["tree", "ompl"] | None = Field(None, description="Search backend.")
+    budget_ms: float | None = _number(
+        "Time budget, counted from the arrival of the request (queueing included); when it runs out the best "
+        "result so far is returned with termination 'timeout'. Default and maximum: service settings",
+        "ms", default=None, ge=1.0, le=60_000.0, examples=[100.0])
+    dt: float | None = _number("Sample step of the trajectory and the collision check", "s", default=None,
+                               ge=0.005, le=0.5, examples=[0.05])
+    max_depth: int | None = Field(None, ge=0, le=8, description="Primitives before the final to-stop completion.")
+    max_expansions: int | None = Field(None, ge=1, le=100_000, description="Deterministic limit on expansions.")
+    seed: int | None = Field(None, ge=0, le=2**31 - 1, description="Seed of the randomized (OMPL) backend.")
+    validate_: bool | None = Field(None, alias="validate", description="Run the ST-model validation.")
+    count_followers: bool | None = Field(None, description="Count collisions with vehicles behind the ego.")
+    count_after_stop: bool | None = Field(None, description="Count collisions while the ego stands still.")
+    actions: ActionsIn | None = None
+    weights: WeightsIn | None = None
+    ompl_planner: Literal["KPIECE1", "RRT", "EST"] | None = None
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, populate_by_name=True)
+
+
+# ------------------------------------------------------------------------------------------------- scenario
+
+
+SCENARIO_EXAMPLE: dict[str, Any] = {
+    "format_version": 1,
+    "name": "stopped-car-ahead",
+    "vehicle": {"preset": "bmw_320i"},
+    "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 16.0, "yaw_rate": 0.0},
+    "obstacles": [{"id": "car-1", "shape": {"type": "rectangle", "length": 4.5, "width": 1.8},
+                   "states": [{"t": 0.0, "x": 30.0, "y": 0.0, "psi": 0.0}]}],
+    "road": {"drivable_area": [[[-10.0, -5.0], [100.0, -5.0], [100.0, 5.0], [-10.0, 5.0]]]},
+    "options": {"budget_ms": 100.0},
+}
+
+
+class ScenarioIn(_Model):
+    """A scenario file (format_version 1, CONTRACTS.md) as it is, plus optional planner options."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False,
+                              json_schema_extra={"examples": [SCENARIO_EXAMPLE]})
+
+    format_version: Literal[1] | None = Field(None, description="File format version; 1 when absent.")
+    name: str = Field(min_length=1, max_length=200, examples=["stopped-car-ahead"])
+    description: str | None = Field(None, max_length=10_000)
+    expected: ExpectedIn | None = None
+    source: str | None = Field(None, max_length=1_000, description="Origin label (library, generator:...).")
+    vehicle: Vehicle
+    initial_state: StateIn
+    obstacles: list[ObstacleIn] | None = None
+    road: RoadIn | None = None
+    options: PlanOptionsIn | None = None
+
+
+class BatchRequest(_Model):
+    """Several scenarios planned in one request; ``options`` apply to items without their own."""
+
+    scenarios: list[ScenarioIn] = Field(min_length=1)
+    options: PlanOptionsIn | None = None
+
+
+# ----------------------------------------------------------------------------------------------- primitives
+
+
+class PrimitiveRequest(_Model):
+    """One Extended-Model primitive from ``state`` to the stop, sampled every ``dt``."""
+
+    vehicle: Vehicle
+    state: MovingStateIn
+    b: float = _number("Braking factor: longitudinal acceleration b * a_max; -1 brakes straight", "",
+                       ge=-1.0, lt=0.0, examples=[-0.8])
+    s: Literal[1, -1] = Field(description="Steering direction: +1 left, -1 right.", examples=[1])
+    chords: int = Field(1, ge=1, le=64, description="Chords per T stretch (1 = the paper's linearization).")
+    dt: float = _number("Sample step of the trajectory", "s", default=0.05, ge=0.001, le=10.0)
+
+
+class ActionIn(_Model):
+    b: float = _number("Braking factor in [-1, 0)", "", ge=-1.0, lt=0.0, examples=[-0.8])
+    s: Literal[1, -1] = Field(description="Steering direction: +1 left, -1 right.")
+
+
+class PrimitiveBatchRequest(_Model):
+    """Several primitives from the same start: one per action."""
+
+    vehicle: Vehicle
+    state: MovingStateIn
+    actions: list[ActionIn] = Field(min_length=1)
+    chords: int = Field(1, ge=1, le=64, description="Chords per T stretch (1 = the paper's linearization).")
+    dt: float = _number("Sample step of the trajectory", "s", default=0.05, ge=0.001, le=10.0)
+
+
+def _primitive_kind(value: Any) -> str:
+    if isinstance(value, dict):
+        return "batch" if "actions" in value else "single"
+    return "batch" if hasattr(value, "actions") else "single"
+
+
+PrimitivesBody = Annotated[
+    Annotated[PrimitiveRequest, Tag("single")] | Annotated[PrimitiveBatchRequest, Tag("batch")],
+    Discriminator(_primitive_kind, custom_error_type="primitive_request",
+                  custom_error_message="the body must be an object: {vehicle, state, b, s} or "
+                                       "{vehicle, state, actions}"),
+]
+
+
+# --------------------------------------------------------------------------------------------- braking area
+
+Interval = Annotated[list[Annotated[float, Field(ge=-COORDINATE_MAX, le=COORDINATE_MAX)]],
+                     Field(min_length=2, max_length=2, description="[lo, hi], lo <= hi")]
+
+
+class IntervalsIn(_Model):
+    """Uncertain parameters and start values; each absent one takes the nominal value."""
+
+    a_max: Interval | None = Field(None, description="[lo, hi] of a_max [m/s^2], lo > 0",
+                                   json_schema_extra={"x-unit": "m/s^2"}, examples=[[8.0, 10.0]])
+    r_turn: Interval | None = Field(None, description="[lo, hi] of r_turn [m], lo > 0",
+                                    json_schema_extra={"x-unit": "m"})
+    v0: Interval | None = Field(None, description="[lo, hi] of the start speed [m/s], lo > 0",
+                                json_schema_extra={"x-unit": "m/s"}, examples=[[14.0, 16.0]])
+    psi0: Interval | None = Field(None, description="[lo, hi] of the start heading [rad]",
+                                  json_schema_extra={"x-unit": "rad"})
+    x0: Interval | None = Field(None, description="[lo, hi] of the start x [m]", json_schema_extra={"x-unit": "m"})
+    y0: Interval | None = Field(None, description="[lo, hi] of the start y [m]", json_schema_extra={"x-unit": "m"})
+
+
+class BrakingAreaRequest(_Model):
+    """The Basic Model's braking area (paper III-C) under interval uncertainty, sampled."""
+
+    vehicle: Vehicle
+    state: MovingStateIn
+    intervals: IntervalsIn | None = None
+    samples: int = Field(3, ge=1, le=10, description="Values sampled per interval.")
+    b_max: float = _number("Weakest braking considered, b in [-1, b_max]", "", default=-0.1, gt=-1.0, lt=0.0)
+    n_b: int = Field(60, ge=2, le=500, description="b values per steering direction.")
+
+
+# ------------------------------------------------------------------------------------------------ responses
+
+
+class TrajectoryOut(BaseModel):
+    """Samples of the ego reference point, parallel arrays."""
+
+    t: list[float] = Field(description="[s]")
+    x: list[float] = Field(description="[m]")
+    y: list[float] = Field(description="[m]")
+    psi: list[float] = Field(description="[rad]")
+    v: list[float] = Field(description="[m/s]")
+    yaw_rate: list[float] = Field(description="[rad/s]")
+
+
+class StateOut(BaseModel):
+    x: float = Field(description="[m]")
+    y: float = Field(description="[m]")
+    psi: float = Field(description="[rad]")
+    v: float = Field(description="[m/s]")
+    yaw_rate: float = Field(description="[rad/s]")
+
+
+class PlanStepOut(BaseModel):
+    b: float = Field(description="Braking factor [-]")
+    s: int = Field(description="Steering direction")
+    duration: float = Field(description="[s]")
+    kind: str = Field(description="Extended-Model type A..I or straight")
+
+
+class ContactOut(BaseModel):
+    time: float = Field(description="[s]")
+    obstacle_id: str
+    speed: float = Field(description="Ego speed at first contact [m/s]")
+
+
+class PlanResponse(BaseModel):
+    """The plan result (CONTRACTS.md "Plan result")."""
+
+    status: Literal["collision_free", "impact_minimized", "no_solution"]
+    trajectory: TrajectoryOut
+    primitives: list[PlanStepOut]
+    stop_state: StateOut | None
+    min_clearance: float | None = Field(description="Smallest signed clearance [m] (negative = penetration)")
+    cost: float | None
+    termination: Literal["optimal", "exhausted", "expansion_limit", "timeout", "invalid_start"]
+    planner: str
+    validation: dict[str, Any] | None = Field(description="The ST-model check (when validate is on).")
+    timing_ms: dict[str, float] = Field(
+        description="[ms] planner timings; 'queue' = waiting for a worker, 'budget' = the budget planning got")
+    stats: dict[str, float]
+    contact: ContactOut | None = None
+    reason: str | None = None
+
+
+class SegmentOut(BaseModel):
+    name: Literal["T", "F", "R"] = Field(description="T: steering at the rate limit, F: friction circle, "
+                                                     "R: turning radius")
+    t_start: float = Field(description="[s]")
+    t_end: float = Field(description="[s]")
+
+
+class PrimitiveOut(BaseModel):
+    kind: str = Field(description="Trajectory type A..I, or straight for b = -1")
+    b: float
+    s: int
+    t_stop: float = Field(description="Time to standstill [s]")
+    segments: list[SegmentOut]
+    trajectory: TrajectoryOut
+    stop_state: StateOut
+
+
+class PrimitiveBatchOut(BaseModel):
+    primitives: list[PrimitiveOut]
+
+
+class GeoJSONPolygon(BaseModel):
+    type: Literal["Polygon"]
+    coordinates: list[list[list[float]]] = Field(description="Rings of [x, y] positions [m]")
+
+
+class GeoJSONMultiPolygon(BaseModel):
+    type: Literal["MultiPolygon"]
+    coordinates: list[list[list[list[float]]]] = Field(description="Polygons of rings of [x, y] positions [m]")
+
+
+Geometry = Annotated[GeoJSONPolygon | GeoJSONMultiPolygon, Field(discriminator="type")]
+
+
+class BrakingAreaOut(BaseModel):
+    """GeoJSON geometries (planar coordinates in metres, not WGS84)."""
+
+    area: Geometry = Field(description="Union of the per-combination braking areas")
+    hull: Geometry = Field(description="Convex hull of all sampled stop positions")
+    area_m2: float = Field(description="Area of the union [m^2]")
+    hull_area_m2: float = Field(description="Area of the hull [m^2]")
+    combinations: int = Field(description="Sampled parameter/start combinations")
+
+
+class ErrorItem(BaseModel):
+    loc: list[str | int] = Field(description="Where: 'body' or 'query', then keys and indices")
+    field: str = Field(description="The field path, e.g. obstacles[2].shape.radius")
+    msg: str = Field(description="What is wrong, naming the field and the limit")
+    type: str
+    limit: Any = Field(None, description="The violated limit, when there is one")
+    value: Any = Field(None, description="The offending value (abridged)")
+
+
+class ErrorResponse(BaseModel):
+    message: str
+    detail: list[ErrorItem] = Field(default_factory=list)
+
+
+class BatchItemOut(BaseModel):
+    index: int
+    ok: bool
+    status_code: int = Field(description="The status this item would have had as a single /v1/fail-safe request")
+    result: PlanResponse | None = None
+    error: ErrorResponse | None = None
+
+
+class BatchResponse(BaseModel):
+    results: list[BatchItemOut]
+
+
+class HealthResponse(BaseModel):
+    status: Literal["ok", "degraded"]
+    workers: int
+    version: str

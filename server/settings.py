@@ -1,0 +1,60 @@
+"""Service settings from the environment (prefix ``FAILSAFE_``), handed to the app factory and to handlers
+through a dependency (:func:`get_settings`), never read at import time."""
+
+from __future__ import annotations
+
+import os
+
+from fastapi import Request
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Limits and deployment options of the HTTP service.
+
+    Every field can be set from the environment as ``FAILSAFE_<NAME>`` (e.g. ``FAILSAFE_MAX_BUDGET_MS=500``,
+    ``FAILSAFE_CORS_ORIGINS='["https://example.org"]'``, ``FAILSAFE_API_KEY=...``).
+    """
+
+    model_config = SettingsConfigDict(env_prefix="FAILSAFE_", extra="ignore", frozen=True)
+
+    default_budget_ms: float = Field(100.0, ge=1.0, le=60_000.0, description="[ms] budget when a request gives none")
+    max_budget_ms: float = Field(2_000.0, ge=1.0, le=60_000.0, description="[ms] largest budget a request may ask for")
+    hard_timeout_margin_ms: float = Field(
+        2_000.0, ge=0.0, le=600_000.0,
+        description="[ms] a request whose worker has not answered by budget + this margin gets 504")
+    plot_margin_ms: float = Field(5_000.0, ge=0.0, le=600_000.0, description="[ms] extra margin for pictures")
+    workers: int = Field(default_factory=lambda: max(1, min(os.cpu_count() or 1, 8)), ge=1, le=64,
+                         description="planner worker processes")
+    max_body_bytes: int = Field(1_000_000, ge=1_024, le=100_000_000, description="[bytes] largest request body")
+    max_obstacles: int = Field(200, ge=0, le=100_000, description="obstacles per scenario")
+    max_states: int = Field(1_000, ge=1, le=1_000_000, description="states per obstacle")
+    max_points: int = Field(1_000, ge=3, le=1_000_000, description="points per polygon or ring")
+    max_polygons: int = Field(100, ge=1, le=100_000, description="polygons in a road's drivable area")
+    max_batch_items: int = Field(32, ge=1, le=10_000, description="scenarios per /v1/batch request")
+    max_actions: int = Field(256, ge=1, le=100_000, description="actions per /v1/primitives batch request")
+    max_samples: int = Field(20_000, ge=10, le=10_000_000,
+                             description="trajectory samples per primitive or plan (t_stop / dt)")
+    max_area_combinations: int = Field(729, ge=1, le=1_000_000,
+                                       description="sampled combinations of one /v1/braking-area request")
+    cors_origins: list[str] = Field(default_factory=list, description="allowed CORS origins; empty = CORS off")
+    api_key: SecretStr | None = Field(None, description="when set, required as X-API-Key or Bearer token")
+    log_level: str = Field("INFO", description="level of the JSON request log")
+
+    @field_validator("api_key")
+    @classmethod
+    def _empty_key_is_none(cls, value: SecretStr | None) -> SecretStr | None:
+        return value if value is not None and value.get_secret_value() else None
+
+    @model_validator(mode="after")
+    def _budgets(self) -> Settings:
+        if self.default_budget_ms > self.max_budget_ms:
+            raise ValueError(f"default_budget_ms ({self.default_budget_ms}) must be <= max_budget_ms "
+                             f"({self.max_budget_ms})")
+        return self
+
+
+def get_settings(request: Request) -> Settings:
+    """The dependency handlers use: the settings the app was created with."""
+    return request.app.state.settings

@@ -1,0 +1,172 @@
+"""The work done in the worker processes: plan, sample primitives, braking areas.
+
+Each task takes plain picklable arguments (dicts of validated request data), converts them with
+:mod:`server.convert`, runs the domain code and returns a :class:`TaskResult`: a response dict (or picture
+bytes), or a :class:`~server.errors.Failure` for bad input.  Exceptions leave a task only for bugs.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from planner import PlanOptionsError, plan
+from primitives import PrimitiveError, braking_area, extended_primitive
+
+from . import convert
+from .convert import Rejected
+from .errors import Failure, error_kind, message_error
+from .schemas import BrakingAreaRequest, PrimitiveBatchRequest, PrimitiveRequest
+from .settings import Settings
+
+MIN_BUDGET_MS = 1.0  # the planner's smallest budget: a request whose time is up still gets a (quick) answer
+PICTURE_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """What a worker sends back: ``value`` (a response dict or picture bytes) or ``failure``, and timings [ms]."""
+
+    value: Any = None
+    failure: Failure | None = None
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+def init_worker() -> None:
+    """Pool initializer: ignore Ctrl-C (the server shuts the pool down) and warm up imports and caches."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    warm_up()
+
+
+def warm_up(sleep_s: float = 0.0) -> int:
+    """A tiny plan so the first request does not pay for lazy imports; returns the worker's pid."""
+    document = {"name": "warm-up", "vehicle": {"preset": "bmw_320i"},
+                "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 5.0, "yaw_rate": 0.0},
+                "obstacles": [{"id": "o", "shape": {"type": "circle", "radius": 0.5},
+                               "states": [{"t": 0.0, "x": 20.0, "y": 0.0, "psi": 0.0}]}]}
+    plan(convert.scenario_from_document(document), budget_ms=5.0, validate=False)
+    if sleep_s:
+        time.sleep(sleep_s)
+    return os.getpid()
+
+
+def sleep_task(seconds: float) -> int:
+    """Occupy a worker (used by the tests of the hard time guard)."""
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Settings, *,
+              deadline: float | None = None, submitted: float | None = None, picture: str | None = None,
+              prefix: str = "", options_prefix: str = "options") -> TaskResult:
+    """Plan ``document`` (a scenario file dict) with ``options``.
+
+    deadline : float, optional
+        ``time.monotonic()`` at which the request's budget ends (queueing counts); the planner gets what is left
+        (at least :data:`MIN_BUDGET_MS`).  Without it the planner gets ``options["budget_ms"]`` from now.
+    picture : "png" | "svg", optional
+        Return the picture of the scene and the plan instead of the JSON.
+    """
+    started = time.monotonic()
+    queue_ms = (started - submitted) * 1000.0 if submitted is not None else 0.0
+    requested = float(options["budget_ms"])
+    budget = requested
+    if deadline is not None:
+        budget = max(MIN_BUDGET_MS, min(requested, (deadline - started) * 1000.0))
+    try:
+        scenario = convert.scenario_from_document(document, prefix)
+        convert.check_samples(scenario, options, settings, options_prefix)
+        result = plan(scenario, **{**options, "budget_ms": budget})
+    except Rejected as rejected:
+        return TaskResult(failure=rejected.failure)
+    except PlanOptionsError as error:
+        return TaskResult(failure=convert.options_failure(error, options, options_prefix))
+    except PrimitiveError as error:
+        name = f"{prefix}.initial_state" if prefix else "initial_state"
+        return TaskResult(failure=message_error(error, field_path=name, kind=error_kind(error)))
+    except ImportError as error:  # the OMPL backend is optional
+        path = f"{options_prefix}.planner"
+        return TaskResult(failure=message_error(
+            ValueError(f"{path} must be 'tree' on this server: the ompl backend is not available ({error})"),
+            field_path=path, kind="backend_unavailable", value=options.get("planner")))
+    planning_ms = (time.monotonic() - started) * 1000.0
+    timing = {"budget": budget, "planning": planning_ms, "queue": queue_ms}
+    if result.termination.value == "invalid_start":
+        path = f"{prefix}.initial_state.yaw_rate" if prefix else "initial_state.yaw_rate"
+        reason = result.reason or "the start state is inadmissible for every action"
+        value = document["initial_state"]["yaw_rate"]
+        return TaskResult(failure=message_error(ValueError(f"{path}: {reason}"), field_path=path,
+                                                kind="inadmissible_start", value=value), timing_ms=timing)
+    if picture is not None:
+        from failsafe_cli.plotting import plot_plan
+
+        with tempfile.TemporaryDirectory(prefix="failsafe-plot-") as folder:
+            path = Path(folder) / f"plan.{picture}"
+            plot_plan(scenario, result, path)
+            data = path.read_bytes()
+        timing["picture"] = (time.monotonic() - started) * 1000.0 - planning_ms
+        return TaskResult(value=data, timing_ms=timing)
+    response = convert.plan_response(result, {"queue": queue_ms, "budget": budget})
+    return TaskResult(value=response, timing_ms=timing)
+
+
+def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Settings) -> TaskResult:
+    """Sample one primitive or a batch from the same start."""
+    started = time.monotonic()
+    try:
+        params = convert.vehicle_params(body.vehicle)
+        start = convert.state(body.state)
+        actions = convert.primitive_requests(body)
+        if len(actions) > settings.max_actions:
+            raise Rejected(convert.limit_error("actions", settings.max_actions, len(actions),
+                                               f"has {len(actions)} actions; the limit is {settings.max_actions} "
+                                               "(max_actions)"))
+        out = []
+        for b, s, prefix in actions:
+            try:
+                primitive = extended_primitive(start, params, b, s, chords=body.chords)
+            except PrimitiveError as error:
+                raise Rejected(convert.primitive_failure(error, prefix, body.model_dump())) from None
+            samples = primitive.t_stop / body.dt
+            if samples > settings.max_samples:
+                raise Rejected(convert.limit_error(
+                    "dt", settings.max_samples, round(samples),
+                    f"t_stop = {primitive.t_stop:.4g} s sampled every dt = {body.dt:g} s gives {samples:.0f} "
+                    f"samples{' (' + prefix.rstrip('.') + ')' if prefix else ''}; the limit is "
+                    f"{settings.max_samples} (max_samples)"))
+            out.append(convert.primitive_response(primitive, body.dt))
+    except Rejected as rejected:
+        return TaskResult(failure=rejected.failure)
+    value = {"primitives": out} if isinstance(body, PrimitiveBatchRequest) else out[0]
+    return TaskResult(value=value, timing_ms={"planning": (time.monotonic() - started) * 1000.0})
+
+
+def braking_area_task(body: BrakingAreaRequest, settings: Settings) -> TaskResult:
+    started = time.monotonic()
+    try:
+        params = convert.vehicle_params(body.vehicle)
+        start = convert.state(body.state)
+        arguments = convert.braking_area_arguments(body)
+        uncertain = sum(1 for name in ("a_max", "r_turn", "v0", "psi0", "x0", "y0") if name in arguments)
+        combinations = body.samples ** uncertain
+        if combinations > settings.max_area_combinations:
+            raise Rejected(convert.limit_error(
+                "samples", settings.max_area_combinations, combinations,
+                f"samples ** (number of intervals) = {body.samples} ** {uncertain} = {combinations} combinations; "
+                f"the limit is {settings.max_area_combinations} (max_area_combinations)"))
+        try:
+            area = braking_area(params, start, **arguments)
+        except PrimitiveError as error:
+            name = convert.field_of_message(str(error)).split("[")[0]
+            path = f"intervals.{name}" if name in ("a_max", "r_turn", "v0", "psi0", "x0", "y0") else (name or "body")
+            raise Rejected(message_error(error, field_path=path, kind=error_kind(error))) from None
+    except Rejected as rejected:
+        return TaskResult(failure=rejected.failure)
+    return TaskResult(value=convert.braking_area_response(area),
+                      timing_ms={"planning": (time.monotonic() - started) * 1000.0})
