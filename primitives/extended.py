@@ -292,9 +292,12 @@ def _segments(code: int, bounds: tuple[float, float, float, float]) -> tuple[tup
     return tuple((name, float(lo), float(hi)) for name, lo, hi, bit in spans if code & bit)
 
 
+_TYPE_NAMES = np.array(["straight" if code == 0 else _TYPE_BY_STRETCHES.get(code, "?") for code in range(16)])
+
+
 def type_name(code: int) -> str:
     """Paper type "A".."I" of a stretch code, "straight" for 0."""
-    return "straight" if code == 0 else _TYPE_BY_STRETCHES[int(code)]
+    return str(_TYPE_NAMES[int(code)])
 
 
 # --- public API -----------------------------------------------------------------------------------------------
@@ -370,4 +373,4 @@ def extended_kinds(state, params: VehicleParams, b, s) -> np.ndarray:
     """Trajectory types ``(N,)`` ("A".."I", "straight") for arrays of b and s."""
     starts, b, s = validate_inputs(state, params, b, s)
     _, code = build_table(starts, params, b, s, 1)
-    return np.array([type_name(c) for c in code])
+    return _TYPE_NAMES[code]
