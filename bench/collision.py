@@ -1,6 +1,6 @@
 """Benchmark of planner.collision: time per 1000 candidate trajectories of 30 samples (a script, not a test).
 
-    .venv/bin/python -m bench.collision [--repeats 15] [--dc-python /tmp/cr_dc_venv/bin/python]
+    .venv/bin/python -m bench.collision [--repeats 15] [--dc-python /tmp/cr_dc_venv/bin/python] [--baseline REV]
 
 Scenes: 50 moving cars on a 4-lane highway (seeded), and the largest shared CommonRoad scenario
 USA_US101-23_1_T-1 (57 obstacles) through ``scenarios.load_scenario``.  Trajectories: 1000 seeded
@@ -10,23 +10,39 @@ When a Python with ``commonroad-drivability-checker`` is given (a scratch venv; 
 same trajectories and obstacles (as per-step oriented boxes) go through its
 ``trajectories_collision_dynamic_obstacles`` with the OBB-sum preprocessing of its continuous check, and the
 ratio is printed.  All figures are medians over ``--repeats`` runs.
+
+Planner pattern: one call per tree node as ``planner.tree`` makes it: the 11 to-stop completions from the start
+of a library scenario (with its road, followers excluded) at dt = 0.05 s, ``clearance_horizon=1.0``, in ms per
+call: narrow-street-parked-cars (11 x 53 samples) and highway-debris-swerve cut to 11 x 150 samples.
+
+``--baseline REV`` (default 4a44ddc, the checker before the speed-up) times the same rows with
+``planner/collision.py`` of that git revision, loaded from ``git show`` into a scratch module, side by side
+("before" / "after"); ``--baseline ''`` skips it.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
+import math
 import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from planner.collision import CollisionWorld, check_trajectories
+import planner.collision
+from planner.collision import CollisionWorld
+from scenarios import follower_ids
 from scenarios.model import Obstacle, ObstacleState, Rectangle
+
+LIBRARY = Path(__file__).resolve().parents[1] / "scenarios/library"
+PLANNER_ROWS = (("narrow-street-parked-cars", None), ("highway-debris-swerve", 150))  # (scenario, samples)
 
 US101 = Path(__file__).resolve().parents[2] / "shared/scenarios/commonroad/USA_US101-23_1_T-1.xml"
 EGO_SIZE = (4.508, 1.61)  # [m], bmw_320i
@@ -112,14 +128,56 @@ def highway_obstacles(rng: np.random.Generator) -> list[Obstacle]:
     return obstacles
 
 
-def time_ours(world: CollisionWorld, t: np.ndarray, poses: np.ndarray, repeats: int, **options) -> tuple:
-    check_trajectories(world, t, poses, **options)  # warm the per-grid cache (built once per time grid)
+def time_ours(world: Any, t: np.ndarray, poses: np.ndarray, repeats: int, module: Any = planner.collision,
+              **options) -> tuple:
+    module.check_trajectories(world, t, poses, **options)  # warm the per-grid cache (built once per time grid)
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        report = check_trajectories(world, t, poses, **options)
+        report = module.check_trajectories(world, t, poses, **options)
         times.append(time.perf_counter() - start)
     return float(np.median(times)), report
+
+
+def baseline_module(revision: str) -> Any:
+    """``planner/collision.py`` of a git revision as a scratch module (None when unavailable)."""
+    if not revision:
+        return None
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(["git", "show", f"{revision}:planner/collision.py"], cwd=root, capture_output=True,
+                         text=True, check=False)
+    if out.returncode != 0:
+        print(f"no baseline: git show {revision} failed: {out.stderr.strip()}", file=sys.stderr)
+        return None
+    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as handle:
+        handle.write(out.stdout)
+    spec = importlib.util.spec_from_file_location(f"collision_{revision}", handle.name)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    os.unlink(handle.name)
+    return module
+
+
+def planner_pattern(name: str, samples: int | None) -> tuple[Any, np.ndarray, np.ndarray]:
+    """The scenario and the (11, T, 3) to-stop completions the tree planner checks at its root node."""
+    from planner.options import PlanOptions
+    from planner.tree import TreePlanner
+    from primitives import extended_states, is_admissible
+    from scenarios import load_scenario
+
+    scenario = load_scenario(LIBRARY / f"{name}.json")
+    options = PlanOptions()
+    tree = TreePlanner(scenario, options)
+    state = scenario.initial_state.as_array()
+    ok = is_admissible(state, scenario.vehicle, tree._b, tree._s)
+    b, s = tree._b[ok], tree._s[ok]
+    t_stop = -state[3] / (b * scenario.vehicle.a_max)
+    n_samples = int(math.ceil(t_stop.max() / options.dt - 1e-9)) + 1
+    times = np.arange(n_samples) * options.dt
+    completion = extended_states(state, scenario.vehicle, b, s, times, chords=options.actions.chords)
+    poses = completion[:, :samples, :3]
+    return scenario, times[:samples], poses
 
 
 def time_drivability_checker(dc_python: str, world: CollisionWorld, t: np.ndarray, poses: np.ndarray,
@@ -153,6 +211,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--dc-python", default="/tmp/cr_dc_venv/bin/python")
+    parser.add_argument("--baseline", default="4a44ddc", help="git revision to compare with ('' for none)")
     args = parser.parse_args()
     rng = np.random.default_rng(7)
     t = np.arange(SAMPLES) * DT
@@ -169,26 +228,45 @@ def main() -> None:
     except Exception as error:  # noqa: BLE001  (the loader may be missing: skip the row, say why)
         print(f"skipping {US101.name}: {type(error).__name__}: {error}")
 
-    header = (f"{'scene':44} {'ours ms':>8} {'ours+clr':>9} {'ours+road':>9} {'DC query':>9} {'DC total':>9}"
-              f" {'ratio':>6} {'hits':>5} {'DC hits':>7}")
+    before = baseline_module(args.baseline)
+    modules = [("after", planner.collision)] + ([("before", before)] if before is not None else [])
+
+    header = (f"{'scene':44} {'code':>6} {'ours ms':>8} {'ours+clr':>9} {'ours+road':>9} {'DC query':>9}"
+              f" {'DC total':>9} {'ratio':>6} {'hits':>5} {'DC hits':>7}")
     print(f"per {TRAJECTORIES} trajectories x {SAMPLES} samples, median of {args.repeats} runs")
     print(header)
     for name, world, poses in scenes:
-        plain_world = CollisionWorld(world.obstacles, vehicle_size=EGO_SIZE)  # the same obstacles, no road
-        collision_only, report = time_ours(plain_world, t, poses, args.repeats, clearance_horizon=0.0)
-        with_clearance, _ = time_ours(plain_world, t, poses, args.repeats, clearance_horizon=2.0)
-        with_road, _ = (time_ours(world, t, poses, args.repeats, clearance_horizon=0.0)
-                        if world.road_geometry is not None else (float("nan"), None))
-        dc = time_drivability_checker(args.dc_python, plain_world, t, poses, args.repeats)
+        dc = time_drivability_checker(args.dc_python, CollisionWorld(world.obstacles, vehicle_size=EGO_SIZE), t,
+                                      poses, args.repeats)
         dc_query = dc["query"] if dc else float("nan")
         dc_total = dc["total"] if dc else float("nan")
-        ratio = collision_only / dc_query if dc else float("nan")
-        print(f"{name:44} {1e3 * collision_only:8.2f} {1e3 * with_clearance:9.2f} {1e3 * with_road:9.2f}"
-              f" {1e3 * dc_query:9.2f} {1e3 * dc_total:9.2f} {ratio:6.2f} {int(report.collides.sum()):5d}"
-              f" {dc['colliding'] if dc else '-':>7}")
+        for code, module in modules:
+            road_world = module.CollisionWorld(world.obstacles, world.road_geometry, vehicle_size=EGO_SIZE)
+            plain_world = module.CollisionWorld(world.obstacles, vehicle_size=EGO_SIZE)  # the same, no road
+            collision_only, report = time_ours(plain_world, t, poses, args.repeats, module, clearance_horizon=0.0)
+            with_clearance, _ = time_ours(plain_world, t, poses, args.repeats, module, clearance_horizon=2.0)
+            with_road, _ = (time_ours(road_world, t, poses, args.repeats, module, clearance_horizon=0.0)
+                            if world.road_geometry is not None else (float("nan"), None))
+            ratio = collision_only / dc_query if dc else float("nan")
+            print(f"{name:44} {code:>6} {1e3 * collision_only:8.2f} {1e3 * with_clearance:9.2f}"
+                  f" {1e3 * with_road:9.2f} {1e3 * dc_query:9.2f} {1e3 * dc_total:9.2f} {ratio:6.2f}"
+                  f" {int(report.collides.sum()):5d} {dc['colliding'] if dc else '-':>7}")
     print("ours ms: collision only (clearance_horizon=0); ours+clr: with clearance up to 2 m; ours+road: plus the")
     print("drivable area; DC query: drivability checker collision query only; DC total: plus building its objects")
     print("and the OBB-sum preprocessing; ratio = ours ms / DC query.")
+    print()
+    print(f"planner pattern: one call per tree node, road, clearance_horizon=1.0, ms per call, median of"
+          f" {args.repeats} runs")
+    print(f"{'scenario':30} {'K x T':>9} {'code':>6} {'ms/call':>8} {'horizon 0':>9} {'hits':>5} {'off road':>8}")
+    for name, samples in PLANNER_ROWS:
+        scenario, times, poses = planner_pattern(name, samples)
+        for code, module in modules:
+            world = module.CollisionWorld.from_scenario(scenario, exclude_ids=follower_ids(scenario))
+            per_call, report = time_ours(world, times, poses, max(args.repeats, 30), module, clearance_horizon=1.0)
+            plain, _ = time_ours(world, times, poses, max(args.repeats, 30), module, clearance_horizon=0.0)
+            shape = f"{poses.shape[0]} x {poses.shape[1]}"
+            print(f"{name:30} {shape:>9} {code:>6} {1e3 * per_call:8.2f} {1e3 * plain:9.2f}"
+                  f" {int(report.collides.sum()):5d} {int(report.off_road.sum()):8d}")
 
 
 if __name__ == "__main__":

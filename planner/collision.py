@@ -39,7 +39,26 @@ of its corners, so it lies inside ``conv(Q0 u Q1) (+) disc(margin)`` with
 
 For a static obstacle dphi = |do| = e = 0 and the margin is the ego's own: ``(ell |dpsi| + d dpsi^2) / 8``
 (for a 4.5 x 1.8 m car turning 0.05 rad per step over a 1 m chord: 0.0067 m).  A pair collides when the
-distance between conv(Q0 u Q1) and the obstacle is <= margin + CONTACT_TOLERANCE (decided by ``fcl.distance``).
+distance between conv(Q0 u Q1) and the obstacle is <= margin + CONTACT_TOLERANCE =: threshold.
+
+What decides (numpy SAT or FCL)
+-------------------------------
+Only pairs whose world AABBs overlap (the ego sweep's inflated by the ego margin + CONTACT_TOLERANCE, the
+obstacle part's over the interval) are examined; the others are farther apart than that at every time of the
+interval.  For an examined pair the SAT gap (see Clearance; a lower bound of the distance of the convex sets,
+and <= 0 exactly when they intersect or touch, because its axes contain every edge normal of both) decides:
+
+* SAT gap > threshold: clear (a proof of separation by more than the threshold);
+* SAT gap <= 0: collision (the relative sweep and the obstacle part intersect, so their distance 0 is within
+  the threshold; rounding of the gap, about 1e-12 m, is far below CONTACT_TOLERANCE);
+* 0 < SAT gap <= threshold (near contact, where the SAT gap may underestimate a vertex-vertex distance): FCL
+  decides with ``fcl.distance(...) <= threshold`` -- static obstacles through the world's broadphase
+  manager (built once per world), moving ones placed at their t_i pose with the relative sweep mapped back,
+  the road through its wall mesh.
+
+Before the SAT a 2-axis pre-filter (the part's local x and y axes, or a road segment's normal and direction) is
+tried; its separation is a lower bound of the SAT gap, so pairs it separates by more than the threshold are
+clear without the SAT.
 
 Conservativeness, precisely: a reported collision in an interval means that some point x of conv(Q0 u Q1) is
 within ``margin + CONTACT_TOLERANCE`` of the obstacle.  Write x = (1 - l) a + l b with a in the start and b in
@@ -59,29 +78,45 @@ for the whole interval).  Collisions are never missed under the motion model abo
 Clearance
 ---------
 ``min_clearance`` is a signed **lower bound** of the true continuous-time clearance
-(``clearance_is_lower_bound`` is always True): min over intervals and obstacles of (SAT gap - margin), where the
-SAT gap is the largest separation of conv(Q0 u Q1) and the obstacle along the edge normals of both, the
-bridge directions of the hull and (for circles) the centre-to-corner directions.  It equals the Euclidean
-distance for discs and whenever the closest features are a vertex and an edge; for vertex-vertex contacts it
-underestimates.  Negative values mean collision: then its magnitude is the penetration depth of the inflated
-sweep (an over-estimate of the true depth).  Values are capped at ``clearance_horizon`` (pairs farther away
-are not examined): ``clearance_horizon`` means "at least this".  Candidates are processed in blocks of
-sample intervals and a trajectory leaves the check after its first collision, so for a colliding trajectory
-``min_clearance`` (<= 0) covers the intervals up to that block only.
+(``clearance_is_lower_bound`` is always True): min over intervals and obstacle parts of a pair value
+
+    value = max(SAT gap - margin, pre-filter separation - margin, AABB separation)
+
+where the SAT gap is the largest separation of conv(Q0 u Q1) and the obstacle along the edge normals of both,
+the bridge directions of the hull and (for circles) the centre-to-corner directions, the pre-filter
+separation that along the part's two pre-filter axes, and the AABB separation that of the world AABBs of the
+inflated ego sweep and the part over the interval (each a lower bound of the distance).  The SAT term equals
+the Euclidean distance for discs and whenever the closest features are a vertex and an edge; for vertex-vertex
+contacts it underestimates.  Negative values mean collision: then its magnitude is the penetration depth of the
+inflated sweep (an over-estimate of the true depth).  Values are capped at ``clearance_horizon`` (pairs farther
+away are not examined): ``clearance_horizon`` means "at least this".  The minimum is exact for this definition
+but computed lazily: the SAT runs only on pairs whose cheaper bounds are below the minimum found so far.  For a
+colliding trajectory ``min_clearance`` (<= 0) covers the intervals up to its first collision only.
 
 Drivable area
 -------------
 ``off_road[k]`` is True when the swept footprint (inflated by the ego margin) touches the boundary of the
-drivable area (exterior or hole rings, FCL distance against a wall mesh) or the first reference point is
-outside it.  Because consecutive sweeps overlap, a trajectory that starts inside and never touches the boundary
-stays inside.  ``first_off_road_time`` is t_i of the first such interval (0 for a start outside).
+drivable area (exterior or hole rings, each segment a two-vertex part of a pseudo obstacle: SAT gap <= 0 ->
+off road, near contact -> FCL distance against a wall mesh of the boundary, as above) or the first reference
+point is outside it (``shapely.contains_xy``).  Because consecutive sweeps overlap, a trajectory that starts
+inside and never touches the boundary stays inside.  ``first_off_road_time`` is t_i of the first such interval
+(t[0] for a start outside).
+
+Times
+-----
+``t_offset`` (default 0) is the absolute time of ``t[0]``: obstacles are taken at ``t_offset + t`` and all
+reported times are absolute, so a caller can check only the part of a motion after a known-clear prefix.
 
 Speed
 -----
 Everything is numpy over all K*(T-1) intervals: a trajectory-level then interval-level AABB broad phase (ego
-sweep AABBs vs obstacle-part AABBs per interval), then the numpy SAT gap on the candidate pairs (a proof of
-separation that never rejects a colliding pair), and FCL only on the pairs the SAT cannot separate, in time
-order, stopping at each trajectory's first collision.
+sweep AABBs vs obstacle-part AABBs per interval, one box for static parts), the 2-axis pre-filter, then the
+numpy SAT on the surviving pairs -- first in a window of ``_FIRST_WINDOW`` intervals from each trajectory's
+first such pair, then, for the trajectories not decided there, on the pairs before their first overlap (pairs
+after a trajectory's first collision are not needed).  FCL runs only on the near-contact pairs before each
+trajectory's first SAT-decided collision, in (trajectory, time) order, stopping at the first hit.  Pairs
+within the clearance horizon but not within contact reach matter only for ``min_clearance`` and are examined
+lazily (nearest first).  The obstacle side (poses, presence, kinks, part boxes) is cached per time grid.
 """
 
 from __future__ import annotations
@@ -125,9 +160,11 @@ class CollisionReport:
     ----------
     collides : (K,) bool ndarray
     first_collision_time : (K,) float ndarray, [s]
-        t_i of the first sample interval whose sweep touches an obstacle; nan when clear.
+        t_i (absolute: ``t_offset + t[i]``) of the first sample interval whose sweep touches an obstacle; nan
+        when clear.
     obstacle_ids : list of (str or None)
-        The obstacle of that first collision.
+        The obstacle of that first collision (for an overlap the SAT decided: the deepest one in that interval;
+        for a near contact: the one FCL found).
     min_clearance : (K,) float ndarray, [m]
         Signed lower bound of the clearance (see the module docstring), capped at ``clearance_horizon``.
     off_road : (K,) bool ndarray

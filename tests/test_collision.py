@@ -72,6 +72,27 @@ def test_obstacle_absent_before_first_and_after_last_state() -> None:
     assert gone.first_collision_time[0] == 1.5 and stays.first_collision_time[0] == 1.5
 
 
+@pytest.mark.parametrize("delay", [0.0, -1.0, 1.0, 0.4])
+def test_a_time_offset_checks_the_suffix_like_the_whole_motion(delay: float) -> None:
+    """Checking samples 10.. with t_offset = t[10] equals checking the whole motion (the prefix is far away)."""
+    world = CollisionWorld([crossing_car(delay)], vehicle_size=SIZE)
+    ego = straight(5.0, 0.0, 0.0, 10.0)[None]
+    whole = check_trajectories(world, T, ego, clearance_horizon=1.0)
+    start = 10  # t = 1.0 s, the ego front at 17.25 m
+    suffix = check_trajectories(world, T[start:] - T[start], ego[:, start:], clearance_horizon=1.0,
+                                t_offset=float(T[start]))
+    assert suffix.collides.tolist() == whole.collides.tolist()
+    assert suffix.obstacle_ids == whole.obstacle_ids
+    np.testing.assert_array_equal(suffix.first_collision_time, whole.first_collision_time)  # absolute times
+    np.testing.assert_allclose(suffix.min_clearance, whole.min_clearance, atol=1e-12)
+    # Without the offset the obstacle would be taken 1 s early: a different answer for the crossing car.
+    early = check_trajectories(world, T[start:] - T[start], ego[:, start:], clearance_horizon=1.0)
+    if delay == 0.0:
+        assert not early.collides[0]
+    with pytest.raises(CollisionInputError, match="t_offset must be finite"):
+        check_trajectories(world, T, ego, t_offset=float("nan"))
+
+
 # -------------------------------------------------------------------------------------------- clearance
 
 
