@@ -31,6 +31,7 @@ from planner.batch import (
     BatchResults,
     BatchRow,
     ResultsFileError,
+    WorkerStartupError,
     evaluate,
 )
 from planner.batch_report import write_report
@@ -104,6 +105,8 @@ def batch_command(
         results = evaluate(paths, config, out_dir=out, progress=progress)
     except (BatchInputError, ResultsFileError) as error:
         fail(str(error).replace("resume it", "pass --resume to finish it").replace("another output", "another --out"))
+    except WorkerStartupError as error:
+        fail(str(error))
     except KeyboardInterrupt:
         typer.echo(f"interrupted; the finished rows are in {out / 'results.jsonl'}: rerun with --resume", err=True)
         raise typer.Exit(code=130) from None
@@ -113,6 +116,9 @@ def batch_command(
         write_report(results.summary, [r.to_dict() for r in results.rows], out, settings=results.settings,
                      plots=written)
     print_summary(results)
+    if resume:
+        typer.echo(f"resumed: {results.settings['resumed_rows']} row(s) from the earlier run, "
+                   f"{results.summary.scenarios_run} planned now", err=True)
     typer.echo(f"wrote {out}/results.jsonl, results.csv, summary.md" + (f" and {len(written)} plot(s)" if written
                                                                           else ""), err=True)
 

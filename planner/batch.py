@@ -40,7 +40,7 @@ from typing import Any
 
 from scenarios import Scenario
 
-from .batch_backends import run_dask, run_local
+from .batch_backends import WorkerStartupError, run_dask, run_local
 from .batch_report import BatchSummary, is_failure, summarize, write_report
 from .batch_store import CONFIG_NAME, RESULTS_NAME, ResultsFileError, ResultsStore
 from .batch_work import ERROR_STATUS, WorkItem, jsonable, run_item
@@ -59,6 +59,7 @@ __all__ = [
     "BatchRow",
     "ResultsFileError",
     "WorkItem",
+    "WorkerStartupError",
     "discover_paths",
     "evaluate",
     "make_items",
@@ -313,6 +314,8 @@ def evaluate(
     ------
     BatchConfigError, BatchInputError, ResultsFileError, planner.PlanOptionsError
         Before any scenario runs.  Per-scenario problems never raise: they are error rows.
+    WorkerStartupError
+        When worker processes cannot start at all (local backend).
     """
     config = config or BatchConfig()
     out_dir = Path(out_dir) if out_dir is not None else (Path(config.out_dir) if config.out_dir else None)

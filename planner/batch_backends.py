@@ -6,14 +6,17 @@ module-level function) on the same :class:`~planner.batch_work.WorkItem` objects
 
 Worker crashes (segfault, ``os._exit``, the OOM killer: the process dies and no row comes back):
 
-- local: the pool breaks (``BrokenProcessPool``); rows that did complete are kept, and the items that were in
-  flight are *suspects*.  Each suspect runs again alone in a one-worker pool, so a second crash is its own: it
-  becomes an error row (``WorkerCrashed``, ``attempts = 2``); a suspect that succeeds keeps its row.  Then a new
-  pool finishes the rest.
-- dask: the scheduler reschedules a task whose worker died; with ``allowed-failures = 1`` (set for a
-  LocalCluster started here; an existing cluster keeps its own setting) the second death raises
-  ``KilledWorker``, which becomes an error row.  Dask counts every task that was on the dying worker, so an
-  innocent task queued behind a crasher twice could be reported too (rare; it is marked ``WorkerCrashed``).
+- local: the pool breaks (``BrokenProcessPool``); rows that did complete are kept.  Workers flag each item
+  as started in a shared array, so the in-flight items split into *suspects* (started, unfinished: they were
+  running when a worker died) and items that never started (queued again, no blame).  Each suspect runs again
+  alone in a one-worker pool, so a second crash is its own: it becomes an error row (``WorkerCrashed``,
+  ``attempts = 2``); a suspect that succeeds keeps its row (``attempts = 2``).  Then a new pool finishes the
+  rest.  A pool that breaks twice in a row before any item started (workers die at start-up, e.g. a script
+  without the ``if __name__ == "__main__":`` guard) raises :class:`WorkerStartupError` instead.
+- dask: the scheduler reschedules a task whose worker died; with ``allowed-failures = 1`` the second death
+  raises ``KilledWorker``, which becomes an error row.  For a LocalCluster started here, ``worker-saturation
+  = 1.0`` keeps queued tasks on the scheduler so that only the running task is blamed for a death.  An
+  existing cluster (``--scheduler``) keeps its own settings (Dask's default allows 3 failures).
 """
 
 from __future__ import annotations
@@ -38,6 +41,13 @@ _PRELOAD = ["planner", "scenarios", "primitives"]  # imported once in the forkse
 
 class WorkerCrashed(RuntimeError):
     """The worker process died while running a scenario (twice)."""
+
+
+class WorkerStartupError(RuntimeError):
+    """Worker processes die before running any scenario: the batch cannot run at all."""
+
+
+_STARTED = None  # in a worker: the shared array of started flags, one per item index
 
 
 def crash_row(item: WorkItem, detail: str, attempts: int = 2) -> dict[str, Any]:
@@ -70,41 +80,62 @@ def pool_context(start_method: str | None = None):
     return context
 
 
-def _init_worker() -> None:
+def _init_worker(started=None) -> None:
     # Ctrl-C goes to the whole process group; the parent decides, workers finish their scenario quietly.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    global _STARTED
+    _STARTED = started
+
+
+def _call(work: Work, item: WorkItem, options: Any) -> dict[str, Any]:
+    """In the worker: flag ``item`` as started, then run it."""
+    if _STARTED is not None:
+        _STARTED[item.index] = 1
+    return work(item, options)
 
 
 def run_local(items: Sequence[WorkItem], options: Any, *, workers: int, on_row: OnRow, work: Work = run_item,
               start_method: str | None = None) -> None:
     """Run ``work(item, options)`` for every item on a pool of ``workers`` processes; see the module doc."""
     context = pool_context(start_method)
+    started = context.Array("b", max(item.index for item in items) + 1, lock=False)
     pending = deque(items)
+    idle_breaks = 0
     while pending:
-        suspects = _run_pool(pending, options, workers=workers, on_row=on_row, work=work, context=context)
-        if suspects:
-            _run_isolated(suspects, options, on_row=on_row, work=work, context=context)
+        suspects = _run_pool(pending, options, workers=workers, on_row=on_row, work=work, context=context,
+                             started=started)
+        if suspects is None:
+            continue
+        blamed = [item for item in suspects if started[item.index]]
+        unstarted = [item for item in suspects if not started[item.index]]
+        pending.extendleft(reversed(unstarted))
+        idle_breaks = 0 if blamed else idle_breaks + 1
+        if idle_breaks >= 2:
+            raise WorkerStartupError("the worker processes die before running any scenario (check that a script "
+                                     "using the batch API has an `if __name__ == '__main__':` guard)")
+        if blamed:
+            _run_isolated(blamed, options, on_row=on_row, work=work, context=context, started=started)
 
 
-def _run_pool(pending: deque, options, *, workers, on_row, work, context) -> list[WorkItem]:
-    """Run items from ``pending`` until it is empty (return []) or the pool breaks (return the suspects)."""
-    window = 2 * workers  # in flight: enough to keep every worker busy, few suspects when one dies
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker)
+def _run_pool(pending: deque, options, *, workers, on_row, work, context, started) -> list[WorkItem] | None:
+    """Run items from ``pending`` until it is empty (return None) or the pool breaks (return the in-flight)."""
+    window = 2 * workers  # in flight: enough to keep every worker busy
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
+                               initargs=(started,))
     in_flight: dict[Future, WorkItem] = {}
     try:
         while pending or in_flight:
             while pending and len(in_flight) < window:
                 item = pending.popleft()
                 try:
-                    in_flight[pool.submit(work, item, options)] = item
+                    in_flight[pool.submit(_call, work, item, options)] = item
                 except BrokenProcessPool:
                     pending.appendleft(item)
                     break
             if not in_flight:
-                return []  # pragma: no cover - submit failed on a fresh pool; the caller retries
+                return []  # the pool broke before taking any item
             done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-            broken = any(isinstance(f.exception(), BrokenProcessPool) for f in done)
-            if broken:
+            if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
                 wait(in_flight)  # a broken pool fails every outstanding future at once
                 done = set(in_flight)
             suspects = []
@@ -119,19 +150,20 @@ def _run_pool(pending: deque, options, *, workers, on_row, work, context) -> lis
                     on_row(future.result())
             if suspects:
                 return suspects
-        return []
+        return None
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_isolated(suspects: list[WorkItem], options, *, on_row, work, context) -> None:
+def _run_isolated(suspects: list[WorkItem], options, *, on_row, work, context, started) -> None:
     """Run each suspect alone, so that a crash is attributable; a second crash makes its error row."""
     pool = None
     try:
         for item in suspects:
             if pool is None:
-                pool = ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=_init_worker)
-            future = pool.submit(work, item, options)
+                pool = ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=_init_worker,
+                                           initargs=(started,))
+            future = pool.submit(_call, work, item, options)
             error = future.exception()
             if isinstance(error, BrokenProcessPool):
                 on_row(crash_row(item, "crashed twice: once in the pool, once running alone"))
@@ -161,7 +193,8 @@ def run_dask(items: Sequence[WorkItem], options: Any, *, workers: int, scheduler
     from distributed import KilledWorker
 
     cluster = None
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    settings = {"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0}
+    with dask.config.set(settings):
         if scheduler is None:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR)

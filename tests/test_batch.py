@@ -1,0 +1,290 @@
+"""Batch evaluation: library + CommonRoad on the local pool, broken files, reports, resume from a cut-off file,
+inputs and options, and the Dask backend giving the local backend's results."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from failsafe_cli.main import app
+from planner.batch import (
+    BatchConfig,
+    BatchConfigError,
+    BatchInputError,
+    ResultsFileError,
+    discover_paths,
+    evaluate,
+    load_rows,
+    make_items,
+)
+from planner.batch_report import summarize
+from scenarios import generate_scenarios, library_paths, save_scenario
+
+LIBRARY_DIR = library_paths()[0].parent
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "scenarios" / "commonroad"
+needs_shared = pytest.mark.skipif(not SHARED.is_dir(), reason=f"shared CommonRoad folder {SHARED} is absent")
+FAST = {"max_expansions": 50}  # short plans: the tests check the batch machinery, not the planner
+FAST_CONFIG = BatchConfig(workers=2, budget_ms=50.0, plan_options=FAST)
+
+
+def _jsonl_ids(out_dir: Path) -> list[str]:
+    return [json.loads(line)["id"] for line in (out_dir / "results.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def big_batch(tmp_path_factory):
+    """The library, the shared CommonRoad files (when present) and a folder with a broken file, in one run."""
+    broken = tmp_path_factory.mktemp("broken")
+    (broken / "broken.json").write_text('{"format_version": 1, "name": "broken", "vehicle": ')
+    (broken / "bad-field.json").write_text(json.dumps({"format_version": 1, "name": "bad", "vehicle": {
+        "preset": "bmw_320i"}, "initial_state": {"x": 0, "y": 0, "psi": 0, "v": -3, "yaw_rate": 0}}))
+    inputs = [LIBRARY_DIR, broken] + ([SHARED] if SHARED.is_dir() else [])
+    out = tmp_path_factory.mktemp("big") / "out"
+    return evaluate(inputs, FAST_CONFIG, out_dir=out), broken, out
+
+
+def test_library_and_commonroad_one_row_per_scenario(big_batch):
+    results, broken, out = big_batch
+    expected = [str(p.resolve()) for p in library_paths()]
+    expected += sorted(str(p.resolve()) for p in broken.glob("*.json"))
+    if SHARED.is_dir():
+        expected += [str(p.resolve()) for p in sorted(SHARED.glob("*.xml"))]
+    assert [row.id for row in results.rows] == expected  # input order, folders sorted
+    assert sorted(_jsonl_ids(out)) == sorted(expected)  # streamed: every scenario exactly once
+    good = [row for row in results.rows if Path(row.id).parent != broken.resolve()]
+    assert all(not row.is_error for row in good), [(r.id, r.error) for r in good if r.is_error]
+    assert all(row.status in ("collision_free", "impact_minimized", "no_solution") for row in good)
+    for row in good:
+        assert row.termination is not None and row.timing_ms["plan"] > 0 and row.timing_ms["load"] >= 0
+        assert row.name and row.attempts == 1
+        if row.status != "no_solution":
+            assert row.primitives and row.stop_state is not None and abs(row.stop_state["v"]) < 1e-6
+        if row.status == "impact_minimized":
+            assert row.contact is not None and row.trajectory is not None  # kept for the failure plot
+    assert results.summary.count == len(expected) and results.summary.errors == 2
+
+
+@needs_shared
+def test_commonroad_rows_are_classed_and_planned(big_batch):
+    results, _, _ = big_batch
+    commonroad = [row for row in results.rows if row.scenario_class == "commonroad"]
+    assert len(commonroad) == len(list(SHARED.glob("*.xml"))) > 0
+    assert all(not row.is_error for row in commonroad)
+
+
+def test_broken_files_become_error_rows(big_batch):
+    results, broken, _ = big_batch
+    rows = {Path(row.id).name: row for row in results.rows if Path(row.id).parent == broken.resolve()}
+    assert set(rows) == {"broken.json", "bad-field.json"}
+    for row in rows.values():
+        assert row.status == "error" and row.error["stage"] == "load"
+        assert row.error["type"].endswith("Error") and row.error["message"]
+        assert row.primitives == () and row.timing_ms["plan"] is None
+    assert "initial_state" in rows["bad-field.json"].error["message"]
+
+
+def test_summary_matches_rows(big_batch):
+    results, _, out = big_batch
+    summary = results.summary
+    statuses = [row.status for row in results.rows]
+    assert summary.collision_free == statuses.count("collision_free")
+    assert summary.impact_minimized == statuses.count("impact_minimized")
+    assert summary.success_rate == pytest.approx(statuses.count("collision_free") / len(statuses))
+    times = sorted(row.plan_ms for row in results.rows if not row.is_error)
+    assert summary.plan_ms_max == pytest.approx(times[-1])
+    assert summary.plan_ms_median <= summary.plan_ms_p95 <= summary.plan_ms_max
+    checked = [row.validation for row in results.rows if row.validation is not None]
+    assert summary.validation_checked == len(checked)
+    assert sum(c.count for c in summary.by_class.values()) == summary.count
+    with open(out / "results.csv", newline="") as handle:
+        records = list(csv.DictReader(handle))
+    assert [r["id"] for r in records] == [row.id for row in results.rows]
+    text = (out / "summary.md").read_text()
+    assert f"| scenarios | {summary.count} |" in text and "## By scenario class" in text and "## Errors (2)" in text
+
+
+def test_summary_without_validation():
+    rows = [{"id": "a", "status": "collision_free", "validation": None, "timing_ms": {"plan": 10.0}},
+            {"id": "b", "status": "impact_minimized", "validation": None, "timing_ms": {"plan": 30.0}},
+            {"id": "c", "status": "error", "validation": None, "timing_ms": {"plan": None}}]
+    summary = summarize(rows)
+    assert summary.validation_pass_rate is None and summary.validation_checked == 0
+    assert summary.plan_ms_median == 20.0 and summary.errors == 1 and summary.success_rate == pytest.approx(1 / 3)
+    assert ("validation pass rate", "n/a (no validation)") in summary.table()
+
+
+def test_cli_writes_summary_csv_and_plots(tmp_path):
+    scenarios = tmp_path / "scenarios"
+    scenarios.mkdir()
+    for name in ("stopped-car-ahead", "stopped-car-too-close", "cut-in-close", "walking-speed-parking"):
+        shutil.copy(LIBRARY_DIR / f"{name}.json", scenarios)
+    (scenarios / "zz-broken.xml").write_text("<commonRoad><not-closed>")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["batch", str(scenarios), "--out", str(out), "--workers", "2",
+                                      "--budget-ms", "50", "--max-expansions", "50", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "batch summary" in result.stdout and "success rate" in result.stdout
+    for name in ("results.jsonl", "results.csv", "summary.md", "plots/planning_time_hist.png",
+                 "plots/success_by_class.png"):
+        assert (out / name).stat().st_size > 0, name
+    rows = load_rows(out)
+    assert len(rows) == 5 and sum(row.is_error for row in rows) == 1
+    failures = [row for row in rows if row.is_failure]
+    assert failures, "stopped-car-too-close has no clear stop"
+    plots = sorted((out / "plots" / "failures").glob("*.png"))
+    assert len(plots) == len(failures)
+    assert "## Plots" in (out / "summary.md").read_text()
+
+
+def test_failure_plots_are_capped(tmp_path):
+    out = tmp_path / "out"
+    names = ("stopped-car-too-close", "cut-in-close", "boxed-in-no-escape")
+    result = CliRunner().invoke(app, ["batch", *[str(LIBRARY_DIR / f"{n}.json") for n in names], "--out", str(out),
+                                      "--workers", "1", "--budget-ms", "50", "--max-expansions", "50",
+                                      "--max-failure-plots", "1", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert sum(row.is_failure for row in load_rows(out)) >= 2
+    assert len(list((out / "plots" / "failures").glob("*.png"))) == 1
+
+
+def test_resume_after_a_cut_off_last_line(tmp_path):
+    paths = library_paths()[:4]
+    out = tmp_path / "out"
+    first = evaluate(paths[:3], BatchConfig(workers=1, budget_ms=50.0, plan_options=FAST), out_dir=out)
+    intact = (out / "results.jsonl").read_bytes()
+    with open(out / "results.jsonl", "ab") as handle:  # a kill in the middle of writing the 4th row
+        handle.write(b'{"id": "' + str(paths[3].resolve()).encode() + b'", "status": "coll')
+    again = evaluate(paths, BatchConfig(workers=1, budget_ms=50.0, plan_options=FAST, resume=True), out_dir=out)
+    data = (out / "results.jsonl").read_bytes()
+    assert data.startswith(intact)  # the finished rows were neither redone nor rewritten
+    assert _jsonl_ids(out) == [str(p.resolve()) for p in paths]
+    assert again.summary.scenarios_run == 1 and again.settings["resumed_rows"] == 3
+    assert [r.to_dict() for r in again.rows[:3]] == [r.to_dict() for r in first.rows]
+    # nothing left: a third run only reads
+    third = evaluate(paths, BatchConfig(workers=1, budget_ms=50.0, plan_options=FAST, resume=True), out_dir=out)
+    assert third.summary.scenarios_run == 0 and (out / "results.jsonl").read_bytes() == data
+
+
+def test_resume_refuses_damage_and_other_options(tmp_path):
+    paths = library_paths()[:2]
+    out = tmp_path / "out"
+    evaluate(paths, BatchConfig(workers=1, budget_ms=50.0, plan_options=FAST), out_dir=out)
+    with pytest.raises(ResultsFileError, match="already exists"):
+        evaluate(paths, BatchConfig(workers=1, budget_ms=50.0, plan_options=FAST), out_dir=out)
+    with pytest.raises(ResultsFileError, match=r"different planner options \(budget_ms: 50.0 -> 80.0\)"):
+        evaluate(paths, BatchConfig(workers=1, budget_ms=80.0, plan_options=FAST, resume=True), out_dir=out)
+    lines = (out / "results.jsonl").read_text().splitlines()
+    (out / "results.jsonl").write_text(lines[0][:20] + "\n" + lines[1] + "\n")
+    with pytest.raises(ResultsFileError, match="results.jsonl:1: not a JSON row"):
+        evaluate(paths, BatchConfig(workers=1, budget_ms=50.0, plan_options=FAST, resume=True), out_dir=out)
+
+
+def test_discovery_is_sorted_recursive_and_classed(tmp_path):
+    root = tmp_path / "suite"
+    scenarios = generate_scenarios(seed=3, count=5)
+    layout = ["urban/b.json", "urban/a.json", "highway/deep/c.json", "top.json", ".hidden/d.json"]
+    for scenario, rel in zip(scenarios, layout, strict=True):
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        save_scenario(scenario, root / rel)
+    (root / "old-run").mkdir()  # an earlier batch output inside the folder is not a scenario source
+    (root / "old-run" / "results.jsonl").write_text("")
+    (root / "old-run" / "batch-config.json").write_text("{}")
+    (root / "notes.txt").write_text("not a scenario")
+    found = discover_paths([root, root / "urban" / "a.json"])
+    assert [p.relative_to(root.resolve()).as_posix() for p, _ in found] == [
+        "highway/deep/c.json", "top.json", "urban/a.json", "urban/b.json"]
+    assert [c for _, c in found] == ["highway", "suite", "urban", "urban"]
+    assert [p.name for p, c in discover_paths([root / "urban" / "b.json"])] == ["b.json"]
+    assert discover_paths([root / "urban" / "b.json"])[0][1] == "urban"
+
+
+def test_in_memory_scenarios_and_input_errors(tmp_path):
+    scenarios = generate_scenarios(seed=5, count=3)
+    items = make_items(scenarios)
+    assert [i.id for i in items] == [s.name for s in scenarios] and {i.scenario_class for i in items} == {"generator"}
+    with pytest.raises(BatchInputError, match="unique"):
+        make_items([scenarios[0], scenarios[0]])
+    with pytest.raises(BatchInputError, match="no such file"):
+        make_items([tmp_path / "missing.json"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(BatchInputError, match="no scenario files"):
+        make_items([tmp_path / "empty"])
+    results = evaluate(scenarios, BatchConfig(workers=1, budget_ms=50.0, plan_options=FAST))
+    assert [r.name for r in results.rows] == [s.name for s in scenarios] and results.out_dir is None
+    assert all(r.source is None and r.timing_ms["plan"] > 0 for r in results.rows)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"backend": "ray"}, "backend must be one of local, dask"),
+    ({"workers": 0}, r"workers must be an integer in \[1, 1024\]"),
+    ({"scheduler": "tcp://h:1"}, "scheduler needs backend 'dask'"),
+    ({"backend": "dask", "scheduler": "h:8786"}, "tcp://HOST:PORT"),
+    ({"backend": "dask", "scheduler": "tcp://h:8786", "workers": 2}, "not to an existing cluster"),
+    ({"plan_options": {"budget_ms": 5}}, "set budget_ms on BatchConfig"),
+    ({"budget_ms": 0}, r"budget_ms must be in \[1, 60000\]"),
+    ({"plan_options": {"max_expansion": 5}}, "unknown option"),
+])
+def test_config_errors(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        BatchConfig(**kwargs)
+    assert issubclass(BatchConfigError, ValueError)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--backend", "ray"], "--backend must be 'local' or 'dask'"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--scheduler", "localhost:8786"], "--scheduler must look like tcp://HOST:PORT"),
+    (["--backend", "local", "--scheduler", "tcp://localhost:8786"], "--scheduler needs --backend dask"),
+    (["--planner", "rrt"], "--planner must be 'tree' or 'ompl'"),
+    (["--budget-ms", "-1"], "--budget-ms must be in [1, 60000] ms"),
+    (["--option", "oops"], "--option must look like KEY=VALUE"),
+    (["--option", "colour=1"], "unknown option(s) ['colour']"),
+])
+def test_cli_bad_options_are_one_line_errors(tmp_path, args, message):
+    result = CliRunner().invoke(app, ["batch", str(LIBRARY_DIR), "--out", str(tmp_path / "o"), *args])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr
+
+
+def test_cli_missing_path_and_out_is_a_file(tmp_path):
+    result = CliRunner().invoke(app, ["batch", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2 and "no such file or folder" in result.stderr
+    (tmp_path / "file").write_text("")
+    result = CliRunner().invoke(app, ["batch", str(LIBRARY_DIR), "--out", str(tmp_path / "file")])
+    assert result.exit_code == 2 and "is not a directory" in result.stderr
+
+
+def test_one_install_holds_commonroad_and_dask():
+    import commonroad  # noqa: F401
+    import dask
+    import distributed
+    from commonroad.common.file_reader import CommonRoadFileReader  # noqa: F401
+
+    assert dask.__version__ and distributed.__version__
+
+
+def test_dask_localcluster_gives_the_local_results(tmp_path):
+    pytest.importorskip("distributed")
+    paths = library_paths()[:8]
+    scenarios = generate_scenarios(seed=11, count=4)
+    # A node limit and a generous budget: the outcome depends on the seed and the limit, not on timing.
+    options = {"max_expansions": 40}
+    local = evaluate([*paths, *scenarios], BatchConfig(workers=2, budget_ms=20_000.0, seed=3, plan_options=options),
+                     out_dir=tmp_path / "local")
+    dask = evaluate([*paths, *scenarios], BatchConfig(backend="dask", workers=2, budget_ms=20_000.0, seed=3,
+                                                      plan_options=options), out_dir=tmp_path / "dask")
+    assert dask.settings["workers"] == 2 and dask.settings["backend"] == "dask"
+    assert sorted(_jsonl_ids(tmp_path / "dask")) == sorted(row.id for row in local.rows)
+
+    def key(row):
+        return (row.id, row.status, row.termination, row.primitives, row.stop_state, row.min_clearance)
+
+    assert [key(r) for r in dask.rows] == [key(r) for r in local.rows]
+    assert all(not r.is_error for r in dask.rows)
+    assert len({r.worker_pid for r in dask.rows}) == 2  # really spread over the cluster's two processes
