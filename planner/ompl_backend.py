@@ -84,7 +84,7 @@ import numpy as np
 
 from .options import PlanOptions
 from .result import Budget, PlanResult, PlanStatus, Termination
-from .tree import TreePlanner, _impact_key
+from .tree import COST_TIE, TreePlanner, _impact_key
 
 HARD_TIMEOUT_MARGIN_S = 0.25
 """Extra wait [s] beyond the remaining budget before the parent gives the worker up and kills it."""
@@ -140,8 +140,9 @@ def solve_with_ompl(scenario, options: PlanOptions, budget: Budget) -> PlanResul
         raise payload
     result: PlanResult = payload
     total = budget.elapsed_ms()
-    search = result.timing_ms.get("search", 0.0)
-    timing = {"search": search, "overhead": max(0.0, total - search), "total": total}
+    timing = dict(result.timing_ms)  # the worker's: search, validation, total
+    timing["overhead"] = max(0.0, total - timing.pop("total", 0.0))  # transfer and waiting, [ms]
+    timing["total"] = total
     if start_ms:
         timing["worker_start"] = start_ms
     return replace(result, timing_ms=timing)
@@ -280,6 +281,7 @@ def _worker_main(requests: Connection, replies: Connection, seed: int) -> None:
     except Exception as error:  # pragma: no cover - a broken installation
         replies.send(f"{type(error).__name__}: {error}")
         return
+    _warm_up()
     replies.send("ready")
     while True:
         try:
@@ -287,7 +289,10 @@ def _worker_main(requests: Connection, replies: Connection, seed: int) -> None:
         except (EOFError, OSError):
             return
         try:
-            reply = ("ok", _OmplSearch(scenario, options).solve(deadline))
+            result = _OmplSearch(scenario, options).solve(deadline)
+            if "validation" in result.timing_ms and result.validation is not None:
+                _VALIDATION_SECONDS.add(result.timing_ms["validation"] / 1000.0)
+            reply = ("ok", result)
         except Exception as error:
             error.add_note("in the OMPL worker:\n" + traceback.format_exc())
             try:
@@ -299,6 +304,37 @@ def _worker_main(requests: Connection, replies: Connection, seed: int) -> None:
             replies.send(reply)
         except OSError:
             return
+
+
+def _warm_up() -> None:
+    """Plan once on an empty road before the first request: the first ST validation in a process is slow
+    (imports, caches).  Only the start's completions are evaluated, so no OMPL planner or sampler is created
+    and the seed still applies to the first request."""
+    from primitives import State, VehicleParams
+    from scenarios import Scenario
+
+    scenario = Scenario(name="warm-up", vehicle=VehicleParams.preset("bmw_320i"), initial_state=State(0, 0, 0, 5, 0))
+    try:
+        _OmplSearch(scenario, PlanOptions(planner="ompl")).solve(time.monotonic() + 5.0)
+    except Exception:  # pragma: no cover - the first request will report the same problem
+        pass
+
+
+class _RecentMax:
+    """The largest of the last few measurements (a cautious estimate of the next one)."""
+
+    def __init__(self, initial: float, keep: int = 8) -> None:
+        self.values = [initial]
+        self.keep = keep
+
+    def add(self, value: float) -> None:
+        self.values = [*self.values[-(self.keep - 1):], value]
+
+    def estimate(self) -> float:
+        return max(self.values)
+
+
+_VALIDATION_SECONDS = _RecentMax(0.03)  # [s] the ST validation of a result, measured in this worker
 
 
 @dataclass
@@ -333,6 +369,7 @@ class _OmplSearch:
         self.expansions: dict[tuple[float, ...], _Expansion] = {}
         self.best = None
         self.best_impact = None
+        self.solutions: list[Any] = []  # every clear candidate seen (ranked for the ST validation)
         self.root = None
         self.counters = _Counters()
         self.expansion_seconds = 0.0  # longest single expansion so far (the overrun an expansion may cause)
@@ -361,6 +398,7 @@ class _OmplSearch:
                 self.nodes[child_key] = child
                 self.edge_to[child_key] = edge
         expansion = _Expansion(child_keys, min(solutions, key=lambda c: c.cost, default=None))
+        self.solutions.extend(solutions)
         self.expansions[key] = expansion
         if expansion.best is not None and (self.best is None or expansion.best.cost < self.best.cost):
             self.best = expansion.best
@@ -423,7 +461,7 @@ class _OmplSearch:
         self._expand(root_key)
         ompl_status = "not run"
         ompl_states = 1
-        if self.best is None and time.monotonic() < deadline - ASSEMBLY_RESERVE_S:
+        if self.best is None and time.monotonic() < deadline - self._reserve():
             ompl_status, ompl_states = self._run_ompl(root, deadline)
         return self._result(budget, ompl_status, ompl_states)
 
@@ -480,12 +518,17 @@ class _OmplSearch:
         max_expansions = self.options.max_expansions
 
         def stop() -> bool:
-            reserve = ASSEMBLY_RESERVE_S + self.expansion_seconds
-            return (time.monotonic() >= deadline - reserve or self.counters.expansions >= max_expansions
+            return (time.monotonic() >= deadline - self._reserve() or self.counters.expansions >= max_expansions
                     or self._exhausted())
 
         status = planner.solve(ob.PlannerTerminationCondition(stop))
         return str(status), len(self.in_tree)
+
+    def _reserve(self) -> float:
+        """Time [s] kept free at the end: the longest expansion so far (one is not interruptible), the ST
+        validation of the result (recent worst case) and the result assembly."""
+        validation = _VALIDATION_SECONDS.estimate() if self.options.validate else 0.0
+        return ASSEMBLY_RESERVE_S + self.expansion_seconds + validation
 
     def _exhausted(self) -> bool:
         """Every node reachable within max_depth was reached and expanded (the finite graph is explored)."""
@@ -502,19 +545,24 @@ class _OmplSearch:
                 (start.psi - turn, start.psi + turn), (0.0, start.v), (-yaw_max, yaw_max), (0.0, t_max + self.dt)]
 
     def _result(self, budget: Budget, ompl_status: str, ompl_states: int) -> PlanResult:
+        """The tree's result construction (ST validation of the best candidates included), planner = "ompl"."""
         counters = self.counters
         if self.best is not None:
-            chosen, status = self.best, PlanStatus.COLLISION_FREE
-            optimal = chosen.cost <= self.root.lower_bound + 1e-9
-            termination = Termination.OPTIMAL if optimal else _GOAL_REACHED
-        else:
-            chosen, status = self.best_impact, PlanStatus.IMPACT_MINIMIZED
+            ranked, status = sorted(self.solutions, key=lambda c: c.cost), PlanStatus.COLLISION_FREE
+            if ranked[0].cost <= self.root.lower_bound + COST_TIE or self._exhausted():
+                termination = Termination.OPTIMAL  # nothing can beat it (as the tree says when exhausted)
+            else:
+                termination = _GOAL_REACHED
+        elif self.best_impact is not None:
+            ranked, status = [self.best_impact], PlanStatus.IMPACT_MINIMIZED
             if self._exhausted():
                 termination = Termination.EXHAUSTED
             elif counters.expansions >= self.options.max_expansions:
                 termination = Termination.EXPANSION_LIMIT
             else:
                 termination = Termination.TIMEOUT
+        else:
+            return replace(self.tree._no_solution("no admissible primitive from any node", budget), planner="ompl")
         stats = {
             "ompl_states": ompl_states,
             "expansions": counters.expansions,
@@ -523,8 +571,9 @@ class _OmplSearch:
             "goal_checks": counters.goal_checks,
             "goal_reached": int(self.best is not None),
             "ompl_exact_solution": int(ompl_status == "Exact solution"),
+            "solutions": len(self.solutions),
         }
-        result = self.tree._result(chosen, status, termination, budget, stats, tuple(counters.edges))
+        result = self.tree._validated_result(ranked, status, termination, budget, stats, tuple(counters.edges))
         return replace(result, planner="ompl")
 
 

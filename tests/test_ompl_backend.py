@@ -26,10 +26,11 @@ EASY = ["stopped-car-ahead", "pedestrian-stepping-out", "car-pulling-out", "wet-
 NEEDS_A_MANOEUVRE = "cut-in-close"
 IMPOSSIBLE = "stopped-car-too-close"
 BUSY = "boxed-in-no-escape"  # no clear stop, a large graph: OMPL runs until the budget is spent
-OVERHEAD_MARGIN_MS = 25.0
-"""Allowed wall time beyond the budget [ms]: the measured transfer overhead (about 1-3 ms: pickling the
-scenario and the result through the pipes) plus the variance of the last expansion (the worker stops when the
-remaining time is below its longest expansion so far, but one expansion is not interruptible)."""
+OVERHEAD_MARGIN_MS = 30.0
+"""Allowed wall time beyond the budget [ms]: the measured transfer overhead (about 2 ms, up to 10 ms on a
+loaded machine: pickling the scenario and the result through the pipes) plus the variance of the last
+expansion and of the ST validation (the worker stops when the remaining time is below its longest expansion
+so far plus its recent worst validation, but neither is interruptible)."""
 
 
 @pytest.fixture(scope="module")
@@ -167,11 +168,12 @@ def test_a_standing_start_is_at_rest_already(library):
 # -------------------------------------------------------------------------------------------------- budget
 
 
-@pytest.mark.parametrize("budget_ms", [40.0, 120.0])
-def test_the_budget_is_honoured(library, budget_ms):
+@pytest.mark.parametrize(("budget_ms", "validate"), [(50.0, False), (150.0, True)])
+def test_the_budget_is_honoured(library, budget_ms, validate):
+    """The worker keeps its longest expansion and the recent worst ST validation free at the end."""
     scenario = library[BUSY]
     started = time.perf_counter()
-    result = _ompl(scenario, budget_ms=budget_ms)
+    result = _ompl(scenario, budget_ms=budget_ms, validate=validate)
     wall_ms = (time.perf_counter() - started) * 1000.0
     assert result.status == PlanStatus.IMPACT_MINIMIZED
     assert result.termination in (Termination.TIMEOUT, Termination.EXHAUSTED)
@@ -179,6 +181,7 @@ def test_the_budget_is_honoured(library, budget_ms):
     assert result.timing_ms["total"] <= wall_ms
     assert 0.0 <= result.timing_ms["overhead"] < OVERHEAD_MARGIN_MS
     assert "worker_start" not in result.timing_ms
+    assert (result.validation is not None) == validate
 
 
 def test_a_hanging_worker_is_stopped_and_the_start_completions_answer(library):
