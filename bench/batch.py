@@ -1,0 +1,117 @@
+"""Batch throughput: generated scenarios on the local pool (1 and 2 workers) and on a Dask LocalCluster.
+
+``--count`` scenarios of ``generate_scenarios(seed, count)`` (in memory, pickled to the workers), planned with
+the default options (100 ms budget) through :func:`planner.batch.evaluate`, rows streamed to a temporary
+``results.jsonl`` as in a real run.  For each run: wall time (pool / cluster start-up included), scenarios per
+second, time to the first row (start-up), and the steady-state rate between the first and the last row.  An
+``inline`` run (``run_item`` in a loop in this process, no pool) gives the work itself.  Reported:
+
+- scaling: the 2-worker rate over the 1-worker rate (the CPU count bounds it);
+- overhead per scenario: (wall of Dask - wall of the 2-worker pool) / count, and the same on the steady-state
+  rates, i.e. what Dask costs per scenario beyond the local pool at equal workers.
+
+Planning is budget-bound (a search that times out stops at 100 ms), so the outcome counts of different runs
+can differ by a few scenarios when the machine is loaded.
+
+    .venv/bin/python -m bench.batch [--count 1000] [--seed 0] [--runs inline,local1,local2,dask2] [--json F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from planner.batch import BatchConfig, evaluate, make_items
+from planner.batch_work import run_item
+from scenarios import generate_scenarios
+
+RUNS = {"local1": ("local", 1), "local2": ("local", 2), "dask2": ("dask", 2)}
+
+
+def bench_inline(scenarios) -> dict:
+    """The work alone: run_item in this process, one scenario after the other."""
+    options = BatchConfig().plan()
+    items = make_items(scenarios)
+    statuses: dict[str, int] = {}
+    started = time.perf_counter()
+    for item in items:
+        row = run_item(item, options)
+        statuses[row["status"]] = statuses.get(row["status"], 0) + 1
+    wall = time.perf_counter() - started
+    return {"run": "inline", "backend": "in-process", "workers": 1, "wall_s": wall, "rate": len(items) / wall,
+            "first_row_s": None, "steady_rate": len(items) / wall, "statuses": statuses}
+
+
+def bench_batch(name: str, scenarios, out_root: Path) -> dict:
+    backend, workers = RUNS[name]
+    stamps: list[float] = []
+    started = time.perf_counter()
+    results = evaluate(scenarios, BatchConfig(backend=backend, workers=workers), out_dir=out_root / name,
+                       progress=lambda row, done, total: stamps.append(time.perf_counter()))
+    wall = time.perf_counter() - started
+    count = len(results.rows)
+    steady = (count - 1) / (stamps[-1] - stamps[0]) if count > 1 and stamps[-1] > stamps[0] else None
+    statuses: dict[str, int] = {}
+    for row in results.rows:
+        statuses[row.status] = statuses.get(row.status, 0) + 1
+    return {"run": name, "backend": backend, "workers": workers, "wall_s": wall, "rate": count / wall,
+            "first_row_s": stamps[0] - started, "steady_rate": steady, "statuses": statuses,
+            "plan_ms_median": results.summary.plan_ms_median, "plan_ms_p95": results.summary.plan_ms_p95}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=1000, help="number of generated scenarios")
+    parser.add_argument("--seed", type=int, default=0, help="generator seed")
+    parser.add_argument("--runs", default="inline,local1,local2,dask2",
+                        help="comma-separated subset of inline, local1, local2, dask2")
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
+    args = parser.parse_args()
+    runs = [r.strip() for r in args.runs.split(",") if r.strip()]
+    unknown = sorted(set(runs) - {"inline", *RUNS})
+    if unknown:
+        parser.error(f"unknown run(s) {unknown}; choose from inline, {', '.join(RUNS)}")
+    if args.count < 2:
+        parser.error("--count must be >= 2")
+
+    scenarios = generate_scenarios(seed=args.seed, count=args.count)
+    print(f"{args.count} generated scenarios (seed {args.seed}), default options (budget 100 ms), "
+          f"{os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} at start")
+    figures = []
+    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
+        for name in runs:
+            figure = bench_inline(scenarios) if name == "inline" else bench_batch(name, scenarios, Path(tmp))
+            figures.append(figure)
+            first = "" if figure["first_row_s"] is None else f"{figure['first_row_s']:6.2f}"
+            steady = "" if figure["steady_rate"] is None else f"{figure['steady_rate']:7.2f}"
+            print(f"{name:7s} wall {figure['wall_s']:7.1f} s  {figure['rate']:6.2f} scen/s  first row {first:>6} s  "
+                  f"steady {steady:>7} scen/s  {figure['statuses']}  load {os.getloadavg()[0]:.2f}", flush=True)
+    by = {f["run"]: f for f in figures}
+    summary: dict[str, float] = {}
+    if "local1" in by and "local2" in by:
+        summary["scaling_2_over_1"] = by["local2"]["rate"] / by["local1"]["rate"]
+        summary["scaling_2_over_1_steady"] = by["local2"]["steady_rate"] / by["local1"]["steady_rate"]
+        print(f"scaling local 2 workers / 1 worker: {summary['scaling_2_over_1']:.2f}x wall, "
+              f"{summary['scaling_2_over_1_steady']:.2f}x steady state")
+    if "inline" in by and "local1" in by:
+        summary["pool_overhead_ms"] = 1e3 * (by["local1"]["wall_s"] - by["inline"]["wall_s"]) / args.count
+        print(f"local pool (1 worker) vs inline: {summary['pool_overhead_ms']:+.2f} ms per scenario "
+              "(start-up, pickling, results.jsonl)")
+    if "local2" in by and "dask2" in by:
+        summary["dask_overhead_ms"] = 1e3 * (by["dask2"]["wall_s"] - by["local2"]["wall_s"]) / args.count
+        steady_dask, steady_local = by["dask2"]["steady_rate"], by["local2"]["steady_rate"]
+        summary["dask_overhead_ms_steady"] = 1e3 * 2 * (1 / steady_dask - 1 / steady_local)
+        print(f"Dask (2 workers) vs local pool (2 workers): {summary['dask_overhead_ms']:+.2f} ms per scenario of wall "
+              f"time, {summary['dask_overhead_ms_steady']:+.2f} worker-ms per scenario in steady state")
+    if args.json is not None:
+        args.json.write_text(json.dumps({"count": args.count, "seed": args.seed, "cpus": os.cpu_count(),
+                                         "runs": figures, "summary": summary}, indent=2) + "\n")
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
