@@ -819,8 +819,11 @@ class _Checker:
         if n_parts == 0:
             return empty, empty, empty, np.zeros(0)
         reach = ego_margin + CONTACT_TOLERANCE  # (K, T-1)
-        sweep_min = np.minimum(corners[:, :-1].min(axis=2), corners[:, 1:].min(axis=2)) - reach[..., None]
-        sweep_max = np.maximum(corners[:, :-1].max(axis=2), corners[:, 1:].max(axis=2)) + reach[..., None]
+        c = corners
+        sample_min = np.minimum(np.minimum(c[:, :, 0], c[:, :, 1]), np.minimum(c[:, :, 2], c[:, :, 3]))  # (K, T, 2)
+        sample_max = np.maximum(np.maximum(c[:, :, 0], c[:, :, 1]), np.maximum(c[:, :, 2], c[:, :, 3]))
+        sweep_min = np.minimum(sample_min[:, :-1], sample_min[:, 1:]) - reach[..., None]  # (K, T-1, 2)
+        sweep_max = np.maximum(sample_max[:, :-1], sample_max[:, 1:]) + reach[..., None]
         is_obstacle = part_obstacle >= 0
         part_active = np.ones(n_parts, dtype=bool)
         part_active[is_obstacle] = self.active_obstacle[part_obstacle[is_obstacle]]
@@ -837,30 +840,39 @@ class _Checker:
             return empty, empty, empty, np.zeros(0)
         moving_part = np.zeros(n_parts, dtype=bool)
         moving_part[is_obstacle] = ~world.is_static[part_obstacle[is_obstacle]]
-        out_k, out_i, out_p, out_sep = [], [], [], []
-        for moving in (False, True):
-            sel = moving_part[pair_p] == moving
-            if not np.any(sel):
-                continue
-            pk, pp = pair_k[sel], pair_p[sel]
+        out_k, out_i, out_p = [], [], []
+        static_pairs = ~moving_part[pair_p]
+        if np.any(static_pairs):  # static parts and the road: one box for all intervals, per overlapping pair
+            pk, pp = pair_k[static_pairs], pair_p[static_pairs]
+            boxes = grid.part_boxes[pp, 0] + grow[pp, None] * np.array([-1.0, -1.0, 1.0, 1.0])  # (n, 4)
             smin, smax = sweep_min[pk], sweep_max[pk]  # (n, T-1, 2)
-            g = grow[pp]
-            if moving:
-                boxes = grid.part_boxes[pp]  # (n, T-1, 4)
-                hit = grid.interval_present[part_obstacle[pp]].copy()
-            else:  # static parts and the road: one box for all intervals
-                boxes = grid.part_boxes[pp, 0][:, None, :]
-                hit = np.ones(smin.shape[:2], dtype=bool)
-            # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's box, [m]
-            sep = np.maximum(np.maximum(boxes[..., 0] - smax[..., 0], smin[..., 0] - boxes[..., 2]),
-                             np.maximum(boxes[..., 1] - smax[..., 1], smin[..., 1] - boxes[..., 3]))
-            hit &= sep <= g[:, None]
+            hit = (smin[..., 0] <= boxes[:, 2:3]) & (smax[..., 0] >= boxes[:, 0:1])
+            hit &= (smin[..., 1] <= boxes[:, 3:4]) & (smax[..., 1] >= boxes[:, 1:2])
             which, interval = np.nonzero(hit)
             out_k.append(pk[which])
             out_i.append(interval)
             out_p.append(pp[which])
-            out_sep.append(np.broadcast_to(sep, hit.shape)[which, interval])
-        return np.concatenate(out_k), np.concatenate(out_i), np.concatenate(out_p), np.concatenate(out_sep)
+        moving = np.flatnonzero(moving_part & np.any(overlap, axis=0))
+        if moving.size:  # moving parts: time-major broadcast (intervals, trajectories, parts), no gathers
+            boxes = grid.part_boxes[moving].transpose(1, 0, 2)[:, None, :, :] + self.horizon * np.array(
+                [-1.0, -1.0, 1.0, 1.0])  # (T-1, 1, M, 4)
+            smin = sweep_min.transpose(1, 0, 2)[:, :, None, :]  # (T-1, K, 1, 2)
+            smax = sweep_max.transpose(1, 0, 2)[:, :, None, :]
+            hit = overlap[None, :, moving] & grid.interval_present[part_obstacle[moving]].T[:, None, :]
+            hit &= (smin[..., 0] <= boxes[..., 2]) & (smax[..., 0] >= boxes[..., 0])
+            hit &= (smin[..., 1] <= boxes[..., 3]) & (smax[..., 1] >= boxes[..., 1])
+            interval, which_k, which_m = np.nonzero(hit)
+            out_k.append(which_k)
+            out_i.append(interval)
+            out_p.append(moving[which_m])
+        k, i, p = np.concatenate(out_k), np.concatenate(out_i), np.concatenate(out_p)
+        # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's box, [m]
+        moving_pair = moving_part[p]
+        boxes = grid.part_boxes[p, np.where(moving_pair, i, 0)]  # (n, 4)
+        smin, smax = sweep_min[k, i], sweep_max[k, i]
+        sep = np.maximum(np.maximum(boxes[:, 0] - smax[:, 0], smin[:, 0] - boxes[:, 2]),
+                         np.maximum(boxes[:, 1] - smax[:, 1], smin[:, 1] - boxes[:, 3]))
+        return k, i, p, sep
 
     def _relative(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
                   p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
