@@ -15,7 +15,7 @@ from typing import Any
 
 VALUE_TEXT_MAX = 200  # characters of an offending value echoed back
 
-_FIELD = re.compile(r"^(?P<field>[A-Za-z_][\w]*(?:\[\d+\])?(?:\.[A-Za-z_]\w*(?:\[\d+\])?)*)\b")
+_FIELD = re.compile(r"^(?P<field>[A-Za-z_]\w*(?:\[\d+\])*(?:\.[A-Za-z_]\w*(?:\[\d+\])*)*)(?=[\s:,]|$)")
 _LIMIT = re.compile(r"must (?:be|have|enclose)\s+(?P<limit>.+?),? got\b|exceeds the (?P<limit2>.+?) by\b")
 _VALUE = re.compile(r"\bgot (?P<value>.+?)(?: \(|; |$)")
 
@@ -184,8 +184,7 @@ def _clean_loc(loc: tuple[Any, ...], body: Any) -> tuple[str | int, ...]:
                 out.append(part)
                 value = value[part] if -len(value) <= part < len(value) else None
             continue
-        out.append(part)
-        value = None
+        # Below a scalar: a union tag or a constraint name, not a place in the document.
     return tuple(out)
 
 

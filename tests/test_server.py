@@ -1,0 +1,395 @@
+"""The HTTP service through httpx (FastAPI's TestClient runs the app's lifespan, so a real worker pool plans)."""
+
+from __future__ import annotations
+
+import asyncio
+import copy
+import json
+import os
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from planner import plan
+from scenarios import library_paths, load_scenario
+from server import Settings, create_app
+from server.tasks import sleep_task
+from server.workers import WorkerPool, WorkerTimeout, WorkerUnavailable
+
+LIBRARY = {path.stem: path for path in library_paths()}
+DETERMINISTIC = {"max_expansions": 20, "budget_ms": 60000.0}
+PRIMITIVE = {"vehicle": {"preset": "bmw_320i"}, "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 10.0, "yaw_rate": 0.0},
+             "b": -0.8, "s": 1}
+
+
+def library_document(name: str = "stopped-car-ahead") -> dict:
+    return json.loads(LIBRARY[name].read_text())
+
+
+@pytest.fixture(scope="module")
+def client():
+    settings = Settings(workers=2, max_budget_ms=60000.0, default_budget_ms=100.0, max_obstacles=50, max_states=100,
+                        max_batch_items=4, max_body_bytes=200_000)
+    with TestClient(create_app(settings)) as test_client:
+        yield test_client
+
+
+def error_of(response, status: int = 422) -> dict:
+    assert response.status_code == status, response.text
+    body = response.json()
+    assert body["message"] and body["detail"], body
+    return body["detail"][0]
+
+
+# ------------------------------------------------------------------------------------------------ endpoints
+
+
+def test_healthz_and_request_id(client):
+    response = client.get("/healthz", headers={"X-Request-ID": "abc-123"})
+    assert response.status_code == 200
+    assert response.json()["status"] == "ok" and response.json()["workers"] == 2
+    assert response.headers["x-request-id"] == "abc-123"
+    generated = client.get("/healthz", headers={"X-Request-ID": "bad id with spaces"}).headers["x-request-id"]
+    assert generated != "bad id with spaces" and len(generated) == 32
+
+
+def test_openapi_documents_units_ranges_examples_and_limits(client):
+    document = client.get("/openapi.json").json()
+    schemas = document["components"]["schemas"]
+    radius = schemas["CircleIn"]["properties"]["radius"]
+    assert radius["x-unit"] == "m" and radius["exclusiveMinimum"] == 0.0 and "[m]" in radius["description"]
+    assert schemas["StateIn"]["properties"]["v"]["examples"] == [16.0]
+    obstacles = schemas["ScenarioIn"]["properties"]["obstacles"]
+    assert any(branch.get("maxItems") == 50 for branch in obstacles["anyOf"])
+    budget = schemas["PlanOptionsIn"]["properties"]["budget_ms"]
+    assert any(branch.get("maximum") == 60000.0 for branch in budget["anyOf"])
+    paths = document["paths"]
+    assert {"/v1/fail-safe", "/v1/primitives", "/v1/braking-area", "/v1/batch", "/healthz"} <= set(paths)
+    content = paths["/v1/fail-safe"]["post"]["responses"]["200"]["content"]
+    assert {"application/json", "image/png", "image/svg+xml"} <= set(content)
+    docs = client.get("/docs")
+    assert docs.status_code == 200 and "swagger" in docs.text.lower()
+
+
+def test_fail_safe_library_scenario_as_is(client):
+    response = client.post("/v1/fail-safe", json=library_document())
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["status"] == "collision_free"
+    assert body["primitives"][0]["kind"] == "straight"
+    assert body["trajectory"]["v"][-1] == 0.0 and body["stop_state"]["v"] == 0.0
+    assert set(body["trajectory"]) == {"t", "x", "y", "psi", "v", "yaw_rate"}
+    assert body["timing_ms"]["budget"] <= 100.0 and "queue" in body["timing_ms"]
+    assert "validation" in body  # filled by the planner when validate is on
+
+
+@pytest.mark.parametrize("name", sorted(LIBRARY))
+def test_library_scenario_matches_the_plan_command_path(client, name):
+    """Posted as it is (plus options), the answer equals what ``failsafe plan`` computes for the file:
+    load_scenario + plan(**options) + to_dict, with a deterministic option set."""
+    document = {**library_document(name), "options": DETERMINISTIC}
+    response = client.post("/v1/fail-safe", json=document)
+    assert response.status_code == 200, response.text
+    served = response.json()
+    expected = plan(load_scenario(LIBRARY[name]), **DETERMINISTIC).to_dict()
+    assert served["status"] == expected["status"]
+    assert served["termination"] == expected["termination"]
+    assert served["primitives"] == expected["primitives"]
+    for column in ("t", "x", "y", "psi", "v", "yaw_rate"):
+        np.testing.assert_allclose(served["trajectory"][column], expected["trajectory"][column], rtol=0, atol=1e-9)
+
+
+def test_budget_runs_out_returns_best_so_far(client):
+    document = {**library_document("narrow-street-parked-cars"), "options": {"budget_ms": 20.0, "validate": False}}
+    response = client.post("/v1/fail-safe", json=document)
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["termination"] == "timeout"
+    assert body["status"] in ("collision_free", "impact_minimized") and body["trajectory"]["t"]
+
+
+@pytest.mark.parametrize(("query", "accept", "media"), [
+    ("?format=png", None, "image/png"),
+    ("?format=svg", None, "image/svg+xml"),
+    ("", "image/png", "image/png"),
+    ("", "application/json, image/png;q=0.5", "application/json"),
+])
+def test_fail_safe_picture(client, query, accept, media):
+    headers = {"Accept": accept} if accept else {}
+    document = {**library_document(), "options": {"validate": False}}
+    response = client.post(f"/v1/fail-safe{query}", json=document, headers=headers)
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"].startswith(media)
+    if media == "image/png":
+        assert response.content.startswith(b"\x89PNG")
+    if media == "image/svg+xml":
+        assert b"<svg" in response.content[:1000]
+
+
+def test_primitive_single_and_batch(client):
+    single = client.post("/v1/primitives", json={**PRIMITIVE, "dt": 0.1})
+    assert single.status_code == 200, single.text
+    body = single.json()
+    assert body["kind"] in "ABCDEFGHI" and body["t_stop"] > 0
+    assert body["trajectory"]["t"][-1] == pytest.approx(body["t_stop"])
+    assert body["segments"][0]["t_start"] == 0.0 and body["segments"][-1]["t_end"] == pytest.approx(body["t_stop"])
+    batch = {k: v for k, v in PRIMITIVE.items() if k not in ("b", "s")}
+    batch["actions"] = [{"b": -1.0, "s": 1}, {"b": -0.5, "s": -1}]
+    response = client.post("/v1/primitives", json=batch)
+    assert response.status_code == 200, response.text
+    kinds = [p["kind"] for p in response.json()["primitives"]]
+    assert kinds[0] == "straight" and len(kinds) == 2
+    assert response.json()["primitives"][1]["stop_state"]["y"] < 0  # steering right
+
+
+def test_braking_area_geojson(client):
+    request = {"vehicle": {"preset": "bmw_320i"}, "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 15.0,
+                                                            "yaw_rate": 0.0},
+               "intervals": {"v0": [14.0, 16.0], "a_max": [8.0, 10.0]}}
+    response = client.post("/v1/braking-area", json=request)
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["area"]["type"] in ("Polygon", "MultiPolygon") and body["hull"]["type"] == "Polygon"
+    assert body["combinations"] == 9 and 0 < body["area_m2"] <= body["hull_area_m2"] + 1e-6
+    ring = body["hull"]["coordinates"][0]
+    assert ring[0] == ring[-1]  # GeoJSON rings are closed
+
+
+def test_batch_isolates_failing_items(client):
+    good = library_document()
+    bad = library_document()
+    bad["obstacles"][0]["states"] = [{"t": 1.0, "x": 25.0, "y": 0.0, "psi": 0.0},
+                                     {"t": 0.5, "x": 25.0, "y": 0.0, "psi": 0.0}]
+    inadmissible = library_document()
+    inadmissible["initial_state"]["yaw_rate"] = 3.0
+    response = client.post("/v1/batch", json={"scenarios": [good, bad, inadmissible, good]})
+    assert response.status_code == 200, response.text
+    results = response.json()["results"]
+    assert [r["index"] for r in results] == [0, 1, 2, 3]
+    assert [r["ok"] for r in results] == [True, False, False, True]
+    assert results[1]["status_code"] == 422
+    assert results[1]["error"]["detail"][0]["field"] == "scenarios[1].obstacles[0].states[1].t"
+    assert results[2]["error"]["detail"][0]["field"] == "scenarios[2].initial_state.yaw_rate"
+    assert results[0]["result"]["primitives"] == results[3]["result"]["primitives"]
+
+
+# ----------------------------------------------------------------------------------------------- bad input
+
+
+def raw(client, path: str, text: str):
+    return client.post(path, content=text.encode(), headers={"content-type": "application/json"})
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity"])
+def test_nan_and_infinity_tokens_rejected(client, token):
+    text = json.dumps(library_document()).replace('"v": 16.0', f'"v": {token}')
+    item = error_of(raw(client, "/v1/fail-safe", text))
+    assert item["field"] == "initial_state.v" and item["type"] == "finite_number"
+    assert "finite" in item["msg"] and "initial_state.v" in item["msg"]
+
+
+def test_negative_size_names_field_and_limit(client):
+    document = library_document()
+    document["obstacles"][0]["shape"]["length"] = -4.5
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "obstacles[0].shape.length"
+    assert item["limit"] == "> 0.0" and item["value"] == -4.5 and "greater than 0" in item["msg"]
+
+
+@pytest.mark.parametrize(("b", "limit"), [(0.2, "< 0.0"), (-1.5, ">= -1.0")])
+def test_b_out_of_range(client, b, limit):
+    item = error_of(client.post("/v1/primitives", json={**PRIMITIVE, "b": b}))
+    assert item["field"] == "b" and item["limit"] == limit and item["value"] == b
+
+
+def test_inadmissible_start_yaw_rate(client):
+    request = copy.deepcopy(PRIMITIVE)
+    request["state"]["yaw_rate"] = 3.0
+    item = error_of(client.post("/v1/primitives", json=request))
+    assert item["field"] == "state.yaw_rate" and item["type"] == "inadmissible_start_error"
+    assert "friction limit" in item["limit"] and item["value"] == 3.0
+    batch = {k: v for k, v in request.items() if k not in ("b", "s")}
+    batch["state"]["yaw_rate"] = 0.5
+    batch["actions"] = [{"b": -0.5, "s": 1}, {"b": -1.0, "s": 1}]
+    item = error_of(client.post("/v1/primitives", json=batch))
+    assert item["field"] == "state.yaw_rate" and "actions[1]" in item["msg"]
+    document = library_document()
+    document["initial_state"]["yaw_rate"] = 3.0
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "initial_state.yaw_rate" and item["value"] == 3.0
+
+
+def test_unknown_preset(client):
+    document = library_document()
+    document["vehicle"] = {"preset": "trabant"}
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "vehicle.preset" and "bmw_320i" in item["msg"] and item["value"] == "trabant"
+
+
+def test_custom_vehicle_needs_all_fields(client):
+    document = library_document()
+    document["vehicle"] = {"a_max": 9.0}
+    response = client.post("/v1/fail-safe", json=document)
+    fields = {item["field"] for item in response.json()["detail"]}
+    assert response.status_code == 422 and "vehicle.r_turn" in fields
+
+
+@pytest.mark.parametrize(("points", "field", "kind"), [
+    ([], "obstacles[0].shape.points", "too_short"),
+    ([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]], "obstacles[0].shape.points", "invalid_geometry_error"),
+    ([[0.0, 0.0], [2.0, 2.0], [2.0, 0.0], [0.0, 2.0]], "obstacles[0].shape.points", "invalid_geometry_error"),
+])
+def test_empty_and_degenerate_polygons(client, points, field, kind):
+    document = library_document()
+    document["obstacles"] = [{"id": "wall", "shape": {"type": "polygon", "points": points}}]
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == field and item["type"] == kind, item
+
+
+def test_empty_drivable_area(client):
+    document = library_document()
+    document["road"] = {"drivable_area": []}
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "road.drivable_area" and item["limit"] == "min_length 1"
+
+
+def test_non_monotone_obstacle_times(client):
+    document = library_document()
+    document["obstacles"][0]["states"] = [{"t": 0.0, "x": 25.0, "y": 0.0, "psi": 0.0},
+                                          {"t": 0.0, "x": 26.0, "y": 0.0, "psi": 0.0}]
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "obstacles[0].states[1].t" and item["type"] == "time_order_error"
+    assert "strictly increasing" in item["msg"] and item["value"] == 0.0
+
+
+def test_budget_above_maximum(client):
+    document = {**library_document(), "options": {"budget_ms": 60001.0}}
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "options.budget_ms" and item["limit"] == "<= 60000.0"
+    capped = Settings(workers=1, max_budget_ms=500.0)
+    with TestClient(create_app(capped)) as small:
+        item = error_of(small.post("/v1/fail-safe", json={**library_document(), "options": {"budget_ms": 600.0}}))
+        assert item["field"] == "options.budget_ms" and item["limit"] == 500.0 and "max_budget_ms" in item["msg"]
+
+
+def test_plan_option_errors_name_the_option(client):
+    document = {**library_document(), "options": {"dt": 0.1, "actions": {"durations": [0.25]}}}
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "options.actions.durations[0]" and "multiple of dt" in item["msg"]
+
+
+def test_count_limits(client):
+    document = library_document()
+    obstacle = document["obstacles"][0]
+    document["obstacles"] = [{**obstacle, "id": f"car-{i}"} for i in range(51)]
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "obstacles" and item["limit"] == 50 and item["value"] == 51
+    document = library_document()
+    document["obstacles"][0]["states"] = [{"t": 0.1 * i, "x": 25.0, "y": 0.0, "psi": 0.0} for i in range(101)]
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "obstacles[0].states" and item["limit"] == 100 and "max_states" in item["msg"]
+    item = error_of(client.post("/v1/batch", json={"scenarios": [library_document()] * 5}))
+    assert item["field"] == "scenarios" and item["limit"] == 4 and item["value"] == 5
+
+
+def test_sample_limit(client):
+    request = {**PRIMITIVE, "b": -0.001, "dt": 0.001}
+    item = error_of(client.post("/v1/primitives", json=request))
+    assert item["field"] == "dt" and item["type"] == "limit_exceeded" and "max_samples" in item["msg"]
+    document = {**library_document(), "options": {"actions": {"b_values": [-0.001]}, "dt": 0.005}}
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "options.dt" and "max_samples" in item["msg"]
+
+
+def test_oversized_body_413(client):
+    document = library_document()
+    document["description"] = "x" * 9000
+    big = json.dumps({"scenarios": [document] * 30})
+    response = raw(client, "/v1/batch", big)
+    item = error_of(response, 413)
+    assert item["limit"] == 200_000 and "max_body_bytes" in item["msg"]
+
+
+def test_no_file_paths_and_unknown_fields(client):
+    for extra in ({"path": "/etc/passwd"}, {"scenario_file": "scenarios/library/stopped-car-ahead.json"}):
+        item = error_of(client.post("/v1/fail-safe", json={**library_document(), **extra}))
+        assert item["type"] == "extra_forbidden" and "no file paths" in item["msg"]
+    item = error_of(client.post("/v1/batch", json={"scenarios": ["scenarios/library/stopped-car-ahead.json"]}))
+    assert item["field"] == "scenarios[0]"
+    item = error_of(client.post("/v1/fail-safe", json="scenarios/library/stopped-car-ahead.json"))
+    assert item["field"] == "body"
+
+
+def test_wrong_types_and_invalid_json(client):
+    document = library_document()
+    document["initial_state"]["v"] = "16"
+    item = error_of(client.post("/v1/fail-safe", json=document))
+    assert item["field"] == "initial_state.v" and item["type"] == "float_type"
+    item = error_of(raw(client, "/v1/fail-safe", '{"name": '))
+    assert item["type"] == "json_invalid"
+    item = error_of(client.post("/v1/fail-safe?format=gif", json=library_document()))
+    assert item["loc"][0] == "query" and item["field"] == "query.format"
+
+
+def test_not_found_and_method_not_allowed_are_json(client):
+    assert client.get("/v1/nothing").json()["message"] == "Not Found"
+    response = client.get("/v1/fail-safe")
+    assert response.status_code == 405 and response.json()["message"]
+
+
+# ----------------------------------------------------------------------------------------- key, CORS, guard
+
+
+def test_api_key_required_except_healthz(monkeypatch):
+    monkeypatch.setenv("FAILSAFE_API_KEY", "s3cret")
+    monkeypatch.setenv("FAILSAFE_WORKERS", "1")
+    with TestClient(create_app()) as keyed:
+        assert keyed.get("/healthz").status_code == 200
+        for path in ("/openapi.json", "/docs"):
+            assert keyed.get(path).status_code == 401
+        item = error_of(keyed.post("/v1/primitives", json=PRIMITIVE), 401)
+        assert item["field"] == "X-API-Key"
+        assert keyed.post("/v1/primitives", json=PRIMITIVE, headers={"X-API-Key": "wrong"}).status_code == 401
+        assert keyed.post("/v1/primitives", json=PRIMITIVE, headers={"X-API-Key": "s3cret"}).status_code == 200
+        bearer = {"Authorization": "Bearer s3cret"}
+        assert keyed.post("/v1/primitives", json=PRIMITIVE, headers=bearer).status_code == 200
+        assert keyed.get("/openapi.json", headers=bearer).status_code == 200
+
+
+def test_cors_off_by_default_and_on_when_configured(client):
+    preflight = {"Origin": "https://example.org", "Access-Control-Request-Method": "POST"}
+    response = client.options("/v1/primitives", headers=preflight)
+    assert "access-control-allow-origin" not in response.headers
+    response = client.post("/v1/primitives", json=PRIMITIVE, headers={"Origin": "https://example.org"})
+    assert "access-control-allow-origin" not in response.headers
+    with TestClient(create_app(Settings(workers=1, cors_origins=["https://example.org"]))) as cors:
+        response = cors.options("/v1/primitives", headers=preflight)
+        assert response.headers["access-control-allow-origin"] == "https://example.org"
+
+
+def test_hard_guard_gives_504_and_the_pool_recovers():
+    settings = Settings(workers=1, hard_timeout_margin_ms=0.0)
+    with TestClient(create_app(settings)) as guarded:
+        document = {**library_document("narrow-street-parked-cars"), "options": {"budget_ms": 50.0}}
+        response = guarded.post("/v1/fail-safe", json=document)
+        assert response.status_code == 504 and "hard_timeout_margin_ms" in response.json()["message"]
+        assert guarded.post("/v1/primitives", json=PRIMITIVE).status_code == 200
+
+
+def test_worker_pool_timeout_and_crash_recovery():
+    async def scenario():
+        pool = await WorkerPool(1, retire_grace_s=0.5).start()
+        try:
+            with pytest.raises(WorkerTimeout):
+                await pool.run(sleep_task, 5.0, timeout_s=0.3)
+            assert pool.replaced == 1
+            with pytest.raises(WorkerUnavailable):
+                await pool.run(os._exit, 3, timeout_s=10.0)
+            assert pool.replaced == 2
+            assert await pool.run(sleep_task, 0.0, timeout_s=30.0) > 0
+        finally:
+            await pool.close()
+
+    asyncio.run(scenario())
+
