@@ -135,6 +135,9 @@ def solve_with_ompl(scenario, options: PlanOptions, budget: Budget) -> PlanResul
         except _WorkerDied as error:
             _discard(worker)
             return _fallback(scenario, options, budget, start_ms, f"the OMPL worker died: {error}")
+        except BaseException:  # e.g. KeyboardInterrupt while waiting: its late reply must not answer the next call
+            _discard(worker)
+            raise
     kind, payload = reply
     if kind == "error":
         raise payload
