@@ -193,7 +193,8 @@ class _Worker:
         try:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "planner.ompl_backend", str(request_read), str(reply_write), str(seed)],
-                pass_fds=(request_read, reply_write), stdin=subprocess.DEVNULL, env=env)
+                pass_fds=(request_read, reply_write), stdin=subprocess.DEVNULL, env=env,
+                stdout=2)  # OMPL's and nanobind's messages must not mix into the caller's stdout (``--out -``)
         finally:
             os.close(request_read)
             os.close(reply_write)
