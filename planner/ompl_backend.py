@@ -84,7 +84,7 @@ import numpy as np
 
 from .options import PlanOptions
 from .result import Budget, PlanResult, PlanStatus, Termination
-from .tree import COST_TIE, TreePlanner, _impact_key
+from .tree import COST_TIE, TreePlanner, impact_key
 
 HARD_TIMEOUT_MARGIN_S = 0.25
 """Extra wait [s] beyond the remaining budget before the parent gives the worker up and kills it."""
@@ -391,7 +391,7 @@ class _OmplSearch:
         if node is None:
             return None
         started = time.perf_counter()
-        solutions, impacts, children = self.tree._expand(node, math.inf)
+        solutions, impacts, children = self.tree.expand(node, math.inf)
         self.expansion_seconds = max(self.expansion_seconds, time.perf_counter() - started)
         self.counters.expansions += 1
         child_keys = []
@@ -407,7 +407,7 @@ class _OmplSearch:
         if expansion.best is not None and (self.best is None or expansion.best.cost < self.best.cost):
             self.best = expansion.best
         for candidate in impacts:
-            if self.best_impact is None or _impact_key(candidate) < _impact_key(self.best_impact):
+            if self.best_impact is None or impact_key(candidate) < impact_key(self.best_impact):
                 self.best_impact = candidate
         return expansion
 
@@ -454,10 +454,10 @@ class _OmplSearch:
         budget = Budget(max(0.0, deadline - time.monotonic()) * 1000.0).start()
         start = self.scenario.initial_state
         if start.v <= 0.0:
-            return replace(self.tree._standing_result(start.as_array()[None, :], budget), planner="ompl")
+            return replace(self.tree.standing_result(start.as_array()[None, :], budget), planner="ompl")
         root = self._root_node(start)
         if root is None:
-            return replace(self.tree._no_solution(self.tree._inadmissible_reason(start), budget), planner="ompl")
+            return replace(self.tree.no_solution(self.tree.inadmissible_reason(start), budget), planner="ompl")
         self.root = root
         root_key = self._key(root)
         self.nodes[root_key] = root
@@ -473,11 +473,11 @@ class _OmplSearch:
         """The tree search's root node, or None for an inadmissible start."""
         from primitives import is_admissible
 
-        if not is_admissible(start, self.params, self.tree._b, self.tree._s).any():
+        if not is_admissible(start, self.params, self.tree.action_b, self.tree.action_s).any():
             return None
-        from .tree import _Node
+        from .tree import Node
 
-        return _Node(0, start.as_array()[None, :], (), 0.0,
+        return Node(0, start.as_array()[None, :], (), 0.0,
                      self.options.weights.time * start.v / self.params.a_max)
 
     def _run_ompl(self, root, deadline: float) -> tuple[str, int]:
@@ -566,7 +566,7 @@ class _OmplSearch:
             else:
                 termination = Termination.TIMEOUT
         else:
-            return replace(self.tree._no_solution("no admissible primitive from any node", budget), planner="ompl")
+            return replace(self.tree.no_solution("no admissible primitive from any node", budget), planner="ompl")
         stats = {
             "ompl_states": ompl_states,
             "expansions": counters.expansions,
@@ -577,7 +577,7 @@ class _OmplSearch:
             "ompl_exact_solution": int(ompl_status == "Exact solution"),
             "solutions": len(self.solutions),
         }
-        result = self.tree._validated_result(ranked, status, termination, budget, stats, tuple(counters.edges))
+        result = self.tree.validated_result(ranked, status, termination, budget, stats, tuple(counters.edges))
         return replace(result, planner="ompl")
 
 

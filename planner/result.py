@@ -26,6 +26,7 @@ class Termination(enum.StrEnum):
     EXHAUSTED = "exhausted"  # every node up to max_depth was expanded
     EXPANSION_LIMIT = "expansion_limit"  # max_expansions reached (deterministic)
     TIMEOUT = "timeout"  # the time budget ran out: best so far
+    SOLVED = "solved"  # a solution, not proven optimal (the OMPL backend stops at its first goal state)
     INVALID_START = "invalid_start"
 
 
@@ -45,8 +46,9 @@ class Budget:
         self._deadline = self._started + self.milliseconds / 1000.0
         return self
 
-    def expired(self) -> bool:
-        return time.perf_counter() >= self._deadline
+    def expired(self, reserve_ms: float = 0.0) -> bool:
+        """True once the budget, less ``reserve_ms`` kept for later work, is spent."""
+        return time.perf_counter() >= self._deadline - reserve_ms / 1000.0
 
     def remaining_s(self) -> float:
         return max(0.0, self._deadline - time.perf_counter())

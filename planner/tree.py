@@ -41,10 +41,11 @@ ROAD_ID = "road"
 COST_TIE = 1e-9  # cost differences below this are rounding, not improvements
 MIN_CHILD_SPEED = 0.5  # [m/s]: below this a further branch cannot change the outcome measurably
 MAX_VALIDATION_CANDIDATES = 8  # next-best clear candidates tried when the best one fails ST validation
+VALIDATION_MS_PER_S = 3.0  # [ms per s of trajectory]: ST simulation cost measured by bench/validation.py
 
 
 @dataclass(frozen=True, eq=False)
-class _Node:
+class Node:
     steps: int  # t0 = steps * dt
     path: np.ndarray  # (steps + 1, 5) states x, y, psi, v, yaw_rate at 0, dt, ..., t0
     actions: tuple[tuple[float, int, float], ...]  # (b, s, duration) of the edges from the root
@@ -57,10 +58,10 @@ class _Node:
 
 
 @dataclass(frozen=True)
-class _Candidate:
+class Candidate:
     """A complete trajectory: a node's path plus one to-stop completion."""
 
-    node: _Node
+    node: Node
     b: float
     s: int
     completion: np.ndarray  # (n, 5) states at t0 + k dt, clipped at the stop
@@ -82,8 +83,8 @@ class TreePlanner:
         self.vehicle_size = (self.params.length, self.params.width)
         actions = options.actions
         pairs = [(b, s) for b in actions.b_values for s in actions.steering if b > -1.0 or s == actions.steering[0]]
-        self._b = np.array([b for b, _ in pairs])
-        self._s = np.array([s for _, s in pairs], dtype=float)
+        self.action_b = np.array([b for b, _ in pairs])
+        self.action_s = np.array([s for _, s in pairs], dtype=float)
         self._duration_steps = [int(round(d / options.dt)) for d in actions.durations]
 
     # ------------------------------------------------------------------------------------------------ search
@@ -94,19 +95,20 @@ class TreePlanner:
         start = self.scenario.initial_state
         root_path = start.as_array()[None, :]
         if start.v <= 0.0:
-            return self._standing_result(root_path, budget)
-        admissible = is_admissible(start, self.params, self._b, self._s)
+            return self.standing_result(root_path, budget)
+        admissible = is_admissible(start, self.params, self.action_b, self.action_s)
         if not admissible.any():
-            return self._no_solution(self._inadmissible_reason(start), budget)
+            return self.no_solution(self.inadmissible_reason(start), budget)
 
         counter = itertools.count()
-        root = _Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
-        open_nodes: list[tuple[float, int, _Node]] = [(root.lower_bound, next(counter), root)]
-        best: _Candidate | None = None
-        best_impact: _Candidate | None = None
+        root = Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
+        open_nodes: list[tuple[float, int, Node]] = [(root.lower_bound, next(counter), root)]
+        best: Candidate | None = None
+        best_impact: Candidate | None = None
         edges: list[np.ndarray] = []
-        solutions_seen: list[_Candidate] = []
+        solutions_seen: list[Candidate] = []
         expansions = 0
+        slowest_expansion_ms = 0.0
         termination = Termination.EXHAUSTED
         while open_nodes:
             if best is not None and best.cost <= open_nodes[0][0] + COST_TIE:
@@ -115,19 +117,21 @@ class TreePlanner:
             if expansions >= opts.max_expansions:
                 termination = Termination.EXPANSION_LIMIT
                 break
-            if expansions > 0 and budget.expired():
+            if expansions > 0 and budget.expired(reserve_ms=self._reserve_ms(slowest_expansion_ms, best)):
                 termination = Termination.TIMEOUT
                 break
             _, _, node = heapq.heappop(open_nodes)
             expansions += 1
-            solutions, impacts, children = self._expand(node, best.cost if best else math.inf)
+            expansion_started = budget.elapsed_ms()
+            solutions, impacts, children = self.expand(node, best.cost if best else math.inf)
+            slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
             for candidate in solutions:
                 solutions_seen.append(candidate)
                 # a strictly better cost only: equal trajectories reached through more primitives lose the tie
                 if best is None or candidate.cost < best.cost - COST_TIE:
                     best = candidate
             for candidate in impacts:
-                if best_impact is None or _impact_key(candidate) < _impact_key(best_impact):
+                if best_impact is None or impact_key(candidate) < impact_key(best_impact):
                     best_impact = candidate
             for child, edge in children:
                 if best is None or child.lower_bound < best.cost - COST_TIE:
@@ -139,20 +143,29 @@ class TreePlanner:
                  "solutions": len(solutions_seen)}
         if best is not None:
             ranked = sorted(solutions_seen, key=lambda c: c.cost)
-            return self._validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, tuple(edges))
+            return self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, tuple(edges))
         if best_impact is not None:
-            return self._validated_result([best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats,
+            return self.validated_result([best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats,
                                           tuple(edges))
-        return self._no_solution("no admissible primitive from any node", budget)
+        return self.no_solution("no admissible primitive from any node", budget)
 
-    def _expand(self, node: _Node, best_cost: float):
+    def _reserve_ms(self, slowest_expansion_ms: float, best: Candidate | None) -> float:
+        """Time kept back from the search so that the result is ready within the budget: one more expansion
+        (the slowest so far) and, when validating, an ST validation of the best trajectory (simulation at about
+        VALIDATION_MS_PER_S per second of trajectory plus one collision check, as long as an expansion's)."""
+        reserve = slowest_expansion_ms
+        if self.options.validate and best is not None:
+            reserve += slowest_expansion_ms + VALIDATION_MS_PER_S * (best.node.steps * self.options.dt + best.t_stop)
+        return min(reserve, 0.5 * self.options.budget_ms)
+
+    def expand(self, node: Node, best_cost: float):
         """Completions of ``node`` for every admissible (b, s), checked in one batch; returns
         (clear solutions, colliding candidates, children with their edge paths)."""
         opts = self.options
         dt = opts.dt
         state = node.state
-        ok = is_admissible(state, self.params, self._b, self._s)
-        b, s = self._b[ok], self._s[ok]
+        ok = is_admissible(state, self.params, self.action_b, self.action_s)
+        b, s = self.action_b[ok], self.action_s[ok]
         if b.size == 0:
             return [], [], []
         t_stop = -state[3] / (b * self.params.a_max)
@@ -181,14 +194,14 @@ class TreePlanner:
         for k in range(b.size):
             if math.isinf(contact_time[k]):
                 if cost[k] < best_cost:
-                    solutions.append(_Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
+                    solutions.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
                                                 float(cost[k]), float(report.min_clearance[k]), None))
                 continue
             index = min(max(int(round((contact_time[k] - t0) / dt)), 0), n_samples - 1)
             hit_road = off_road_time[k] <= collision_time[k]
             obstacle = ROAD_ID if hit_road else (report.obstacle_ids[k] or "unknown")
             contact = Contact(float(contact_time[k]), obstacle, float(completion[k, index, 3]))
-            impacts.append(_Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
+            impacts.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
                                       float(cost[k]), float(report.min_clearance[k]), contact))
 
         children = []
@@ -208,14 +221,14 @@ class TreePlanner:
                              + weights.steering * child_effort)
                     if bound >= best_cost - COST_TIE:
                         continue
-                    child = _Node(node.steps + steps, np.concatenate([node.path, segment]),
+                    child = Node(node.steps + steps, np.concatenate([node.path, segment]),
                                   node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound)
                     children.append((child, completion[k, :steps + 1, :2].copy()))
         return solutions, impacts, children
 
     # ------------------------------------------------------------------------------------------------ results
 
-    def _trajectory(self, chosen: _Candidate) -> tuple[np.ndarray, tuple[PrimitiveStep, ...]]:
+    def _trajectory(self, chosen: Candidate) -> tuple[np.ndarray, tuple[PrimitiveStep, ...]]:
         """(N, 6) t, x, y, psi, v, yaw_rate of a candidate, ending exactly at the stop, and its primitives."""
         dt = self.options.dt
         node = chosen.node
@@ -232,7 +245,7 @@ class TreePlanner:
             steps.append(PrimitiveStep(b, s, duration, self._kind(trajectory[step_start, 1:], b, s)))
         return trajectory, tuple(steps)
 
-    def _validated_result(self, ranked: list[_Candidate], status: PlanStatus, termination: Termination,
+    def validated_result(self, ranked: list[Candidate], status: PlanStatus, termination: Termination,
                           budget: Budget, stats: dict[str, int], edges: tuple[np.ndarray, ...]) -> PlanResult:
         """The first candidate (by cost) whose ST validation passes, trying the next ones while the budget
         lasts; without validation, or when none passes, the best one (its validation says so)."""
@@ -276,20 +289,20 @@ class TreePlanner:
         except PrimitiveError:
             return "?"
 
-    def _inadmissible_reason(self, start: State) -> str:
-        weakest = float(self._b.max())
+    def inadmissible_reason(self, start: State) -> str:
+        weakest = float(self.action_b.max())
         try:
-            extended_primitive(start, self.params, weakest, int(self._s[0]))
+            extended_primitive(start, self.params, weakest, int(self.action_s[0]))
         except PrimitiveError as error:
             return f"inadmissible start for every braking factor of the action set: {error}"
         return "inadmissible start"
 
-    def _no_solution(self, reason: str, budget: Budget) -> PlanResult:
+    def no_solution(self, reason: str, budget: Budget) -> PlanResult:
         total = budget.elapsed_ms()
         return PlanResult(status=PlanStatus.NO_SOLUTION, trajectory=np.zeros((0, 6)), reason=reason,
                           termination=Termination.INVALID_START, timing_ms={"search": total, "total": total})
 
-    def _standing_result(self, path: np.ndarray, budget: Budget) -> PlanResult:
+    def standing_result(self, path: np.ndarray, budget: Budget) -> PlanResult:
         report = check_trajectories(self.world, np.array([0.0]), path[None, :, :3], vehicle_size=self.vehicle_size)
         clear = bool(report.valid[0])
         contact = None
@@ -303,7 +316,7 @@ class TreePlanner:
                           cost=0.0, termination=Termination.OPTIMAL, timing_ms={"search": total, "total": total})
 
 
-def _impact_key(candidate: _Candidate) -> tuple[float, float, float]:
+def impact_key(candidate: Candidate) -> tuple[float, float, float]:
     """Lowest contact speed first, then the latest contact, then the cost."""
     contact = candidate.contact
     return (contact.speed, -contact.time, candidate.cost)
