@@ -68,6 +68,16 @@ def _run_one(job):
     return (set_name, index, planner_name, result.status.value, wall_ms, t_stop, passed, "")
 
 
+def _warm_up(with_ompl: bool) -> None:
+    """Pool initializer: import the planner and start the OMPL worker before anything is timed."""
+    import planner  # noqa: F401
+
+    if with_ompl:
+        from planner.ompl_backend import start_worker
+
+        start_worker(0)
+
+
 def _pctl(values, q):
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -88,9 +98,11 @@ def main() -> None:
     if args.jobs > 1:
         import multiprocessing
 
-        with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_warm_up,
+                                 initargs=("ompl" in planners,)) as pool:
             records = list(pool.map(_run_one, jobs, chunksize=4))
     else:
+        _warm_up("ompl" in planners)
         records = [_run_one(job) for job in jobs]
     elapsed = time.perf_counter() - started
 
