@@ -475,7 +475,7 @@ class CollisionWorld:
     # ----------------------------------------------------------------------------------- time-grid arrays
 
     def time_grid(self, t: np.ndarray) -> _TimeGridCache:
-        """Obstacle poses, presence, kink deviations and part AABBs on the grid ``t`` (cached, LRU of 8)."""
+        """Obstacle poses, presence, kink deviations and part AABBs on the grid ``t`` (cached, LRU of 64)."""
         key = t.tobytes()
         cached = self._grid_cache.get(key)
         if cached is not None:
@@ -532,7 +532,7 @@ class CollisionWorld:
                 part_total[p] = (np.inf, np.inf, -np.inf, -np.inf)
         cached = _TimeGridCache(poses, interval_present, kink_position, kink_heading, part_boxes, part_total)
         self._grid_cache[key] = cached
-        if len(self._grid_cache) > 8:
+        if len(self._grid_cache) > 64:
             self._grid_cache.popitem(last=False)
         return cached
 
