@@ -372,6 +372,10 @@ def _install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(exc.failure.to_dict(), status_code=exc.failure.status_code)
 
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400:  # FastAPI's "error parsing the body" (e.g. not UTF-8): bad input -> 422
+            msg = f"body: cannot be parsed as JSON text ({exc.detail}); send UTF-8 encoded JSON"
+            item = FieldError(("body",), "body", msg, "body_invalid")
+            return JSONResponse(Failure(422, msg, (item,)).to_dict(), status_code=422)
         return JSONResponse({"message": str(exc.detail), "detail": []}, status_code=exc.status_code,
                             headers=getattr(exc, "headers", None))
 

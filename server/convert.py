@@ -134,7 +134,7 @@ def check_samples(scenario: Scenario, options: dict[str, Any], settings: Setting
     samples = horizon / plan_opts.dt
     if samples > settings.max_samples:
         raise Rejected(limit_error(
-            f"{prefix}.dt", settings.max_samples, round(samples),
+            f"{prefix}.dt", settings.max_samples, count(samples),
             f"the plan could need {samples:.0f} samples of dt = {plan_opts.dt:g} s (stop after up to "
             f"{horizon:.4g} s with the weakest braking b = {-weakest:g}); the limit is {settings.max_samples} "
             "(max_samples): raise dt, use stronger b_values or a lower speed"))
@@ -210,6 +210,16 @@ def braking_area_arguments(body: BrakingAreaRequest) -> dict[str, Any]:
 # ----------------------------------------------------------------------------------------------- responses
 
 
+def count(value: float) -> int | str:
+    """A sample count for a message: an int, or "Infinity"."""
+    return round(value) if math.isfinite(value) else "Infinity"
+
+
+def _degenerate(path: str, what: str) -> Rejected:
+    return Rejected(limit_error(path, "finite results", None, f"{what}: the input is numerically degenerate "
+                                "(the computed trajectory is not finite)"))
+
+
 def _finite_or_none(value: Any) -> float | None:
     if value is None:
         return None
@@ -240,11 +250,11 @@ def _json_clean(value: Any) -> Any:
     return value
 
 
-def plan_response(result: PlanResult, extra_timing: dict[str, float] | None = None) -> dict[str, Any]:
+def plan_response(result: PlanResult, extra_timing: dict[str, float] | None = None, prefix: str = "") -> dict[str, Any]:
     """The plan-result JSON (:meth:`PlanResult.to_dict`) with finite numbers only."""
     out = result.to_dict()
     if result.trajectory.size and not np.all(np.isfinite(result.trajectory)):
-        raise ValueError("the planner returned a non-finite trajectory")
+        raise _degenerate(f"{prefix}.initial_state" if prefix else "initial_state", "the planned trajectory")
     for key in ("min_clearance", "cost"):
         out[key] = _finite_or_none(out.get(key))
     out["validation"] = _json_clean(out.get("validation"))
@@ -258,12 +268,15 @@ def plan_response(result: PlanResult, extra_timing: dict[str, float] | None = No
     return out
 
 
-def primitive_response(primitive: Any, dt: float) -> dict[str, Any]:
+def primitive_response(primitive: Any, dt: float, prefix: str = "") -> dict[str, Any]:
     """A primitive sampled every ``dt`` [s] (always including the stop)."""
     states = primitive.sample(dt)
     t = np.append(np.arange(0.0, primitive.t_end, dt), primitive.t_end)[: states.shape[0]]
     rows = np.column_stack([t, states])
     stop = primitive.stop_state
+    bounds = [primitive.t_stop, *(x for _, a, b in primitive.segments for x in (a, b)), *stop.as_array()]
+    if not (np.all(np.isfinite(rows)) and np.all(np.isfinite(bounds))):
+        raise _degenerate(f"{prefix}b" if prefix else "state", "the primitive")
     return {
         "kind": primitive.kind,
         "b": float(primitive.b),

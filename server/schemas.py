@@ -14,6 +14,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
+from planner import PlanStatus, Termination
+
 COORDINATE_MAX = 1e6  # [m] |x|, |y| of any point
 ANGLE_MAX = 1e3  # [rad] |psi|
 TIME_MAX = 1e4  # [s] |t| of obstacle states
@@ -51,7 +53,7 @@ Ring = Annotated[list[Point], Field(min_length=3, description="A ring of >= 3 po
 
 class _VehicleFields(_Model):
     a_max: float = _number("Friction circle radius: the largest admissible acceleration magnitude", "m/s^2",
-                           gt=0.0, le=30.0, examples=[10.29])
+                           ge=0.1, le=30.0, examples=[10.29])
     r_turn: float = _number("Minimum turning radius of the reference point", "m", ge=0.5, le=1000.0, examples=[5.0])
     wheelbase: float = _number("Wheelbase L (curvature = steering angle / L)", "m", ge=0.1, le=20.0, examples=[2.58])
     steer_rate_max: float = _number("Largest steering-angle rate", "rad/s", ge=0.01, le=10.0, examples=[0.4])
@@ -65,7 +67,7 @@ class PresetVehicle(_Model):
 
     preset: Literal["ford_escort", "bmw_320i", "vw_vanagon"] = Field(
         description="CommonRoad vehicle 1, 2 or 3 (see primitives/params.py for the values).", examples=["bmw_320i"])
-    a_max: float | None = _number("Override: friction circle radius", "m/s^2", default=None, gt=0.0, le=30.0)
+    a_max: float | None = _number("Override: friction circle radius", "m/s^2", default=None, ge=0.1, le=30.0)
     r_turn: float | None = _number("Override: minimum turning radius", "m", default=None, ge=0.5, le=1000.0)
     wheelbase: float | None = _number("Override: wheelbase", "m", default=None, ge=0.1, le=20.0)
     steer_rate_max: float | None = _number("Override: steering-angle rate limit", "rad/s", default=None,
@@ -111,7 +113,8 @@ class StateIn(_Model):
 class MovingStateIn(StateIn):
     """A start state of a braking primitive: the speed must be > 0."""
 
-    v: float = _number("Speed (> 0: a primitive brakes to the stop)", "m/s", gt=0.0, le=SPEED_MAX, examples=[16.0])
+    v: float = _number("Speed (> 0: a primitive brakes to the stop)", "m/s", ge=0.001, le=SPEED_MAX,
+                       examples=[16.0])
 
 
 class ObstacleStateIn(_Model):
@@ -371,13 +374,14 @@ class ContactOut(BaseModel):
 class PlanResponse(BaseModel):
     """The plan result (CONTRACTS.md "Plan result")."""
 
-    status: Literal["collision_free", "impact_minimized", "no_solution"]
+    status: Literal[tuple(status.value for status in PlanStatus)]  # type: ignore[valid-type]
     trajectory: TrajectoryOut
     primitives: list[PlanStepOut]
     stop_state: StateOut | None
     min_clearance: float | None = Field(description="Smallest signed clearance [m] (negative = penetration)")
     cost: float | None
-    termination: Literal["optimal", "exhausted", "expansion_limit", "timeout", "invalid_start"]
+    termination: Literal[tuple(t.value for t in Termination)] = Field(  # type: ignore[valid-type]
+        description="Why the search stopped (planner.Termination); 'timeout': the budget ran out, best so far")
     planner: str
     validation: dict[str, Any] | None = Field(description="The ST-model check (when validate is on).")
     timing_ms: dict[str, float] = Field(

@@ -83,6 +83,7 @@ def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Setti
         scenario = convert.scenario_from_document(document, prefix)
         convert.check_samples(scenario, options, settings, options_prefix)
         result = plan(scenario, **{**options, "budget_ms": budget})
+        response = convert.plan_response(result, {"queue": queue_ms, "budget": budget}, prefix)
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     except PlanOptionsError as error:
@@ -112,7 +113,6 @@ def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Setti
             data = path.read_bytes()
         timing["picture"] = (time.monotonic() - started) * 1000.0 - planning_ms
         return TaskResult(value=data, timing_ms=timing)
-    response = convert.plan_response(result, {"queue": queue_ms, "budget": budget})
     return TaskResult(value=response, timing_ms=timing)
 
 
@@ -136,11 +136,11 @@ def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Se
             samples = primitive.t_stop / body.dt
             if samples > settings.max_samples:
                 raise Rejected(convert.limit_error(
-                    "dt", settings.max_samples, round(samples),
+                    "dt", settings.max_samples, convert.count(samples),
                     f"t_stop = {primitive.t_stop:.4g} s sampled every dt = {body.dt:g} s gives {samples:.0f} "
                     f"samples{' (' + prefix.rstrip('.') + ')' if prefix else ''}; the limit is "
                     f"{settings.max_samples} (max_samples)"))
-            out.append(convert.primitive_response(primitive, body.dt))
+            out.append(convert.primitive_response(primitive, body.dt, prefix))
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     value = {"primitives": out} if isinstance(body, PrimitiveBatchRequest) else out[0]
