@@ -170,8 +170,12 @@ def planner_pattern(name: str, samples: int | None) -> tuple[Any, np.ndarray, np
     options = PlanOptions()
     tree = TreePlanner(scenario, options)
     state = scenario.initial_state.as_array()
-    ok = is_admissible(state, scenario.vehicle, tree._b, tree._s)
-    b, s = tree._b[ok], tree._s[ok]
+    action_b = getattr(tree, "action_b", None)
+    action_s = getattr(tree, "action_s", None)
+    if action_b is None:  # older planner.tree
+        action_b, action_s = tree._b, tree._s
+    ok = is_admissible(state, scenario.vehicle, action_b, action_s)
+    b, s = action_b[ok], action_s[ok]
     t_stop = -state[3] / (b * scenario.vehicle.a_max)
     n_samples = int(math.ceil(t_stop.max() / options.dt - 1e-9)) + 1
     times = np.arange(n_samples) * options.dt
