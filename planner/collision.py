@@ -878,21 +878,34 @@ class _Checker:
                   p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Relative corners Q (n, 8, 2) [m] of each candidate in its obstacle's frame (start then end), the
         margin of the relative sweep [m] and |dpsi_rel| [rad]."""
-        world, grid = self.world, self.grid
         n = len(k)
-        if n == 0:
+        road = self.world.part_obstacle[p] == _ROAD
+        if not np.any(road):
+            return self._relative_to_obstacles(corners, ego_accel, k, i, p, dpsi, arc)
+        # Road segments live in the world frame: the relative sweep is the ego's own.
+        q = np.empty((n, 8, 2))
+        margin = np.empty(n)
+        relative_turn = np.empty(n)
+        kr, ir = k[road], i[road]
+        q[road, :4], q[road, 4:] = corners[kr, ir], corners[kr, ir + 1]
+        margin[road] = ego_accel[kr, ir] / 8.0
+        relative_turn[road] = dpsi[kr, ir]
+        rest = ~road
+        if np.any(rest):
+            q[rest], margin[rest], relative_turn[rest] = self._relative_to_obstacles(
+                corners, ego_accel, k[rest], i[rest], p[rest], dpsi, arc)
+        return q, margin, relative_turn
+
+    def _relative_to_obstacles(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
+                               p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray
+                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_relative` for obstacle parts (no road segments)."""
+        world, grid = self.world, self.grid
+        if len(k) == 0:
             return np.zeros((0, 8, 2)), np.zeros(0), np.zeros(0)
         j = world.part_obstacle[p]
-        road = j == _ROAD
-        j_safe = np.where(road, 0, j)
-        if len(world.obstacles):
-            pose0 = np.where(road[:, None], 0.0, grid.poses[j_safe, i])
-            pose1 = np.where(road[:, None], 0.0, grid.poses[j_safe, i + 1])
-            kink_pos = np.where(road, 0.0, grid.kink_position[j_safe, i])
-            kink_psi = np.where(road, 0.0, grid.kink_heading[j_safe, i])
-        else:
-            pose0 = pose1 = np.zeros((n, 3))
-            kink_pos = kink_psi = np.zeros(n)
+        pose0, pose1 = grid.poses[j, i], grid.poses[j, i + 1]
+        kink_pos, kink_psi = grid.kink_position[j, i], grid.kink_heading[j, i]
         q0 = self._to_local(corners[k, i], pose0)  # (n, 4, 2)
         q1 = self._to_local(corners[k, i + 1], pose1)
         # Margin of the relative sweep (module docstring).
