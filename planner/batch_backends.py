@@ -25,10 +25,12 @@ import logging
 import multiprocessing
 import os
 import signal
+import threading
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from multiprocessing.connection import wait as wait_for_handles
 from typing import Any
 
 from .batch_work import ERROR_STATUS, WorkItem, base_row, error_dict, run_item
@@ -85,6 +87,17 @@ def _init_worker(started=None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     global _STARTED
     _STARTED = started
+    # A worker blocks on its task queue, whose pipe it holds both ends of: without this it would outlive a
+    # parent killed with SIGKILL.  The parent's sentinel becomes ready when the parent dies.
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        threading.Thread(target=_exit_with_parent, args=(parent.sentinel,), daemon=True,
+                         name="failsafe-parent-watch").start()
+
+
+def _exit_with_parent(sentinel) -> None:
+    wait_for_handles([sentinel])
+    os._exit(1)
 
 
 def _call(work: Work, item: WorkItem, options: Any) -> dict[str, Any]:

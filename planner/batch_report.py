@@ -1,8 +1,10 @@
 """The numbers of a batch run: the summary statistics, ``summary.md`` and ``results.csv``.
 
-Rates are over all rows of the batch (error rows included) except the validation pass rate, which is over the
-rows that carry a validation.  The planning-time distribution is over rows that were planned (not errors), in
-wall-clock milliseconds of the ``plan`` call in the worker.  Pictures are drawn elsewhere (the CLI's
+Rates are over all rows of the batch (error rows included) except the validation pass rates: over the rows
+that carry a validation, and over the collision_free rows that carry one (an impact_minimized plan hits
+something, so its validation cannot pass; the second rate says whether the clear plans hold up).  The
+planning-time distribution is over rows that were planned (not errors), in wall-clock milliseconds of the
+``plan`` call in the worker.  Pictures are drawn elsewhere (the CLI's
 ``failsafe_cli.commands_batch``): the planner package does not plot.
 """
 
@@ -52,6 +54,8 @@ class BatchSummary:
     errors: int
     validation_checked: int
     validation_passed: int
+    validation_checked_free: int  # validated rows whose status is collision_free
+    validation_passed_free: int
     plan_ms_median: float | None
     plan_ms_p95: float | None
     plan_ms_max: float | None
@@ -75,6 +79,11 @@ class BatchSummary:
         return self.validation_passed / self.validation_checked if self.validation_checked else None
 
     @property
+    def validation_pass_rate_free(self) -> float | None:
+        """Share of passed validations among collision_free rows with one (an impact cannot pass)."""
+        return self.validation_passed_free / self.validation_checked_free if self.validation_checked_free else None
+
+    @property
     def throughput(self) -> float | None:
         """Scenarios per second computed in this call (None if nothing ran)."""
         return self.scenarios_run / self.wall_s if self.scenarios_run and self.wall_s > 0 else None
@@ -82,7 +91,8 @@ class BatchSummary:
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out.update(success_rate=self.success_rate, impact_minimized_rate=self.impact_minimized_rate,
-                   validation_pass_rate=self.validation_pass_rate, throughput=self.throughput)
+                   validation_pass_rate=self.validation_pass_rate,
+                   validation_pass_rate_free=self.validation_pass_rate_free, throughput=self.throughput)
         return out
 
     def table(self) -> list[tuple[str, str]]:
@@ -101,6 +111,9 @@ class BatchSummary:
             ("errors", str(self.errors)),
             ("validation pass rate", f"{pct(self.validation_pass_rate)} ({self.validation_passed} of "
              f"{self.validation_checked})" if self.validation_checked else "n/a (no validation)"),
+            ("validation pass rate of collision_free plans",
+             f"{pct(self.validation_pass_rate_free)} ({self.validation_passed_free} of "
+             f"{self.validation_checked_free})" if self.validation_checked_free else "n/a"),
             ("planning time median", ms(self.plan_ms_median)),
             ("planning time p95", ms(self.plan_ms_p95)),
             ("planning time max", ms(self.plan_ms_max)),
@@ -122,6 +135,8 @@ def summarize(rows: Sequence[dict[str, Any]], *, wall_s: float = 0.0, scenarios_
     """The :class:`BatchSummary` of row dicts."""
     statuses = [r["status"] for r in rows]
     validations = [r.get("validation") for r in rows if isinstance(r.get("validation"), dict)]
+    validations_free = [r["validation"] for r in rows
+                        if r["status"] == "collision_free" and isinstance(r.get("validation"), dict)]
     times = np.array([r["timing_ms"]["plan"] for r in rows
                       if r["status"] != "error" and (r.get("timing_ms") or {}).get("plan") is not None], float)
     by_class: dict[str, ClassSummary] = {}
@@ -142,6 +157,8 @@ def summarize(rows: Sequence[dict[str, Any]], *, wall_s: float = 0.0, scenarios_
         errors=statuses.count("error"),
         validation_checked=len(validations),
         validation_passed=sum(1 for v in validations if v.get("passed") is True),
+        validation_checked_free=len(validations_free),
+        validation_passed_free=sum(1 for v in validations_free if v.get("passed") is True),
         plan_ms_median=stat(np.median),
         plan_ms_p95=stat(lambda t: np.percentile(t, 95)),
         plan_ms_max=stat(np.max),

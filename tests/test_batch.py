@@ -100,6 +100,9 @@ def test_summary_matches_rows(big_batch):
     assert summary.plan_ms_median <= summary.plan_ms_p95 <= summary.plan_ms_max
     checked = [row.validation for row in results.rows if row.validation is not None]
     assert summary.validation_checked == len(checked)
+    free = [row.validation for row in results.rows if row.status == "collision_free" and row.validation is not None]
+    assert summary.validation_checked_free == len(free)
+    assert summary.validation_passed_free == sum(1 for v in free if v.get("passed") is True)
     assert sum(c.count for c in summary.by_class.values()) == summary.count
     with open(out / "results.csv", newline="") as handle:
         records = list(csv.DictReader(handle))
@@ -116,6 +119,7 @@ def test_summary_without_validation():
     assert summary.validation_pass_rate is None and summary.validation_checked == 0
     assert summary.plan_ms_median == 20.0 and summary.errors == 1 and summary.success_rate == pytest.approx(1 / 3)
     assert ("validation pass rate", "n/a (no validation)") in summary.table()
+    assert summary.validation_pass_rate_free is None
 
 
 def test_cli_writes_summary_csv_and_plots(tmp_path):
