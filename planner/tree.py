@@ -149,6 +149,14 @@ class TreePlanner:
                                           tuple(edges))
         return self.no_solution("no admissible primitive from any node", budget)
 
+    def _path_clearance(self, node: Node, completion: np.ndarray) -> float:
+        """Signed clearance lower bound [m] of the node's path followed by ``completion``, checked from t = 0."""
+        poses = np.concatenate([node.path[:, :3], completion[1:, :3]])[None]
+        report = check_trajectories(self.world, np.arange(poses.shape[1]) * self.options.dt, poses,
+                                    vehicle_size=self.vehicle_size,
+                                    clearance_horizon=self.options.weights.clearance_target)
+        return float(report.min_clearance[0])
+
     def _reserve_ms(self, slowest_expansion_ms: float, best: Candidate | None) -> float:
         """Time kept back from the search so that the result is ready within the budget: one more expansion
         (the slowest so far) and, when validating, an ST validation of the best trajectory (simulation at about
@@ -171,13 +179,12 @@ class TreePlanner:
         t_stop = -state[3] / (b * self.params.a_max)
         n_samples = int(math.ceil(t_stop.max() / dt - 1e-9)) + 1
         completion = extended_states(state, self.params, b, s, np.arange(n_samples) * dt, chords=opts.actions.chords)
-        prefix = np.broadcast_to(node.path[None, :, :3], (b.size,) + node.path[:, :3].shape)
-        poses = np.concatenate([prefix, completion[:, 1:, :3]], axis=1)
         t0 = node.steps * dt
-        # clearance beyond the cost's target earns nothing: measuring it further would only cost time
-        report = check_trajectories(self.world, np.arange(poses.shape[1]) * dt, poses,
-                                    vehicle_size=self.vehicle_size,
-                                    clearance_horizon=opts.weights.clearance_target)
+        # Only the completions are checked (from t0 on): the node's path was clear when its parent was expanded.
+        # Clearance beyond the cost's target earns nothing: measuring it further would only cost time.
+        report = check_trajectories(self.world, np.arange(n_samples) * dt, completion[:, :, :3],
+                                    vehicle_size=self.vehicle_size, clearance_horizon=opts.weights.clearance_target,
+                                    t_offset=t0)
         collision_time = np.where(report.collides, report.first_collision_time, np.inf)
         off_road_time = np.where(report.off_road, report.first_off_road_time, np.inf)
         contact_time = np.minimum(collision_time, off_road_time)
@@ -193,9 +200,16 @@ class TreePlanner:
         solutions, impacts = [], []
         for k in range(b.size):
             if math.isinf(contact_time[k]):
+                # the completion's clearance bounds the whole trajectory's from above, so this cost is a lower
+                # bound; a candidate that may improve is re-measured along its whole path for its exact cost
                 if cost[k] < best_cost:
-                    solutions.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
-                                                float(cost[k]), float(report.min_clearance[k]), None))
+                    clearance = self._path_clearance(node, completion[k]) if node.steps else report.min_clearance[k]
+                    exact = cost[k] + weights.clearance * (max(0.0, weights.clearance_target - clearance)
+                                                           - max(0.0, weights.clearance_target
+                                                                 - report.min_clearance[k]))
+                    if exact < best_cost:
+                        solutions.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
+                                                   float(exact), float(clearance), None))
                 continue
             index = min(max(int(round((contact_time[k] - t0) / dt)), 0), n_samples - 1)
             hit_road = off_road_time[k] <= collision_time[k]

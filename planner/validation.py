@@ -33,6 +33,7 @@ Pass (defaults in :class:`ValidationThresholds`): max lateral error <= 0.5 m, th
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 
@@ -104,15 +105,22 @@ class ValidationReport:
 # ------------------------------------------------------------------------------------------- parameters
 
 
+@functools.cache
+def _commonroad_vehicle(name: str):
+    """vehiclemodels' parameter object (built from YAML through omegaconf: ~0.1 s, so once per process)."""
+    return _COMMONROAD_VEHICLES[name]()
+
+
 def st_parameters_for(vehicle: VehicleParams, preset: str | None = None):
-    """The CommonRoad ST parameter object for ``vehicle`` (matched by preset name or geometry)."""
+    """The CommonRoad ST parameter object for ``vehicle`` (matched by preset name or geometry); shared, do not
+    modify it."""
     if preset in _COMMONROAD_VEHICLES:
-        return _COMMONROAD_VEHICLES[preset]()
-    for name, factory in _COMMONROAD_VEHICLES.items():
+        return _commonroad_vehicle(preset)
+    for name in _COMMONROAD_VEHICLES:
         reference = VehicleParams.preset(name)
         if all(math.isclose(getattr(vehicle, f), getattr(reference, f), rel_tol=1e-9)
                for f in ("wheelbase", "length", "width")):
-            return factory()
+            return _commonroad_vehicle(name)
     raise ValidationError(
         "no ST parameters for a custom vehicle (wheelbase, length and width match none of the CommonRoad "
         "vehicles ford_escort, bmw_320i, vw_vanagon); pass st_parameters=<vehiclemodels parameter object>")
