@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+from dataclasses import replace
 from typing import Any
 
 from .options import PlanOptions
@@ -26,4 +28,8 @@ def plan(scenario, options: PlanOptions | None = None, **kwargs: Any) -> PlanRes
         from .ompl_backend import solve_with_ompl
 
         return solve_with_ompl(scenario, options, budget)
-    return TreePlanner(scenario, options).solve(budget)
+    started = time.perf_counter()
+    planner = TreePlanner(scenario, options)  # builds the collision world: per scenario, outside the budget
+    setup_ms = (time.perf_counter() - started) * 1000.0
+    result = planner.solve(budget)
+    return replace(result, timing_ms={"setup": setup_ms, **result.timing_ms})

@@ -86,6 +86,13 @@ class TreePlanner:
         self.action_b = np.array([b for b, _ in pairs])
         self.action_s = np.array([s for _, s in pairs], dtype=float)
         self._duration_steps = [int(round(d / options.dt)) for d in actions.durations]
+        if options.validate:  # load the ST parameters now (once per process, ~0.1 s), not inside the budget
+            from .validation import ValidationError, st_parameters_for
+
+            try:
+                st_parameters_for(self.params, getattr(scenario, "vehicle_preset", None))
+            except ValidationError:
+                pass  # a custom vehicle: validation will say so in the result
 
     # ------------------------------------------------------------------------------------------------ search
 

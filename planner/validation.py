@@ -105,6 +105,16 @@ class ValidationReport:
 # ------------------------------------------------------------------------------------------- parameters
 
 
+def st_dynamics(x, u, p) -> list[float]:
+    """The CommonRoad ST model's right-hand side (``vehiclemodels.vehicle_dynamics_st``), for independent checks."""
+    return vehicle_dynamics_st(x, u, p)
+
+
+def commonroad_vehicle(name: str):
+    """vehiclemodels' parameter object of a preset ("ford_escort", "bmw_320i", "vw_vanagon"); shared, read-only."""
+    return _commonroad_vehicle(name)
+
+
 @functools.cache
 def _commonroad_vehicle(name: str):
     """vehiclemodels' parameter object (built from YAML through omegaconf: ~0.1 s, so once per process)."""

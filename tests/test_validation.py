@@ -8,14 +8,14 @@ import math
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
-from vehiclemodels.vehicle_dynamics_st import vehicle_dynamics_st
 
 from planner import PlanStatus, check_trajectories, plan
 from planner.validation import (
     ValidationError,
+    commonroad_vehicle,
     simulate_st,
     simulate_tracking,
+    st_dynamics,
     st_parameters_for,
     validate_trajectory,
 )
@@ -41,7 +41,7 @@ def _trajectory(primitive, dt: float = 0.05) -> np.ndarray:
 
 def test_st_reproduces_vehiclemodels_example_numbers():
     """vehiclemodels' unit test (test_zeroInitialVelocity): from rest, 1 s of constant inputs, odeint."""
-    p = parameters_vehicle2()
+    p = commonroad_vehicle("bmw_320i")
     accelerate = simulate_st([0, 0, 0, 0, 0, 0, 0], [0.15, 0.63 * G], 1.0, p)
     expected = [3.0731976046859715, 0.2869835398304389, 0.15, 6.1802999999999999, 0.1097747074946325,
                 0.3248268063223301, 0.0697547542798040]
@@ -52,10 +52,10 @@ def test_st_reproduces_vehiclemodels_example_numbers():
 
 def test_st_integration_matches_scipy_at_speed():
     """Our sub-stepped RK4 against LSODA with tight tolerances on a braking-while-steering manoeuvre."""
-    p = parameters_vehicle2()
+    p = commonroad_vehicle("bmw_320i")
     x0 = [0.0, 0.0, 0.02, 15.0, 0.1, 0.12, 0.0]
     u = [0.1, -5.0]
-    reference = solve_ivp(lambda t, x: vehicle_dynamics_st(x, u, p), (0.0, 1.5), x0, method="LSODA",
+    reference = solve_ivp(lambda t, x: st_dynamics(x, u, p), (0.0, 1.5), x0, method="LSODA",
                           rtol=1e-11, atol=1e-11).y[:, -1]
     ours = simulate_st(x0, u, 1.5, p, step=0.01)
     assert np.allclose(ours, reference, atol=2e-6)
@@ -165,7 +165,7 @@ def test_custom_vehicle_needs_st_parameters():
     with pytest.raises(ValidationError, match="no ST parameters for a custom vehicle"):
         validate_trajectory(_open_scenario(start, vehicle=custom), _trajectory(primitive))
     report = validate_trajectory(_open_scenario(start, vehicle=custom), _trajectory(primitive),
-                                 st_parameters=parameters_vehicle2())
+                                 st_parameters=commonroad_vehicle("bmw_320i"))
     assert report.passed
     result = plan(_open_scenario(start, vehicle=custom), budget_ms=500)
     assert result.validation["passed"] is None and "no ST parameters" in result.validation["reason"]
