@@ -8,7 +8,10 @@ second, time to the first row (start-up), and the steady-state rate between the 
 
 - scaling: the 2-worker rate over the 1-worker rate (the CPU count bounds it);
 - overhead per scenario: (wall of Dask - wall of the 2-worker pool) / count, and the same on the steady-state
-  rates, i.e. what Dask costs per scenario beyond the local pool at equal workers.
+  rates, i.e. what Dask costs per scenario beyond the local pool at equal workers;
+- idle worker time per scenario: (wall x workers - the time the workers spent inside ``run_item``) / count,
+  i.e. start-up, dispatch, pickling and result handling per scenario.  Less sensitive to other load on the
+  machine than the rates, because a slower plan inflates both terms alike.
 
 Planning is budget-bound (a search that times out stops at 100 ms), so the outcome counts of different runs
 can differ by a few scenarios when the machine is loaded.
@@ -43,7 +46,7 @@ def bench_inline(scenarios) -> dict:
         statuses[row["status"]] = statuses.get(row["status"], 0) + 1
     wall = time.perf_counter() - started
     return {"run": "inline", "backend": "in-process", "workers": 1, "wall_s": wall, "rate": len(items) / wall,
-            "first_row_s": None, "steady_rate": len(items) / wall, "statuses": statuses}
+            "first_row_s": None, "steady_rate": len(items) / wall, "statuses": statuses, "idle_ms_per_scenario": None}
 
 
 def bench_batch(name: str, scenarios, out_root: Path) -> dict:
@@ -58,8 +61,10 @@ def bench_batch(name: str, scenarios, out_root: Path) -> dict:
     statuses: dict[str, int] = {}
     for row in results.rows:
         statuses[row.status] = statuses.get(row.status, 0) + 1
+    busy_s = sum(row.timing_ms.get("total") or 0.0 for row in results.rows) / 1e3
     return {"run": name, "backend": backend, "workers": workers, "wall_s": wall, "rate": count / wall,
             "first_row_s": stamps[0] - started, "steady_rate": steady, "statuses": statuses,
+            "idle_ms_per_scenario": 1e3 * (wall * workers - busy_s) / count,
             "plan_ms_median": results.summary.plan_ms_median, "plan_ms_p95": results.summary.plan_ms_p95}
 
 
@@ -88,8 +93,10 @@ def main() -> None:
             figures.append(figure)
             first = "" if figure["first_row_s"] is None else f"{figure['first_row_s']:6.2f}"
             steady = "" if figure["steady_rate"] is None else f"{figure['steady_rate']:7.2f}"
+            idle = "" if figure["idle_ms_per_scenario"] is None else f"{figure['idle_ms_per_scenario']:6.2f}"
             print(f"{name:7s} wall {figure['wall_s']:7.1f} s  {figure['rate']:6.2f} scen/s  first row {first:>6} s  "
-                  f"steady {steady:>7} scen/s  {figure['statuses']}  load {os.getloadavg()[0]:.2f}", flush=True)
+                  f"steady {steady:>7} scen/s  idle {idle:>6} worker-ms/scen  {figure['statuses']}  "
+                  f"load {os.getloadavg()[0]:.2f}", flush=True)
     by = {f["run"]: f for f in figures}
     summary: dict[str, float] = {}
     if "local1" in by and "local2" in by:
@@ -105,8 +112,10 @@ def main() -> None:
         summary["dask_overhead_ms"] = 1e3 * (by["dask2"]["wall_s"] - by["local2"]["wall_s"]) / args.count
         steady_dask, steady_local = by["dask2"]["steady_rate"], by["local2"]["steady_rate"]
         summary["dask_overhead_ms_steady"] = 1e3 * 2 * (1 / steady_dask - 1 / steady_local)
+        summary["dask_idle_minus_local_ms"] = by["dask2"]["idle_ms_per_scenario"] - by["local2"]["idle_ms_per_scenario"]
         print(f"Dask (2 workers) vs local pool (2 workers): {summary['dask_overhead_ms']:+.2f} ms per scenario of wall "
-              f"time, {summary['dask_overhead_ms_steady']:+.2f} worker-ms per scenario in steady state")
+              f"time, {summary['dask_overhead_ms_steady']:+.2f} worker-ms per scenario in steady state, "
+              f"{summary['dask_idle_minus_local_ms']:+.2f} idle worker-ms per scenario")
     if args.json is not None:
         args.json.write_text(json.dumps({"count": args.count, "seed": args.seed, "cpus": os.cpu_count(),
                                          "runs": figures, "summary": summary}, indent=2) + "\n")

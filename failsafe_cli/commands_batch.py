@@ -31,6 +31,7 @@ from planner.batch import (
     BatchResults,
     BatchRow,
     ResultsFileError,
+    SchedulerError,
     WorkerStartupError,
     evaluate,
 )
@@ -105,7 +106,7 @@ def batch_command(
         results = evaluate(paths, config, out_dir=out, progress=progress)
     except (BatchInputError, ResultsFileError) as error:
         fail(str(error).replace("resume it", "pass --resume to finish it").replace("another output", "another --out"))
-    except WorkerStartupError as error:
+    except (WorkerStartupError, SchedulerError) as error:
         fail(str(error))
     except KeyboardInterrupt:
         typer.echo(f"interrupted; the finished rows are in {out / 'results.jsonl'}: rerun with --resume", err=True)

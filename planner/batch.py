@@ -13,7 +13,8 @@ in-memory scenario); a file given twice is evaluated once.
 Files are loaded in the worker, so a file that fails to load is an error row like a planner exception; a
 worker that dies is an error row too (see :mod:`planner.batch_backends`).  With an output directory, every
 row is appended to ``DIR/results.jsonl`` as it completes (flushed and fsynced), and ``resume=True`` finishes
-a previous run in the same directory without redoing or duplicating a row.  At the end ``DIR/summary.md`` and
+a previous run in the same directory without redoing or duplicating a row (error rows count as done; rows of
+scenarios that are not among the inputs stay in the file but are not reported).  At the end ``DIR/summary.md`` and
 ``DIR/results.csv`` are written (:mod:`planner.batch_report`); pictures are the CLI's job
 (``failsafe batch``, :mod:`failsafe_cli.commands_batch`).
 
@@ -40,7 +41,7 @@ from typing import Any
 
 from scenarios import Scenario
 
-from .batch_backends import WorkerStartupError, run_dask, run_local
+from .batch_backends import SchedulerError, WorkerStartupError, run_dask, run_local
 from .batch_report import BatchSummary, is_failure, summarize, write_report
 from .batch_store import CONFIG_NAME, RESULTS_NAME, ResultsFileError, ResultsStore
 from .batch_work import ERROR_STATUS, WorkItem, jsonable, run_item
@@ -58,6 +59,7 @@ __all__ = [
     "BatchResults",
     "BatchRow",
     "ResultsFileError",
+    "SchedulerError",
     "WorkItem",
     "WorkerStartupError",
     "discover_paths",
@@ -316,6 +318,8 @@ def evaluate(
         Before any scenario runs.  Per-scenario problems never raise: they are error rows.
     WorkerStartupError
         When worker processes cannot start at all (local backend).
+    SchedulerError
+        When ``config.scheduler`` cannot be reached (within 10 s).
     """
     config = config or BatchConfig()
     out_dir = Path(out_dir) if out_dir is not None else (Path(config.out_dir) if config.out_dir else None)

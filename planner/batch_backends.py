@@ -45,6 +45,10 @@ class WorkerCrashed(RuntimeError):
     """The worker process died while running a scenario (twice)."""
 
 
+class SchedulerError(ConnectionError):
+    """The Dask scheduler given by address cannot be reached."""
+
+
 class WorkerStartupError(RuntimeError):
     """Worker processes die before running any scenario: the batch cannot run at all."""
 
@@ -213,7 +217,10 @@ def run_dask(items: Sequence[WorkItem], options: Any, *, workers: int, scheduler
                                    dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)
         else:
-            client = Client(scheduler, timeout="20s")
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as error:
+                raise SchedulerError(f"cannot reach the Dask scheduler at {scheduler}: {error}") from None
     try:
         threads = sum(client.nthreads().values())
         if threads == 0:

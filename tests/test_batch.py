@@ -292,3 +292,18 @@ def test_dask_localcluster_gives_the_local_results(tmp_path):
     assert [key(r) for r in dask.rows] == [key(r) for r in local.rows]
     assert all(not r.is_error for r in dask.rows)
     assert len({r.worker_pid for r in dask.rows}) == 2  # really spread over the cluster's two processes
+
+
+def test_cli_on_an_existing_dask_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    paths = [str(p) for p in library_paths()[:4]]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        out = tmp_path / "out"
+        result = CliRunner().invoke(app, ["batch", *paths, "--scheduler", cluster.scheduler_address, "--out", str(out),
+                                          "--budget-ms", "20000", "--max-expansions", "40", "--no-progress",
+                                          "--no-plots"])
+        assert result.exit_code == 0, result.output
+    rows = load_rows(out)
+    assert sorted(row.id for row in rows) == sorted(str(Path(p).resolve()) for p in paths)
+    assert all(not row.is_error for row in rows)
+    assert "dask @ tcp://" in (out / "summary.md").read_text()
