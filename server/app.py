@@ -170,9 +170,8 @@ def _build_router(settings: Settings) -> APIRouter:
         timeout_s = deadline + margin / 1000.0 - time.monotonic()
         result = await _run(request, tasks.plan_task, document, options, settings, deadline=deadline,
                             submitted=time.monotonic(), picture=picture, timeout_s=timeout_s)
-        if picture is not None:
-            return Response(content=result.value, media_type=PICTURE_MEDIA[picture])
-        return result.value
+        media = PICTURE_MEDIA[picture] if picture is not None else "application/json"
+        return Response(content=result.value, media_type=media)
 
     @router.post(
         "/primitives",
@@ -186,7 +185,7 @@ def _build_router(settings: Settings) -> APIRouter:
     )
     async def primitives(request: Request, settings: SettingsDep, body: Annotated[PrimitivesBody, Body()]) -> Any:
         result = await _run(request, tasks.primitives_task, body, settings, timeout_s=SAMPLE_MARGIN_S)
-        return result.value
+        return Response(content=result.value, media_type="application/json")
 
     @router.post(
         "/braking-area",
@@ -200,7 +199,7 @@ def _build_router(settings: Settings) -> APIRouter:
     async def braking_area(request: Request, settings: SettingsDep, body: BrakingAreaRequest) -> Any:
         result = await _run(request, tasks.braking_area_task, body, settings,
                             timeout_s=SAMPLE_MARGIN_S + settings.hard_timeout_margin_ms / 1000.0)
-        return result.value
+        return Response(content=result.value, media_type="application/json")
 
     @router.post(
         "/batch",
@@ -239,7 +238,7 @@ def _build_router(settings: Settings) -> APIRouter:
             document, options, options_prefix = item
             try:
                 result = await _run(request, tasks.plan_task, document, options, settings, timeout_s=timeout_s,
-                                    prefix=f"scenarios[{i}]", options_prefix=options_prefix)
+                                    prefix=f"scenarios[{i}]", options_prefix=options_prefix, encode=False)
             except ApiError as error:
                 return _batch_error(i, error.failure)
             return {"index": i, "ok": True, "status_code": 200, "result": result.value}

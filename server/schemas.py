@@ -332,7 +332,8 @@ class BrakingAreaRequest(_Model):
     state: MovingStateIn
     intervals: IntervalsIn | None = None
     samples: int = Field(3, ge=1, le=10, description="Values sampled per interval.")
-    b_max: float = _number("Weakest braking considered, b in [-1, b_max]", "", default=-0.1, gt=-1.0, lt=0.0)
+    b_max: float = _number("Weakest braking considered, b in [-1, b_max] (b -> 0 never stops)", "", default=-0.1,
+                           gt=-1.0, le=-0.01)
     n_b: int = Field(60, ge=2, le=500, description="b values per steering direction.")
 
 

@@ -7,12 +7,16 @@ bytes), or a :class:`~server.errors.Failure` for bad input.  Exceptions leave a 
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+import shapely
 
 from planner import PlanOptionsError, plan
 from primitives import PrimitiveError, braking_area, extended_primitive
@@ -34,6 +38,11 @@ class TaskResult:
     value: Any = None
     failure: Failure | None = None
     timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+def _json_bytes(value: Any) -> bytes:
+    """The response body, serialized in the worker (finite numbers only: convert made sure)."""
+    return json.dumps(value, allow_nan=False, separators=(",", ":")).encode()
 
 
 def init_worker() -> None:
@@ -64,7 +73,7 @@ def sleep_task(seconds: float) -> int:
 
 def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Settings, *,
               deadline: float | None = None, submitted: float | None = None, picture: str | None = None,
-              prefix: str = "", options_prefix: str = "options") -> TaskResult:
+              prefix: str = "", options_prefix: str = "options", encode: bool = True) -> TaskResult:
     """Plan ``document`` (a scenario file dict) with ``options``.
 
     deadline : float, optional
@@ -72,6 +81,8 @@ def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Setti
         (at least :data:`MIN_BUDGET_MS`).  Without it the planner gets ``options["budget_ms"]`` from now.
     picture : "png" | "svg", optional
         Return the picture of the scene and the plan instead of the JSON.
+    encode : bool
+        Return the JSON as bytes (serialized here, off the event loop), else as a dict.
     """
     started = time.monotonic()
     queue_ms = (started - submitted) * 1000.0 if submitted is not None else 0.0
@@ -113,7 +124,7 @@ def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Setti
             data = path.read_bytes()
         timing["picture"] = (time.monotonic() - started) * 1000.0 - planning_ms
         return TaskResult(value=data, timing_ms=timing)
-    return TaskResult(value=response, timing_ms=timing)
+    return TaskResult(value=_json_bytes(response) if encode else response, timing_ms=timing)
 
 
 def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Settings) -> TaskResult:
@@ -144,7 +155,7 @@ def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Se
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     value = {"primitives": out} if isinstance(body, PrimitiveBatchRequest) else out[0]
-    return TaskResult(value=value, timing_ms={"planning": (time.monotonic() - started) * 1000.0})
+    return TaskResult(value=_json_bytes(value), timing_ms={"planning": (time.monotonic() - started) * 1000.0})
 
 
 def braking_area_task(body: BrakingAreaRequest, settings: Settings) -> TaskResult:
@@ -162,11 +173,17 @@ def braking_area_task(body: BrakingAreaRequest, settings: Settings) -> TaskResul
                 f"the limit is {settings.max_area_combinations} (max_area_combinations)"))
         try:
             area = braking_area(params, start, **arguments)
+            if not np.all(np.isfinite(area.points)):
+                raise Rejected(convert.limit_error("state", "finite results", None, "the braking area is not finite: "
+                                                   "the input is numerically degenerate"))
+        except shapely.errors.GEOSException as error:
+            raise Rejected(convert.limit_error("state", "a valid area", None, "the braking area cannot be built "
+                                               f"from this input (degenerate geometry: {error})")) from None
         except PrimitiveError as error:
             name = convert.field_of_message(str(error)).split("[")[0]
             path = f"intervals.{name}" if name in ("a_max", "r_turn", "v0", "psi0", "x0", "y0") else (name or "body")
             raise Rejected(message_error(error, field_path=path, kind=error_kind(error))) from None
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
-    return TaskResult(value=convert.braking_area_response(area),
+    return TaskResult(value=_json_bytes(convert.braking_area_response(area)),
                       timing_ms={"planning": (time.monotonic() - started) * 1000.0})
