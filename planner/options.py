@@ -102,7 +102,9 @@ class PlanOptions:
     collision check;  max_depth : primitives before the final to-stop completion;  max_expansions : a
     deterministic limit on expanded nodes;  seed : for the randomized (OMPL) backend;  validate : run the ST check;
     count_followers : count collisions with vehicles behind the ego (default: assigned to the follower, ignored);
-    count_after_stop : count collisions while the ego already stands still (default: no, the ego is at rest).
+    count_after_stop : count collisions while the ego already stands still (default: no, the ego is at rest);
+    optimality_gap : the search ends as "optimal" once the best cost is within this of every open lower bound
+    (cost units, i.e. seconds of stopping time; 0 = exact for the action set).
     """
 
     planner: str = "tree"
@@ -117,8 +119,13 @@ class PlanOptions:
     actions: ActionSet = field(default_factory=ActionSet)
     weights: CostWeights = field(default_factory=CostWeights)
     ompl_planner: str = "KPIECE1"
+    optimality_gap: float = 0.05
 
     def __post_init__(self) -> None:
+        gap = _finite("optimality_gap", self.optimality_gap)
+        if gap < 0.0:
+            raise PlanOptionsError(f"optimality_gap must be >= 0, got {gap!r}")
+        object.__setattr__(self, "optimality_gap", gap)
         if self.planner not in ("tree", "ompl"):
             raise PlanOptionsError(f"planner must be 'tree' or 'ompl', got {self.planner!r}")
         budget = _finite("budget_ms", self.budget_ms)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from primitives import PrimitiveError, State, extended_primitive, extended_states, is_admissible
+from primitives import MIN_SPEED, PrimitiveError, State, extended_primitive, extended_states, is_admissible
 from scenarios import follower_ids
 
 from .collision import CollisionWorld, check_trajectories
@@ -51,6 +51,7 @@ class Node:
     actions: tuple[tuple[float, int, float], ...]  # (b, s, duration) of the edges from the root
     effort: float  # [rad] int |yaw_rate| dt so far
     lower_bound: float
+    promise: float = 0.0  # [m/s] first-contact speed of the completion this node lies on (0 = clear)
 
     @property
     def state(self) -> np.ndarray:
@@ -101,7 +102,7 @@ class TreePlanner:
         opts = self.options
         start = self.scenario.initial_state
         root_path = start.as_array()[None, :]
-        if start.v <= 0.0:
+        if start.v < MIN_SPEED:  # already at rest
             return self.standing_result(root_path, budget)
         admissible = is_admissible(start, self.params, self.action_b, self.action_s)
         if not admissible.any():
@@ -109,7 +110,9 @@ class TreePlanner:
 
         counter = itertools.count()
         root = Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
-        open_nodes: list[tuple[float, int, Node]] = [(root.lower_bound, next(counter), root)]
+        # Until a first solution exists, nodes are expanded greedily: those whose generating completion hit its
+        # first contact slowest-first (most promising), then by bound.  Afterwards strictly by lower bound.
+        open_nodes: list[tuple[tuple[float, float], int, Node]] = [((0.0, root.lower_bound), next(counter), root)]
         best: Candidate | None = None
         best_impact: Candidate | None = None
         edges: list[np.ndarray] = []
@@ -118,7 +121,7 @@ class TreePlanner:
         slowest_expansion_ms = 0.0
         termination = Termination.EXHAUSTED
         while open_nodes:
-            if best is not None and best.cost <= open_nodes[0][0] + COST_TIE:
+            if best is not None and best.cost <= open_nodes[0][0][0] + opts.optimality_gap + COST_TIE:
                 termination = Termination.OPTIMAL
                 break
             if expansions >= opts.max_expansions:
@@ -132,17 +135,25 @@ class TreePlanner:
             expansion_started = budget.elapsed_ms()
             solutions, impacts, children = self.expand(node, best.cost if best else math.inf)
             slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
+            first_solution = best is None and bool(solutions)
             for candidate in solutions:
                 solutions_seen.append(candidate)
                 # a strictly better cost only: equal trajectories reached through more primitives lose the tie
                 if best is None or candidate.cost < best.cost - COST_TIE:
                     best = candidate
+            if first_solution:  # switch to best-first by bound, dropping what cannot improve
+                open_nodes = [((n.lower_bound, 0.0), c, n) for _, c, n in open_nodes
+                              if n.lower_bound < best.cost - COST_TIE]
+                heapq.heapify(open_nodes)
             for candidate in impacts:
                 if best_impact is None or impact_key(candidate) < impact_key(best_impact):
                     best_impact = candidate
             for child, edge in children:
-                if best is None or child.lower_bound < best.cost - COST_TIE:
-                    heapq.heappush(open_nodes, (child.lower_bound, next(counter), child))
+                if best is None:
+                    heapq.heappush(open_nodes, ((child.promise, child.lower_bound), next(counter), child))
+                    edges.append(edge)
+                elif child.lower_bound < best.cost - COST_TIE:
+                    heapq.heappush(open_nodes, ((child.lower_bound, 0.0), next(counter), child))
                     edges.append(edge)
         if termination is Termination.EXHAUSTED and best is not None:
             termination = Termination.OPTIMAL  # nothing left to expand: the best is optimal for the action set
@@ -225,6 +236,9 @@ class TreePlanner:
             impacts.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
                                       float(cost[k]), float(report.min_clearance[k]), contact))
 
+        promise = np.zeros(b.size)
+        for candidate in impacts:  # candidates are in completion order only for colliding k: map by (b, s)
+            promise[(b == candidate.b) & (s == candidate.s)] = candidate.contact.speed
         children = []
         if len(node.actions) < opts.max_depth:
             for k in range(b.size):
@@ -243,7 +257,8 @@ class TreePlanner:
                     if bound >= best_cost - COST_TIE:
                         continue
                     child = Node(node.steps + steps, np.concatenate([node.path, segment]),
-                                  node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound)
+                                 node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound,
+                                 promise[k])
                     children.append((child, completion[k, :steps + 1, :2].copy()))
         return solutions, impacts, children
 

@@ -10,6 +10,7 @@ from .ctra import ctra_stop_states, ctra_trajectories
 from .errors import InadmissibleStartError, InvalidParameterError, InvalidStateError, PrimitiveError
 from .extended import (
     LIMIT_TOLERANCE,
+    MIN_SPEED,
     extended_kinds,
     extended_primitive,
     extended_states,
@@ -23,6 +24,7 @@ from .state import State
 
 __all__ = [
     "LIMIT_TOLERANCE",
+    "MIN_SPEED",
     "PRESET_NAMES",
     "BrakingArea",
     "InadmissibleStartError",

@@ -74,7 +74,7 @@ def braking_area(params: VehicleParams, state: State, *, a_max=None, r_turn=None
     samples : int
         Values sampled per interval (the paper uses 3).  The number of combinations is samples**(#intervals).
     b_max : float
-        Weakest braking considered, in (-1, 0): b runs over [-1, b_max] (b -> 0 never stops).
+        Weakest braking considered, in (-1, -0.05]: b runs over [-1, b_max] (b -> 0 never stops).
     n_b : int
         Number of b values per direction.
     """
@@ -85,8 +85,8 @@ def braking_area(params: VehicleParams, state: State, *, a_max=None, r_turn=None
     if not isinstance(n_b, (int, np.integer)) or n_b < 2:
         raise InvalidParameterError(f"n_b must be an integer >= 2, got {n_b!r}")
     b_max = require_finite("b_max", b_max)
-    if not -1.0 < b_max < 0.0:
-        raise InvalidParameterError(f"b_max must be in (-1, 0), got {b_max!r}")
+    if not -1.0 < b_max <= -0.05:  # weaker braking spirals for very long: its outline is no useful area
+        raise InvalidParameterError(f"b_max must be in (-1, -0.05], got {b_max!r}")
     intervals = {
         "a_max": _interval("a_max", a_max, params.a_max, positive=True),
         "r_turn": _interval("r_turn", r_turn, params.r_turn, positive=True),

@@ -24,6 +24,7 @@ from .state import State
 # F or R must start on F or R, and rounding would otherwise put it a hair outside.
 LIMIT_TOLERANCE = 1e-9
 MAX_CHORDS = 4096
+MIN_SPEED = 1e-6  # [m/s]: slower starts are at rest for every purpose (and 1/v^2 would overflow)
 
 _TYPE_BY_STRETCHES = {  # bits: T0 = 1, F = 2, T1 = 4, R = 8
     1 | 2 | 8: "A", 1 | 2 | 4 | 8: "B", 1 | 8: "C", 2 | 4 | 8: "D", 2 | 8: "E",
@@ -85,11 +86,11 @@ def validate_inputs(state, params: VehicleParams, b, s, *, check_admissible: boo
             i = int(np.argmax(bad))
             raise InvalidStateError(f"state.{name} must be finite, got {float(starts[i, column])!r}"
                                     f"{_where((i,), starts.shape[0])}")
-    bad = starts[:, 3] <= 0.0
+    bad = starts[:, 3] < MIN_SPEED
     if bad.any():
         i = int(np.argmax(bad))
-        raise InvalidStateError(f"state.v must be > 0 m/s for a braking primitive, got {float(starts[i, 3])!r}"
-                                f"{_where((i,), starts.shape[0])}")
+        raise InvalidStateError(f"state.v must be >= {MIN_SPEED:g} m/s (> 0) for a braking primitive, got "
+                                f"{float(starts[i, 3])!r}{_where((i,), starts.shape[0])}")
 
     starts = np.broadcast_to(starts, shape + (5,)).reshape(size, 5) if shape else starts
     b = np.broadcast_to(b, shape).reshape(size)

@@ -53,6 +53,12 @@ _PRESETS: dict[str, dict[str, float]] = {
 
 PRESET_NAMES: tuple[str, ...] = tuple(_PRESETS)
 
+# Accepted ranges: generous bounds around road vehicles (a kart to a truck on any surface).
+_PHYSICAL_RANGES: dict[str, tuple[float, float]] = {
+    "a_max": (0.1, 50.0), "r_turn": (0.5, 100.0), "wheelbase": (0.3, 20.0), "steer_rate_max": (1e-3, 1e9),  # large values approximate the Basic Model
+    "length": (0.3, 30.0), "width": (0.2, 5.0),
+}
+
 
 class UnknownPresetError(InvalidParameterError):
     """The preset name is not one of :data:`PRESET_NAMES`."""
@@ -87,7 +93,11 @@ class VehicleParams:
         units = {"a_max": "m/s^2", "r_turn": "m", "wheelbase": "m", "steer_rate_max": "rad/s",
                  "length": "m", "width": "m"}
         for name, unit in units.items():
-            object.__setattr__(self, name, require_positive(name, getattr(self, name), unit))
+            value = require_positive(name, getattr(self, name), unit)
+            lo, hi = _PHYSICAL_RANGES[name]
+            if not lo <= value <= hi:  # far outside any road vehicle: a unit mistake, and numerically unsafe
+                raise InvalidParameterError(f"{name} must be in [{lo:g}, {hi:g}] {unit}, got {value!r}")
+            object.__setattr__(self, name, value)
 
     @property
     def curvature_rate_max(self) -> float:
