@@ -17,15 +17,28 @@ from .app import app, fail
 DEMO_SCENARIO = "stopped-car-ahead-swerve-left"
 
 
-def run_plan(scenario_path: Path, *, planner: str, budget_ms: float, out: str, plot: Path | None) -> None:
+def _parse_options(text: str | None) -> dict:
+    if not text:
+        return {}
+    try:
+        options = json.loads(text)
+    except json.JSONDecodeError as error:
+        fail(f"--options must be a JSON object, got invalid JSON: {error}")
+    if not isinstance(options, dict):
+        fail(f"--options must be a JSON object, got {type(options).__name__}")
+    return options
+
+
+def run_plan(scenario_path: Path, *, planner: str, budget_ms: float, out: str, plot: Path | None,
+             options: dict | None = None) -> None:
     """Load, plan, write the JSON to ``out`` ("-" = stdout) and optionally a picture; one-line errors."""
     try:
         scenario = load_scenario(scenario_path)
     except (ScenarioError, OSError) as error:
         fail(f"cannot load scenario {scenario_path}: {error}")
     try:
-        result = plan(scenario, planner=planner, budget_ms=budget_ms)
-    except (PlanOptionsError, PrimitiveError) as error:
+        result = plan(scenario, **{"planner": planner, "budget_ms": budget_ms, **(options or {})})
+    except (PlanOptionsError, PrimitiveError, TypeError) as error:
         fail(str(error))
     text = json.dumps(result.to_dict(), indent=2)
     if out == "-":
@@ -52,11 +65,16 @@ def plan_command(
     budget_ms: float = typer.Option(100.0, help="time budget [ms]"),
     out: str = typer.Option("-", help="where to write the result JSON ('-' = stdout)"),
     plot: Path | None = typer.Option(None, help="write a picture (PNG/SVG) of the scene and the plan"),
+    max_expansions: int | None = typer.Option(None, help="deterministic limit on expanded nodes"),
+    options: str | None = typer.Option(None, help='more planner options as JSON, e.g. \'{"b_values": [-1, -0.8]}\''),
 ) -> None:
     """Plan a fail-safe trajectory to standstill for SCENARIO and print the plan result (JSON)."""
     if planner not in ("tree", "ompl"):
         fail(f"--planner must be 'tree' or 'ompl', got {planner!r}")
-    run_plan(scenario, planner=planner, budget_ms=budget_ms, out=out, plot=plot)
+    extra = _parse_options(options)
+    if max_expansions is not None:
+        extra["max_expansions"] = max_expansions
+    run_plan(scenario, planner=planner, budget_ms=budget_ms, out=out, plot=plot, options=extra)
 
 
 @app.command("demo")
