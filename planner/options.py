@@ -46,9 +46,12 @@ class ActionSet:
         Chords per T stretch part of the Extended Model (1 = the paper's linearization).
     """
 
-    b_values: tuple[float, ...] = (-1.0, -0.95, -0.85, -0.7, -0.5, -0.3)
+    # Defaults chosen on the library plus 100 generated scenarios (tests/../bench): with 20 expansions this set
+    # finds as many clear stops as six b values and three durations, in two thirds of the time; -0.95 keeps
+    # starts near the friction limit (admissible only for |b| < 0.956 at |yaw_rate| v = 3 m/s^2) plannable.
+    b_values: tuple[float, ...] = (-1.0, -0.95, -0.8, -0.6)
     steering: tuple[int, ...] = (1, -1)
-    durations: tuple[float, ...] = (0.25, 0.5, 1.0)
+    durations: tuple[float, ...] = (0.3, 0.6)
     chords: int = 1
 
     def __post_init__(self) -> None:

@@ -41,6 +41,8 @@ ROAD_ID = "road"
 COST_TIE = 1e-9  # cost differences below this are rounding, not improvements
 MIN_CHILD_SPEED = 0.5  # [m/s]: below this a further branch cannot change the outcome measurably
 MAX_VALIDATION_CANDIDATES = 8  # next-best clear candidates tried when the best one fails ST validation
+EXPANSION_BATCH = 4  # nodes expanded together (same t0): one evaluation and one collision check for all
+EXPANSION_SCAN = 16  # how deep into the open list the batch may reach
 VALIDATION_MS_PER_S = 3.0  # [ms per s of trajectory]: ST simulation cost measured by bench/validation.py
 
 
@@ -130,10 +132,10 @@ class TreePlanner:
             if expansions > 0 and budget.expired(reserve_ms=self._reserve_ms(slowest_expansion_ms, best)):
                 termination = Termination.TIMEOUT
                 break
-            _, _, node = heapq.heappop(open_nodes)
-            expansions += 1
+            batch = self._pop_batch(open_nodes)
+            expansions += len(batch)
             expansion_started = budget.elapsed_ms()
-            solutions, impacts, children = self.expand(node, best.cost if best else math.inf)
+            solutions, impacts, children = self.expand_batch(batch, best.cost if best else math.inf)
             slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
             first_solution = best is None and bool(solutions)
             for candidate in solutions:
@@ -167,6 +169,20 @@ class TreePlanner:
                                           tuple(edges))
         return self.no_solution("no admissible primitive from any node", budget)
 
+    def _pop_batch(self, open_nodes: list) -> list[Node]:
+        """The best open node and, expanded with it, the next best ones that share its time offset (among the
+        EXPANSION_SCAN best, at most EXPANSION_BATCH in all).  Deterministic: heap order breaks every tie."""
+        _, _, first = heapq.heappop(open_nodes)
+        if EXPANSION_BATCH == 1 or not open_nodes:
+            return [first]
+        near = heapq.nsmallest(EXPANSION_SCAN, open_nodes)
+        take = [entry for entry in near if entry[2].steps == first.steps][:EXPANSION_BATCH - 1]
+        if take:
+            taken = {entry[1] for entry in take}
+            open_nodes[:] = [entry for entry in open_nodes if entry[1] not in taken]
+            heapq.heapify(open_nodes)
+        return [first] + [entry[2] for entry in take]
+
     def _path_clearance(self, node: Node, completion: np.ndarray) -> float:
         """Signed clearance lower bound [m] of the node's path followed by ``completion``, checked from t = 0."""
         poses = np.concatenate([node.path[:, :3], completion[1:, :3]])[None]
@@ -187,19 +203,32 @@ class TreePlanner:
     def expand(self, node: Node, best_cost: float):
         """Completions of ``node`` for every admissible (b, s), checked in one batch; returns
         (clear solutions, colliding candidates, children with their edge paths)."""
+        return self.expand_batch([node], best_cost)
+
+    def expand_batch(self, nodes: list[Node], best_cost: float):
+        """Expand nodes that share their time offset t0 together: all their completions in one evaluation and
+        one collision check (the checker's cost per trajectory falls with the batch size)."""
         opts = self.options
         dt = opts.dt
-        state = node.state
-        ok = is_admissible(state, self.params, self.action_b, self.action_s)
-        b, s = self.action_b[ok], self.action_s[ok]
+        steps0 = nodes[0].steps
+        if any(node.steps != steps0 for node in nodes):
+            raise ValueError("expand_batch needs nodes with the same time offset")
+        owner, b, s = [], [], []
+        for j, node in enumerate(nodes):
+            ok = is_admissible(node.state, self.params, self.action_b, self.action_s)
+            owner.append(np.full(int(ok.sum()), j))
+            b.append(self.action_b[ok])
+            s.append(self.action_s[ok])
+        owner, b, s = np.concatenate(owner), np.concatenate(b), np.concatenate(s)
         if b.size == 0:
             return [], [], []
-        t_stop = -state[3] / (b * self.params.a_max)
+        starts = np.stack([nodes[j].state for j in owner])
+        t_stop = -starts[:, 3] / (b * self.params.a_max)
         n_samples = int(math.ceil(t_stop.max() / dt - 1e-9)) + 1
-        completion = extended_states(state, self.params, b, s, np.arange(n_samples) * dt, chords=opts.actions.chords)
-        t0 = node.steps * dt
-        # Only the completions are checked (from t0 on): the node's path was clear when its parent was expanded.
-        # Clearance beyond the cost's target earns nothing: measuring it further would only cost time.
+        completion = extended_states(starts, self.params, b, s, np.arange(n_samples) * dt, chords=opts.actions.chords)
+        t0 = steps0 * dt
+        # Only the completions are checked (from t0 on): the nodes' paths were clear when their parents were
+        # expanded.  Clearance beyond the cost's target earns nothing: measuring it further would only cost time.
         report = check_trajectories(self.world, np.arange(n_samples) * dt, completion[:, :, :3],
                                     vehicle_size=self.vehicle_size, clearance_horizon=opts.weights.clearance_target,
                                     t_offset=t0)
@@ -209,14 +238,16 @@ class TreePlanner:
         if not opts.count_after_stop:
             contact_time = np.where(contact_time >= t0 + t_stop, np.inf, contact_time)
         yaw = np.abs(completion[:, :, 4])
-        effort = node.effort + dt * (yaw.sum(axis=1) - 0.5 * (yaw[:, 0] + yaw[:, -1]))
+        effort = np.array([n.effort for n in nodes])[owner] + dt * (yaw.sum(axis=1) - 0.5 * (yaw[:, 0] + yaw[:, -1]))
         weights = opts.weights
         cost = (weights.time * (t0 + t_stop)
                 + weights.clearance * np.maximum(0.0, weights.clearance_target - report.min_clearance)
                 + weights.steering * effort)
 
         solutions, impacts = [], []
+        promise = np.zeros(b.size)  # first-contact speed of each completion (0 = clear)
         for k in range(b.size):
+            node = nodes[owner[k]]
             if math.isinf(contact_time[k]):
                 # the completion's clearance bounds the whole trajectory's from above, so this cost is a lower
                 # bound; a candidate that may improve is re-measured along its whole path for its exact cost
@@ -233,33 +264,31 @@ class TreePlanner:
             hit_road = off_road_time[k] <= collision_time[k]
             obstacle = ROAD_ID if hit_road else (report.obstacle_ids[k] or "unknown")
             contact = Contact(float(contact_time[k]), obstacle, float(completion[k, index, 3]))
+            promise[k] = contact.speed
             impacts.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
-                                      float(cost[k]), float(report.min_clearance[k]), contact))
+                                     float(cost[k]), float(report.min_clearance[k]), contact))
 
-        promise = np.zeros(b.size)
-        for candidate in impacts:  # candidates are in completion order only for colliding k: map by (b, s)
-            promise[(b == candidate.b) & (s == candidate.s)] = candidate.contact.speed
         children = []
-        if len(node.actions) < opts.max_depth:
-            for k in range(b.size):
-                for steps in self._duration_steps:
-                    duration = steps * dt
-                    if duration >= t_stop[k] - dt or contact_time[k] < t0 + duration:
-                        continue
-                    child_state = completion[k, steps]
-                    if child_state[3] < MIN_CHILD_SPEED:
-                        continue
-                    segment = completion[k, 1:steps + 1]
-                    yaw_edge = np.abs(completion[k, :steps + 1, 4])
-                    child_effort = node.effort + dt * (yaw_edge.sum() - 0.5 * (yaw_edge[0] + yaw_edge[-1]))
-                    bound = (weights.time * (t0 + duration + child_state[3] / self.params.a_max)
-                             + weights.steering * child_effort)
-                    if bound >= best_cost - COST_TIE:
-                        continue
-                    child = Node(node.steps + steps, np.concatenate([node.path, segment]),
-                                 node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound,
-                                 promise[k])
-                    children.append((child, completion[k, :steps + 1, :2].copy()))
+        for k in range(b.size):
+            node = nodes[owner[k]]
+            if len(node.actions) >= opts.max_depth:
+                continue
+            for steps in self._duration_steps:
+                duration = steps * dt
+                if duration >= t_stop[k] - dt or contact_time[k] < t0 + duration:
+                    continue
+                child_state = completion[k, steps]
+                if child_state[3] < MIN_CHILD_SPEED:
+                    continue
+                yaw_edge = yaw[k, :steps + 1]
+                child_effort = node.effort + dt * (yaw_edge.sum() - 0.5 * (yaw_edge[0] + yaw_edge[-1]))
+                bound = (weights.time * (t0 + duration + child_state[3] / self.params.a_max)
+                         + weights.steering * child_effort)
+                if bound >= best_cost - COST_TIE:
+                    continue
+                child = Node(node.steps + steps, np.concatenate([node.path, completion[k, 1:steps + 1]]),
+                             node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound, promise[k])
+                children.append((child, completion[k, :steps + 1, :2].copy()))
         return solutions, impacts, children
 
     # ------------------------------------------------------------------------------------------------ results

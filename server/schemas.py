@@ -183,7 +183,7 @@ class ActionsIn(_Model):
                                                   description="Steering directions: +1 left, -1 right.")
     durations: list[Annotated[float, Field(gt=0.0, le=10.0)]] | None = Field(
         None, min_length=1, max_length=16, description="Edge durations, multiples of dt [s].",
-        json_schema_extra={"x-unit": "s"}, examples=[[0.25, 0.5, 1.0]])
+        json_schema_extra={"x-unit": "s"}, examples=[[0.3, 0.6]])
     chords: int | None = Field(None, ge=1, le=64, description="Chords per T stretch (1 = the paper's).")
 
 

@@ -225,7 +225,9 @@ def test_the_first_run_of_a_fresh_worker_with_a_seed_is_reproducible(library):
     runs = []
     for _ in range(2):
         ompl_backend.shutdown_workers()
-        result = _ompl(scenario, budget_ms=20_000, seed=7, max_expansions=6)
+        # the finer action set keeps the graph larger than six expansions
+        result = _ompl(scenario, budget_ms=20_000, seed=7, max_expansions=6,
+                       b_values=(-1.0, -0.95, -0.85, -0.7, -0.5, -0.3), durations=(0.25, 0.5, 1.0))
         assert result.termination == Termination.EXPANSION_LIMIT
         runs.append(result)
     assert runs[0].stats == runs[1].stats

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import shapely
 
-from planner import PlanOptionsError, PlanStatus, Termination, plan
+from planner import ActionSet, PlanOptionsError, PlanStatus, Termination, plan
 from primitives import State, extended_primitive
 from scenarios import follower_ids, library_paths, load_library, load_scenario
 
@@ -124,7 +124,7 @@ def test_plans_start_at_the_initial_state_respect_limits_and_stop(library_result
     assert traj[-1, 0] == pytest.approx(total, abs=1e-9)
     t_edges = np.cumsum([0.0] + [step.duration for step in result.primitives])
     for step, lo, hi in zip(result.primitives, t_edges[:-1], t_edges[1:], strict=True):
-        assert step.b in (-1.0, -0.95, -0.85, -0.7, -0.5, -0.3) and step.s in (1, -1)
+        assert step.b in ActionSet().b_values and step.s in (1, -1)
         inside = (traj[:, 0] > lo + 1e-9) & (traj[:, 0] < hi - 1e-9) & (traj[:, 4] > 0)
         lateral = np.abs(traj[inside, 5]) * traj[inside, 4]
         assert np.all(lateral <= params.a_max * np.sqrt(1 - step.b**2) * (1 + 1e-9) + 1e-12)
