@@ -17,6 +17,7 @@ Planning is budget-bound (a search that times out stops at 100 ms), so the outco
 can differ by a few scenarios when the machine is loaded.
 
     .venv/bin/python -m bench.batch [--count 1000] [--seed 0] [--runs inline,local1,local2,dask2] [--json F]
+                                    [--budget-ms 100] [--max-expansions N]
 """
 
 from __future__ import annotations
@@ -35,9 +36,9 @@ from scenarios import generate_scenarios
 RUNS = {"local1": ("local", 1), "local2": ("local", 2), "dask2": ("dask", 2)}
 
 
-def bench_inline(scenarios) -> dict:
+def bench_inline(scenarios, base: BatchConfig) -> dict:
     """The work alone: run_item in this process, one scenario after the other."""
-    options = BatchConfig().plan()
+    options = base.plan()
     items = make_items(scenarios)
     statuses: dict[str, int] = {}
     started = time.perf_counter()
@@ -46,14 +47,16 @@ def bench_inline(scenarios) -> dict:
         statuses[row["status"]] = statuses.get(row["status"], 0) + 1
     wall = time.perf_counter() - started
     return {"run": "inline", "backend": "in-process", "workers": 1, "wall_s": wall, "rate": len(items) / wall,
+            "plan_ms_median": None,
             "first_row_s": None, "steady_rate": len(items) / wall, "statuses": statuses, "idle_ms_per_scenario": None}
 
 
-def bench_batch(name: str, scenarios, out_root: Path) -> dict:
+def bench_batch(name: str, scenarios, out_root: Path, base: BatchConfig) -> dict:
     backend, workers = RUNS[name]
     stamps: list[float] = []
     started = time.perf_counter()
-    results = evaluate(scenarios, BatchConfig(backend=backend, workers=workers), out_dir=out_root / name,
+    config = BatchConfig(backend=backend, workers=workers, budget_ms=base.budget_ms, plan_options=base.plan_options)
+    results = evaluate(scenarios, config, out_dir=out_root / name,
                        progress=lambda row, done, total: stamps.append(time.perf_counter()))
     wall = time.perf_counter() - started
     count = len(results.rows)
@@ -74,6 +77,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="generator seed")
     parser.add_argument("--runs", default="inline,local1,local2,dask2",
                         help="comma-separated subset of inline, local1, local2, dask2")
+    parser.add_argument("--budget-ms", type=float, default=100.0, help="planner budget [ms] (default: the default)")
+    parser.add_argument("--max-expansions", type=int, default=None,
+                        help="a node limit, for a workload that does not depend on timing (with a large budget)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
     args = parser.parse_args()
     runs = [r.strip() for r in args.runs.split(",") if r.strip()]
@@ -84,12 +90,16 @@ def main() -> None:
         parser.error("--count must be >= 2")
 
     scenarios = generate_scenarios(seed=args.seed, count=args.count)
-    print(f"{args.count} generated scenarios (seed {args.seed}), default options (budget 100 ms), "
+    base = BatchConfig(budget_ms=args.budget_ms, plan_options={} if args.max_expansions is None else
+                       {"max_expansions": args.max_expansions})
+    print(f"{args.count} generated scenarios (seed {args.seed}), budget {args.budget_ms:g} ms, "
+          f"max_expansions {args.max_expansions or 'default'}, "
           f"{os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} at start")
     figures = []
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
-        for name in runs:
-            figure = bench_inline(scenarios) if name == "inline" else bench_batch(name, scenarios, Path(tmp))
+        for i, name in enumerate(runs):
+            figure = (bench_inline(scenarios, base) if name == "inline"
+                      else bench_batch(name, scenarios, Path(tmp) / str(i), base))
             figures.append(figure)
             first = "" if figure["first_row_s"] is None else f"{figure['first_row_s']:6.2f}"
             steady = "" if figure["steady_rate"] is None else f"{figure['steady_rate']:7.2f}"

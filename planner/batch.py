@@ -22,7 +22,8 @@ Row fields (``results.jsonl``, :class:`BatchRow`): ``id``, ``index``, ``name``, 
 null), ``class``, ``status`` (``collision_free`` | ``impact_minimized`` | ``no_solution`` | ``error``),
 ``termination``, ``planner``, ``primitives``, ``stop_state``, ``min_clearance``, ``cost``, ``contact``,
 ``reason``, ``validation`` (the planner's ST validation dict, or null), ``timing_ms`` (``load``, ``plan``: wall
-clock of the ``plan`` call, ``planner``: the planner's own total, ``total``: everything in the worker),
+clock of the ``plan`` call, ``planner_<key>``: the planner's own ``timing_ms`` entries such as
+``planner_total`` and ``planner_setup``, ``total``: everything in the worker),
 ``error`` (``type``, ``message``, ``stage``: load | plan | worker | dispatch, ``traceback``) or null,
 ``attempts`` (2 when the row was re-run after a worker crash), ``trajectory`` (only for failures, for plots),
 ``stats``, ``worker_pid``.

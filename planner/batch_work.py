@@ -72,7 +72,7 @@ def run_item(item: WorkItem, options: PlanOptions) -> dict[str, Any]:
     row["timing_ms"] = {
         "load": (loaded - started) * 1e3,
         "plan": (planned - loaded) * 1e3,
-        "planner": _finite_or_none(result.timing_ms.get("total")),
+        **{f"planner_{key}": _finite_or_none(value) for key, value in result.timing_ms.items()},
         "total": (time.perf_counter() - started) * 1e3,
     }
     return row
