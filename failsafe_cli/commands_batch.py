@@ -61,13 +61,13 @@ def _parse_options(values: list[str]) -> dict:
 @app.command("batch")
 def batch_command(
     paths: Annotated[list[Path], typer.Argument(help="scenario files (.json, CommonRoad .xml) or folders of them")],
-    backend: Annotated[str | None, typer.Option(help="local (process pool) or dask [default: local; dask "
-                                                     "when --scheduler is given]")] = None,
-    workers: Annotated[int | None, typer.Option(help="worker processes [default: CPU count]")] = None,
+    backend: Annotated[str | None, typer.Option(help="local (process pool) or dask (default: local; dask "
+                                                     "when --scheduler is given)")] = None,
+    workers: Annotated[int | None, typer.Option(help="worker processes (default: the CPU count)")] = None,
     scheduler: Annotated[str | None, typer.Option(help="existing Dask scheduler, tcp://HOST:PORT")] = None,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("batch-out"),
     resume: Annotated[bool, typer.Option("--resume", help="finish the run already in --out")] = False,
-    budget_ms: Annotated[float, typer.Option(help="planner time budget per scenario [ms]")] = 100.0,
+    budget_ms: Annotated[float, typer.Option(help="planner time budget per scenario, ms")] = 100.0,
     planner: Annotated[str, typer.Option(help="search backend: tree or ompl")] = "tree",
     seed: Annotated[int, typer.Option(help="planner seed")] = 0,
     max_expansions: Annotated[int | None, typer.Option(help="deterministic node limit of the tree search")] = None,
