@@ -26,7 +26,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -72,6 +72,7 @@ class Candidate:
     cost: float
     min_clearance: float
     contact: Contact | None
+    exact: bool = True  # False: cost and clearance measured on the completion only (a lower/upper bound)
 
 
 class TreePlanner:
@@ -89,6 +90,7 @@ class TreePlanner:
         self.action_b = np.array([b for b, _ in pairs])
         self.action_s = np.array([s for _, s in pairs], dtype=float)
         self._duration_steps = [int(round(d / options.dt)) for d in actions.durations]
+        self.spares: list[Candidate] = []
         if options.validate:  # load the ST parameters now (once per process, ~0.1 s), not inside the budget
             from .validation import ValidationError, st_parameters_for
 
@@ -111,6 +113,7 @@ class TreePlanner:
             return self.no_solution(self.inadmissible_reason(start), budget)
 
         counter = itertools.count()
+        self.spares = []  # clear candidates that did not improve the best (fallbacks for validation)
         root = Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
         # Until a first solution exists, nodes are expanded greedily: those whose generating completion hit its
         # first contact slowest-first (most promising), then by bound.  Afterwards strictly by lower bound.
@@ -162,7 +165,8 @@ class TreePlanner:
         stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges),
                  "solutions": len(solutions_seen)}
         if best is not None:
-            ranked = sorted(solutions_seen, key=lambda c: c.cost)
+            spares = sorted(self.spares, key=lambda c: c.cost)[:MAX_VALIDATION_CANDIDATES]
+            ranked = sorted(solutions_seen, key=lambda c: c.cost) + spares
             return self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, tuple(edges))
         if best_impact is not None:
             return self.validated_result([best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats,
@@ -244,7 +248,7 @@ class TreePlanner:
                 + weights.clearance * np.maximum(0.0, weights.clearance_target - report.min_clearance)
                 + weights.steering * effort)
 
-        solutions, impacts = [], []
+        solutions, impacts, spares = [], [], []
         promise = np.zeros(b.size)  # first-contact speed of each completion (0 = clear)
         for k in range(b.size):
             node = nodes[owner[k]]
@@ -259,6 +263,10 @@ class TreePlanner:
                     if exact < best_cost:
                         solutions.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
                                                    float(exact), float(clearance), None))
+                        continue
+                # not better than the best: kept as a spare for when validation rejects the better ones
+                spares.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
+                                        float(cost[k]), float(report.min_clearance[k]), None, exact=False))
                 continue
             index = min(max(int(round((contact_time[k] - t0) / dt)), 0), n_samples - 1)
             hit_road = off_road_time[k] <= collision_time[k]
@@ -289,6 +297,7 @@ class TreePlanner:
                 child = Node(node.steps + steps, np.concatenate([node.path, completion[k, 1:steps + 1]]),
                              node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound, promise[k])
                 children.append((child, completion[k, :steps + 1, :2].copy()))
+        self.spares.extend(spares)
         return solutions, impacts, children
 
     # ------------------------------------------------------------------------------------------------ results
@@ -320,9 +329,11 @@ class TreePlanner:
             from .validation import ValidationError, validate_trajectory
 
             first_report = None
+            last_ms = 0.0
             for candidate in ranked[:MAX_VALIDATION_CANDIDATES]:
-                if tried > 0 and budget.expired():
+                if tried > 0 and budget.expired(reserve_ms=last_ms):  # another one would overrun the budget
                     break
+                validation_started = budget.elapsed_ms()
                 trajectory, _ = self._trajectory(candidate)
                 try:
                     report = validate_trajectory(self.scenario, trajectory, world=self.world,
@@ -331,10 +342,17 @@ class TreePlanner:
                     validation = {"model": "ST", "passed": None, "reason": f"not validated: {error}"}
                     break
                 tried += 1
+                last_ms = budget.elapsed_ms() - validation_started
                 first_report = first_report or report
                 if report.passed:
                     chosen, validation = candidate, report.to_dict()
                     break
+            if not chosen.exact:  # a spare: measure its clearance and cost along its whole path
+                clearance = self._path_clearance(chosen.node, chosen.completion)
+                weights = self.options.weights
+                cost = chosen.cost + weights.clearance * (max(0.0, weights.clearance_target - clearance)
+                                                          - max(0.0, weights.clearance_target - chosen.min_clearance))
+                chosen = replace(chosen, cost=cost, min_clearance=clearance, exact=True)
             if validation is None and first_report is not None:
                 validation = first_report.to_dict()
                 validation["reason"] = (f"no candidate passed ({tried} tried); best: {first_report.reason}")
