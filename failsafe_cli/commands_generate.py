@@ -18,8 +18,8 @@ def generate(
     count: Annotated[int, typer.Option("--count", help="Number of scenarios to write.")] = 10,
     out: Annotated[Path, typer.Option("--out", help="Output directory (created).")] = Path("generated"),
     density: Annotated[float, typer.Option("--density", help="Mean obstacles per 100 m of road.")] = 3.0,
-    speed_min: Annotated[float, typer.Option("--speed-min", help="Smallest ego start speed [m/s].")] = 5.0,
-    speed_max: Annotated[float, typer.Option("--speed-max", help="Largest ego start speed [m/s].")] = 30.0,
+    speed_min: Annotated[float, typer.Option("--speed-min", help="Smallest ego start speed (m/s).")] = 5.0,
+    speed_max: Annotated[float, typer.Option("--speed-max", help="Largest ego start speed (m/s).")] = 30.0,
     moving_fraction: Annotated[float, typer.Option("--moving-fraction", help="Share of moving obstacles, 0..1.")] = 0.5,
 ) -> None:
     """Generate COUNT random scenarios (roads, static and moving obstacles) into OUT/gen-00000.json, ..."""

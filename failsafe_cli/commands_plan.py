@@ -62,7 +62,7 @@ def run_plan(scenario_path: Path, *, planner: str, budget_ms: float, out: str, p
 def plan_command(
     scenario: Path = typer.Argument(..., help="scenario file: our JSON format or CommonRoad XML"),
     planner: str = typer.Option("tree", help="search backend: tree or ompl"),
-    budget_ms: float = typer.Option(100.0, help="time budget [ms]"),
+    budget_ms: float = typer.Option(100.0, help="time budget (ms)"),
     out: str = typer.Option("-", help="where to write the result JSON ('-' = stdout)"),
     plot: Path | None = typer.Option(None, help="write a picture (PNG/SVG) of the scene and the plan"),
     max_expansions: int | None = typer.Option(None, help="deterministic limit on expanded nodes"),

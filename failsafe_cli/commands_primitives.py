@@ -112,8 +112,8 @@ def _parse_b(text: str) -> list[float]:
 @app.command("primitives")
 def primitives_command(
     vehicle: str = typer.Option("bmw_320i", help=f"vehicle preset: {', '.join(PRESET_NAMES)}"),
-    v0: float = typer.Option(16.0, help="start speed [m/s]"),
-    yaw_rate: float = typer.Option(0.0, help="start yaw rate [rad/s], positive = left"),
+    v0: float = typer.Option(16.0, help="start speed (m/s)"),
+    yaw_rate: float = typer.Option(0.0, help="start yaw rate (rad/s), positive = left"),
     b: str = typer.Option("-1,-0.9,-0.8,-0.7,-0.6,-0.5,-0.4,-0.3,-0.2", help="braking factors in [-1, 0)"),
     chords: int = typer.Option(1, help="chords per T stretch part (1 = the paper's linearization)"),
     plot: Path | None = typer.Option(None, help="write a PNG of the primitives and the braking area"),

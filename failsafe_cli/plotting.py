@@ -76,7 +76,8 @@ def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None
         ax.set_xlim(trajectory[:, 1].min() - span, trajectory[:, 1].max() + span)
         ax.set_ylim(trajectory[:, 2].min() - span, trajectory[:, 2].max() + span)
     ax.plot([], [], color="tab:green", ls="--", lw=0.8, label="braking area (Basic Model)")
-    ax.plot([], [], color="tab:blue", lw=0.4, label="explored tree")
+    if result.tree_edges:
+        ax.plot([], [], color="tab:blue", lw=0.4, label="explored tree")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
