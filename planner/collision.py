@@ -218,12 +218,17 @@ def footprint_corners(poses: np.ndarray, length: float, width: float) -> np.ndar
     (..., 4, 2) ndarray
         Counter-clockwise corners, front-left first.
     """
-    half = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * (0.5 * length, 0.5 * width)
-    cos_psi = np.cos(poses[..., 2])[..., None]
-    sin_psi = np.sin(poses[..., 2])[..., None]
-    x = poses[..., 0:1] + cos_psi * half[:, 0] - sin_psi * half[:, 1]
-    y = poses[..., 1:2] + sin_psi * half[:, 0] + cos_psi * half[:, 1]
-    return np.stack([x, y], axis=-1)
+    poses = np.asarray(poses, dtype=float)
+    cos_psi, sin_psi = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    a, b = 0.5 * length * cos_psi, 0.5 * width * sin_psi  # x offsets of the half length and the half width
+    e, f = 0.5 * length * sin_psi, 0.5 * width * cos_psi  # y offsets
+    x, y = poses[..., 0], poses[..., 1]
+    out = np.empty((*poses.shape[:-1], 4, 2))
+    out[..., 0, 0], out[..., 0, 1] = x + a - b, y + e + f
+    out[..., 1, 0], out[..., 1, 1] = x - a - b, y - e + f
+    out[..., 2, 0], out[..., 2, 1] = x - a + b, y - e - f
+    out[..., 3, 0], out[..., 3, 1] = x + a + b, y + e - f
+    return out
 
 
 def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
@@ -395,13 +400,25 @@ class CollisionWorld:
             int(n): np.array([v if len(v) == n else np.zeros((n, 2)) for v in part_vertices])
             for n in np.unique(self.part_count)
         }
-        # Unit edge normals by part count, (2, P, count): x and y components.
+        # Unit edge normals of each part, antiparallel duplicates dropped (a rectangle keeps 2, a road segment 1:
+        # the SAT separation along -n equals that along n), by part count, (2, P, count): x and y components;
+        # rows with fewer distinct normals repeat their first one.  ``part_axes`` is the number kept.
         self._normals_by_count = {}
+        self.part_axes = np.zeros(len(part_vertices), dtype=np.int64)
         for n, vertices in self._vertices_by_count.items():
             edges = np.roll(vertices, -1, axis=1) - vertices
             length = np.hypot(edges[..., 0], edges[..., 1])
             length[length < 1e-12] = 1.0
-            self._normals_by_count[n] = np.stack([-edges[..., 1], edges[..., 0]]) / length
+            normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1) / length[..., None]  # (P, n, 2)
+            for p in np.flatnonzero(self.part_count == n) if n >= 2 else ():
+                kept: list[np.ndarray] = []
+                for normal in normals[p]:
+                    if not any(abs(normal[0] * m[1] - normal[1] * m[0]) <= 1e-15 and normal @ m < 0.0
+                               for m in kept):
+                        kept.append(normal)
+                normals[p] = kept + [kept[0]] * (n - len(kept))
+                self.part_axes[p] = len(kept)
+            self._normals_by_count[n] = normals.transpose(2, 0, 1).copy()
         # Two pre-filter axes per part (unit, in the obstacle's local frame) and the part's extent along each:
         # the local x and y axes, or for road segments their normal and direction.
         self.prefilter_axes = np.zeros((len(part_vertices), 2, 2))
@@ -519,11 +536,21 @@ class CollisionWorld:
                 part_boxes[p] = box
                 part_total[p] = box
                 continue
-            # Moving part: a disc of its reach about the obstacle origin, swept along the chord, plus the kink.
-            reach = self.part_reach[p] + kink_position[j] + self.part_reach[p] * np.minimum(kink_heading[j], 2.0)
-            start, end = poses[j, :-1, :2], poses[j, 1:, :2]
-            part_boxes[p, :, :2] = np.minimum(start, end) - reach[:, None]
-            part_boxes[p, :, 2:] = np.maximum(start, end) + reach[:, None]
+            # Moving part: the union of its world AABBs at both ends of each interval, grown by the deviation of
+            # a vertex from its chord (|u| dphi^2 / 8 for the linear pose interpolation, |u| = part reach) and
+            # by the kinks (e_pos + |u| e_psi), see the module docstring.
+            c, s = np.cos(poses[j, :, 2]), np.sin(poses[j, :, 2])  # (T,)
+            wx = poses[j, :, 0, None] + c[:, None] * vertices[:, 0] - s[:, None] * vertices[:, 1]  # (T, n)
+            wy = poses[j, :, 1, None] + s[:, None] * vertices[:, 0] + c[:, None] * vertices[:, 1]
+            xmin, xmax, ymin, ymax = wx.min(axis=1), wx.max(axis=1), wy.min(axis=1), wy.max(axis=1)
+            dphi = np.abs(poses[j, 1:, 2] - poses[j, :-1, 2])
+            reach_p = self.part_reach[p]
+            grow = (self.part_radius[p] + reach_p * dphi**2 / 8.0 + kink_position[j]
+                    + reach_p * np.minimum(kink_heading[j], 2.0) + 1e-9 * (1.0 + np.abs(poses[j, 1:, :2]).max(1)))
+            part_boxes[p, :, 0] = np.minimum(xmin[:-1], xmin[1:]) - grow
+            part_boxes[p, :, 1] = np.minimum(ymin[:-1], ymin[1:]) - grow
+            part_boxes[p, :, 2] = np.maximum(xmax[:-1], xmax[1:]) + grow
+            part_boxes[p, :, 3] = np.maximum(ymax[:-1], ymax[1:]) + grow
             present = interval_present[j]
             if np.any(present):
                 part_total[p, :2] = part_boxes[p, present, :2].min(axis=0)
@@ -946,13 +973,23 @@ class _Checker:
         if n == 0:
             return gap
         q0, q1 = q[:, :4], q[:, 4:]
-        # Axes of the ego sweep: rectangle edge directions at both ends and the 16 corner-to-corner bridges
-        # (the hull's edges are among them); their normals are the ego-side SAT axes.
+        # Axes of the ego sweep: the rectangle edge directions at both ends and the corner-to-corner bridges that
+        # can be edges of the hull: a bridge q0[a] -> q1[b] is a hull edge only when its outward normal lies in
+        # the normal cones of corner a of the start and corner b of the end rectangle, which (the end being the
+        # start turned by theta, corners in the same counter-clockwise order) overlap only for
+        # b = a - kk (mod 4), kk in {floor(theta / 90 deg), that + 1}: 8 of the 16 bridges.  A bridge whose
+        # normal is on the boundary of a cone is parallel to a rectangle edge, which is an axis anyway.
+        e0, e1 = q0[:, 1] - q0[:, 0], q1[:, 1] - q1[:, 0]
+        theta = np.arctan2(e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0], e0[:, 0] * e1[:, 0] + e0[:, 1] * e1[:, 1])
+        k_low = np.floor(theta / (0.5 * np.pi)).astype(np.int64)
+        corner = np.arange(4)
+        rows = np.arange(n)[:, None]
         ego_axes = np.concatenate([
             q0[:, 1:3] - q0[:, 0:2], q1[:, 1:3] - q1[:, 0:2],
-            (q1[:, None, :, :] - q0[:, :, None, :]).reshape(n, 16, 2),
+            q1[rows, (corner - k_low[:, None]) % 4] - q0,
+            q1[rows, (corner - k_low[:, None] - 1) % 4] - q0,
         ], axis=1)
-        ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 20)
+        ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 12)
         qx, qy = q[..., 0].T, q[..., 1].T  # (8, n): point-major, so that min/max reduce over the first axis
         counts = world.part_count[p]
         groups = np.unique(counts)
@@ -961,7 +998,8 @@ class _Checker:
             ps = p[sel]
             vertices = world._vertices_by_count[int(count)][ps]  # (m, count, 2)
             if count >= 2:
-                extra_x, extra_y = world._normals_by_count[int(count)][:, ps]  # (2, m, count) unit edge normals
+                kept = int(world.part_axes[ps].max())  # rows with fewer repeat their first normal
+                extra_x, extra_y = world._normals_by_count[int(count)][:, ps, :kept]  # (2, m, kept) unit normals
             else:  # discs: the centre-to-corner directions make the gap the exact distance
                 extra_x, extra_y = (qx[:, sel] - vertices[:, 0, 0]).T, (qy[:, sel] - vertices[:, 0, 1]).T
             ax = np.concatenate([ego_x[sel], extra_x], axis=1)  # (m, A)
