@@ -14,7 +14,9 @@ What happens
    The ST reference point is the centre of gravity; we identify it with the plan's reference point (the
    footprint centre).
 3. A tracking controller runs every ``control_dt`` (0.02 s): steering velocity = feed-forward from the planned
-   curvature (d/dt of L kappa_ref) + a steering-angle loop towards ``L (kappa_ref - 2 y / d^2)``, where y is the
+   curvature (d/dt of delta_ref, the ST model's steady-state steering angle for the planned curvature, speed and
+   acceleration, which compensates understeer and the oversteer of hard braking; kinematic L kappa below 1 m/s)
+   + a steering-angle loop towards ``delta_ref - 2 L y / d^2``, where y is the
    lateral offset of a look-ahead point d = max(3 m, 0.4 s * v) ahead (pure pursuit on the error), cut to the
    ST limit +-v_delta,max; longitudinal acceleration = the planned one
    (b a_max) + k_speed (v_ref - v), cut at v = 0 so that the model does not reverse.
@@ -72,7 +74,7 @@ class ControllerGains:
 
     preview: float = 0.4
     min_look_ahead: float = 3.0
-    steering: float = 15.0
+    steering: float = 25.0
     speed: float = 1.0
 
 
@@ -200,14 +202,40 @@ def _initial_steering(v: float, yaw_rate: float, accel: float, p, wheelbase: flo
     return -yaw_term * v * (lr + lf) / (mu * front)
 
 
+def _steady_state_steering(v: np.ndarray, kappa: np.ndarray, accel: np.ndarray, p, wheelbase: float) -> np.ndarray:
+    """Steering angle [rad] at which the ST model drives steadily on curvature ``kappa`` [1/m] at speed ``v``
+    [m/s] under longitudinal acceleration ``accel`` [m/s^2] (yaw and slip rates zero; load transfer included, so
+    understeer, and oversteer under hard braking, are compensated).  Kinematic L kappa below 1 m/s."""
+    mu = p.tire.p_dy1
+    c_sf = c_sr = -p.tire.p_ky1 / p.tire.p_dy1
+    lf, lr, h, wb = p.a, p.b, p.h_s, p.a + p.b
+    front = c_sf * (GRAVITY * lr - accel * h)
+    rear = c_sr * (GRAVITY * lf + accel * h)
+    fast = v >= 1.0
+    vs = np.where(fast, v, 1.0)
+    yaw_rate = vs * kappa
+    k = mu * p.m / (p.I_z * wb)
+    # yaw-acceleration and slip-rate equations of vehicle_dynamics_st, set to zero, solved for (beta, delta)
+    a11, a12, b1 = k * (lr * rear - lf * front), k * lf * front, k * (lf**2 * front + lr**2 * rear) / vs * yaw_rate
+    a21, a22 = -mu / (vs * wb) * (rear + front), mu / (vs * wb) * front
+    b2 = -(mu / (vs * vs * wb) * (rear * lr - front * lf) - 1.0) * yaw_rate
+    det = a11 * a22 - a12 * a21
+    delta = (a11 * b2 - a21 * b1) / det
+    return np.where(fast, delta, wheelbase * kappa)
+
+
 def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params, *, control_dt: float = 0.02,
                       gains: ControllerGains = ControllerGains()) -> np.ndarray:
     """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model; returns (M, 9) rows of
     t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still."""
-    t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref = (arr.tolist() for arr in
-                                                      _reference(trajectory, vehicle.wheelbase))
+    t_ref, x_ref, y_ref, psi_ref, v_ref, delta_kin = _reference(trajectory, vehicle.wheelbase)
     # planned acceleration per sample interval (exact for constant-acceleration primitives)
-    a_ref = (np.diff(trajectory[:, 4]) / np.diff(trajectory[:, 0])).tolist()
+    accel = np.diff(trajectory[:, 4]) / np.diff(trajectory[:, 0])
+    delta_ref = _steady_state_steering(v_ref, delta_kin / vehicle.wheelbase, np.append(accel, accel[-1]),
+                                       st_params, vehicle.wheelbase)
+    t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref = (arr.tolist() for arr in
+                                                      (t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref))
+    a_ref = accel.tolist()
     n = len(t_ref)
     t_end = t_ref[-1]
     dt_ref = t_ref[1] - t_ref[0]

@@ -191,3 +191,22 @@ def test_planner_reports_validation_and_can_switch_it_off():
     assert validation["model"] == "ST" and validation["passed"] is True
     assert validation["max_lateral_error"] <= 0.5 and validation["collision_free"] is True
     assert plan(scenario, budget_ms=200, validate=False).validation is None
+
+
+@pytest.mark.parametrize(("v", "kappa", "accel"), [(15.0, 0.02, 0.0), (20.0, 0.01, -5.0), (8.0, 0.1, -2.0),
+                                                   (25.0, 0.005, -9.8), (12.0, -0.05, -7.0)])
+def test_steady_state_steering_makes_the_st_model_drive_the_curve(v, kappa, accel):
+    """With the feed-forward steering angle, some slip angle keeps yaw rate v kappa and slip constant."""
+    from scipy.optimize import brentq
+
+    from planner.validation import _steady_state_steering
+
+    p = commonroad_vehicle("bmw_320i")
+    delta = float(_steady_state_steering(np.array([v]), np.array([kappa]), np.array([accel]), p, BMW.wheelbase)[0])
+
+    def slip_rate(beta):
+        return st_dynamics([0, 0, delta, v, 0, v * kappa, beta], [0.0, accel], p)[6]
+
+    beta = brentq(slip_rate, -0.5, 0.5, xtol=1e-14)
+    rates = st_dynamics([0, 0, delta, v, 0, v * kappa, beta], [0.0, accel], p)
+    assert abs(rates[5]) < 1e-9 and abs(rates[6]) < 1e-12
