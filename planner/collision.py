@@ -432,6 +432,17 @@ class CollisionWorld:
             self.prefilter_axes[p] = axes
             self.prefilter_extent[p, :, 0] = proj.min(axis=0) - r
             self.prefilter_extent[p, :, 1] = proj.max(axis=0) + r
+        # The same axes and extents in the world frame for static parts and road segments (for the broad
+        # phase's oriented test; rows of moving parts unused).
+        self.world_axes = self.prefilter_axes.copy()
+        self.world_extent = self.prefilter_extent.copy()
+        for p, j in enumerate(part_obstacle):
+            if j >= 0 and self.is_static[j]:
+                x, y, psi = self._static_pose(self.obstacles[j])
+                c, s = math.cos(psi), math.sin(psi)
+                axes = self.prefilter_axes[p] @ np.array([[c, s], [-s, c]])  # local axes turned to the world
+                self.world_axes[p] = axes
+                self.world_extent[p] = self.prefilter_extent[p] + (axes @ np.array([x, y]))[:, None]
         self._grid_cache: OrderedDict[bytes, _TimeGridCache] = OrderedDict()
 
     # -------------------------------------------------------------------------------------- construction
@@ -726,35 +737,59 @@ class _Checker:
         contact = sep <= 0.0
         far_k, far_i, far_p, far_sep = k[~contact], i[~contact], p[~contact], sep[~contact]
         k, i, p, sep = k[contact], i[contact], p[contact], sep[contact]
-        q, margin, relative_turn = self._relative(corners, ego_accel, k, i, p, dpsi, arc)
-        threshold = margin + CONTACT_TOLERANCE
-        lower = self._prefilter_gap(q, p)  # a lower bound of the SAT gap, [m]
         road = world.part_obstacle[p] == _ROAD
         on_obstacle = ~road
+        n_pairs = len(k)
+        # Relative corners, margins and pre-filter bounds are computed lazily (``has_q``): pairs after a
+        # trajectory's first collision (obstacles) or first off-road interval (road) are never needed.
+        q = np.empty((n_pairs, 8, 2))
+        margin = np.full(n_pairs, np.nan)
+        relative_turn = np.full(n_pairs, np.nan)
+        lower = np.full(n_pairs, np.nan)  # a lower bound of the SAT gap, [m]
+        has_q = np.zeros(n_pairs, dtype=bool)
+
+        def prepare(index: np.ndarray) -> None:
+            index = index[~has_q[index]]
+            if index.size:
+                q[index], margin[index], relative_turn[index] = self._relative(
+                    corners, ego_accel, k[index], i[index], p[index], dpsi, arc)
+                lower[index] = self._prefilter_gap(q[index], p[index])
+                has_q[index] = True
 
         # ---- stage 1: the exact SAT on the pairs the pre-filter cannot separate within the contact threshold,
-        # first in a window of intervals from each trajectory's first such pair, then (for the trajectories
-        # not decided in that window) on the pairs before the first overlap found.
+        # in rounds of ``_FIRST_WINDOW`` intervals from each trajectory's first candidate pair on, each round
+        # only on the pairs up to the trajectory's first collision (obstacles; its interval included: its pairs
+        # give the owner, the clearance and the margins) or before its first off-road interval (road).
         first_off_i = np.full(n_traj, n_intervals)  # interval of the first off-road sweep (n_intervals: none)
         if world.road_geometry is not None:
             start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
             first_off_i[~start_inside] = 0  # reported at t[0]
-        gap = np.full(len(k), np.inf)
-        computed = np.zeros(len(k), dtype=bool)
-        wanted = (lower <= threshold) & ~(road & (first_off_i[k] == 0))
+        gap = np.full(n_pairs, np.inf)
+        computed = np.zeros(n_pairs, dtype=bool)
+        candidate = np.flatnonzero(~(road & (first_off_i[k] == 0)))
         start = np.full(n_traj, n_intervals)
-        np.minimum.at(start, k[wanted], i[wanted])
+        np.minimum.at(start, k[candidate], i[candidate])
+        rounds = (i[candidate] - start[k[candidate]]) // _FIRST_WINDOW
+        order = candidate[np.argsort(rounds, kind="stable")]
+        edges = np.searchsorted(np.sort(rounds), np.arange(rounds.max() + 2 if rounds.size else 1))
         first_hit = np.full(n_traj, n_intervals)  # interval of the first collision (n_intervals: none)
-        for window in (_FIRST_WINDOW, None):
-            if window is None:
-                todo = wanted & ~computed & (i < np.where(road, first_off_i[k], first_hit[k]))
-            else:
-                todo = wanted & (i < start[k] + window)
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            index = order[lo:hi]
+            kk, ii, rr = k[index], i[index], road[index]
+            index = index[ii <= np.where(rr, first_off_i[kk] - 1, first_hit[kk])]
+            if index.size == 0:
+                continue
+            prepare(index)
+            kk, ii, rr = k[index], i[index], road[index]
+            todo = index[(lower[index] <= margin[index] + CONTACT_TOLERANCE)
+                         & (ii < np.where(rr, first_off_i[kk], first_hit[kk]))]
             gap[todo] = self._sat(q[todo], p[todo])
-            computed |= todo
-            overlap = todo & (gap <= 0.0)  # the SAT is exact for overlap: these pairs touch or intersect
-            np.minimum.at(first_hit, k[overlap & on_obstacle], i[overlap & on_obstacle])
-            np.minimum.at(first_off_i, k[overlap & road], i[overlap & road])
+            computed[todo] = True
+            overlap = todo[gap[todo] <= 0.0]  # the SAT is exact for overlap: these pairs touch or intersect
+            on_road = road[overlap]
+            np.minimum.at(first_hit, k[overlap[~on_road]], i[overlap[~on_road]])
+            np.minimum.at(first_off_i, k[overlap[on_road]], i[overlap[on_road]])
+        threshold = margin + CONTACT_TOLERANCE
         overlapping = gap <= 0.0
         near = computed & ~overlapping & (gap <= threshold)  # 0 < SAT gap <= threshold: FCL decides
 
@@ -899,6 +934,20 @@ class _Checker:
         smin, smax = sweep_min[k, i], sweep_max[k, i]
         sep = np.maximum(np.maximum(boxes[:, 0] - smax[:, 0], smin[:, 0] - boxes[:, 2]),
                          np.maximum(boxes[:, 1] - smax[:, 1], smin[:, 1] - boxes[:, 3]))
+        fixed = np.flatnonzero(~moving_pair)
+        if fixed.size:
+            # Static parts and road segments: also the separation of the inflated sweep box and the part along
+            # the part's two world-frame pre-filter axes (a lower bound of the distance as well).
+            centre, half = 0.5 * (smax[fixed] + smin[fixed]), 0.5 * (smax[fixed] - smin[fixed])
+            fp = p[fixed]
+            axes, extent = world.world_axes[fp], world.world_extent[fp]  # (m, 2, 2)
+            proj = axes[..., 0] * centre[:, None, 0] + axes[..., 1] * centre[:, None, 1]  # (m, 2)
+            radius = np.abs(axes[..., 0]) * half[:, None, 0] + np.abs(axes[..., 1]) * half[:, None, 1]
+            oriented = np.maximum(extent[..., 0] - proj - radius, proj - radius - extent[..., 1]).max(axis=1)
+            sep[fixed] = np.maximum(sep[fixed], oriented)
+            keep = sep <= grow[p]
+            if not np.all(keep):
+                k, i, p, sep = k[keep], i[keep], p[keep], sep[keep]
         return k, i, p, sep
 
     def _relative(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
