@@ -7,6 +7,7 @@ Planners, all in the same run:
   single     the best single full-stop primitive (all (b, s) of the action set, depth 0)
   ompl       the OMPL backend (KPIECE1), same budget
   reference  a fine action set, deeper, a 10 s budget: tells whether a clear stop exists
+  tree-20ms, tree-10ms   the tree search with smaller budgets (how fast it reaches the others' success)
 Success rate = clear stops found / clear stops that exist, where "exist" = the reference or any planner found one.
 
     .venv/bin/python -m bench.planner [--generated 500] [--reference-budget-ms 10000] [--jobs 2] [--skip-ompl]
@@ -32,6 +33,8 @@ FINE_ACTIONS = {"b_values": (-1.0, -0.975, -0.95, -0.9, -0.85, -0.8, -0.7, -0.6,
 def _planners(reference_budget_ms: float, skip_ompl: bool) -> dict[str, dict]:
     planners = {
         "tree": {"budget_ms": BUDGET_MS},
+        "tree-20ms": {"budget_ms": 20.0},
+        "tree-10ms": {"budget_ms": 10.0},
         "straight": {"budget_ms": BUDGET_MS, "b_values": (-1.0,), "steering": (1,), "max_depth": 0},
         "single": {"budget_ms": BUDGET_MS, "max_depth": 0},
         "ompl": {"budget_ms": BUDGET_MS, "planner": "ompl"},
@@ -61,11 +64,13 @@ def _run_one(job):
     try:
         result = plan(scenario, **options)
     except Exception as error:  # a benchmark records failures instead of stopping
-        return (set_name, index, planner_name, "error", float("nan"), float("nan"), None, repr(error))
+        return (set_name, index, planner_name, "error", float("nan"), float("nan"), None, repr(error), float("nan"))
     wall_ms = (time.perf_counter() - start) * 1000.0
     t_stop = float(result.trajectory[-1, 0]) if result.trajectory.size else float("nan")
     passed = (result.validation or {}).get("passed")
-    return (set_name, index, planner_name, result.status.value, wall_ms, t_stop, passed, "")
+    # planning time = the budgeted part (search + validation); setup (collision world) is reported apart
+    plan_ms = result.timing_ms.get("total", wall_ms)
+    return (set_name, index, planner_name, result.status.value, plan_ms, t_stop, passed, "", wall_ms)
 
 
 def _warm_up(with_ompl: bool) -> None:
@@ -110,8 +115,10 @@ def main() -> None:
     print(f"planner benchmark: budget {BUDGET_MS:.0f} ms, reference budget {args.reference_budget_ms:.0f} ms, "
           f"{args.jobs} processes, {os.cpu_count()} cores, wall {elapsed:.0f} s")
     print("success = clear stops found / clear stops known to exist (reference or any planner found one)\n")
+    print("plan ms = the budgeted planning time (search + validation); wall ms = plan() including the setup "
+          "(building the collision world)\n")
     header = (f"{'set':<11} {'planner':<10} {'n':>4} {'clear':>6} {'exist':>6} {'success':>8} {'impact':>7} "
-              f"{'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'t_stop s':>9} {'ST pass':>8}")
+              f"{'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'wall med':>9} {'t_stop s':>9} {'ST pass':>8}")
     print(header)
     print("-" * len(header))
     for set_name, scenarios in sets.items():
@@ -122,6 +129,7 @@ def main() -> None:
             clear = [r[3] == "collision_free" for r in rows]
             found = sum(c and e for c, e in zip(clear, exists, strict=True))
             times = [r[4] for r in rows if r[3] != "error"]
+            walls = [r[8] for r in rows if r[3] != "error"]
             t_stop = [r[5] for r in rows if r[3] == "collision_free"]
             validated = [r[6] for r in rows if r[3] == "collision_free" and r[6] is not None]
             impact = sum(r[3] == "impact_minimized" for r in rows)
@@ -130,6 +138,7 @@ def main() -> None:
             print(f"{set_name:<11} {name:<10} {n:>4} {sum(clear):>6} {sum(exists):>6} {100 * success:>7.1f}% "
                   f"{impact:>7} {statistics.median(times) if times else float('nan'):>10.1f} "
                   f"{_pctl(times, 95):>8.1f} {max(times) if times else float('nan'):>8.1f} "
+                  f"{statistics.median(walls) if walls else float('nan'):>9.1f} "
                   f"{statistics.fmean(t_stop) if t_stop else float('nan'):>9.2f} {st:>8}")
         print()
     errors = [r for r in records if r[3] == "error"]
