@@ -54,8 +54,9 @@ _PRESETS: dict[str, dict[str, float]] = {
 PRESET_NAMES: tuple[str, ...] = tuple(_PRESETS)
 
 # Accepted ranges: generous bounds around road vehicles (a kart to a truck on any surface).
+# steer_rate_max may be huge: it approximates the Basic Model's unlimited steering rate.
 _PHYSICAL_RANGES: dict[str, tuple[float, float]] = {
-    "a_max": (0.1, 50.0), "r_turn": (0.5, 100.0), "wheelbase": (0.3, 20.0), "steer_rate_max": (1e-3, 1e9),  # large values approximate the Basic Model
+    "a_max": (0.1, 50.0), "r_turn": (0.5, 100.0), "wheelbase": (0.3, 20.0), "steer_rate_max": (1e-3, 1e9),
     "length": (0.3, 30.0), "width": (0.2, 5.0),
 }
 
