@@ -432,6 +432,17 @@ class CollisionWorld:
             self.prefilter_axes[p] = axes
             self.prefilter_extent[p, :, 0] = proj.min(axis=0) - r
             self.prefilter_extent[p, :, 1] = proj.max(axis=0) + r
+        # Parts for the certain-overlap test of the pre-filter: 1 = the part is the box of its pre-filter
+        # extents (rectangles), 2 = a road segment (zero extent along its normal), 0 = neither.
+        self.prefilter_kind = np.zeros(len(part_vertices), dtype=np.int64)
+        for p, (v, r) in enumerate(zip(part_vertices, part_radius, strict=True)):
+            if part_obstacle[p] == _ROAD:
+                self.prefilter_kind[p] = 2
+            elif r == 0.0 and len(v) == 4:
+                lo, hi = self.prefilter_extent[p, :, 0], self.prefilter_extent[p, :, 1]
+                box = {(x, y) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])}
+                if len(box) == 4 and {(float(x), float(y)) for x, y in v} == box:
+                    self.prefilter_kind[p] = 1
         # The same axes and extents in the world frame for static parts and road segments (for the broad
         # phase's oriented test; rows of moving parts unused).
         self.world_axes = self.prefilter_axes.copy()
@@ -747,13 +758,14 @@ class _Checker:
         relative_turn = np.full(n_pairs, np.nan)
         lower = np.full(n_pairs, np.nan)  # a lower bound of the SAT gap, [m]
         has_q = np.zeros(n_pairs, dtype=bool)
+        certain = np.zeros(n_pairs, dtype=bool)  # overlap proven by the pre-filter (no SAT needed to decide)
 
         def prepare(index: np.ndarray) -> None:
             index = index[~has_q[index]]
             if index.size:
                 q[index], margin[index], relative_turn[index] = self._relative(
                     corners, ego_accel, k[index], i[index], p[index], dpsi, arc)
-                lower[index] = self._prefilter_gap(q[index], p[index])
+                lower[index], certain[index] = self._prefilter_gap(q[index], p[index], want_certain=True)
                 has_q[index] = True
 
         # ---- stage 1: the exact SAT on the pairs the pre-filter cannot separate within the contact threshold,
@@ -781,27 +793,34 @@ class _Checker:
                 continue
             prepare(index)
             kk, ii, rr = k[index], i[index], road[index]
-            todo = index[(lower[index] <= margin[index] + CONTACT_TOLERANCE)
-                         & (ii < np.where(rr, first_off_i[kk], first_hit[kk]))]
-            gap[todo] = self._sat(q[todo], p[todo])
+            live = ii < np.where(rr, first_off_i[kk], first_hit[kk])
+            sure = index[live & certain[index]]  # overlaps the pre-filter proved
+            todo = index[live & ~certain[index] & (lower[index] <= margin[index] + CONTACT_TOLERANCE)]
+            gap[todo] = self._sat(q[todo], p[todo], all_bridges=False)
             computed[todo] = True
-            overlap = todo[gap[todo] <= 0.0]  # the SAT is exact for overlap: these pairs touch or intersect
+            # The SAT is exact for overlap: these pairs touch or intersect.
+            overlap = np.concatenate([sure, todo[gap[todo] <= 0.0]])
             on_road = road[overlap]
             np.minimum.at(first_hit, k[overlap[~on_road]], i[overlap[~on_road]])
             np.minimum.at(first_off_i, k[overlap[on_road]], i[overlap[on_road]])
         threshold = margin + CONTACT_TOLERANCE
-        overlapping = gap <= 0.0
-        near = computed & ~overlapping & (gap <= threshold)  # 0 < SAT gap <= threshold: FCL decides
-
-        sat_hit = overlapping & on_obstacle
+        near = computed & (gap > 0.0) & (gap <= threshold)  # 0 < SAT gap <= threshold: FCL decides
         owner = np.full(n_traj, -1)
         self._confirm_collisions(np.flatnonzero(near & on_obstacle), k, i, p, gap, margin, q, corners,
                                  first_hit, owner)
+        # The SAT gap of the proven overlaps in each first collision interval (for the owner and the clearance).
+        late = np.flatnonzero(certain & ~computed & on_obstacle & (i == first_hit[k]) & (owner[k] < 0))
+        gap[late] = self._sat(q[late], p[late], all_bridges=False)
+        computed[late] = True
+        overlapping = (gap <= 0.0) | certain
+        sat_hit = overlapping & on_obstacle
         # The obstacle of a collision the SAT decided: the deepest overlapping pair in that interval.
         decided = sat_hit & (i == first_hit[k]) & (owner[k] < 0)
+        full_gap = np.full(n_pairs, np.nan)  # the SAT gap with all 16 bridges (see _sat), where computed
         if np.any(decided):
             index = np.flatnonzero(decided)
-            index = index[np.lexsort((gap[index] - margin[index], k[index]))]
+            full_gap[index] = self._sat(q[index], p[index])
+            index = index[np.lexsort((full_gap[index] - margin[index], k[index]))]
             first_k, at = np.unique(k[index], return_index=True)
             owner[first_k] = world.part_obstacle[p[index[at]]]
         collides[:] = first_hit < n_intervals
@@ -822,9 +841,12 @@ class _Checker:
         self._update_bounds(margin_out, bound_out, k[examined], margin[examined], relative_turn[examined])
         clearance = np.full(n_traj, self.horizon)
         lower_value = np.maximum(lower - margin, sep)
-        done = examined & computed
-        np.minimum.at(clearance, k[done], np.maximum(gap[done] - margin[done], lower_value[done]))
-        self._lower_minimum(clearance, k, p, q, margin, lower_value, examined & ~computed)
+        # The decision's SAT gap (8 bridges) is a lower bound of the full one: with it the pair's value is
+        # bounded from below, and the full SAT runs only where that bound could lower the minimum.
+        done = examined & ~np.isnan(full_gap)
+        np.minimum.at(clearance, k[done], np.maximum(full_gap[done] - margin[done], lower_value[done]))
+        bound = np.where(computed, np.maximum(gap - margin, lower_value), lower_value)
+        self._lower_minimum(clearance, k, p, q, margin, bound, examined & ~done)
         far = np.flatnonzero((far_i <= first_hit[far_k]) & (far_sep < clearance[far_k]))
         if far.size:
             # The nearest far pair of each trajectory by its AABB first, then the others that may lower the min.
@@ -997,22 +1019,35 @@ class _Checker:
         margin = (ego_accel[k, i] + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0 + kink_pos + kink_psi * w0
         return np.concatenate([q0, q1], axis=1), margin, relative_turn
 
-    def _prefilter_gap(self, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    def _prefilter_gap(self, q: np.ndarray, p: np.ndarray, want_certain: bool = False):
         """Separation [m] of the relative sweep and its part along the part's two pre-filter axes: a lower
-        bound of the SAT gap (and so of the distance)."""
+        bound of the SAT gap (and so of the distance).  With ``want_certain`` also a (n,) bool that is True
+        where an overlap is certain without the SAT: a corner of the sweep inside a rectangle part, or a
+        sweep that straddles a road segment's line with its whole extent along the segment within it."""
         if len(p) == 0:
-            return np.zeros(0)
+            return (np.zeros(0), np.zeros(0, dtype=bool)) if want_certain else np.zeros(0)
         world = self.world
         axes, extent = world.prefilter_axes[p], world.prefilter_extent[p]  # (n, 2, 2) each
         qx, qy = q[..., 0].T, q[..., 1].T  # (8, n): point-major, so that min/max reduce over the first axis
         result = np.full(len(p), -np.inf)
+        inside = np.ones(qx.shape, dtype=bool)  # (8, n): corner within the extents along both axes
+        straddle = np.ones(len(p), dtype=bool)
         for a in range(2):
             proj = qx * axes[:, a, 0] + qy * axes[:, a, 1]  # (8, n)
-            np.maximum(result, extent[:, a, 0] - proj.max(axis=0), out=result)
-            np.maximum(result, proj.min(axis=0) - extent[:, a, 1], out=result)
-        return result
+            high, low = proj.max(axis=0), proj.min(axis=0)
+            np.maximum(result, extent[:, a, 0] - high, out=result)
+            np.maximum(result, low - extent[:, a, 1], out=result)
+            if want_certain:
+                inside &= (proj >= extent[:, a, 0]) & (proj <= extent[:, a, 1])
+                straddle &= (high >= extent[:, a, 0]) & (low <= extent[:, a, 1]) if a == 0 else (
+                    (low >= extent[:, a, 0]) & (high <= extent[:, a, 1]))
+        if not want_certain:
+            return result
+        kind = world.prefilter_kind[p]
+        certain = ((kind == 1) & inside.any(axis=0)) | ((kind == 2) & straddle)
+        return result, certain
 
-    def _sat(self, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    def _sat(self, q: np.ndarray, p: np.ndarray, all_bridges: bool = True) -> np.ndarray:
         """SAT gap [m] of each relative sweep conv(Q) (n, 8, 2) and its part p (n,): the largest separation
         along the edge normals of both, the bridge directions of the hull and, for discs, the centre-to-corner
         directions (a lower bound of the distance; <= 0 exactly when they intersect or touch)."""
@@ -1028,17 +1063,19 @@ class _Checker:
         # start turned by theta, corners in the same counter-clockwise order) overlap only for
         # b = a - kk (mod 4), kk in {floor(theta / 90 deg), that + 1}: 8 of the 16 bridges.  A bridge whose
         # normal is on the boundary of a cone is parallel to a rectangle edge, which is an axis anyway.
-        e0, e1 = q0[:, 1] - q0[:, 0], q1[:, 1] - q1[:, 0]
-        theta = np.arctan2(e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0], e0[:, 0] * e1[:, 0] + e0[:, 1] * e1[:, 1])
-        k_low = np.floor(theta / (0.5 * np.pi)).astype(np.int64)
-        corner = np.arange(4)
-        rows = np.arange(n)[:, None]
-        ego_axes = np.concatenate([
-            q0[:, 1:3] - q0[:, 0:2], q1[:, 1:3] - q1[:, 0:2],
-            q1[rows, (corner - k_low[:, None]) % 4] - q0,
-            q1[rows, (corner - k_low[:, None] - 1) % 4] - q0,
-        ], axis=1)
-        ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 12)
+        if all_bridges:  # the other 8 bridges add no hull edge, but often a better bound of the distance
+            bridges = (q1[:, None, :, :] - q0[:, :, None, :]).reshape(n, 16, 2)
+        else:
+            e0, e1 = q0[:, 1] - q0[:, 0], q1[:, 1] - q1[:, 0]
+            theta = np.arctan2(e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0],
+                               e0[:, 0] * e1[:, 0] + e0[:, 1] * e1[:, 1])
+            k_low = np.floor(theta / (0.5 * np.pi)).astype(np.int64)
+            corner = np.arange(4)
+            rows = np.arange(n)[:, None]
+            bridges = np.concatenate([q1[rows, (corner - k_low[:, None]) % 4] - q0,
+                                      q1[rows, (corner - k_low[:, None] - 1) % 4] - q0], axis=1)
+        ego_axes = np.concatenate([q0[:, 1:3] - q0[:, 0:2], q1[:, 1:3] - q1[:, 0:2], bridges], axis=1)
+        ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 12 or 20)
         qx, qy = q[..., 0].T, q[..., 1].T  # (8, n): point-major, so that min/max reduce over the first axis
         counts = world.part_count[p]
         groups = np.unique(counts)
