@@ -311,8 +311,7 @@ class TreePlanner:
         tail = chosen.completion[1:tail_steps + 1]
         tail_t = np.minimum(np.arange(1, tail_steps + 1) * dt, chosen.t_stop) + t0
         head_t = np.arange(node.path.shape[0]) * dt
-        times = np.round(np.concatenate([head_t, tail_t]), 12)  # k * dt without binary noise in the JSON
-        trajectory = np.column_stack([times, np.concatenate([node.path, tail])])
+        trajectory = np.column_stack([np.concatenate([head_t, tail_t]), np.concatenate([node.path, tail])])
         trajectory[-1, 4:] = 0.0  # exactly at rest
         steps = []
         for i, (b, s, duration) in enumerate(node.actions + ((chosen.b, chosen.s, chosen.t_stop),)):
