@@ -124,7 +124,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import fcl
@@ -141,6 +141,7 @@ DEFAULT_CLEARANCE_HORIZON = 2.0
 EGO_HALF_HEIGHT = 1.0  # [m], z half-extent of the ego prism: strictly more than the obstacles' so that 3D = 2D
 OBSTACLE_HALF_HEIGHT = 0.5  # [m]
 _FIRST_WINDOW = 6  # sample intervals of the first SAT round (from each trajectory's first near pair)
+_CHUNK = 6  # sample intervals per time chunk of the broad phase
 MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into triangles (keeps SAT arrays small)
 _ROAD = -1  # obstacle index of the road-boundary pseudo obstacle
 
@@ -229,6 +230,26 @@ def footprint_corners(poses: np.ndarray, length: float, width: float) -> np.ndar
     out[..., 2, 0], out[..., 2, 1] = x - a + b, y - e - f
     out[..., 3, 0], out[..., 3, 1] = x + a + b, y + e - f
     return out
+
+
+def _corners_and_boxes(poses: np.ndarray, length: float, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`footprint_corners` of poses (K, T, 3) and the corners' AABB per sample (K, T, 4): xmin, ymin,
+    xmax, ymax (the min and max of the same corner values)."""
+    cos_psi, sin_psi = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    a, b = 0.5 * length * cos_psi, 0.5 * width * sin_psi
+    e, f = 0.5 * length * sin_psi, 0.5 * width * cos_psi
+    x, y = poses[..., 0], poses[..., 1]
+    xs = (x + a - b, x - a - b, x - a + b, x + a + b)
+    ys = (y + e + f, y - e + f, y - e - f, y + e - f)
+    corners = np.empty((*poses.shape[:-1], 4, 2))
+    for v in range(4):
+        corners[..., v, 0], corners[..., v, 1] = xs[v], ys[v]
+    boxes = np.empty((*poses.shape[:-1], 4))
+    boxes[..., 0] = np.minimum(np.minimum(xs[0], xs[1]), np.minimum(xs[2], xs[3]))
+    boxes[..., 1] = np.minimum(np.minimum(ys[0], ys[1]), np.minimum(ys[2], ys[3]))
+    boxes[..., 2] = np.maximum(np.maximum(xs[0], xs[1]), np.maximum(xs[2], xs[3]))
+    boxes[..., 3] = np.maximum(np.maximum(ys[0], ys[1]), np.maximum(ys[2], ys[3]))
+    return corners, boxes
 
 
 def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
@@ -320,6 +341,7 @@ class _TimeGridCache:
     kink_heading: np.ndarray  # (N, T-1) [rad] deviation of the true heading from the chord
     part_boxes: np.ndarray  # (P, T-1, 4) world AABB of each part over each interval (xmin, ymin, xmax, ymax)
     part_total_boxes: np.ndarray  # (P, 4) union over the present intervals
+    derived: dict = field(default_factory=dict)  # broad-phase boxes per clearance horizon (_Checker._part_boxes)
 
 
 class CollisionWorld:
@@ -731,7 +753,7 @@ class _Checker:
             return CollisionReport(collides, first_time, ids, np.zeros(0), off_road, first_off, np.zeros(0),
                                    np.zeros(0), True, self.horizon)
 
-        corners = footprint_corners(self.poses, self.length, self.width)  # (K, T, 4, 2)
+        corners, sample_boxes = _corners_and_boxes(self.poses, self.length, self.width)  # (K, T, 4, 2), (K, T, 4)
         delta = self.poses[:, 1:] - self.poses[:, :-1]
         dpsi = np.abs(_wrap_angle(delta[..., 2]))  # (K, T-1)
         chord = np.hypot(delta[..., 0], delta[..., 1])
@@ -742,7 +764,7 @@ class _Checker:
         margin_out = ego_margin.max(axis=1)
         bound_out = (2.0 * ego_margin + 0.5 * self.half_diagonal * dpsi).max(axis=1) + CONTACT_TOLERANCE
 
-        k, i, p, sep = self._broad_phase(corners, ego_margin)
+        k, i, p, sep = self._broad_phase(sample_boxes, ego_margin)
         # Pairs within the contact threshold by their AABBs decide collisions; the others (obstacle pairs within
         # the clearance horizon only) matter for the clearance alone and are examined lazily below.
         contact = sep <= 0.0
@@ -890,70 +912,94 @@ class _Checker:
             pending[todo] = False
             np.minimum.at(clearance, k[todo], np.maximum(gap - margin[todo], lower_value[todo]))
 
-    def _broad_phase(self, corners: np.ndarray, ego_margin: np.ndarray
+    def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Broad-phase boxes of the parts, grown by the clearance horizon (obstacle parts only; the road needs
+        no clearance), empty (+inf, -inf) where the obstacle is absent or inactive: per interval (P, T-1, 4),
+        per time chunk of ``_CHUNK`` intervals (P, C, 4) and over all intervals (P, 4).  Cached on the grid."""
+        grid, world = self.grid, self.world
+        key = (self.horizon, self.active_obstacle.tobytes())
+        cached = grid.derived.get(key)
+        if cached is not None:
+            return cached
+        part_obstacle = world.part_obstacle
+        is_obstacle = part_obstacle >= 0
+        grow = np.where(is_obstacle, self.horizon, 0.0)
+        boxes = grid.part_boxes + grow[:, None, None] * np.array([-1.0, -1.0, 1.0, 1.0])
+        present = np.ones(boxes.shape[:2], dtype=bool)
+        present[is_obstacle] = (grid.interval_present[part_obstacle[is_obstacle]]
+                                & self.active_obstacle[part_obstacle[is_obstacle], None])
+        boxes[~present] = (np.inf, np.inf, -np.inf, -np.inf)
+        n_intervals = boxes.shape[1]
+        n_chunks = -(-n_intervals // _CHUNK)
+        padded = np.concatenate([boxes, np.repeat(boxes[:, -1:], n_chunks * _CHUNK - n_intervals, axis=1)], 1)
+        padded = padded.reshape(len(boxes), n_chunks, _CHUNK, 4)
+        chunks = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
+        totals = np.concatenate([chunks[..., :2].min(axis=1), chunks[..., 2:].max(axis=1)], axis=-1)
+        cached = grid.derived[key] = (boxes, chunks, totals)
+        if len(grid.derived) > 8:
+            grid.derived.pop(next(iter(grid.derived)))
+        return cached
+
+    def _broad_phase(self, sample_boxes: np.ndarray, ego_margin: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Candidate (trajectory, interval, part) triples whose AABBs overlap: the ego sweep AABB inflated by
         the contact threshold against the part's interval AABB inflated by the clearance horizon (obstacle
         parts only: the road needs no clearance), and their AABB separation [m] (<= 0: within contact reach;
-        a lower bound of the true distance of the ego and the part over the interval)."""
-        world, grid = self.world, self.grid
+        a lower bound of the true distance of the ego and the part over the interval).  Hierarchical: whole
+        trajectories against the parts' total boxes, then time chunks of ``_CHUNK`` intervals, then intervals."""
+        world = self.world
         part_obstacle = world.part_obstacle
         n_parts = len(part_obstacle)
         empty = np.zeros(0, dtype=np.int64)
         if n_parts == 0:
             return empty, empty, empty, np.zeros(0)
-        reach = ego_margin + CONTACT_TOLERANCE  # (K, T-1)
-        c = corners
-        sample_min = np.minimum(np.minimum(c[:, :, 0], c[:, :, 1]), np.minimum(c[:, :, 2], c[:, :, 3]))  # (K, T, 2)
-        sample_max = np.maximum(np.maximum(c[:, :, 0], c[:, :, 1]), np.maximum(c[:, :, 2], c[:, :, 3]))
-        sweep_min = np.minimum(sample_min[:, :-1], sample_min[:, 1:]) - reach[..., None]  # (K, T-1, 2)
-        sweep_max = np.maximum(sample_max[:, :-1], sample_max[:, 1:]) + reach[..., None]
         is_obstacle = part_obstacle >= 0
-        part_active = np.ones(n_parts, dtype=bool)
-        part_active[is_obstacle] = self.active_obstacle[part_obstacle[is_obstacle]]
         grow = np.where(is_obstacle, self.horizon, 0.0)
-        totals = grid.part_total_boxes + grow[:, None] * np.array([-1.0, -1.0, 1.0, 1.0])
-        traj_min, traj_max = sweep_min.min(axis=1), sweep_max.max(axis=1)  # (K, 2)
+        reach = ego_margin + CONTACT_TOLERANCE  # (K, T-1)
+        n_traj, n_intervals = reach.shape
+        sweep = np.empty((n_traj, n_intervals, 4))  # xmin, ymin, xmax, ymax of each inflated interval sweep
+        sweep[..., :2] = np.minimum(sample_boxes[:, :-1, :2], sample_boxes[:, 1:, :2]) - reach[..., None]
+        sweep[..., 2:] = np.maximum(sample_boxes[:, :-1, 2:], sample_boxes[:, 1:, 2:]) + reach[..., None]
+        n_chunks = -(-n_intervals // _CHUNK)
+        pad = n_chunks * _CHUNK - n_intervals
+        padded = np.concatenate([sweep, np.repeat(sweep[:, -1:], pad, axis=1)], 1).reshape(
+            n_traj, n_chunks, _CHUNK, 4)
+        chunk_sweep = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
+        traj_min, traj_max = chunk_sweep[..., :2].min(axis=1), chunk_sweep[..., 2:].max(axis=1)  # (K, 2)
+        boxes, chunk_boxes, totals = self._part_boxes()
         overlap = (
             (traj_min[:, None, 0] <= totals[None, :, 2]) & (traj_max[:, None, 0] >= totals[None, :, 0])
             & (traj_min[:, None, 1] <= totals[None, :, 3]) & (traj_max[:, None, 1] >= totals[None, :, 1])
-            & part_active[None, :]
         )
-        pair_k, pair_p = np.nonzero(overlap)
+        pair_k, pair_p = np.nonzero(overlap)  # (trajectory, part)
         if pair_k.size == 0:
             return empty, empty, empty, np.zeros(0)
+        # Time chunks of the overlapping (trajectory, part) pairs: rows of flattened arrays (np.take is much
+        # faster than multi-index gathers).
+        cs = np.take(chunk_sweep.reshape(-1, n_chunks * 4), pair_k, axis=0).reshape(-1, n_chunks, 4)
+        pb = np.take(chunk_boxes.reshape(-1, n_chunks * 4), pair_p, axis=0).reshape(-1, n_chunks, 4)
+        hit = (cs[..., 0] <= pb[..., 2]) & (cs[..., 2] >= pb[..., 0])
+        hit &= (cs[..., 1] <= pb[..., 3]) & (cs[..., 3] >= pb[..., 1])
+        which, chunk = np.nonzero(hit)
+        ck, cp = pair_k[which], pair_p[which]
+        # Intervals of the overlapping chunks (the padding beyond the last interval repeats it: dropped).
+        interval = np.minimum(chunk[:, None] * _CHUNK + np.arange(_CHUNK), n_intervals - 1)  # (m, _CHUNK)
+        ss = np.take(sweep.reshape(-1, 4), (ck[:, None] * n_intervals + interval).ravel(), axis=0)
+        pb = np.take(boxes.reshape(-1, 4), (cp[:, None] * n_intervals + interval).ravel(), axis=0)
+        hit = (ss[:, 0] <= pb[:, 2]) & (ss[:, 2] >= pb[:, 0])
+        hit &= (ss[:, 1] <= pb[:, 3]) & (ss[:, 3] >= pb[:, 1])
+        hit = hit.reshape(interval.shape)
+        if pad:
+            hit &= chunk[:, None] * _CHUNK + np.arange(_CHUNK) < n_intervals
+        which, step = np.nonzero(hit)
+        k, i, p = ck[which], interval[which, step], cp[which]
+        flat = np.flatnonzero(hit)
+        smin, smax = ss[flat, :2], ss[flat, 2:]
         moving_part = np.zeros(n_parts, dtype=bool)
         moving_part[is_obstacle] = ~world.is_static[part_obstacle[is_obstacle]]
-        out_k, out_i, out_p = [], [], []
-        static_pairs = ~moving_part[pair_p]
-        if np.any(static_pairs):  # static parts and the road: one box for all intervals, per overlapping pair
-            pk, pp = pair_k[static_pairs], pair_p[static_pairs]
-            boxes = grid.part_boxes[pp, 0] + grow[pp, None] * np.array([-1.0, -1.0, 1.0, 1.0])  # (n, 4)
-            smin, smax = sweep_min[pk], sweep_max[pk]  # (n, T-1, 2)
-            hit = (smin[..., 0] <= boxes[:, 2:3]) & (smax[..., 0] >= boxes[:, 0:1])
-            hit &= (smin[..., 1] <= boxes[:, 3:4]) & (smax[..., 1] >= boxes[:, 1:2])
-            which, interval = np.nonzero(hit)
-            out_k.append(pk[which])
-            out_i.append(interval)
-            out_p.append(pp[which])
-        moving = np.flatnonzero(moving_part & np.any(overlap, axis=0))
-        if moving.size:  # moving parts: time-major broadcast (intervals, trajectories, parts), no gathers
-            boxes = grid.part_boxes[moving].transpose(1, 0, 2)[:, None, :, :] + self.horizon * np.array(
-                [-1.0, -1.0, 1.0, 1.0])  # (T-1, 1, M, 4)
-            smin = sweep_min.transpose(1, 0, 2)[:, :, None, :]  # (T-1, K, 1, 2)
-            smax = sweep_max.transpose(1, 0, 2)[:, :, None, :]
-            hit = overlap[None, :, moving] & grid.interval_present[part_obstacle[moving]].T[:, None, :]
-            hit &= (smin[..., 0] <= boxes[..., 2]) & (smax[..., 0] >= boxes[..., 0])
-            hit &= (smin[..., 1] <= boxes[..., 3]) & (smax[..., 1] >= boxes[..., 1])
-            interval, which_k, which_m = np.nonzero(hit)
-            out_k.append(which_k)
-            out_i.append(interval)
-            out_p.append(moving[which_m])
-        k, i, p = np.concatenate(out_k), np.concatenate(out_i), np.concatenate(out_p)
         # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's box, [m]
         moving_pair = moving_part[p]
-        boxes = grid.part_boxes[p, np.where(moving_pair, i, 0)]  # (n, 4)
-        smin, smax = sweep_min[k, i], sweep_max[k, i]
+        boxes = np.take(self.grid.part_boxes.reshape(-1, 4), p * n_intervals + i, axis=0)  # (n, 4)
         sep = np.maximum(np.maximum(boxes[:, 0] - smax[:, 0], smin[:, 0] - boxes[:, 2]),
                          np.maximum(boxes[:, 1] - smax[:, 1], smin[:, 1] - boxes[:, 3]))
         fixed = np.flatnonzero(~moving_pair)
