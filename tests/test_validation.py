@@ -106,18 +106,22 @@ def test_every_primitive_type_is_tracked_within_the_thresholds():
     print("worst lateral error by type [m]:", {k: round(v, 3) for k, v in sorted(worst.items())})
 
 
-def test_a_curvature_jump_the_steering_cannot_follow_fails():
-    # straight for 0.5 s, then suddenly the tightest circle while braking gently from 10 m/s
-    dt, v0, a = 0.05, 10.0, -1.0
+def _curvature_jump(kappa_after: float, dt: float = 0.05, v0: float = 10.0, a: float = -1.0) -> np.ndarray:
+    """A plan that brakes gently, straight for 0.5 s and then on curvature ``kappa_after`` [1/m] at once:
+    (N, 6) t, x, y, psi, v, yaw_rate integrated by the trapezoidal rule."""
     t = np.arange(0.0, v0 / -a, dt)
     v = v0 + a * t
-    kappa = np.where(t < 0.5, 0.0, 1.0 / BMW.r_turn)
-    yaw = v * kappa
+    yaw = v * np.where(t < 0.5, 0.0, kappa_after)
     psi = np.concatenate([[0.0], np.cumsum(0.5 * (yaw[1:] + yaw[:-1]) * dt)])
     x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.cos(psi[1:]) + v[:-1] * np.cos(psi[:-1])) * dt)])
     y = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.sin(psi[1:]) + v[:-1] * np.sin(psi[:-1])) * dt)])
-    trajectory = np.column_stack([t, x, y, psi, v, yaw])
-    report = validate_trajectory(_open_scenario(State(0, 0, 0, v0, 0)), trajectory)
+    return np.column_stack([t, x, y, psi, v, yaw])
+
+
+def test_a_curvature_jump_the_steering_cannot_follow_fails():
+    # straight for 0.5 s, then suddenly the tightest circle while braking gently from 10 m/s
+    trajectory = _curvature_jump(1.0 / BMW.r_turn)
+    report = validate_trajectory(_open_scenario(State(0, 0, 0, 10.0, 0)), trajectory)
     assert not report.passed
     assert "lateral error" in report.reason and report.max_lateral_error > 0.5
 
@@ -134,16 +138,8 @@ def test_braking_harder_than_friction_allows_fails():
 
 def test_plan_clear_but_st_path_clipping_an_obstacle_fails():
     # a circle the plan avoids by construction but the ST vehicle, lagging behind a curvature jump, cuts
-    dt, v0, a = 0.05, 10.0, -1.0
-    t = np.arange(0.0, v0 / -a, dt)
-    v = v0 + a * t
-    kappa = np.where(t < 0.5, 0.0, 0.1)
-    yaw = v * kappa
-    psi = np.concatenate([[0.0], np.cumsum(0.5 * (yaw[1:] + yaw[:-1]) * dt)])
-    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.cos(psi[1:]) + v[:-1] * np.cos(psi[:-1])) * dt)])
-    y = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.sin(psi[1:]) + v[:-1] * np.sin(psi[:-1])) * dt)])
-    trajectory = np.column_stack([t, x, y, psi, v, yaw])
-    start = State(0, 0, 0, v0, 0)
+    trajectory = _curvature_jump(0.1)
+    start = State(0, 0, 0, 10.0, 0)
     sim = simulate_tracking(trajectory, BMW, st_parameters_for(BMW))
     assert np.max(np.abs(sim[:, 7])) > 1.0
     # a small post where the ST vehicle is when it first runs a footprint's width off the plan
