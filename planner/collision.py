@@ -465,17 +465,6 @@ class CollisionWorld:
                 box = {(x, y) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])}
                 if len(box) == 4 and {(float(x), float(y)) for x, y in v} == box:
                     self.prefilter_kind[p] = 1
-        # The same axes and extents in the world frame for static parts and road segments (for the broad
-        # phase's oriented test; rows of moving parts unused).
-        self.world_axes = self.prefilter_axes.copy()
-        self.world_extent = self.prefilter_extent.copy()
-        for p, j in enumerate(part_obstacle):
-            if j >= 0 and self.is_static[j]:
-                x, y, psi = self._static_pose(self.obstacles[j])
-                c, s = math.cos(psi), math.sin(psi)
-                axes = self.prefilter_axes[p] @ np.array([[c, s], [-s, c]])  # local axes turned to the world
-                self.world_axes[p] = axes
-                self.world_extent[p] = self.prefilter_extent[p] + (axes @ np.array([x, y]))[:, None]
         self._grid_cache: OrderedDict[bytes, _TimeGridCache] = OrderedDict()
 
     # -------------------------------------------------------------------------------------- construction
@@ -754,6 +743,9 @@ class _Checker:
                                    np.zeros(0), True, self.horizon)
 
         corners, sample_boxes = _corners_and_boxes(self.poses, self.length, self.width)  # (K, T, 4, 2), (K, T, 4)
+        # Flat per-sample pose data for the closed-form road pre-filter.
+        self._x, self._y = self.poses[..., 0].ravel(), self.poses[..., 1].ravel()
+        self._cos, self._sin = np.cos(self.poses[..., 2]).ravel(), np.sin(self.poses[..., 2]).ravel()
         delta = self.poses[:, 1:] - self.poses[:, :-1]
         dpsi = np.abs(_wrap_angle(delta[..., 2]))  # (K, T-1)
         chord = np.hypot(delta[..., 0], delta[..., 1])
@@ -782,13 +774,32 @@ class _Checker:
         has_q = np.zeros(n_pairs, dtype=bool)
         certain = np.zeros(n_pairs, dtype=bool)  # overlap proven by the pre-filter (no SAT needed to decide)
 
+        q_ready = np.zeros(n_pairs, dtype=bool)  # q filled (road pairs get it only when the SAT needs it)
+        n_samples = self.poses.shape[1]
+
         def prepare(index: np.ndarray) -> None:
             index = index[~has_q[index]]
+            if index.size == 0:
+                return
+            has_q[index] = True
+            on_road = road[index]
+            seg, obs = index[on_road], index[~on_road]
+            if obs.size:
+                q[obs], margin[obs], relative_turn[obs] = self._relative(
+                    corners, ego_accel, k[obs], i[obs], p[obs], dpsi, arc)
+                lower[obs], certain[obs] = self._prefilter_gap(q[obs], p[obs], want_certain=True)
+                q_ready[obs] = True
+            if seg.size:
+                rows = k[seg] * (n_intervals) + i[seg]
+                margin[seg] = np.take(ego_margin, rows)
+                relative_turn[seg] = np.take(dpsi, rows)
+                lower[seg], certain[seg] = self._road_prefilter(k[seg] * n_samples + i[seg], p[seg])
+
+        def ensure_q(index: np.ndarray) -> None:
+            index = index[~q_ready[index]]
             if index.size:
-                q[index], margin[index], relative_turn[index] = self._relative(
-                    corners, ego_accel, k[index], i[index], p[index], dpsi, arc)
-                lower[index], certain[index] = self._prefilter_gap(q[index], p[index], want_certain=True)
-                has_q[index] = True
+                q[index, :4], q[index, 4:] = corners[k[index], i[index]], corners[k[index], i[index] + 1]
+                q_ready[index] = True
 
         # ---- stage 1: the exact SAT on the pairs the pre-filter cannot separate within the contact threshold,
         # in rounds of ``_FIRST_WINDOW`` intervals from each trajectory's first candidate pair on, each round
@@ -818,6 +829,7 @@ class _Checker:
             live = ii < np.where(rr, first_off_i[kk], first_hit[kk])
             sure = index[live & certain[index]]  # overlaps the pre-filter proved
             todo = index[live & ~certain[index] & (lower[index] <= margin[index] + CONTACT_TOLERANCE)]
+            ensure_q(todo)
             gap[todo] = self._sat(q[todo], p[todo], all_bridges=False)
             computed[todo] = True
             # The SAT is exact for overlap: these pairs touch or intersect.
@@ -993,29 +1005,11 @@ class _Checker:
             hit &= chunk[:, None] * _CHUNK + np.arange(_CHUNK) < n_intervals
         which, step = np.nonzero(hit)
         k, i, p = ck[which], interval[which, step], cp[which]
+        # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's (ungrown) box, [m]
         flat = np.flatnonzero(hit)
-        smin, smax = ss[flat, :2], ss[flat, 2:]
-        moving_part = np.zeros(n_parts, dtype=bool)
-        moving_part[is_obstacle] = ~world.is_static[part_obstacle[is_obstacle]]
-        # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's box, [m]
-        moving_pair = moving_part[p]
-        boxes = np.take(self.grid.part_boxes.reshape(-1, 4), p * n_intervals + i, axis=0)  # (n, 4)
-        sep = np.maximum(np.maximum(boxes[:, 0] - smax[:, 0], smin[:, 0] - boxes[:, 2]),
-                         np.maximum(boxes[:, 1] - smax[:, 1], smin[:, 1] - boxes[:, 3]))
-        fixed = np.flatnonzero(~moving_pair)
-        if fixed.size:
-            # Static parts and road segments: also the separation of the inflated sweep box and the part along
-            # the part's two world-frame pre-filter axes (a lower bound of the distance as well).
-            centre, half = 0.5 * (smax[fixed] + smin[fixed]), 0.5 * (smax[fixed] - smin[fixed])
-            fp = p[fixed]
-            axes, extent = world.world_axes[fp], world.world_extent[fp]  # (m, 2, 2)
-            proj = axes[..., 0] * centre[:, None, 0] + axes[..., 1] * centre[:, None, 1]  # (m, 2)
-            radius = np.abs(axes[..., 0]) * half[:, None, 0] + np.abs(axes[..., 1]) * half[:, None, 1]
-            oriented = np.maximum(extent[..., 0] - proj - radius, proj - radius - extent[..., 1]).max(axis=1)
-            sep[fixed] = np.maximum(sep[fixed], oriented)
-            keep = sep <= grow[p]
-            if not np.all(keep):
-                k, i, p, sep = k[keep], i[keep], p[keep], sep[keep]
+        s, box = np.take(ss, flat, axis=0), np.take(pb, flat, axis=0)
+        sep = np.maximum(np.maximum(box[:, 0] - s[:, 2], s[:, 0] - box[:, 2]),
+                         np.maximum(box[:, 1] - s[:, 3], s[:, 1] - box[:, 3])) + grow[p]
         return k, i, p, sep
 
     def _relative(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
@@ -1091,6 +1085,35 @@ class _Checker:
             return result
         kind = world.prefilter_kind[p]
         certain = ((kind == 1) & inside.any(axis=0)) | ((kind == 2) & straddle)
+        return result, certain
+
+    def _road_prefilter(self, rows: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_prefilter_gap` (with the certain-overlap flags) for road segments p (n,) and the intervals
+        starting at the flat sample indices ``rows`` (k * T + i), in closed form: the footprint's projection on
+        a unit axis a is centre . a +- (length |a . u| + width |a . v|) / 2 (u, v its axes), and the sweep's
+        is the union over the two samples; no corner gathers."""
+        world = self.world
+        axes = np.take(world.prefilter_axes.reshape(-1, 4), p, axis=0)  # (n, 4): a0x, a0y, a1x, a1y
+        extent = np.take(world.prefilter_extent.reshape(-1, 4), p, axis=0)  # (n, 4): lo0, hi0, lo1, hi1
+        half_l, half_w = 0.5 * self.length, 0.5 * self.width
+        lows, highs = [], []
+        for a in range(2):
+            ax, ay = axes[:, 2 * a], axes[:, 2 * a + 1]
+            low, high = np.inf, -np.inf
+            for r in (rows, rows + 1):
+                x, y = np.take(self._x, r), np.take(self._y, r)
+                c, s = np.take(self._cos, r), np.take(self._sin, r)
+                centre = x * ax + y * ay
+                radius = half_l * np.abs(c * ax + s * ay) + half_w * np.abs(c * ay - s * ax)
+                low, high = np.minimum(low, centre - radius), np.maximum(high, centre + radius)
+            lows.append(low)
+            highs.append(high)
+        result = np.maximum(np.maximum(extent[:, 0] - highs[0], lows[0] - extent[:, 1]),
+                            np.maximum(extent[:, 2] - highs[1], lows[1] - extent[:, 3]))
+        # Certain: the sweep straddles the segment's line (axis 0, the normal) and lies within its extent
+        # along the segment (axis 1), so the line crosses it within the segment.
+        certain = ((highs[0] >= extent[:, 0]) & (lows[0] <= extent[:, 1])
+                   & (lows[1] >= extent[:, 2]) & (highs[1] <= extent[:, 3]))
         return result, certain
 
     def _sat(self, q: np.ndarray, p: np.ndarray, all_bridges: bool = True) -> np.ndarray:
