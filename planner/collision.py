@@ -232,24 +232,29 @@ def footprint_corners(poses: np.ndarray, length: float, width: float) -> np.ndar
     return out
 
 
-def _corners_and_boxes(poses: np.ndarray, length: float, width: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`footprint_corners` of poses (K, T, 3) and the corners' AABB per sample (K, T, 4): xmin, ymin,
-    xmax, ymax (the min and max of the same corner values)."""
-    cos_psi, sin_psi = np.cos(poses[..., 2]), np.sin(poses[..., 2])
-    a, b = 0.5 * length * cos_psi, 0.5 * width * sin_psi
-    e, f = 0.5 * length * sin_psi, 0.5 * width * cos_psi
-    x, y = poses[..., 0], poses[..., 1]
-    xs = (x + a - b, x - a - b, x - a + b, x + a + b)
-    ys = (y + e + f, y - e + f, y - e - f, y + e - f)
-    corners = np.empty((*poses.shape[:-1], 4, 2))
-    for v in range(4):
-        corners[..., v, 0], corners[..., v, 1] = xs[v], ys[v]
+class _LazyCorners:
+    """``corners[index]`` = :func:`footprint_corners` of ``poses[index]``, computed when asked for."""
+
+    def __init__(self, poses: np.ndarray, length: float, width: float) -> None:
+        self.poses, self.length, self.width = poses, length, width
+
+    def __getitem__(self, index: Any) -> np.ndarray:
+        return footprint_corners(self.poses[index], self.length, self.width)
+
+
+def _sample_boxes(poses: np.ndarray, cos_psi: np.ndarray, sin_psi: np.ndarray, length: float, width: float
+                  ) -> np.ndarray:
+    """World AABB (xmin, ymin, xmax, ymax) of the footprint at each pose (..., 3) -> (..., 4), [m]: centre +-
+    the half extents (|cos| l + |sin| w, |sin| l + |cos| w) / 2, widened by 1e-12 relative (rounding)."""
+    hx = 0.5 * (length * np.abs(cos_psi) + width * np.abs(sin_psi))
+    hy = 0.5 * (length * np.abs(sin_psi) + width * np.abs(cos_psi))
+    slack = 1e-12 * (1.0 + np.abs(poses[..., 0]) + np.abs(poses[..., 1]) + length + width)
     boxes = np.empty((*poses.shape[:-1], 4))
-    boxes[..., 0] = np.minimum(np.minimum(xs[0], xs[1]), np.minimum(xs[2], xs[3]))
-    boxes[..., 1] = np.minimum(np.minimum(ys[0], ys[1]), np.minimum(ys[2], ys[3]))
-    boxes[..., 2] = np.maximum(np.maximum(xs[0], xs[1]), np.maximum(xs[2], xs[3]))
-    boxes[..., 3] = np.maximum(np.maximum(ys[0], ys[1]), np.maximum(ys[2], ys[3]))
-    return corners, boxes
+    boxes[..., 0] = poses[..., 0] - hx - slack
+    boxes[..., 1] = poses[..., 1] - hy - slack
+    boxes[..., 2] = poses[..., 0] + hx + slack
+    boxes[..., 3] = poses[..., 1] + hy + slack
+    return boxes
 
 
 def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
@@ -742,12 +747,16 @@ class _Checker:
             return CollisionReport(collides, first_time, ids, np.zeros(0), off_road, first_off, np.zeros(0),
                                    np.zeros(0), True, self.horizon)
 
-        corners, sample_boxes = _corners_and_boxes(self.poses, self.length, self.width)  # (K, T, 4, 2), (K, T, 4)
-        # Flat per-sample pose data for the closed-form road pre-filter.
+        # Flat per-sample pose data (np.take gathers), the corners' AABB per sample and corners on demand.
+        cos_psi, sin_psi = np.cos(self.poses[..., 2]), np.sin(self.poses[..., 2])
         self._x, self._y = self.poses[..., 0].ravel(), self.poses[..., 1].ravel()
-        self._cos, self._sin = np.cos(self.poses[..., 2]).ravel(), np.sin(self.poses[..., 2]).ravel()
+        self._cos, self._sin = cos_psi.ravel(), sin_psi.ravel()
+        sample_boxes = _sample_boxes(self.poses, cos_psi, sin_psi, self.length, self.width)  # (K, T, 4)
+        corners = _LazyCorners(self.poses, self.length, self.width)
         delta = self.poses[:, 1:] - self.poses[:, :-1]
-        dpsi = np.abs(_wrap_angle(delta[..., 2]))  # (K, T-1)
+        signed_dpsi = _wrap_angle(delta[..., 2])
+        self._signed_dpsi = signed_dpsi.ravel()
+        dpsi = np.abs(signed_dpsi)  # (K, T-1)
         chord = np.hypot(delta[..., 0], delta[..., 1])
         half_turn = 0.5 * dpsi
         arc = chord * np.where(half_turn > 1e-9, half_turn / np.maximum(np.sin(half_turn), 1e-300), 1.0)
@@ -842,10 +851,6 @@ class _Checker:
         owner = np.full(n_traj, -1)
         self._confirm_collisions(np.flatnonzero(near & on_obstacle), k, i, p, gap, margin, q, corners,
                                  first_hit, owner)
-        # The SAT gap of the proven overlaps in each first collision interval (for the owner and the clearance).
-        late = np.flatnonzero(certain & ~computed & on_obstacle & (i == first_hit[k]) & (owner[k] < 0))
-        gap[late] = self._sat(q[late], p[late], all_bridges=False)
-        computed[late] = True
         overlapping = (gap <= 0.0) | certain
         sat_hit = overlapping & on_obstacle
         # The obstacle of a collision the SAT decided: the deepest overlapping pair in that interval.
@@ -1034,30 +1039,59 @@ class _Checker:
                 corners, ego_accel, k[rest], i[rest], p[rest], dpsi, arc)
         return q, margin, relative_turn
 
-    def _relative_to_obstacles(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
+    def _relative_to_obstacles(self, corners: Any, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
                                p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray
                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`_relative` for obstacle parts (no road segments)."""
+        """:meth:`_relative` for obstacle parts (no road segments): the corners come straight from the poses
+        (the ego centre in the obstacle frame plus the footprint turned by the relative heading), gathered
+        from flat arrays."""
         world, grid = self.world, self.grid
-        if len(k) == 0:
+        n = len(k)
+        if n == 0:
             return np.zeros((0, 8, 2)), np.zeros(0), np.zeros(0)
+        flat = grid.derived.get("flat")
+        if flat is None:
+            poses = grid.poses
+            flat = grid.derived["flat"] = (
+                poses[..., 0].ravel(), poses[..., 1].ravel(), poses[..., 2].ravel(),
+                np.cos(poses[..., 2]).ravel(), np.sin(poses[..., 2]).ravel(),
+                grid.kink_position.ravel(), grid.kink_heading.ravel())
+        obs_x, obs_y, obs_psi, obs_cos, obs_sin, kink_position, kink_heading = flat
+        n_samples = self.poses.shape[1]
         j = world.part_obstacle[p]
-        pose0, pose1 = grid.poses[j, i], grid.poses[j, i + 1]
-        kink_pos, kink_psi = grid.kink_position[j, i], grid.kink_heading[j, i]
-        q0 = self._to_local(corners[k, i], pose0)  # (n, 4, 2)
-        q1 = self._to_local(corners[k, i + 1], pose1)
+        rows, obs_rows = k * n_samples + i, j * n_samples + i
+        interval_rows, obs_interval_rows = k * (n_samples - 1) + i, j * (n_samples - 1) + i
+        half_l, half_w = 0.5 * self.length, 0.5 * self.width
+        q = np.empty((n, 8, 2))
+        centre = []
+        for end in range(2):
+            r, o = rows + end, obs_rows + end
+            dx, dy = np.take(self._x, r) - np.take(obs_x, o), np.take(self._y, r) - np.take(obs_y, o)
+            c, s = np.take(self._cos, r), np.take(self._sin, r)
+            oc, os_ = np.take(obs_cos, o), np.take(obs_sin, o)
+            x, y = oc * dx + os_ * dy, oc * dy - os_ * dx  # ego centre in the obstacle frame
+            cr, sr = c * oc + s * os_, s * oc - c * os_  # cos, sin of the relative heading
+            a, b, e, f = half_l * cr, half_w * sr, half_l * sr, half_w * cr
+            v = 4 * end
+            q[:, v, 0], q[:, v, 1] = x + a - b, y + e + f
+            q[:, v + 1, 0], q[:, v + 1, 1] = x - a - b, y - e + f
+            q[:, v + 2, 0], q[:, v + 2, 1] = x - a + b, y - e - f
+            q[:, v + 3, 0], q[:, v + 3, 1] = x + a + b, y + e - f
+            centre.append(np.take(obs_x, o))
+            centre.append(np.take(obs_y, o))
         # Margin of the relative sweep (module docstring).
-        signed_dphi = pose1[:, 2] - pose0[:, 2]
+        signed_dphi = np.take(obs_psi, obs_rows + 1) - np.take(obs_psi, obs_rows)
         dphi = np.abs(signed_dphi)
-        ego_turn = _wrap_angle(self.poses[k, i + 1, 2] - self.poses[k, i, 2])
-        relative_turn = np.abs(ego_turn - signed_dphi)
-        travel = np.hypot(*(pose1[:, :2] - pose0[:, :2]).T)
-        w1 = arc[k, i] + self.half_diagonal * dpsi[k, i] + travel
-        radius = np.hypot(q0[..., 0], q0[..., 1]) + np.hypot(q1[..., 0], q1[..., 1])  # (n, 4)
+        relative_turn = np.abs(np.take(self._signed_dpsi, interval_rows) - signed_dphi)
+        travel = np.hypot(centre[2] - centre[0], centre[3] - centre[1])
+        w1 = np.take(arc, interval_rows) + self.half_diagonal * np.take(dpsi, interval_rows) + travel
+        norm = np.hypot(q[..., 0], q[..., 1])  # (n, 8)
+        radius = norm[:, :4] + norm[:, 4:]
         radius = np.maximum(np.maximum(radius[:, 0], radius[:, 1]), np.maximum(radius[:, 2], radius[:, 3]))
         w0 = 0.5 * radius + 0.5 * w1
-        margin = (ego_accel[k, i] + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0 + kink_pos + kink_psi * w0
-        return np.concatenate([q0, q1], axis=1), margin, relative_turn
+        margin = ((np.take(ego_accel, interval_rows) + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0
+                  + np.take(kink_position, obs_interval_rows) + np.take(kink_heading, obs_interval_rows) * w0)
+        return q, margin, relative_turn
 
     def _prefilter_gap(self, q: np.ndarray, p: np.ndarray, want_certain: bool = False):
         """Separation [m] of the relative sweep and its part along the part's two pre-filter axes: a lower
