@@ -244,16 +244,16 @@ class _LazyCorners:
 
 def _sample_boxes(poses: np.ndarray, cos_psi: np.ndarray, sin_psi: np.ndarray, length: float, width: float
                   ) -> np.ndarray:
-    """World AABB (xmin, ymin, xmax, ymax) of the footprint at each pose (..., 3) -> (..., 4), [m]: centre +-
+    """World AABB (xmin, ymin, xmax, ymax) of the footprint at each pose (..., 3) -> (4, ...), [m]: centre +-
     the half extents (|cos| l + |sin| w, |sin| l + |cos| w) / 2, widened by 1e-12 relative (rounding)."""
     hx = 0.5 * (length * np.abs(cos_psi) + width * np.abs(sin_psi))
     hy = 0.5 * (length * np.abs(sin_psi) + width * np.abs(cos_psi))
     slack = 1e-12 * (1.0 + np.abs(poses[..., 0]) + np.abs(poses[..., 1]) + length + width)
-    boxes = np.empty((*poses.shape[:-1], 4))
-    boxes[..., 0] = poses[..., 0] - hx - slack
-    boxes[..., 1] = poses[..., 1] - hy - slack
-    boxes[..., 2] = poses[..., 0] + hx + slack
-    boxes[..., 3] = poses[..., 1] + hy + slack
+    boxes = np.empty((4, *poses.shape[:-1]))  # component-major
+    boxes[0] = poses[..., 0] - hx - slack
+    boxes[1] = poses[..., 1] - hy - slack
+    boxes[2] = poses[..., 0] + hx + slack
+    boxes[3] = poses[..., 1] + hy + slack
     return boxes
 
 
@@ -751,7 +751,7 @@ class _Checker:
         cos_psi, sin_psi = np.cos(self.poses[..., 2]), np.sin(self.poses[..., 2])
         self._x, self._y = self.poses[..., 0].ravel(), self.poses[..., 1].ravel()
         self._cos, self._sin = cos_psi.ravel(), sin_psi.ravel()
-        sample_boxes = _sample_boxes(self.poses, cos_psi, sin_psi, self.length, self.width)  # (K, T, 4)
+        sample_boxes = _sample_boxes(self.poses, cos_psi, sin_psi, self.length, self.width)  # (4, K, T)
         corners = _LazyCorners(self.poses, self.length, self.width)
         delta = self.poses[:, 1:] - self.poses[:, :-1]
         signed_dpsi = _wrap_angle(delta[..., 2])
@@ -931,8 +931,9 @@ class _Checker:
 
     def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Broad-phase boxes of the parts, grown by the clearance horizon (obstacle parts only; the road needs
-        no clearance), empty (+inf, -inf) where the obstacle is absent or inactive: per interval (P, T-1, 4),
-        per time chunk of ``_CHUNK`` intervals (P, C, 4) and over all intervals (P, 4).  Cached on the grid."""
+        no clearance), empty (+inf, -inf) where the obstacle is absent or inactive, as lists of the 4 components
+        (xmin, ymin, xmax, ymax): per interval (P * (T-1),) flat, per time chunk of ``_CHUNK`` intervals (P, C)
+        and over all intervals (P,).  Cached on the grid."""
         grid, world = self.grid, self.world
         key = (self.horizon, self.active_obstacle.tobytes())
         cached = grid.derived.get(key)
@@ -952,7 +953,11 @@ class _Checker:
         padded = padded.reshape(len(boxes), n_chunks, _CHUNK, 4)
         chunks = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
         totals = np.concatenate([chunks[..., :2].min(axis=1), chunks[..., 2:].max(axis=1)], axis=-1)
-        cached = grid.derived[key] = (boxes, chunks, totals)
+        # Component-major (4, P, ...), flattened per component for np.take.
+        cached = grid.derived[key] = (
+            [np.ascontiguousarray(boxes[..., c]).ravel() for c in range(4)],
+            [np.ascontiguousarray(chunks[..., c]) for c in range(4)],
+            [np.ascontiguousarray(totals[..., c]) for c in range(4)])
         if len(grid.derived) > 8:
             grid.derived.pop(next(iter(grid.derived)))
         return cached
@@ -974,47 +979,49 @@ class _Checker:
         grow = np.where(is_obstacle, self.horizon, 0.0)
         reach = ego_margin + CONTACT_TOLERANCE  # (K, T-1)
         n_traj, n_intervals = reach.shape
-        sweep = np.empty((n_traj, n_intervals, 4))  # xmin, ymin, xmax, ymax of each inflated interval sweep
-        sweep[..., :2] = np.minimum(sample_boxes[:, :-1, :2], sample_boxes[:, 1:, :2]) - reach[..., None]
-        sweep[..., 2:] = np.maximum(sample_boxes[:, :-1, 2:], sample_boxes[:, 1:, 2:]) + reach[..., None]
+        sb = sample_boxes  # (4, K, T)
+        # Inflated interval sweep boxes, component-major (4, K, T-1).
+        sweep = np.concatenate([np.minimum(sb[:2, :, :-1], sb[:2, :, 1:]) - reach,
+                                np.maximum(sb[2:, :, :-1], sb[2:, :, 1:]) + reach])
         n_chunks = -(-n_intervals // _CHUNK)
         pad = n_chunks * _CHUNK - n_intervals
-        padded = np.concatenate([sweep, np.repeat(sweep[:, -1:], pad, axis=1)], 1).reshape(
-            n_traj, n_chunks, _CHUNK, 4)
-        chunk_sweep = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
-        traj_min, traj_max = chunk_sweep[..., :2].min(axis=1), chunk_sweep[..., 2:].max(axis=1)  # (K, 2)
+        padded = np.concatenate([sweep, np.repeat(sweep[..., -1:], pad, axis=-1)], axis=-1).reshape(
+            4, n_traj, n_chunks, _CHUNK)
+        chunk_sweep = np.concatenate([padded[:2].min(axis=-1), padded[2:].max(axis=-1)])  # (4, K, C)
+        traj = np.concatenate([chunk_sweep[:2].min(axis=-1), chunk_sweep[2:].max(axis=-1)])  # (4, K)
         boxes, chunk_boxes, totals = self._part_boxes()
         overlap = (
-            (traj_min[:, None, 0] <= totals[None, :, 2]) & (traj_max[:, None, 0] >= totals[None, :, 0])
-            & (traj_min[:, None, 1] <= totals[None, :, 3]) & (traj_max[:, None, 1] >= totals[None, :, 1])
+            (traj[0][:, None] <= totals[2]) & (traj[2][:, None] >= totals[0])
+            & (traj[1][:, None] <= totals[3]) & (traj[3][:, None] >= totals[1])
         )
         pair_k, pair_p = np.nonzero(overlap)  # (trajectory, part)
         if pair_k.size == 0:
             return empty, empty, empty, np.zeros(0)
-        # Time chunks of the overlapping (trajectory, part) pairs: rows of flattened arrays (np.take is much
-        # faster than multi-index gathers).
-        cs = np.take(chunk_sweep.reshape(-1, n_chunks * 4), pair_k, axis=0).reshape(-1, n_chunks, 4)
-        pb = np.take(chunk_boxes.reshape(-1, n_chunks * 4), pair_p, axis=0).reshape(-1, n_chunks, 4)
-        hit = (cs[..., 0] <= pb[..., 2]) & (cs[..., 2] >= pb[..., 0])
-        hit &= (cs[..., 1] <= pb[..., 3]) & (cs[..., 3] >= pb[..., 1])
+        # Time chunks of the overlapping (trajectory, part) pairs (np.take rows: much faster than
+        # multi-index gathers).
+        cs = [np.take(chunk_sweep[c], pair_k, axis=0) for c in range(4)]  # (n, C) each
+        pb = [np.take(chunk_boxes[c], pair_p, axis=0) for c in range(4)]
+        hit = (cs[0] <= pb[2]) & (cs[2] >= pb[0])
+        hit &= (cs[1] <= pb[3]) & (cs[3] >= pb[1])
         which, chunk = np.nonzero(hit)
         ck, cp = pair_k[which], pair_p[which]
         # Intervals of the overlapping chunks (the padding beyond the last interval repeats it: dropped).
         interval = np.minimum(chunk[:, None] * _CHUNK + np.arange(_CHUNK), n_intervals - 1)  # (m, _CHUNK)
-        ss = np.take(sweep.reshape(-1, 4), (ck[:, None] * n_intervals + interval).ravel(), axis=0)
-        pb = np.take(boxes.reshape(-1, 4), (cp[:, None] * n_intervals + interval).ravel(), axis=0)
-        hit = (ss[:, 0] <= pb[:, 2]) & (ss[:, 2] >= pb[:, 0])
-        hit &= (ss[:, 1] <= pb[:, 3]) & (ss[:, 3] >= pb[:, 1])
-        hit = hit.reshape(interval.shape)
+        rows = ck[:, None] * n_intervals + interval
+        part_rows = cp[:, None] * n_intervals + interval
+        ss = [np.take(sweep[c], rows) for c in range(4)]  # sweep[c] is (K, T-1): take on the flat index
+        pb = [np.take(boxes[c], part_rows) for c in range(4)]
+        hit = (ss[0] <= pb[2]) & (ss[2] >= pb[0])
+        hit &= (ss[1] <= pb[3]) & (ss[3] >= pb[1])
         if pad:
             hit &= chunk[:, None] * _CHUNK + np.arange(_CHUNK) < n_intervals
         which, step = np.nonzero(hit)
         k, i, p = ck[which], interval[which, step], cp[which]
         # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's (ungrown) box, [m]
-        flat = np.flatnonzero(hit)
-        s, box = np.take(ss, flat, axis=0), np.take(pb, flat, axis=0)
-        sep = np.maximum(np.maximum(box[:, 0] - s[:, 2], s[:, 0] - box[:, 2]),
-                         np.maximum(box[:, 1] - s[:, 3], s[:, 1] - box[:, 3])) + grow[p]
+        s = [x[which, step] for x in ss]
+        box = [x[which, step] for x in pb]
+        sep = np.maximum(np.maximum(box[0] - s[2], s[0] - box[2]),
+                         np.maximum(box[1] - s[3], s[1] - box[3])) + grow[p]
         return k, i, p, sep
 
     def _relative(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
