@@ -987,7 +987,10 @@ class _Checker:
         pad = n_chunks * _CHUNK - n_intervals
         padded = np.concatenate([sweep, np.repeat(sweep[..., -1:], pad, axis=-1)], axis=-1).reshape(
             4, n_traj, n_chunks, _CHUNK)
-        chunk_sweep = np.concatenate([padded[:2].min(axis=-1), padded[2:].max(axis=-1)])  # (4, K, C)
+        low, high = padded[:2, ..., 0], padded[2:, ..., 0]
+        for step in range(1, _CHUNK):  # elementwise over the chunk (faster than a reduction of 6)
+            low, high = np.minimum(low, padded[:2, ..., step]), np.maximum(high, padded[2:, ..., step])
+        chunk_sweep = np.concatenate([low, high])  # (4, K, C)
         traj = np.concatenate([chunk_sweep[:2].min(axis=-1), chunk_sweep[2:].max(axis=-1)])  # (4, K)
         boxes, chunk_boxes, totals = self._part_boxes()
         overlap = (
