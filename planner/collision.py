@@ -1095,7 +1095,7 @@ class _Checker:
         relative_turn = np.abs(np.take(self._signed_dpsi, interval_rows) - signed_dphi)
         travel = np.hypot(centre[2] - centre[0], centre[3] - centre[1])
         w1 = np.take(arc, interval_rows) + self.half_diagonal * np.take(dpsi, interval_rows) + travel
-        norm = np.hypot(q[..., 0], q[..., 1])  # (n, 8)
+        norm = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2)  # (n, 8)
         radius = norm[:, :4] + norm[:, 4:]
         radius = np.maximum(np.maximum(radius[:, 0], radius[:, 1]), np.maximum(radius[:, 2], radius[:, 3]))
         w0 = 0.5 * radius + 0.5 * w1
@@ -1112,7 +1112,8 @@ class _Checker:
             return (np.zeros(0), np.zeros(0, dtype=bool)) if want_certain else np.zeros(0)
         world = self.world
         axes, extent = world.prefilter_axes[p], world.prefilter_extent[p]  # (n, 2, 2) each
-        qx, qy = q[..., 0].T, q[..., 1].T  # (8, n): point-major, so that min/max reduce over the first axis
+        qx = np.ascontiguousarray(q[..., 0].T)  # (8, n): point-major and C-contiguous, so that min/max
+        qy = np.ascontiguousarray(q[..., 1].T)  # reduce over the first axis (30 times faster than otherwise)
         result = np.full(len(p), -np.inf)
         inside = np.ones(qx.shape, dtype=bool)  # (8, n): corner within the extents along both axes
         straddle = np.ones(len(p), dtype=bool)
@@ -1189,7 +1190,8 @@ class _Checker:
                                       q1[rows, (corner - k_low[:, None] - 1) % 4] - q0], axis=1)
         ego_axes = np.concatenate([q0[:, 1:3] - q0[:, 0:2], q1[:, 1:3] - q1[:, 0:2], bridges], axis=1)
         ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 12 or 20)
-        qx, qy = q[..., 0].T, q[..., 1].T  # (8, n): point-major, so that min/max reduce over the first axis
+        qx = np.ascontiguousarray(q[..., 0].T)  # (8, n): point-major and C-contiguous, so that min/max
+        qy = np.ascontiguousarray(q[..., 1].T)  # reduce over the first axis (30 times faster than otherwise)
         counts = world.part_count[p]
         groups = np.unique(counts)
         for count in groups:
