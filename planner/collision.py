@@ -459,6 +459,11 @@ class CollisionWorld:
             self.prefilter_axes[p] = axes
             self.prefilter_extent[p, :, 0] = proj.min(axis=0) - r
             self.prefilter_extent[p, :, 1] = proj.max(axis=0) + r
+        # Road segments' end points (P, 4): ax, ay, bx, by (zeros for other parts).
+        self.segment_ends = np.zeros((len(part_vertices), 4))
+        for p, v in enumerate(part_vertices):
+            if part_obstacle[p] == _ROAD:
+                self.segment_ends[p] = v.ravel()
         # Parts for the certain-overlap test of the pre-filter: 1 = the part is the box of its pre-filter
         # extents (rectangles), 2 = a road segment (zero extent along its normal), 0 = neither.
         self.prefilter_kind = np.zeros(len(part_vertices), dtype=np.int64)
@@ -765,7 +770,14 @@ class _Checker:
         margin_out = ego_margin.max(axis=1)
         bound_out = (2.0 * ego_margin + 0.5 * self.half_diagonal * dpsi).max(axis=1) + CONTACT_TOLERANCE
 
-        k, i, p, sep = self._broad_phase(sample_boxes, ego_margin)
+        road_limit = None  # last interval whose road pairs can matter, per trajectory
+        if world.road_geometry is not None:
+            # A centre outside the road at sample s (the start inside) means that the sweep touches the boundary
+            # in some interval < s: the road pairs after it are not needed.
+            inside = shapely.contains_xy(world.road_geometry, self.poses[..., 0], self.poses[..., 1])  # (K, T)
+            start_inside = inside[:, 0]
+            road_limit = np.where(inside.all(axis=1), n_intervals - 1, np.argmin(inside, axis=1) - 1)
+        k, i, p, sep = self._broad_phase(sample_boxes, ego_margin, road_limit)
         # Pairs within the contact threshold by their AABBs decide collisions; the others (obstacle pairs within
         # the clearance horizon only) matter for the clearance alone and are examined lazily below.
         contact = sep <= 0.0
@@ -816,7 +828,6 @@ class _Checker:
         # give the owner, the clearance and the margins) or before its first off-road interval (road).
         first_off_i = np.full(n_traj, n_intervals)  # interval of the first off-road sweep (n_intervals: none)
         if world.road_geometry is not None:
-            start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
             first_off_i[~start_inside] = 0  # reported at t[0]
         gap = np.full(n_pairs, np.inf)
         computed = np.zeros(n_pairs, dtype=bool)
@@ -962,7 +973,7 @@ class _Checker:
             grid.derived.pop(next(iter(grid.derived)))
         return cached
 
-    def _broad_phase(self, sample_boxes: np.ndarray, ego_margin: np.ndarray
+    def _broad_phase(self, sample_boxes: np.ndarray, ego_margin: np.ndarray, road_limit: np.ndarray | None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Candidate (trajectory, interval, part) triples whose AABBs overlap: the ego sweep AABB inflated by
         the contact threshold against the part's interval AABB inflated by the clearance horizon (obstacle
@@ -1006,6 +1017,9 @@ class _Checker:
         pb = [np.take(chunk_boxes[c], pair_p, axis=0) for c in range(4)]
         hit = (cs[0] <= pb[2]) & (cs[2] >= pb[0])
         hit &= (cs[1] <= pb[3]) & (cs[3] >= pb[1])
+        if road_limit is not None:  # road pairs only up to each trajectory's road limit
+            on_road = part_obstacle[pair_p] == _ROAD
+            hit[on_road] &= np.arange(n_chunks) * _CHUNK <= road_limit[pair_k[on_road], None]
         which, chunk = np.nonzero(hit)
         ck, cp = pair_k[which], pair_p[which]
         # Intervals of the overlapping chunks (the padding beyond the last interval repeats it: dropped).
@@ -1018,6 +1032,9 @@ class _Checker:
         hit &= (ss[1] <= pb[3]) & (ss[3] >= pb[1])
         if pad:
             hit &= chunk[:, None] * _CHUNK + np.arange(_CHUNK) < n_intervals
+        if road_limit is not None:
+            on_road = part_obstacle[cp] == _ROAD
+            hit[on_road] &= interval[on_road] <= road_limit[ck[on_road], None]
         which, step = np.nonzero(hit)
         k, i, p = ck[which], interval[which, step], cp[which]
         # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's (ungrown) box, [m]
@@ -1159,6 +1176,17 @@ class _Checker:
         # along the segment (axis 1), so the line crosses it within the segment.
         certain = ((highs[0] >= extent[:, 0]) & (lows[0] <= extent[:, 1])
                    & (lows[1] >= extent[:, 2]) & (highs[1] <= extent[:, 3]))
+        # Certain as well where a segment end lies inside one of the two footprints.
+        ends = np.take(world.segment_ends, p, axis=0)  # (n, 4): ax, ay, bx, by
+        for r in (rows, rows + 1):
+            x, y, c, s = np.take(self._x, r), np.take(self._y, r), np.take(self._cos, r), np.take(self._sin, r)
+            inside_a, inside_b = None, None
+            for ux, uy, half in ((c, s, half_l), (-s, c, half_w)):
+                a_in = np.abs((ends[:, 0] - x) * ux + (ends[:, 1] - y) * uy) <= half
+                b_in = np.abs((ends[:, 2] - x) * ux + (ends[:, 3] - y) * uy) <= half
+                inside_a = a_in if inside_a is None else inside_a & a_in
+                inside_b = b_in if inside_b is None else inside_b & b_in
+            certain |= inside_a | inside_b
         return result, certain
 
     def _sat(self, q: np.ndarray, p: np.ndarray, all_bridges: bool = True) -> np.ndarray:
