@@ -80,10 +80,16 @@ async def _run(request: Request, fn: Any, *args: Any, timeout_s: float, **kwargs
             from None
     except WorkerUnavailable as error:
         raise ApiError(Failure(503, str(error))) from None
+    return _record(request, result)
+
+
+def _record(request: Request, result: tasks.TaskResult) -> tasks.TaskResult:
+    """Note the task's timings for the access log; raise its failure as the answer."""
     timing = result.timing_ms
-    request.state.planning_ms = request.state._state.get("planning_ms", 0.0) + timing.get("planning", 0.0)
+    state = request.state._state
+    state["planning_ms"] = state.get("planning_ms", 0.0) + timing.get("planning", 0.0)
     if "queue" in timing:
-        request.state.queue_ms = timing["queue"]
+        state["queue_ms"] = timing["queue"]
     if result.failure is not None:
         raise ApiError(result.failure)
     return result
@@ -112,7 +118,7 @@ def _wanted_picture(format_: str | None, accept: str) -> str | None:
 # ---------------------------------------------------------------------------------------------------- auth
 
 
-def _require_api_key(request: Request, settings: SettingsDep) -> None:
+async def _require_api_key(request: Request, settings: SettingsDep) -> None:
     key = settings.api_key
     if key is None:
         return
@@ -184,6 +190,9 @@ def _build_router(settings: Settings) -> APIRouter:
         responses=_error_responses(413, 422, 503, 504),
     )
     async def primitives(request: Request, settings: SettingsDep, body: Annotated[PrimitivesBody, Body()]) -> Any:
+        # In the pool like the plans: a primitive is ~1 ms of numpy that holds the GIL, and in a thread of this
+        # process it competed with the event loop (measured with bench/server.py on 2 cores: 2.9 ms of server CPU
+        # per request and ~370 requests/s, against 0.8 ms + 1.4 ms in the workers and ~600-750 requests/s).
         result = await _run(request, tasks.primitives_task, body, settings, timeout_s=SAMPLE_MARGIN_S)
         return Response(content=result.value, media_type="application/json")
 
@@ -232,25 +241,28 @@ def _build_router(settings: Settings) -> APIRouter:
         longest = max((p[1]["budget_ms"] for p in prepared if not isinstance(p, Failure)), default=0.0)
         timeout_s = rounds * (longest + settings.hard_timeout_margin_ms) / 1000.0
 
-        async def one(i: int, item: Any) -> dict[str, Any]:
+        async def one(i: int, item: Any) -> bytes:
             if isinstance(item, Failure):
                 return _batch_error(i, item)
             document, options, options_prefix = item
             try:
                 result = await _run(request, tasks.plan_task, document, options, settings, timeout_s=timeout_s,
-                                    prefix=f"scenarios[{i}]", options_prefix=options_prefix, encode=False)
+                                    prefix=f"scenarios[{i}]", options_prefix=options_prefix)
             except ApiError as error:
                 return _batch_error(i, error.failure)
-            return {"index": i, "ok": True, "status_code": 200, "result": result.value}
+            return b'{"index":%d,"ok":true,"status_code":200,"result":%b}' % (i, result.value)
 
+        # Each result arrives serialized by its worker and is spliced in as it is: no second validation and
+        # serialization of the trajectories here (the items follow BatchResponse, as the tests check).
         results = await asyncio.gather(*(one(i, item) for i, item in enumerate(prepared)))
-        return {"results": results}
+        return Response(content=b'{"results":[' + b",".join(results) + b"]}", media_type="application/json")
 
     return router
 
 
-def _batch_error(index: int, failure: Failure) -> dict[str, Any]:
-    return {"index": index, "ok": False, "status_code": failure.status_code, "error": failure.to_dict()}
+def _batch_error(index: int, failure: Failure) -> bytes:
+    return tasks.json_bytes({"index": index, "ok": False, "status_code": failure.status_code,
+                             "error": failure.to_dict()})
 
 
 def convert_example() -> dict[str, Any]:

@@ -55,6 +55,7 @@ class Settings(BaseSettings):
         return self
 
 
-def get_settings(request: Request) -> Settings:
-    """The dependency handlers use: the settings the app was created with."""
+async def get_settings(request: Request) -> Settings:
+    """The dependency handlers use: the settings the app was created with (async: FastAPI would run a plain
+    function in its thread pool, a thread hop per request)."""
     return request.app.state.settings

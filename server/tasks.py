@@ -8,6 +8,7 @@ bytes), or a :class:`~server.errors.Failure` for bad input.  Exceptions leave a 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import time
@@ -19,7 +20,7 @@ import numpy as np
 import shapely
 
 from planner import PlanOptionsError, plan
-from primitives import PrimitiveError, braking_area, extended_primitive
+from primitives import PRESET_NAMES, PrimitiveError, State, VehicleParams, braking_area, extended_primitive
 
 from . import convert
 from .convert import Rejected
@@ -29,6 +30,40 @@ from .settings import Settings
 
 MIN_BUDGET_MS = 1.0  # the planner's smallest budget: a request whose time is up still gets a (quick) answer
 PICTURE_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
+COST_SMOOTHING = 0.2  # weight of the newest plan in the running cost estimates below
+VALIDATION_SAFETY = 1.25  # validation is run only when the budget left covers this many times its estimated cost
+
+try:  # optional: orjson serializes the response bodies ~5-10x faster than json (same output for finite numbers)
+    import orjson
+except ImportError:  # pragma: no cover - depends on the installation
+    orjson = None
+
+
+class CostEstimate:
+    """Running estimates [ms] of a plan's search (setup included) and of its ST validation in this worker process:
+    :func:`plan_task` skips the validation of a request whose budget left cannot cover both (a request that queued
+    for most of its budget), so that its answer still arrives about when the budget ends."""
+
+    def __init__(self) -> None:
+        self.search_ms = 3.0
+        self.validation_ms = 8.0
+        self.seen = 0
+
+    def update(self, timing: dict[str, float], validated: bool) -> None:
+        weight = 1.0 if self.seen == 0 else COST_SMOOTHING
+        search = float(timing.get("setup", 0.0)) + float(timing.get("search", 0.0))
+        if math.isfinite(search):
+            self.search_ms += weight * (search - self.search_ms)
+        validation = float(timing.get("validation", math.nan))
+        if validated and math.isfinite(validation):
+            self.validation_ms += weight * (validation - self.validation_ms)
+        self.seen += 1
+
+    def validation_fits(self, remaining_ms: float) -> bool:
+        return remaining_ms >= VALIDATION_SAFETY * (self.search_ms + self.validation_ms)
+
+
+COSTS = CostEstimate()
 
 
 @dataclass(frozen=True)
@@ -40,8 +75,13 @@ class TaskResult:
     timing_ms: dict[str, float] = field(default_factory=dict)
 
 
-def _json_bytes(value: Any) -> bytes:
+def json_bytes(value: Any) -> bytes:
     """The response body, serialized in the worker (finite numbers only: convert made sure)."""
+    if orjson is not None:
+        try:
+            return orjson.dumps(value, option=orjson.OPT_SERIALIZE_NUMPY)
+        except TypeError:  # e.g. an integer beyond 64 bits: json handles it
+            pass
     return json.dumps(value, allow_nan=False, separators=(",", ":")).encode()
 
 
@@ -54,12 +94,23 @@ def init_worker() -> None:
 
 
 def warm_up(sleep_s: float = 0.0) -> int:
-    """A tiny plan so the first request does not pay for lazy imports; returns the worker's pid."""
+    """A tiny plan, validated (the ST model's parameters are loaded once per process), and one primitive, so that
+    the first request does not pay for lazy imports and caches; returns the worker's pid."""
     document = {"name": "warm-up", "vehicle": {"preset": "bmw_320i"},
                 "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 5.0, "yaw_rate": 0.0},
                 "obstacles": [{"id": "o", "shape": {"type": "circle", "radius": 0.5},
                                "states": [{"t": 0.0, "x": 20.0, "y": 0.0, "psi": 0.0}]}]}
-    plan(convert.scenario_from_document(document), budget_ms=5.0, validate=False)
+    plan(convert.scenario_from_document(document), budget_ms=50.0, validate=True)
+    from planner.validation import ValidationError, st_parameters_for
+
+    for name in PRESET_NAMES:  # the ST parameters of every preset (vehiclemodels loads them lazily, ~0.1 s each)
+        try:
+            st_parameters_for(VehicleParams.preset(name), name)
+        except ValidationError:
+            pass
+    primitive = extended_primitive(State(0.0, 0.0, 0.0, 5.0, 0.0), VehicleParams.preset("bmw_320i"), -0.8, 1)
+    convert.primitive_response(primitive, 0.05)
+    json_bytes({"warm": [0.5, 1]})
     if sleep_s:
         time.sleep(sleep_s)
     return os.getpid()
@@ -90,11 +141,21 @@ def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Setti
     budget = requested
     if deadline is not None:
         budget = max(MIN_BUDGET_MS, min(requested, (deadline - started) * 1000.0))
+    wants_validation = bool(options.get("validate", True))
+    validate = wants_validation and (deadline is None or COSTS.validation_fits(budget))
     try:
         scenario = convert.scenario_from_document(document, prefix)
         convert.check_samples(scenario, options, settings, options_prefix)
-        result = plan(scenario, **{**options, "budget_ms": budget})
+        result = plan(scenario, **{**options, "budget_ms": budget, "validate": validate})
+        if result.termination.value != "invalid_start":
+            COSTS.update(result.timing_ms, validate)
         response = convert.plan_response(result, {"queue": queue_ms, "budget": budget}, prefix)
+        if wants_validation and not validate and response.get("validation") is None:
+            response["validation"] = {
+                "model": "ST", "passed": None, "skipped": "budget",
+                "reason": (f"not validated: {budget:.1f} ms of the budget were left after {queue_ms:.1f} ms in the "
+                           f"queue, less than the validation needs here (about "
+                           f"{COSTS.search_ms + COSTS.validation_ms:.1f} ms with the search)")}
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     except PlanOptionsError as error:
@@ -124,7 +185,7 @@ def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Setti
             data = path.read_bytes()
         timing["picture"] = (time.monotonic() - started) * 1000.0 - planning_ms
         return TaskResult(value=data, timing_ms=timing)
-    return TaskResult(value=_json_bytes(response) if encode else response, timing_ms=timing)
+    return TaskResult(value=json_bytes(response) if encode else response, timing_ms=timing)
 
 
 def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Settings) -> TaskResult:
@@ -155,7 +216,7 @@ def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Se
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     value = {"primitives": out} if isinstance(body, PrimitiveBatchRequest) else out[0]
-    return TaskResult(value=_json_bytes(value), timing_ms={"planning": (time.monotonic() - started) * 1000.0})
+    return TaskResult(value=json_bytes(value), timing_ms={"planning": (time.monotonic() - started) * 1000.0})
 
 
 def braking_area_task(body: BrakingAreaRequest, settings: Settings) -> TaskResult:
@@ -185,5 +246,5 @@ def braking_area_task(body: BrakingAreaRequest, settings: Settings) -> TaskResul
             raise Rejected(message_error(error, field_path=path, kind=error_kind(error))) from None
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
-    return TaskResult(value=_json_bytes(convert.braking_area_response(area)),
+    return TaskResult(value=json_bytes(convert.braking_area_response(area)),
                       timing_ms={"planning": (time.monotonic() - started) * 1000.0})

@@ -371,7 +371,8 @@ def test_cors_off_by_default_and_on_when_configured(client):
 def test_hard_guard_gives_504_and_the_pool_recovers():
     settings = Settings(workers=1, hard_timeout_margin_ms=0.0)
     with TestClient(create_app(settings)) as guarded:
-        document = {**library_document("narrow-street-parked-cars"), "options": {"budget_ms": 50.0}}
+        # no margin and a 1 ms budget: the round trip through the (warm) pool alone takes longer
+        document = {**library_document("narrow-street-parked-cars"), "options": {"budget_ms": 1.0}}
         response = guarded.post("/v1/fail-safe", json=document)
         assert response.status_code == 504 and "hard_timeout_margin_ms" in response.json()["message"]
         assert guarded.post("/v1/primitives", json=PRIMITIVE).status_code == 200
