@@ -248,7 +248,7 @@ def _sample_boxes(poses: np.ndarray, cos_psi: np.ndarray, sin_psi: np.ndarray, l
     the half extents (|cos| l + |sin| w, |sin| l + |cos| w) / 2, widened by 1e-12 relative (rounding)."""
     hx = 0.5 * (length * np.abs(cos_psi) + width * np.abs(sin_psi))
     hy = 0.5 * (length * np.abs(sin_psi) + width * np.abs(cos_psi))
-    slack = 1e-12 * (1.0 + np.abs(poses[..., 0]) + np.abs(poses[..., 1]) + length + width)
+    slack = 1e-12 * (1.0 + float(np.abs(poses[..., :2]).max(initial=0.0)) * 2.0 + length + width)
     boxes = np.empty((4, *poses.shape[:-1]))  # component-major
     boxes[0] = poses[..., 0] - hx - slack
     boxes[1] = poses[..., 1] - hy - slack
@@ -459,6 +459,16 @@ class CollisionWorld:
             self.prefilter_axes[p] = axes
             self.prefilter_extent[p, :, 0] = proj.min(axis=0) - r
             self.prefilter_extent[p, :, 1] = proj.max(axis=0) + r
+        # Centre and half extent (P, 2) of rectangle parts (along the local axes) and road segments (half the
+        # segment vector), for the closed-form projections of _sat_decide.
+        self.part_centre = np.zeros((len(part_vertices), 2))
+        self.part_half = np.zeros((len(part_vertices), 2))
+        for p, v in enumerate(part_vertices):
+            if part_obstacle[p] == _ROAD:
+                self.part_centre[p], self.part_half[p] = 0.5 * (v[0] + v[1]), 0.5 * (v[1] - v[0])
+            else:
+                lo, hi = v.min(axis=0), v.max(axis=0)
+                self.part_centre[p], self.part_half[p] = 0.5 * (lo + hi), 0.5 * (hi - lo)
         # Road segments' end points (P, 4): ax, ay, bx, by (zeros for other parts).
         self.segment_ends = np.zeros((len(part_vertices), 4))
         for p, v in enumerate(part_vertices):
@@ -850,7 +860,7 @@ class _Checker:
             sure = index[live & certain[index]]  # overlaps the pre-filter proved
             todo = index[live & ~certain[index] & (lower[index] <= margin[index] + CONTACT_TOLERANCE)]
             ensure_q(todo)
-            gap[todo] = self._sat(q[todo], p[todo], all_bridges=False)
+            gap[todo] = self._sat_decide(q[todo], p[todo], lower[todo])
             computed[todo] = True
             # The SAT is exact for overlap: these pairs touch or intersect.
             overlap = np.concatenate([sure, todo[gap[todo] <= 0.0]])
@@ -1189,15 +1199,10 @@ class _Checker:
             certain |= inside_a | inside_b
         return result, certain
 
-    def _sat(self, q: np.ndarray, p: np.ndarray, all_bridges: bool = True) -> np.ndarray:
-        """SAT gap [m] of each relative sweep conv(Q) (n, 8, 2) and its part p (n,): the largest separation
-        along the edge normals of both, the bridge directions of the hull and, for discs, the centre-to-corner
-        directions (a lower bound of the distance; <= 0 exactly when they intersect or touch)."""
-        world = self.world
-        n = len(p)
-        gap = np.empty(n)
-        if n == 0:
-            return gap
+    @staticmethod
+    def _ego_axes(q: np.ndarray, all_bridges: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Normals (x and y, (n, 12 or 20), not unit) of the ego-side SAT axes of the relative sweeps q (n, 8, 2)."""
+        n = len(q)
         q0, q1 = q[:, :4], q[:, 4:]
         # Axes of the ego sweep: the rectangle edge directions at both ends and the corner-to-corner bridges that
         # can be edges of the hull: a bridge q0[a] -> q1[b] is a hull edge only when its outward normal lies in
@@ -1218,6 +1223,54 @@ class _Checker:
                                       q1[rows, (corner - k_low[:, None] - 1) % 4] - q0], axis=1)
         ego_axes = np.concatenate([q0[:, 1:3] - q0[:, 0:2], q1[:, 1:3] - q1[:, 0:2], bridges], axis=1)
         ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 12 or 20)
+        return ego_x, ego_y
+
+    def _sat_decide(self, q: np.ndarray, p: np.ndarray, lower: np.ndarray) -> np.ndarray:
+        """The deciding SAT gap (8 bridges) given the pre-filter bound ``lower`` of each pair: for rectangle
+        parts and road segments the part's own SAT axes are among the pre-filter's, so the gap is
+        max(lower, separation along the ego axes), with the part projected in closed form (centre +- half
+        extent); other parts take :meth:`_sat`."""
+        world = self.world
+        gap = np.empty(len(p))
+        if len(p) == 0:
+            return gap
+        kind = world.prefilter_kind[p]
+        rest = np.flatnonzero(kind == 0)
+        if rest.size:
+            gap[rest] = self._sat(q[rest], p[rest], all_bridges=False)
+        fast = np.flatnonzero(kind > 0) if rest.size else slice(None)
+        qf, pf = q[fast], p[fast]
+        if len(pf) == 0:
+            return gap
+        ax, ay = self._ego_axes(qf, False)  # (m, 12)
+        norm = np.hypot(ax, ay)
+        degenerate = norm < 1e-12
+        norm[degenerate] = 1.0
+        ax /= norm
+        ay /= norm
+        ax[degenerate] = 1.0
+        qx = np.ascontiguousarray(qf[..., 0].T)[:, :, None]  # (8, m, 1)
+        qy = np.ascontiguousarray(qf[..., 1].T)[:, :, None]
+        proj = qx * ax + qy * ay  # (8, m, 12)
+        centre, half = world.part_centre[pf], world.part_half[pf]  # (m, 2) each
+        mid = centre[:, 0, None] * ax + centre[:, 1, None] * ay
+        box = (world.prefilter_kind[pf] == 1)[:, None]
+        radius = np.where(box, half[:, 0, None] * np.abs(ax) + half[:, 1, None] * np.abs(ay),
+                          np.abs(half[:, 0, None] * ax + half[:, 1, None] * ay))
+        separation = np.maximum(mid - radius - proj.max(axis=0), proj.min(axis=0) - mid - radius)
+        gap[fast] = np.maximum(separation.max(axis=1), lower[fast])
+        return gap
+
+    def _sat(self, q: np.ndarray, p: np.ndarray, all_bridges: bool = True) -> np.ndarray:
+        """SAT gap [m] of each relative sweep conv(Q) (n, 8, 2) and its part p (n,): the largest separation
+        along the edge normals of both, the bridge directions of the hull and, for discs, the centre-to-corner
+        directions (a lower bound of the distance; <= 0 exactly when they intersect or touch)."""
+        world = self.world
+        n = len(p)
+        gap = np.empty(n)
+        if n == 0:
+            return gap
+        ego_x, ego_y = self._ego_axes(q, all_bridges)
         qx = np.ascontiguousarray(q[..., 0].T)  # (8, n): point-major and C-contiguous, so that min/max
         qy = np.ascontiguousarray(q[..., 1].T)  # reduce over the first axis (30 times faster than otherwise)
         counts = world.part_count[p]
