@@ -41,24 +41,41 @@ For a static obstacle dphi = |do| = e = 0 and the margin is the ego's own: ``(el
 (for a 4.5 x 1.8 m car turning 0.05 rad per step over a 1 m chord: 0.0067 m).  A pair collides when the
 distance between conv(Q0 u Q1) and the obstacle is <= margin + CONTACT_TOLERANCE =: threshold.
 
-What decides (numpy SAT or FCL)
--------------------------------
+What decides (pre-filter, numpy SAT or FCL)
+-------------------------------------------
 Only pairs whose world AABBs overlap (the ego sweep's inflated by the ego margin + CONTACT_TOLERANCE, the
 obstacle part's over the interval) are examined; the others are farther apart than that at every time of the
-interval.  For an examined pair the SAT gap (see Clearance; a lower bound of the distance of the convex sets,
-and <= 0 exactly when they intersect or touch, because its axes contain every edge normal of both) decides:
+interval.  A moving part's interval box is the union of its world AABBs at t_i and t_i+1, grown by
+``reach * dphi^2 / 8`` (the deviation of a vertex at distance <= reach from its chord under the linear pose
+interpolation) and by the kinks (``e_pos + reach * min(e_psi, 2)``).  For an examined pair, in this order:
 
-* SAT gap > threshold: clear (a proof of separation by more than the threshold);
-* SAT gap <= 0: collision (the relative sweep and the obstacle part intersect, so their distance 0 is within
-  the threshold; rounding of the gap, about 1e-12 m, is far below CONTACT_TOLERANCE);
-* 0 < SAT gap <= threshold (near contact, where the SAT gap may underestimate a vertex-vertex distance): FCL
-  decides with ``fcl.distance(...) <= threshold`` -- static obstacles through the world's broadphase
-  manager (built once per world), moving ones placed at their t_i pose with the relative sweep mapped back,
-  the road through its wall mesh.
+* the 2-axis pre-filter (the part's local x and y axes, or a road segment's normal and direction; a lower
+  bound of the SAT gap): separation > threshold -> clear.  It also proves overlaps without the SAT: a corner
+  of Q0 or Q1 inside a rectangle part (all rectangles are the box of their pre-filter extents), or, for a road
+  segment, a sweep that straddles the segment's line with its whole extent along the segment inside the
+  segment, or a segment end inside one of the two footprints -> collision (off road; like the SAT's, these
+  tests are exact up to rounding of about 1e-12 m, far below CONTACT_TOLERANCE).  The road pre-filter is
+  computed in closed form from the poses (centre . a +- (length |a . u| + width |a . v|) / 2 per footprint).
+* otherwise the SAT gap (see Clearance; a lower bound of the distance of the convex sets, and <= 0 exactly
+  when they intersect or touch, because its axes contain every edge normal of both):
 
-Before the SAT a 2-axis pre-filter (the part's local x and y axes, or a road segment's normal and direction) is
-tried; its separation is a lower bound of the SAT gap, so pairs it separates by more than the threshold are
-clear without the SAT.
+  * SAT gap > threshold: clear (a proof of separation by more than the threshold);
+  * SAT gap <= 0: collision (the relative sweep and the obstacle part intersect, so their distance 0 is within
+    the threshold; rounding of the gap, about 1e-12 m, is far below CONTACT_TOLERANCE);
+  * 0 < SAT gap <= threshold (near contact, where the SAT gap may underestimate a vertex-vertex distance): FCL
+    decides with ``fcl.distance(...) <= threshold`` -- static obstacles through the world's broadphase
+    manager (built once per world), moving ones placed at their t_i pose with the relative sweep mapped back,
+    the road through its wall mesh.
+
+The deciding SAT uses, on the ego side, the 4 footprint edge normals and only the 8 of the 16 corner-to-corner
+bridges that can be edges of conv(Q0 u Q1): a bridge q0[a] -> q1[b] is a hull edge only if its outward normal
+lies in the normal cones of corner a of Q0 and corner b of Q1; Q1 is Q0 turned by the relative rotation theta
+with its corners in the same order, so the cones overlap (in their interiors) only for b = a - kk (mod 4),
+kk in {floor(theta / 90 deg), floor(theta / 90 deg) + 1}; a hull edge whose normal is on a cone's boundary is
+parallel to a footprint edge, whose normal is an axis anyway.  On the part side it uses the part's edge
+normals without antiparallel duplicates (2 for a rectangle, 1 for a segment); for rectangles and road segments
+these are pre-filter axes, so the deciding gap is max(pre-filter separation, separation along the ego axes).
+The SAT gap that ranks owners and enters ``min_clearance`` uses all 16 bridges (see Clearance).
 
 Conservativeness, precisely: a reported collision in an interval means that some point x of conv(Q0 u Q1) is
 within ``margin + CONTACT_TOLERANCE`` of the obstacle.  Write x = (1 - l) a + l b with a in the start and b in
@@ -83,24 +100,29 @@ Clearance
     value = max(SAT gap - margin, pre-filter separation - margin, AABB separation)
 
 where the SAT gap is the largest separation of conv(Q0 u Q1) and the obstacle along the edge normals of both,
-the bridge directions of the hull and (for circles) the centre-to-corner directions, the pre-filter
+all 16 corner-to-corner bridge directions of Q0 and Q1 (only 8 can be hull edges, but the others often bound
+the distance better) and (for circles) the centre-to-corner directions, the pre-filter
 separation that along the part's two pre-filter axes, and the AABB separation that of the world AABBs of the
 inflated ego sweep and the part over the interval (each a lower bound of the distance).  The SAT term equals
 the Euclidean distance for discs and whenever the closest features are a vertex and an edge; for vertex-vertex
 contacts it underestimates.  Negative values mean collision: then its magnitude is the penetration depth of the
 inflated sweep (an over-estimate of the true depth).  Values are capped at ``clearance_horizon`` (pairs farther
 away are not examined): ``clearance_horizon`` means "at least this".  The minimum is exact for this definition
-but computed lazily: the SAT runs only on pairs whose cheaper bounds are below the minimum found so far.  For a
-colliding trajectory ``min_clearance`` (<= 0) covers the intervals up to its first collision only.
+but computed lazily: the 16-bridge SAT runs only on pairs whose cheaper bounds (the pre-filter, the AABB
+separation and, where the decision computed it, the 8-bridge gap, which is never larger) are below the minimum
+found so far.  For a colliding trajectory ``min_clearance`` (<= 0) covers the intervals up to its first
+collision only.
 
 Drivable area
 -------------
 ``off_road[k]`` is True when the swept footprint (inflated by the ego margin) touches the boundary of the
-drivable area (exterior or hole rings, each segment a two-vertex part of a pseudo obstacle: SAT gap <= 0 ->
-off road, near contact -> FCL distance against a wall mesh of the boundary, as above) or the first reference
+drivable area (exterior or hole rings, each segment a two-vertex part of a pseudo obstacle: decided like an
+obstacle part above, near contact -> FCL distance against a wall mesh of the boundary) or the first reference
 point is outside it (``shapely.contains_xy``).  Because consecutive sweeps overlap, a trajectory that starts
-inside and never touches the boundary stays inside.  ``first_off_road_time`` is t_i of the first such interval
-(t[0] for a start outside).
+inside and never touches the boundary stays inside.  Conversely, when the reference point at sample s is
+outside (start inside), some sweep before s touches the boundary, so road pairs after interval s - 1 are not
+examined (they cannot be the first).  ``first_off_road_time`` is t_i of the first such interval (t[0] for a
+start outside).
 
 Times
 -----
@@ -109,14 +131,17 @@ reported times are absolute, so a caller can check only the part of a motion aft
 
 Speed
 -----
-Everything is numpy over all K*(T-1) intervals: a trajectory-level then interval-level AABB broad phase (ego
-sweep AABBs vs obstacle-part AABBs per interval, one box for static parts), the 2-axis pre-filter, then the
-numpy SAT on the surviving pairs -- first in a window of ``_FIRST_WINDOW`` intervals from each trajectory's
-first such pair, then, for the trajectories not decided there, on the pairs before their first overlap (pairs
-after a trajectory's first collision are not needed).  FCL runs only on the near-contact pairs before each
-trajectory's first SAT-decided collision, in (trajectory, time) order, stopping at the first hit.  Pairs
-within the clearance horizon but not within contact reach matter only for ``min_clearance`` and are examined
-lazily (nearest first).  The obstacle side (poses, presence, kinks, part boxes) is cached per time grid.
+Everything is numpy over index pairs (no dense (K*T, P) arrays): a hierarchical AABB broad phase (whole
+trajectories against the parts' total boxes, then time chunks of ``_CHUNK`` intervals, then intervals, with
+``np.take`` gathers on flat component-major arrays; absent obstacles have empty boxes), then rounds of
+``_FIRST_WINDOW`` intervals from each trajectory's first candidate pair: relative corners (straight from the
+poses: the ego centre in the obstacle frame and the relative heading), margins and the pre-filter, then the
+deciding SAT, only for the pairs up to each trajectory's first collision (its interval included, for the owner
+and the clearance) or before its first off-road interval.  Road pairs get no corners unless the SAT needs them.
+FCL runs only on the near-contact pairs before each trajectory's first collision, in (trajectory, time) order,
+stopping at the first hit.  Pairs within the clearance horizon but not within contact reach matter only for
+``min_clearance`` and are examined lazily (nearest first).  The obstacle side (poses, presence, kinks, part
+boxes, broad-phase boxes per horizon) is cached per time grid.
 """
 
 from __future__ import annotations
