@@ -904,7 +904,7 @@ class _Checker:
         full_gap = np.full(n_pairs, np.nan)  # the SAT gap with all 16 bridges (see _sat), where computed
         if np.any(decided):
             index = np.flatnonzero(decided)
-            full_gap[index] = self._sat(q[index], p[index])
+            full_gap[index] = self._sat_decide(q[index], p[index], lower[index], all_bridges=True)
             index = index[np.lexsort((full_gap[index] - margin[index], k[index]))]
             first_k, at = np.unique(k[index], return_index=True)
             owner[first_k] = world.part_obstacle[p[index[at]]]
@@ -931,7 +931,7 @@ class _Checker:
         done = examined & ~np.isnan(full_gap)
         np.minimum.at(clearance, k[done], np.maximum(full_gap[done] - margin[done], lower_value[done]))
         bound = np.where(computed, np.maximum(gap - margin, lower_value), lower_value)
-        self._lower_minimum(clearance, k, p, q, margin, bound, examined & ~done)
+        self._lower_minimum(clearance, k, p, q, margin, bound, examined & ~done, lower)
         far = np.flatnonzero((far_i <= first_hit[far_k]) & (far_sep < clearance[far_k]))
         if far.size:
             # The nearest far pair of each trajectory by its AABB first, then the others that may lower the min.
@@ -947,8 +947,10 @@ class _Checker:
                 fk, fi, fp = far_k[sel], far_i[sel], far_p[sel]
                 fq, f_margin, f_turn = self._relative(corners, ego_accel, fk, fi, fp, dpsi, arc)
                 self._update_bounds(margin_out, bound_out, fk, f_margin, f_turn)
-                f_lower = np.maximum(self._prefilter_gap(fq, fp) - f_margin, far_sep[sel])
-                self._lower_minimum(clearance, fk, fp, fq, f_margin, f_lower, np.ones(len(fk), dtype=bool))
+                f_prefilter = self._prefilter_gap(fq, fp)
+                f_lower = np.maximum(f_prefilter - f_margin, far_sep[sel])
+                self._lower_minimum(clearance, fk, fp, fq, f_margin, f_lower, np.ones(len(fk), dtype=bool),
+                                    f_prefilter)
         clearance = np.minimum(clearance, self.horizon)
         clearance[collides] = np.minimum(clearance[collides], 0.0)
         return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
@@ -961,7 +963,8 @@ class _Checker:
         np.maximum.at(bound_out, k, 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE)
 
     def _lower_minimum(self, clearance: np.ndarray, k: np.ndarray, p: np.ndarray, q: np.ndarray,
-                       margin: np.ndarray, lower_value: np.ndarray, pending: np.ndarray) -> None:
+                       margin: np.ndarray, lower_value: np.ndarray, pending: np.ndarray,
+                       prefilter: np.ndarray) -> None:
         """Lower ``clearance`` (K,) in place by the pending pairs whose lower bound ``lower_value`` is below it:
         the SAT runs first on each trajectory's most promising pair, then on what can still lower the minimum."""
         for pass_ in range(2):
@@ -971,7 +974,7 @@ class _Checker:
             if pass_ == 0:
                 todo = todo[np.lexsort((lower_value[todo], k[todo]))]
                 todo = todo[np.unique(k[todo], return_index=True)[1]]
-            gap = self._sat(q[todo], p[todo])
+            gap = self._sat_decide(q[todo], p[todo], prefilter[todo], all_bridges=True)
             pending[todo] = False
             np.minimum.at(clearance, k[todo], np.maximum(gap - margin[todo], lower_value[todo]))
 
@@ -1250,11 +1253,13 @@ class _Checker:
         ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 12 or 20)
         return ego_x, ego_y
 
-    def _sat_decide(self, q: np.ndarray, p: np.ndarray, lower: np.ndarray) -> np.ndarray:
-        """The deciding SAT gap (8 bridges) given the pre-filter bound ``lower`` of each pair: for rectangle
-        parts and road segments the part's own SAT axes are among the pre-filter's, so the gap is
-        max(lower, separation along the ego axes), with the part projected in closed form (centre +- half
-        extent); other parts take :meth:`_sat`."""
+    def _sat_decide(self, q: np.ndarray, p: np.ndarray, lower: np.ndarray, all_bridges: bool = False
+                    ) -> np.ndarray:
+        """:meth:`_sat` given the pre-filter separation ``lower`` of each pair: for rectangle parts and road
+        segments the part's own SAT axes are among the pre-filter's, so the gap is max(lower, separation along
+        the ego axes), with the part projected in closed form (centre +- half extent); other parts take
+        :meth:`_sat`.  (For road segments the pre-filter's direction axis may raise the gap; it stays a lower
+        bound of the distance, <= 0 exactly on contact.)"""
         world = self.world
         gap = np.empty(len(p))
         if len(p) == 0:
@@ -1262,12 +1267,12 @@ class _Checker:
         kind = world.prefilter_kind[p]
         rest = np.flatnonzero(kind == 0)
         if rest.size:
-            gap[rest] = self._sat(q[rest], p[rest], all_bridges=False)
+            gap[rest] = self._sat(q[rest], p[rest], all_bridges=all_bridges)
         fast = np.flatnonzero(kind > 0) if rest.size else slice(None)
         qf, pf = q[fast], p[fast]
         if len(pf) == 0:
             return gap
-        ax, ay = self._ego_axes(qf, False)  # (m, 12)
+        ax, ay = self._ego_axes(qf, all_bridges)  # (m, 12 or 20)
         norm = np.hypot(ax, ay)
         degenerate = norm < 1e-12
         norm[degenerate] = 1.0
@@ -1276,7 +1281,7 @@ class _Checker:
         ax[degenerate] = 1.0
         qx = np.ascontiguousarray(qf[..., 0].T)[:, :, None]  # (8, m, 1)
         qy = np.ascontiguousarray(qf[..., 1].T)[:, :, None]
-        proj = qx * ax + qy * ay  # (8, m, 12)
+        proj = qx * ax + qy * ay  # (8, m, 12 or 20)
         centre, half = world.part_centre[pf], world.part_half[pf]  # (m, 2) each
         mid = centre[:, 0, None] * ax + centre[:, 1, None] * ay
         box = (world.prefilter_kind[pf] == 1)[:, None]
