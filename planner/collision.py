@@ -801,6 +801,11 @@ class _Checker:
         half_turn = 0.5 * dpsi
         arc = chord * np.where(half_turn > 1e-9, half_turn / np.maximum(np.sin(half_turn), 1e-300), 1.0)
         ego_accel = arc * dpsi + self.half_diagonal * dpsi**2  # A in the module docstring, [m]
+        # Row tables for the gathers of _relative_to_obstacles: per sample x, y, cos, sin (K * T, 4) and per
+        # interval arc, |dpsi|, A, signed dpsi (K * (T-1), 4).
+        self._sample_table = np.stack([self.poses[..., 0], self.poses[..., 1], cos_psi, sin_psi],
+                                      axis=-1).reshape(-1, 4)
+        self._interval_table = np.stack([arc, dpsi, ego_accel, signed_dpsi], axis=-1).reshape(-1, 4)
         ego_margin = ego_accel / 8.0
         margin_out = ego_margin.max(axis=1)
         bound_out = (2.0 * ego_margin + 0.5 * self.half_diagonal * dpsi).max(axis=1) + CONTACT_TOLERANCE
@@ -1114,48 +1119,44 @@ class _Checker:
         n = len(k)
         if n == 0:
             return np.zeros((0, 8, 2)), np.zeros(0), np.zeros(0)
-        flat = grid.derived.get("flat")
-        if flat is None:
+        tables = grid.derived.get("tables")
+        if tables is None:
             poses = grid.poses
-            flat = grid.derived["flat"] = (
-                poses[..., 0].ravel(), poses[..., 1].ravel(), poses[..., 2].ravel(),
-                np.cos(poses[..., 2]).ravel(), np.sin(poses[..., 2]).ravel(),
-                grid.kink_position.ravel(), grid.kink_heading.ravel())
-        obs_x, obs_y, obs_psi, obs_cos, obs_sin, kink_position, kink_heading = flat
+            tables = grid.derived["tables"] = (
+                np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
+                          np.sin(poses[..., 2])], axis=-1).reshape(-1, 5),  # (N * T, 5)
+                np.stack([grid.kink_position, grid.kink_heading], axis=-1).reshape(-1, 2))  # (N * (T-1), 2)
+        obs_table, kink_table = tables
         n_samples = self.poses.shape[1]
         j = world.part_obstacle[p]
-        rows, obs_rows = k * n_samples + i, j * n_samples + i
-        interval_rows, obs_interval_rows = k * (n_samples - 1) + i, j * (n_samples - 1) + i
+        ends = np.arange(2)
+        ego = np.take(self._sample_table, (k * n_samples + i)[:, None] + ends, axis=0)  # (n, 2, 4): x y cos sin
+        obs = np.take(obs_table, (j * n_samples + i)[:, None] + ends, axis=0)  # (n, 2, 5): x y psi cos sin
+        per_interval = np.take(self._interval_table, k * (n_samples - 1) + i, axis=0)  # (n, 4)
+        kink = np.take(kink_table, j * (n_samples - 1) + i, axis=0)  # (n, 2)
+        dx, dy = ego[..., 0] - obs[..., 0], ego[..., 1] - obs[..., 1]  # (n, 2): start, end
+        c, s, oc, os_ = ego[..., 2], ego[..., 3], obs[..., 3], obs[..., 4]
+        x, y = oc * dx + os_ * dy, oc * dy - os_ * dx  # ego centre in the obstacle frame
+        cr, sr = c * oc + s * os_, s * oc - c * os_  # cos, sin of the relative heading
         half_l, half_w = 0.5 * self.length, 0.5 * self.width
+        a, b, e, f = half_l * cr, half_w * sr, half_l * sr, half_w * cr
         q = np.empty((n, 8, 2))
-        centre = []
-        for end in range(2):
-            r, o = rows + end, obs_rows + end
-            dx, dy = np.take(self._x, r) - np.take(obs_x, o), np.take(self._y, r) - np.take(obs_y, o)
-            c, s = np.take(self._cos, r), np.take(self._sin, r)
-            oc, os_ = np.take(obs_cos, o), np.take(obs_sin, o)
-            x, y = oc * dx + os_ * dy, oc * dy - os_ * dx  # ego centre in the obstacle frame
-            cr, sr = c * oc + s * os_, s * oc - c * os_  # cos, sin of the relative heading
-            a, b, e, f = half_l * cr, half_w * sr, half_l * sr, half_w * cr
-            v = 4 * end
-            q[:, v, 0], q[:, v, 1] = x + a - b, y + e + f
-            q[:, v + 1, 0], q[:, v + 1, 1] = x - a - b, y - e + f
-            q[:, v + 2, 0], q[:, v + 2, 1] = x - a + b, y - e - f
-            q[:, v + 3, 0], q[:, v + 3, 1] = x + a + b, y + e - f
-            centre.append(np.take(obs_x, o))
-            centre.append(np.take(obs_y, o))
+        q4 = q.reshape(n, 2, 4, 2)
+        q4[:, :, 0, 0], q4[:, :, 0, 1] = x + a - b, y + e + f
+        q4[:, :, 1, 0], q4[:, :, 1, 1] = x - a - b, y - e + f
+        q4[:, :, 2, 0], q4[:, :, 2, 1] = x - a + b, y - e - f
+        q4[:, :, 3, 0], q4[:, :, 3, 1] = x + a + b, y + e - f
         # Margin of the relative sweep (module docstring).
-        signed_dphi = np.take(obs_psi, obs_rows + 1) - np.take(obs_psi, obs_rows)
+        signed_dphi = obs[:, 1, 2] - obs[:, 0, 2]
         dphi = np.abs(signed_dphi)
-        relative_turn = np.abs(np.take(self._signed_dpsi, interval_rows) - signed_dphi)
-        travel = np.hypot(centre[2] - centre[0], centre[3] - centre[1])
-        w1 = np.take(arc, interval_rows) + self.half_diagonal * np.take(dpsi, interval_rows) + travel
+        arc, dpsi_i, accel, signed_dpsi = per_interval.T
+        relative_turn = np.abs(signed_dpsi - signed_dphi)
+        travel = np.hypot(obs[:, 1, 0] - obs[:, 0, 0], obs[:, 1, 1] - obs[:, 0, 1])
+        w1 = arc + self.half_diagonal * dpsi_i + travel
         norm = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2)  # (n, 8)
-        radius = norm[:, :4] + norm[:, 4:]
-        radius = np.maximum(np.maximum(radius[:, 0], radius[:, 1]), np.maximum(radius[:, 2], radius[:, 3]))
+        radius = (norm[:, :4] + norm[:, 4:]).max(axis=1)
         w0 = 0.5 * radius + 0.5 * w1
-        margin = ((np.take(ego_accel, interval_rows) + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0
-                  + np.take(kink_position, obs_interval_rows) + np.take(kink_heading, obs_interval_rows) * w0)
+        margin = (accel + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0 + kink[:, 0] + kink[:, 1] * w0
         return q, margin, relative_turn
 
     def _prefilter_gap(self, q: np.ndarray, p: np.ndarray, want_certain: bool = False):
