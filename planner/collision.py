@@ -986,7 +986,7 @@ class _Checker:
     def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Broad-phase boxes of the parts, grown by the clearance horizon (obstacle parts only; the road needs
         no clearance), empty (+inf, -inf) where the obstacle is absent or inactive, as lists of the 4 components
-        (xmin, ymin, xmax, ymax): per interval (P * (T-1),) flat, per time chunk of ``_CHUNK`` intervals (P, C)
+        (xmin, ymin, xmax, ymax): per interval (P * C * _CHUNK,) flat, per time chunk of ``_CHUNK`` intervals (P, C)
         and over all intervals (P,).  Cached on the grid."""
         grid, world = self.grid, self.world
         key = (self.horizon, self.active_obstacle.tobytes())
@@ -1008,6 +1008,10 @@ class _Checker:
         chunks = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
         totals = np.concatenate([chunks[..., :2].min(axis=1), chunks[..., 2:].max(axis=1)], axis=-1)
         # Component-major (4, P, ...), flattened per component for np.take.
+        # Per interval padded with empty boxes to whole chunks: rows (part * C + chunk) * _CHUNK + step.
+        empty = np.broadcast_to(np.array([np.inf, np.inf, -np.inf, -np.inf]),
+                                (len(boxes), n_chunks * _CHUNK - n_intervals, 4))
+        boxes = np.concatenate([boxes, empty], axis=1)
         cached = grid.derived[key] = (
             [np.ascontiguousarray(boxes[..., c]).ravel() for c in range(4)],
             [np.ascontiguousarray(chunks[..., c]) for c in range(4)],
@@ -1066,15 +1070,14 @@ class _Checker:
         which, chunk = np.nonzero(hit)
         ck, cp = pair_k[which], pair_p[which]
         # Intervals of the overlapping chunks (the padding beyond the last interval repeats it: dropped).
-        interval = np.minimum(chunk[:, None] * _CHUNK + np.arange(_CHUNK), n_intervals - 1)  # (m, _CHUNK)
-        rows = ck[:, None] * n_intervals + interval
-        part_rows = cp[:, None] * n_intervals + interval
-        ss = [np.take(sweep[c], rows) for c in range(4)]  # sweep[c] is (K, T-1): take on the flat index
+        steps = np.arange(_CHUNK)
+        interval = chunk[:, None] * _CHUNK + steps  # (m, _CHUNK); the padding has empty part boxes
+        rows = (ck * n_chunks + chunk)[:, None] * _CHUNK + steps
+        part_rows = (cp * n_chunks + chunk)[:, None] * _CHUNK + steps
+        ss = [np.take(padded[c], rows) for c in range(4)]  # padded[c] is (K, C, _CHUNK): take on the flat index
         pb = [np.take(boxes[c], part_rows) for c in range(4)]
         hit = (ss[0] <= pb[2]) & (ss[2] >= pb[0])
         hit &= (ss[1] <= pb[3]) & (ss[3] >= pb[1])
-        if pad:
-            hit &= chunk[:, None] * _CHUNK + np.arange(_CHUNK) < n_intervals
         if road_limit is not None:
             on_road = part_obstacle[cp] == _ROAD
             hit[on_road] &= interval[on_road] <= road_limit[ck[on_road], None]
