@@ -217,3 +217,62 @@ def test_scenario_followers_are_excluded_by_default_and_counted_on_request() -> 
     assert not check_trajectories(world, T, driving, exclude_ids={"wall"}).collides[0]
     assert check_trajectories(world, T, driving).collides[0]
     assert CONTACT_TOLERANCE < 1e-4
+
+
+def test_deciding_sat_and_overlap_proofs_agree_with_shapely() -> None:
+    """The 8-bridge SAT (hull bridges only), the closed-form part projections and the pre-filter's overlap
+    proofs against shapely distances of the swept hull, for rectangles, discs, polygons and road segments,
+    with rotations of exactly 0, +-90 and 180 degrees among random ones."""
+    from planner.collision import _Checker
+
+    rng = np.random.default_rng(11)
+    obstacles = [Obstacle("r", Rectangle(4.0, 2.0), (ObstacleState(0.0, 0.0, 0.0, 0.3),)),
+                 Obstacle("c", Circle(1.0), (ObstacleState(0.0, 0.0, 0.0, 0.0),)),
+                 Obstacle("p", Polygon(((0, 0), (3, 0), (3, 1), (1, 2), (0, 1))), ())]
+    road = shapely.Polygon([(-3, -3), (3, -2.5), (2, 3), (-2.5, 2)])
+    world = CollisionWorld(obstacles, road, vehicle_size=SIZE)
+    checker = _Checker.__new__(_Checker)
+    checker.world, checker.length, checker.width = world, *SIZE
+    n = 3000
+    c0 = rng.uniform(-7.0, 7.0, (n, 2))
+    psi0 = rng.uniform(-4.0, 4.0, n)
+    special = rng.choice([np.pi / 2, -np.pi / 2, np.pi, -np.pi, 0.0], n)
+    dpsi = np.where(rng.random(n) < 0.3, special, rng.uniform(-3.2, 3.2, n) * rng.choice([0, 0.01, 0.3, 1], n))
+    c1 = c0 + rng.normal(0.0, 1.0, (n, 2)) * rng.choice([0, 1], (n, 1))
+    poses = np.stack([np.column_stack([c0, psi0]), np.column_stack([c1, psi0 + dpsi])], axis=1)  # (n, 2, 3)
+    q = footprint_corners(poses, *SIZE).reshape(n, 8, 2)  # static parts: the local frame is the world frame
+    hulls = [shapely.MultiPoint(qq).convex_hull for qq in q]
+    part_shapes = []
+    for vertices, radius in zip(world.part_vertices, world.part_radius, strict=True):
+        if len(vertices) == 1:
+            part_shapes.append(shapely.Point(vertices[0]).buffer(radius, 256))
+        elif len(vertices) == 2:
+            part_shapes.append(shapely.LineString(vertices))
+        else:
+            part_shapes.append(shapely.Polygon(vertices))
+    # Obstacle parts, in their local frames (the identity pose but for the rectangle's heading of 0.3 rad).
+    p = rng.choice(np.flatnonzero(world.part_obstacle >= 0), n)
+    rect = world.part_obstacle[p] == 0
+    local = q.copy()
+    local[rect] = q[rect] @ np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
+    hulls_local = [shapely.MultiPoint(qq).convex_hull for qq in local]
+    distance = np.array([h.distance(part_shapes[pp]) for h, pp in zip(hulls_local, p, strict=True)])
+    lower, certain = checker._prefilter_gap(local, p, want_certain=True)
+    gap = checker._sat_decide(local, p, lower)
+    assert not np.any(gap > distance + 1e-9)  # a lower bound of the distance
+    assert np.array_equal(gap <= 1e-9, distance <= 1e-9)  # <= 0 exactly on contact
+    assert not np.any(certain & (distance > 1e-9))  # proofs are overlaps
+    assert np.all(checker._sat_decide(local, p, lower, all_bridges=True) >= gap - 1e-12)
+    # Road segments (world frame), closed-form pre-filter.
+    checker.poses = poses
+    checker._x, checker._y = poses[..., 0].ravel(), poses[..., 1].ravel()
+    checker._cos, checker._sin = np.cos(poses[..., 2]).ravel(), np.sin(poses[..., 2]).ravel()
+    segments = rng.choice(np.flatnonzero(world.part_obstacle < 0), n)
+    distance = np.array([h.distance(part_shapes[s]) for h, s in zip(hulls, segments, strict=True)])
+    lower, certain = checker._road_prefilter(np.arange(n) * 2, segments)
+    gap = checker._sat_decide(q, segments, lower)
+    assert not np.any(lower > distance + 1e-9)
+    assert not np.any(gap > distance + 1e-9)
+    assert np.array_equal(gap <= 1e-9, distance <= 1e-9)
+    assert not np.any(certain & (distance > 1e-9))
+    assert certain.sum() > 100 and (gap <= 0).sum() > certain.sum()
