@@ -15,7 +15,8 @@ Planner pattern: one call per tree node as ``planner.tree`` makes it: the 11 to-
 of a library scenario (with its road, followers excluded) at dt = 0.05 s, ``clearance_horizon=1.0``, in ms per
 call: narrow-street-parked-cars (11 x 53 samples) and highway-debris-swerve cut to 11 x 150 samples.
 
-``--baseline REV`` (default 4a44ddc, the checker before the speed-up) times the same rows with
+``--baseline REV`` (default fa76089, the checker before the pre-filter proofs and index-pair broad phase;
+4a44ddc is the one before the first speed-up) times the same rows with
 ``planner/collision.py`` of that git revision, loaded from ``git show`` into a scratch module, side by side
 ("before" / "after"); ``--baseline ''`` skips it.
 """
@@ -215,7 +216,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--dc-python", default="/tmp/cr_dc_venv/bin/python")
-    parser.add_argument("--baseline", default="4a44ddc", help="git revision to compare with ('' for none)")
+    parser.add_argument("--baseline", default="fa76089", help="git revision to compare with ('' for none)")
     args = parser.parse_args()
     rng = np.random.default_rng(7)
     t = np.arange(SAMPLES) * DT
