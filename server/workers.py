@@ -184,7 +184,7 @@ class WorkerPool:
         self._waiting.append(entry)
         self._dispatch()
         try:
-            ok, value = await asyncio.wait_for(asyncio.shield(future), timeout=max(0.0, timeout_s))
+            ok, value = await asyncio.wait_for(future, timeout=max(0.0, timeout_s))
         except TimeoutError:
             try:
                 self._waiting.remove(entry)  # still queued: nothing runs it
@@ -229,7 +229,10 @@ class WorkerPool:
             if future is not None and not future.done():
                 future.set_exception(WorkerUnavailable(
                     f"a worker process died ({type(error).__name__}); it was restarted"))
-            self._replace(worker, f"a worker died (exit code {worker.process.exitcode})")
+            if worker.ready:
+                self._replace(worker, f"a worker died (exit code {worker.process.exitcode})")
+            else:  # died while warming up: _spawn reports it (no endless restarts of a worker that cannot start)
+                self._discard(worker)
             return
         future = worker.future
         if future is not None and not future.done():

@@ -394,3 +394,36 @@ def test_worker_pool_timeout_and_crash_recovery():
 
     asyncio.run(scenario())
 
+
+
+def test_validation_is_skipped_when_the_budget_left_cannot_cover_it():
+    """A request that queued for (almost) all of its budget is planned without the ST validation, and says so;
+    with its budget intact it is validated."""
+    import time
+
+    from server import tasks
+
+    document, settings = library_document(), Settings(workers=1)
+    options = {"budget_ms": 50.0}
+    late = tasks.plan_task(document, options, settings, deadline=time.monotonic() + 0.001,
+                           submitted=time.monotonic() - 0.049)
+    body = json.loads(late.value)
+    assert late.failure is None and body["validation"]["skipped"] == "budget"
+    assert body["validation"]["passed"] is None and "not validated" in body["validation"]["reason"]
+    assert body["status"] == "collision_free" and body["trajectory"]["t"]
+    in_time = json.loads(tasks.plan_task(document, {"budget_ms": 2000.0}, settings,
+                                         deadline=time.monotonic() + 2.0).value)
+    assert in_time["validation"]["passed"] is True and "skipped" not in in_time["validation"]
+    off = json.loads(tasks.plan_task(document, {"budget_ms": 50.0, "validate": False}, settings,
+                                     deadline=time.monotonic()).value)
+    assert off["validation"] is None  # not asked for: nothing to report
+
+
+def test_batch_items_are_spliced_as_valid_json(client):
+    good = {**library_document(), "options": {"budget_ms": 60000.0}}
+    response = client.post("/v1/batch", json={"scenarios": [good, {**good, "initial_state": {
+        **good["initial_state"], "yaw_rate": 5.0}}]})
+    assert response.status_code == 200 and response.headers["content-type"] == "application/json"
+    results = response.json()["results"]
+    assert [item["index"] for item in results] == [0, 1] and results[0]["ok"] and not results[1]["ok"]
+    assert results[0]["result"]["validation"]["passed"] is True
