@@ -131,9 +131,10 @@ reported times are absolute, so a caller can check only the part of a motion aft
 
 Speed
 -----
-Everything is numpy over index pairs (no dense (K*T, P) arrays): a hierarchical AABB broad phase (whole
-trajectories against the parts' total boxes, then time chunks of ``_CHUNK`` intervals, then intervals, with
-``np.take`` gathers on flat component-major arrays; absent obstacles have empty boxes), then rounds of
+Everything is numpy over index pairs (no dense (K*T, P) arrays but for small calls): a hierarchical AABB broad
+phase (whole trajectories against the parts' total boxes, then time chunks of ``_CHUNK`` intervals, then
+intervals, with ``np.take`` gathers on flat component-major arrays; absent obstacles have empty boxes; up to
+``_DENSE_BROAD_PHASE`` trajectory-interval-part triples one dense test, for fewer numpy calls), then rounds of
 ``_FIRST_WINDOW`` intervals from each trajectory's first candidate pair: relative corners (straight from the
 poses: the ego centre in the obstacle frame and the relative heading), margins and the pre-filter, then the
 deciding SAT, only for the pairs up to each trajectory's first collision (its interval included, for the owner
@@ -167,6 +168,7 @@ EGO_HALF_HEIGHT = 1.0  # [m], z half-extent of the ego prism: strictly more than
 OBSTACLE_HALF_HEIGHT = 0.5  # [m]
 _FIRST_WINDOW = 6  # sample intervals of the first SAT round (from each trajectory's first near pair)
 _CHUNK = 6  # sample intervals per time chunk of the broad phase
+_DENSE_BROAD_PHASE = 60_000  # trajectories x intervals x parts up to which the broad phase is one dense test
 MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into triangles (keeps SAT arrays small)
 _ROAD = -1  # obstacle index of the road-boundary pseudo obstacle
 
@@ -1020,6 +1022,27 @@ class _Checker:
             grid.derived.pop(next(iter(grid.derived)))
         return cached
 
+    def _dense_broad_phase(self, sweep: np.ndarray, road_limit: np.ndarray | None
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_broad_phase` for small calls: one dense (K, T-1, P) test of the inflated sweep boxes
+        ``sweep`` (4, K, T-1) against the parts' interval boxes (fewer numpy calls than the hierarchy)."""
+        part_obstacle = self.world.part_obstacle
+        n_traj, n_intervals = sweep.shape[1:]
+        boxes = self._part_boxes()[0]
+        n_parts = len(part_obstacle)
+        box = [b.reshape(n_parts, -1)[:, :n_intervals].T for b in boxes]  # (T-1, P) each
+        hit = (sweep[0][..., None] <= box[2]) & (sweep[2][..., None] >= box[0])
+        hit &= (sweep[1][..., None] <= box[3]) & (sweep[3][..., None] >= box[1])
+        if road_limit is not None:
+            late = np.arange(n_intervals)[None, :, None] > road_limit[:, None, None]
+            hit &= ~(late & (part_obstacle == _ROAD))
+        k, i, p = np.nonzero(hit)
+        s = [x[k, i] for x in sweep]
+        b = [x[i, p] for x in box]
+        grow = np.where(part_obstacle >= 0, self.horizon, 0.0)[p]
+        sep = np.maximum(np.maximum(b[0] - s[2], s[0] - b[2]), np.maximum(b[1] - s[3], s[1] - b[3])) + grow
+        return k, i, p, sep
+
     def _broad_phase(self, sample_boxes: np.ndarray, ego_margin: np.ndarray, road_limit: np.ndarray | None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Candidate (trajectory, interval, part) triples whose AABBs overlap: the ego sweep AABB inflated by
@@ -1042,6 +1065,8 @@ class _Checker:
         sweep = np.concatenate([np.minimum(sb[:2, :, :-1], sb[:2, :, 1:]) - reach,
                                 np.maximum(sb[2:, :, :-1], sb[2:, :, 1:]) + reach])
         n_chunks = -(-n_intervals // _CHUNK)
+        if n_traj * n_intervals * n_parts <= _DENSE_BROAD_PHASE:
+            return self._dense_broad_phase(sweep, road_limit)
         pad = n_chunks * _CHUNK - n_intervals
         padded = np.concatenate([sweep, np.repeat(sweep[..., -1:], pad, axis=-1)], axis=-1).reshape(
             4, n_traj, n_chunks, _CHUNK)
