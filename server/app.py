@@ -146,7 +146,9 @@ def _build_router(settings: Settings) -> APIRouter:
         description=(
             "The body is a scenario file (format_version 1, as in scenarios/library/) plus optional `options`. "
             "The budget counts from the arrival of the request; when it runs out the best plan so far is "
-            "returned with `termination: timeout`. `?format=png|svg` or `Accept: image/png` returns a picture "
+            "returned with `termination: timeout`; when too little is left for the ST validation (after waiting "
+            "for a worker) the plan is returned unvalidated, `validation.skipped: budget`. "
+            "`?format=png|svg` or `Accept: image/png` returns a picture "
             f"of the scene and the plan. Limits: budget_ms <= {settings.max_budget_ms:g} (default "
             f"{settings.default_budget_ms:g}), {settings.max_obstacles} obstacles, {settings.max_states} states "
             f"per obstacle, {settings.max_points} points per polygon. An inadmissible start (yaw rate beyond the "

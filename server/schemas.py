@@ -384,7 +384,10 @@ class PlanResponse(BaseModel):
     termination: Literal[tuple(t.value for t in Termination)] = Field(  # type: ignore[valid-type]
         description="Why the search stopped (planner.Termination); 'timeout': the budget ran out, best so far")
     planner: str
-    validation: dict[str, Any] | None = Field(description="The ST-model check (when validate is on).")
+    validation: dict[str, Any] | None = Field(
+        description="The ST-model check (when validate is on). A request that waited for a worker until too little "
+                    "of its budget was left for the check is answered without it: `passed: null`, "
+                    "`skipped: \"budget\"` and a `reason`.")
     timing_ms: dict[str, float] = Field(
         description="[ms] planner timings; 'queue' = waiting for a worker, 'budget' = the budget planning got")
     stats: dict[str, float]
