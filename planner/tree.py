@@ -91,11 +91,14 @@ class TreePlanner:
         self.action_s = np.array([s for _, s in pairs], dtype=float)
         self._duration_steps = [int(round(d / options.dt)) for d in actions.durations]
         self.spares: list[Candidate] = []
+        self._reports: dict[int, tuple[Candidate, object]] = {}  # id -> (candidate kept alive, ST report)
+        self._st_validation = False  # validate solutions during the search (ST parameters available)
         if options.validate:  # load the ST parameters now (once per process, ~0.1 s), not inside the budget
             from .validation import ValidationError, st_parameters_for
 
             try:
                 st_parameters_for(self.params, getattr(scenario, "vehicle_preset", None))
+                self._st_validation = True
             except ValidationError:
                 pass  # a custom vehicle: validation will say so in the result
 
@@ -114,6 +117,7 @@ class TreePlanner:
 
         counter = itertools.count()
         self.spares = []  # clear candidates that did not improve the best (fallbacks for validation)
+        self._reports = {}
         root = Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
         # Until a first solution exists, nodes are expanded greedily: those whose generating completion hit its
         # first contact slowest-first (most promising), then by bound.  Afterwards strictly by lower bound.
@@ -139,13 +143,19 @@ class TreePlanner:
             expansions += len(batch)
             expansion_started = budget.elapsed_ms()
             solutions, impacts, children = self.expand_batch(batch, best.cost if best else math.inf)
-            slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
             first_solution = best is None and bool(solutions)
-            for candidate in solutions:
+            for candidate in sorted(solutions, key=lambda c: c.cost):
                 solutions_seen.append(candidate)
                 # a strictly better cost only: equal trajectories reached through more primitives lose the tie
                 if best is None or candidate.cost < best.cost - COST_TIE:
+                    # with validation on, only a plan the ST model can follow becomes the best: the search goes
+                    # on for one when it cannot (the rejected ones stay fallbacks)
+                    if self._st_validation and not self._validate(candidate).passed:
+                        continue
                     best = candidate
+            first_solution = first_solution and best is not None
+            # an iteration = the expansion and the validation of its new solutions: the reserve keeps one back
+            slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
             if first_solution:  # switch to best-first by bound, dropping what cannot improve
                 open_nodes = [((n.lower_bound, 0.0), c, n) for _, c, n in open_nodes
                               if n.lower_bound < best.cost - COST_TIE]
@@ -165,13 +175,29 @@ class TreePlanner:
         stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges),
                  "solutions": len(solutions_seen)}
         if best is not None:
+            ranked = [best]  # validated already when validation is on
+        elif solutions_seen:  # clear plans, none of them trackable so far: try the spares, then report honestly
             spares = sorted(self.spares, key=lambda c: c.cost)[:MAX_VALIDATION_CANDIDATES]
             ranked = sorted(solutions_seen, key=lambda c: c.cost) + spares
+            if termination is Termination.OPTIMAL:
+                termination = Termination.EXHAUSTED
+        if best is not None or solutions_seen:
             return self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, tuple(edges))
         if best_impact is not None:
             return self.validated_result([best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats,
                                           tuple(edges))
         return self.no_solution("no admissible primitive from any node", budget)
+
+    def _validate(self, candidate: Candidate):
+        """ST validation of a candidate's whole trajectory (cached per candidate)."""
+        key = id(candidate)
+        if key not in self._reports:
+            from .validation import validate_trajectory
+
+            trajectory, _ = self._trajectory(candidate)
+            self._reports[key] = (candidate, validate_trajectory(self.scenario, trajectory, world=self.world,
+                                                                 count_after_stop=self.options.count_after_stop))
+        return self._reports[key][1]
 
     def _pop_batch(self, open_nodes: list) -> list[Node]:
         """The best open node and, expanded with it, the next best ones that share its time offset (among the
@@ -200,7 +226,7 @@ class TreePlanner:
         (the slowest so far) and, when validating, an ST validation of the best trajectory (simulation at about
         VALIDATION_MS_PER_S per second of trajectory plus one collision check, as long as an expansion's)."""
         reserve = slowest_expansion_ms
-        if self.options.validate and best is not None:
+        if self.options.validate and best is not None and not self._st_validation:
             reserve += slowest_expansion_ms + VALIDATION_MS_PER_S * (best.node.steps * self.options.dt + best.t_stop)
         return min(reserve, 0.5 * self.options.budget_ms)
 
@@ -326,7 +352,7 @@ class TreePlanner:
         search_ms = budget.elapsed_ms()
         chosen, validation, tried = ranked[0], None, 0
         if self.options.validate:
-            from .validation import ValidationError, validate_trajectory
+            from .validation import ValidationError
 
             first_report = None
             last_ms = 0.0
@@ -334,10 +360,8 @@ class TreePlanner:
                 if tried > 0 and budget.expired(reserve_ms=last_ms):  # another one would overrun the budget
                     break
                 validation_started = budget.elapsed_ms()
-                trajectory, _ = self._trajectory(candidate)
                 try:
-                    report = validate_trajectory(self.scenario, trajectory, world=self.world,
-                                                 count_after_stop=self.options.count_after_stop)
+                    report = self._validate(candidate)
                 except ValidationError as error:
                     validation = {"model": "ST", "passed": None, "reason": f"not validated: {error}"}
                     break
@@ -357,7 +381,7 @@ class TreePlanner:
                 validation = first_report.to_dict()
                 validation["reason"] = (f"no candidate passed ({tried} tried); best: {first_report.reason}")
             if validation is not None:
-                validation["candidates_tried"] = tried
+                validation["candidates_tried"] = len(self._reports)  # during the search and after it
         trajectory, steps = self._trajectory(chosen)
         total = budget.elapsed_ms()
         return PlanResult(status=status, trajectory=trajectory, primitives=steps,
