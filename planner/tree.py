@@ -16,6 +16,12 @@ order); the search stops when the best cost is at or below every open bound (opt
 depth), when nothing is left, after ``max_expansions`` expansions, or when the time budget runs out.  Only the
 last of these depends on the clock; the first three give identical results for identical input.
 
+With validation on (the default), a solution becomes the best only after the CommonRoad ST model has tracked
+it within the thresholds (``planner.validation``): the search goes on for a trackable one, and the rejected
+ones stay fallbacks, reported with their failed validation when nothing better is found.  Until the first
+solution the open list is ordered greedily (nodes on the completion whose first contact was slowest first);
+afterwards by lower bound.  Up to four nodes with the same t0 are expanded in one batch.
+
 Collisions while the ego already stands still are not counted by default (``count_after_stop``): the ego is at
 rest.  Vehicles behind the ego are excluded by the follower policy (``scenarios.follower_ids``) unless
 ``count_followers``.  Leaving the drivable area counts as a contact with the obstacle id "road".
