@@ -363,7 +363,11 @@ class TreePlanner:
             first_report = None
             last_ms = 0.0
             for candidate in ranked[:MAX_VALIDATION_CANDIDATES]:
-                if tried > 0 and budget.expired(reserve_ms=last_ms):  # another one would overrun the budget
+                cached = id(candidate) in self._reports
+                estimate = last_ms or VALIDATION_MS_PER_S * (candidate.node.steps * self.options.dt + candidate.t_stop)
+                if not cached and budget.expired(reserve_ms=estimate):  # a validation would overrun the budget
+                    if tried == 0 and validation is None:
+                        validation = {"model": "ST", "passed": None, "reason": "not validated: budget"}
                     break
                 validation_started = budget.elapsed_ms()
                 try:

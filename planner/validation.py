@@ -224,10 +224,24 @@ def _steady_state_steering(v: np.ndarray, kappa: np.ndarray, accel: np.ndarray, 
     return np.where(fast, delta, wheelbase * kappa)
 
 
+def _straight_tracking(trajectory: np.ndarray) -> np.ndarray:
+    """Tracking of a straight plan (yaw rate 0 throughout) without integration.
+
+    The ST model started with steering, yaw rate and slip angle 0 has no lateral excitation (its equations are
+    odd in delta, yaw rate and beta), so it drives the plan's line exactly, and its speed follows the planned
+    acceleration exactly (v' = u2): the simulated path is the plan.  Rows as :func:`simulate_tracking`."""
+    n = len(trajectory)
+    rows = np.zeros((n, 9))
+    rows[:, :5] = trajectory[:, :5]
+    return rows
+
+
 def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params, *, control_dt: float = 0.02,
                       gains: ControllerGains = ControllerGains()) -> np.ndarray:
     """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model; returns (M, 9) rows of
     t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still."""
+    if not np.any(trajectory[:, 5]):
+        return _straight_tracking(trajectory)
     t_ref, x_ref, y_ref, psi_ref, v_ref, delta_kin = _reference(trajectory, vehicle.wheelbase)
     # planned acceleration per sample interval (exact for constant-acceleration primitives)
     accel = np.diff(trajectory[:, 4]) / np.diff(trajectory[:, 0])

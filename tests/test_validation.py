@@ -71,6 +71,13 @@ def test_straight_braking_is_tracked_exactly():
     assert report.passed and report.reason == ""
     assert report.max_lateral_error < 1e-9 and report.stop_position_error < 1e-6
     assert report.peak_acceleration == pytest.approx(BMW.a_max, rel=1e-6)
+    # the shortcut for straight plans is what integrating the ST model gives: no lateral motion at all
+    t_end = primitive.t_stop - 1e-3
+    integrated = simulate_st([0.0, 0.0, 0.0, 20.0, 0.3, 0.0, 0.0], [0.0, -BMW.a_max], t_end,
+                             commonroad_vehicle("bmw_320i"))
+    planned = primitive.state_at(t_end)
+    assert np.allclose(integrated[[0, 1, 3, 4]], [planned.x, planned.y, planned.v, planned.psi], atol=1e-9)
+    assert integrated[2] == 0.0 and integrated[5] == 0.0 and integrated[6] == 0.0
 
 
 def _primitives_of_every_type(rng, per_type: int = 3, v_range=(3.0, 14.0)):
