@@ -55,7 +55,7 @@ def main() -> None:
           f"{np.median(per_3s_sim):.2f} ms per 3 s of trajectory")
     print(f"whole validation: median {statistics.median(total_ms):.2f} ms per trajectory, "
           f"{np.median(per_3s_total):.2f} ms per 3 s (incl. the collision check of the ST path)")
-    print(f"pass rate: {100.0 * sum(passed) / max(1, len(passed)):.1f} % of collision-free results "
+    print(f"pass rate of plans made without validation: {100.0 * sum(passed) / max(1, len(passed)):.1f} % "
           f"({len(passed) - sum(passed)} failed)")
     for name, reason in failures[:10]:
         print(f"  failed: {name}: {reason}")
