@@ -209,6 +209,7 @@ class WorkerPool:
             worker = self._idle.popleft()
             worker.future = future
             try:
+                os.set_blocking(worker.connection.fileno(), True)  # see _on_readable
                 worker.connection.send_bytes(message)
             except OSError as error:
                 worker.future = None
@@ -223,6 +224,9 @@ class WorkerPool:
 
     def _on_readable(self, worker: _Worker) -> None:
         try:
+            # uvloop makes a watched descriptor non-blocking; a large answer arrives in several chunks, so the
+            # read must block until the whole message is there (the worker writes it in one go)
+            os.set_blocking(worker.connection.fileno(), True)
             answer = pickle.loads(worker.connection.recv_bytes())
         except (EOFError, OSError, pickle.UnpicklingError) as error:
             future = worker.future
