@@ -50,6 +50,8 @@ MAX_VALIDATION_CANDIDATES = 8  # next-best clear candidates tried when the best 
 EXPANSION_BATCH = 4  # nodes expanded together (same t0): one evaluation and one collision check for all
 EXPANSION_SCAN = 16  # how deep into the open list the batch may reach
 VALIDATION_MS_PER_S = 3.0  # [ms per s of trajectory]: ST simulation cost measured by bench/validation.py
+RESERVE_FACTOR = 1.25  # iterations vary: keep back a quarter more than the slowest one so far
+RESULT_ASSEMBLY_MS = 4.0  # [ms] building the result (trajectory, primitive types) after the search
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,7 +233,7 @@ class TreePlanner:
         """Time kept back from the search so that the result is ready within the budget: one more expansion
         (the slowest so far) and, when validating, an ST validation of the best trajectory (simulation at about
         VALIDATION_MS_PER_S per second of trajectory plus one collision check, as long as an expansion's)."""
-        reserve = slowest_expansion_ms
+        reserve = RESERVE_FACTOR * slowest_expansion_ms + RESULT_ASSEMBLY_MS
         if self.options.validate and best is not None and not self._st_validation:
             reserve += slowest_expansion_ms + VALIDATION_MS_PER_S * (best.node.steps * self.options.dt + best.t_stop)
         return min(reserve, 0.5 * self.options.budget_ms)
