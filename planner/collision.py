@@ -227,6 +227,17 @@ class CollisionReport:
 # ----------------------------------------------------------------------------------------- geometry helpers
 
 
+def _unit_axes(ax: np.ndarray, ay: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalise separating-axis candidates in place; a degenerate (zero-length) axis becomes (1, 0)."""
+    norm = np.hypot(ax, ay)
+    degenerate = norm < 1e-12
+    norm[degenerate] = 1.0
+    ax /= norm
+    ay /= norm
+    ax[degenerate] = 1.0
+    return ax, ay
+
+
 def _wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Map angles [rad] to (-pi, pi]."""
     return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
@@ -1301,13 +1312,7 @@ class _Checker:
         qf, pf = q[fast], p[fast]
         if len(pf) == 0:
             return gap
-        ax, ay = self._ego_axes(qf, all_bridges)  # (m, 12 or 20)
-        norm = np.hypot(ax, ay)
-        degenerate = norm < 1e-12
-        norm[degenerate] = 1.0
-        ax /= norm
-        ay /= norm
-        ax[degenerate] = 1.0
+        ax, ay = _unit_axes(*self._ego_axes(qf, all_bridges))  # (m, 12 or 20)
         qx = np.ascontiguousarray(qf[..., 0].T)[:, :, None]  # (8, m, 1)
         qy = np.ascontiguousarray(qf[..., 1].T)[:, :, None]
         proj = qx * ax + qy * ay  # (8, m, 12 or 20)
@@ -1343,14 +1348,8 @@ class _Checker:
                 extra_x, extra_y = world._normals_by_count[int(count)][:, ps, :kept]  # (2, m, kept) unit normals
             else:  # discs: the centre-to-corner directions make the gap the exact distance
                 extra_x, extra_y = (qx[:, sel] - vertices[:, 0, 0]).T, (qy[:, sel] - vertices[:, 0, 1]).T
-            ax = np.concatenate([ego_x[sel], extra_x], axis=1)  # (m, A)
-            ay = np.concatenate([ego_y[sel], extra_y], axis=1)
-            norm = np.hypot(ax, ay)
-            degenerate = norm < 1e-12
-            norm[degenerate] = 1.0
-            ax /= norm
-            ay /= norm
-            ax[degenerate] = 1.0
+            ax, ay = _unit_axes(np.concatenate([ego_x[sel], extra_x], axis=1),  # (m, A)
+                                np.concatenate([ego_y[sel], extra_y], axis=1))
             proj_q = qx[:, sel, None] * ax + qy[:, sel, None] * ay  # (8, m, A)
             vx, vy = vertices[..., 0].T, vertices[..., 1].T  # (count, m)
             proj_b = vx[:, :, None] * ax + vy[:, :, None] * ay  # (count, m, A)
