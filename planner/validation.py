@@ -16,9 +16,10 @@ What happens
 3. A tracking controller runs every ``control_dt`` (0.02 s): steering velocity = feed-forward from the planned
    curvature (d/dt of delta_ref, the ST model's steady-state steering angle for the planned curvature, speed and
    acceleration, which compensates understeer and the oversteer of hard braking; kinematic L kappa below 1 m/s)
-   + a steering-angle loop towards ``delta_ref - 2 L y / d^2``, where y is the
-   lateral offset of a look-ahead point d = max(3 m, 0.4 s * v) ahead (pure pursuit on the error), cut to the
-   ST limit +-v_delta,max; longitudinal acceleration = the planned one
+   + a steering-angle loop towards ``delta_ref - 2 L y / d^2 - k_r L (r - r_ref) / v``, where y is the
+   lateral offset of a look-ahead point d = max(2 m, 0.3 s * v) ahead (pure pursuit on the error) and the last
+   term damps the yaw rate r towards the planned one (k_r = 2: hard braking makes the ST model oversteer, see
+   :class:`ControllerGains`), cut to the ST limit +-v_delta,max; longitudinal acceleration = the planned one
    (b a_max) + k_speed (v_ref - v), cut at v = 0 so that the model does not reverse.
 4. The ST model is integrated by classical Runge-Kutta 4 on each control step, sub-stepped where the model is
    stiff (its lateral modes scale like 1/v near standstill), until the vehicle stands still.
@@ -70,12 +71,19 @@ class ValidationThresholds:
 @dataclass(frozen=True)
 class ControllerGains:
     """Tracking controller: preview time [s], shortest look-ahead [m], steering-angle loop gain [1/s],
-    speed loop gain [1/s]."""
+    speed loop gain [1/s], yaw-rate damping [-] (steering of ``yaw_damping`` times the kinematic equivalent
+    L (r - r_ref) / v of the yaw-rate error, against it).
 
-    preview: float = 0.4
-    min_look_ahead: float = 3.0
+    The defaults were tuned on the planner's unvalidated results (generated set, seed 2026: 92.0 % -> 99.1 %
+    tracked; held-out seed 77: 89.6 % -> 98.4 %; the rest clip obstacles by a few cm).  Yaw damping is what
+    matters: under hard braking the ST model's load transfer makes it oversteer beyond its critical speed
+    (the yaw mode is unstable above ~20 m/s at b = -0.95), and a loop on position alone lets it swing."""
+
+    preview: float = 0.3
+    min_look_ahead: float = 2.0
     steering: float = 25.0
     speed: float = 1.0
+    yaw_damping: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -250,6 +258,7 @@ def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params,
     t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref = (arr.tolist() for arr in
                                                       (t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref))
     a_ref = accel.tolist()
+    yaw_ref = trajectory[:, 5].tolist()
     n = len(t_ref)
     t_end = t_ref[-1]
     dt_ref = t_ref[1] - t_ref[0]
@@ -265,7 +274,8 @@ def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params,
         f = min(max((t - t_ref[i]) / (t_ref[j] - t_ref[i]), 0.0), 1.0)
         dpsi = math.remainder(psi_ref[j] - psi_ref[i], math.tau)
         return (x_ref[i] + f * (x_ref[j] - x_ref[i]), y_ref[i] + f * (y_ref[j] - y_ref[i]), psi_ref[i] + f * dpsi,
-                v_ref[i] + f * (v_ref[j] - v_ref[i]), delta_ref[i] + f * (delta_ref[j] - delta_ref[i]), a_ref[i])
+                v_ref[i] + f * (v_ref[j] - v_ref[i]), delta_ref[i] + f * (delta_ref[j] - delta_ref[i]), a_ref[i],
+                yaw_ref[i] + f * (yaw_ref[j] - yaw_ref[i]))
 
     start = trajectory[0]
     steering0 = _initial_steering(start[4], start[5], a_ref[0], st_params, vehicle.wheelbase)
@@ -273,7 +283,7 @@ def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params,
     rows = []
     t = t_ref[0]
     while True:
-        xr, yr, pr, vr, dr, ar = ref_at(t)
+        xr, yr, pr, vr, dr, ar, rr = ref_at(t)
         dx, dy = state[0] - xr, state[1] - yr
         e_lat = -math.sin(pr) * dx + math.cos(pr) * dy
         e_psi = math.remainder(state[4] - pr, math.tau)
@@ -287,6 +297,7 @@ def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params,
         course_error = e_psi + state[6]  # the ST vehicle moves along psi + beta, not psi
         offset = e_lat + look_ahead * math.sin(course_error)
         target = dr - vehicle.wheelbase * 2.0 * offset / (look_ahead * look_ahead)
+        target -= gains.yaw_damping * vehicle.wheelbase * (state[5] - rr) / max(state[3], 1.0)
         steer_rate = (dr_next - dr) / h + gains.steering * (target - state[2])
         steer_rate = max(-v_delta_max, min(v_delta_max, steer_rate))
         accel = ar + gains.speed * (vr - state[3])

@@ -149,8 +149,9 @@ def test_plan_clear_but_st_path_clipping_an_obstacle_fails():
     start = State(0, 0, 0, 10.0, 0)
     sim = simulate_tracking(trajectory, BMW, st_parameters_for(BMW))
     assert np.max(np.abs(sim[:, 7])) > 1.0
-    # a small post where the ST vehicle is when it first runs a footprint's width off the plan
-    k = int(np.argmax(np.abs(sim[:, 7]) > BMW.width + 0.3))
+    # a small post where the ST vehicle is farthest off the plan (more than a footprint's width)
+    assert np.max(np.abs(sim[:, 7])) > BMW.width
+    k = int(np.argmax(np.abs(sim[:, 7])))
     post = sim[k, 1:3]
     obstacle = Obstacle("post", Circle(0.05), (ObstacleState(0.0, float(post[0]), float(post[1]), 0.0),))
     scenario = _open_scenario(start, obstacles=[obstacle])
