@@ -157,6 +157,8 @@ import fcl
 import numpy as np
 import shapely
 
+from . import _collision_kernels as kernels
+
 CONTACT_TOLERANCE = 1e-5
 """Added to every sweep margin, [m]: absorbs FCL's GJK tolerance (about 1e-6 m) and rounding, so that a
 grazing contact is reported as a collision rather than missed."""
@@ -227,22 +229,6 @@ class CollisionReport:
 # ----------------------------------------------------------------------------------------- geometry helpers
 
 
-def _unit_axes(ax: np.ndarray, ay: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normalise separating-axis candidates in place; a degenerate (zero-length) axis becomes (1, 0)."""
-    norm = np.hypot(ax, ay)
-    degenerate = norm < 1e-12
-    norm[degenerate] = 1.0
-    ax /= norm
-    ay /= norm
-    ax[degenerate] = 1.0
-    return ax, ay
-
-
-def _wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Map angles [rad] to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
-
-
 def footprint_corners(poses: np.ndarray, length: float, width: float) -> np.ndarray:
     """Corners of ``length`` x ``width`` rectangles centred on ``poses``.
 
@@ -268,31 +254,6 @@ def footprint_corners(poses: np.ndarray, length: float, width: float) -> np.ndar
     out[..., 2, 0], out[..., 2, 1] = x - a + b, y - e - f
     out[..., 3, 0], out[..., 3, 1] = x + a + b, y + e - f
     return out
-
-
-class _LazyCorners:
-    """``corners[index]`` = :func:`footprint_corners` of ``poses[index]``, computed when asked for."""
-
-    def __init__(self, poses: np.ndarray, length: float, width: float) -> None:
-        self.poses, self.length, self.width = poses, length, width
-
-    def __getitem__(self, index: Any) -> np.ndarray:
-        return footprint_corners(self.poses[index], self.length, self.width)
-
-
-def _sample_boxes(poses: np.ndarray, cos_psi: np.ndarray, sin_psi: np.ndarray, length: float, width: float
-                  ) -> np.ndarray:
-    """World AABB (xmin, ymin, xmax, ymax) of the footprint at each pose (..., 3) -> (4, ...), [m]: centre +-
-    the half extents (|cos| l + |sin| w, |sin| l + |cos| w) / 2, widened by 1e-12 relative (rounding)."""
-    hx = 0.5 * (length * np.abs(cos_psi) + width * np.abs(sin_psi))
-    hy = 0.5 * (length * np.abs(sin_psi) + width * np.abs(cos_psi))
-    slack = 1e-12 * (1.0 + float(np.abs(poses[..., :2]).max(initial=0.0)) * 2.0 + length + width)
-    boxes = np.empty((4, *poses.shape[:-1]))  # component-major
-    boxes[0] = poses[..., 0] - hx - slack
-    boxes[1] = poses[..., 1] - hy - slack
-    boxes[2] = poses[..., 0] + hx + slack
-    boxes[3] = poses[..., 1] + hy + slack
-    return boxes
 
 
 def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
@@ -460,30 +421,26 @@ class CollisionWorld:
         self.part_reach = np.array(
             [float(np.max(np.hypot(*v.T))) + r for v, r in zip(part_vertices, part_radius, strict=True)]
         ) if part_vertices else np.zeros(0)
-        # Vertices by part count, (P, count, 2), rows of other counts zero: the SAT gathers them by part index.
-        self._vertices_by_count = {
-            int(n): np.array([v if len(v) == n else np.zeros((n, 2)) for v in part_vertices])
-            for n in np.unique(self.part_count)
-        }
-        # Unit edge normals of each part, antiparallel duplicates dropped (a rectangle keeps 2, a road segment 1:
-        # the SAT separation along -n equals that along n), by part count, (2, P, count): x and y components;
-        # rows with fewer distinct normals repeat their first one.  ``part_axes`` is the number kept.
-        self._normals_by_count = {}
-        self.part_axes = np.zeros(len(part_vertices), dtype=np.int64)
-        for n, vertices in self._vertices_by_count.items():
-            edges = np.roll(vertices, -1, axis=1) - vertices
-            length = np.hypot(edges[..., 0], edges[..., 1])
+        # Vertices (P, V, 2) and unit edge normals (P, V, 2), zero-padded to the largest count V, for the kernels.
+        # Antiparallel normal duplicates are dropped (a rectangle keeps 2, a road segment 1: the SAT separation
+        # along -n equals that along n); ``part_axes`` is the number kept.
+        n_parts, widest = len(part_vertices), int(self.part_count.max(initial=1))
+        self.part_vertices_padded = np.zeros((n_parts, widest, 2))
+        self.part_normals = np.zeros((n_parts, widest, 2))
+        self.part_axes = np.zeros(n_parts, dtype=np.int64)
+        for p, vertices in enumerate(part_vertices):
+            self.part_vertices_padded[p, :len(vertices)] = vertices
+            if len(vertices) < 2:
+                continue
+            edges = np.roll(vertices, -1, axis=0) - vertices
+            length = np.hypot(edges[:, 0], edges[:, 1])
             length[length < 1e-12] = 1.0
-            normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1) / length[..., None]  # (P, n, 2)
-            for p in np.flatnonzero(self.part_count == n) if n >= 2 else ():
-                kept: list[np.ndarray] = []
-                for normal in normals[p]:
-                    if not any(abs(normal[0] * m[1] - normal[1] * m[0]) <= 1e-15 and normal @ m < 0.0
-                               for m in kept):
-                        kept.append(normal)
-                normals[p] = kept + [kept[0]] * (n - len(kept))
-                self.part_axes[p] = len(kept)
-            self._normals_by_count[n] = normals.transpose(2, 0, 1).copy()
+            kept: list[np.ndarray] = []
+            for normal in np.stack([-edges[:, 1], edges[:, 0]], axis=-1) / length[:, None]:
+                if not any(abs(normal[0] * m[1] - normal[1] * m[0]) <= 1e-15 and normal @ m < 0.0 for m in kept):
+                    kept.append(normal)
+            self.part_normals[p, :len(kept)] = kept
+            self.part_axes[p] = len(kept)
         # Two pre-filter axes per part (unit, in the obstacle's local frame) and the part's extent along each:
         # the local x and y axes, or for road segments their normal and direction.
         self.prefilter_axes = np.zeros((len(part_vertices), 2, 2))
@@ -523,7 +480,23 @@ class CollisionWorld:
                 box = {(x, y) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])}
                 if len(box) == 4 and {(float(x), float(y)) for x, y in v} == box:
                     self.prefilter_kind[p] = 1
+        # The part arrays packed for the kernels (layout: planner._collision_kernels).
+        self.part_int = np.column_stack([self.part_obstacle, self.prefilter_kind, self.part_count,
+                                         self.part_axes]).astype(np.int64).reshape(n_parts, 4)
+        self.part_float = np.column_stack([
+            self.prefilter_axes.reshape(n_parts, 4), self.prefilter_extent.reshape(n_parts, 4), self.part_centre,
+            self.part_half, self.segment_ends, self.part_radius]).reshape(n_parts, kernels.PART_FLOATS)
         self._grid_cache: OrderedDict[bytes, _TimeGridCache] = OrderedDict()
+        self._active_masks: dict[frozenset[str], np.ndarray] = {}
+
+    def active_mask(self, excluded: frozenset[str]) -> np.ndarray:
+        """(N,) bool: the obstacles not in ``excluded`` (cached per set)."""
+        mask = self._active_masks.get(excluded)
+        if mask is None:
+            mask = np.array([i not in excluded for i in self.ids], dtype=bool)
+            if len(self._active_masks) < 16:
+                self._active_masks[excluded] = mask
+        return mask
 
     # -------------------------------------------------------------------------------------- construction
 
@@ -739,6 +712,7 @@ def check_trajectories(
     CollisionReport
     """
     t, poses = _validate(t, poses)
+    poses = np.ascontiguousarray(poses)  # one compiled layout for the kernel
     if not (clearance_horizon >= 0.0 and math.isfinite(clearance_horizon)):
         raise CollisionInputError(f"clearance_horizon must be finite and >= 0 m, got {clearance_horizon!r}")
     if not math.isfinite(t_offset):
@@ -778,7 +752,6 @@ class _Checker:
         self.world, self.t, self.poses = world, t, poses
         self.times = t + t_offset  # absolute sample times, [s] (what the report gives)
         self.length, self.width, self.horizon = length, width, horizon
-        self.half_diagonal = 0.5 * math.hypot(length, width)
         self.grid = world.time_grid(grid_t)
         if len(grid_t) != len(t):  # single-sample call: use only the first grid pose
             self.grid = _TimeGridCache(
@@ -786,596 +759,114 @@ class _Checker:
                 np.zeros_like(self.grid.kink_position[:, :1]), np.zeros_like(self.grid.kink_heading[:, :1]),
                 self.grid.part_boxes[:, :1], self.grid.part_boxes[:, 0],
             )
-        self.active_obstacle = np.array([i not in excluded for i in world.ids], dtype=bool)
+        self.active_obstacle = world.active_mask(excluded)
 
     def run(self) -> CollisionReport:
         n_traj, n_intervals = self.poses.shape[0], len(self.t) - 1
         world = self.world
-        collides = np.zeros(n_traj, dtype=bool)
+        if n_traj == 0:
+            empty = np.zeros(0)
+            return CollisionReport(np.zeros(0, dtype=bool), empty, [], empty, np.zeros(0, dtype=bool), empty,
+                                   empty, empty, True, self.horizon)
+        has_road = world.road_geometry is not None
+        if has_road:  # a start outside the road is off road at t[0]; the kernel examines no road pairs then
+            start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
+        else:
+            start_inside = np.ones(n_traj, dtype=bool)
+        obs_grid, obs_kink = self._obstacle_tables()
+        boxes, chunk_boxes, total_boxes = self._part_boxes()
+        (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, road_int,
+         road_float) = kernels.check_batch(
+            self.poses, self.length, self.width, CONTACT_TOLERANCE, self.horizon, start_inside, obs_grid, obs_kink,
+            world.part_int, world.part_float, world.part_vertices_padded, world.part_normals, boxes, chunk_boxes,
+            total_boxes, _CHUNK)
+
+        # FCL decides the near contacts (0 < SAT gap <= threshold) before each trajectory's first proven overlap.
+        first_hit = sat_hit
+        owner = np.full(n_traj, -1)
+        decided = owner_part >= 0
+        owner[decided] = world.part_obstacle[owner_part[decided]]
+        if len(near_int):
+            self._confirm_collisions(near_int, near_float, first_hit, owner)
+        collides = first_hit < n_intervals
         first_time = np.full(n_traj, np.nan)
+        first_time[collides] = self.times[first_hit[collides]]
         ids: list[str | None] = [None] * n_traj
+        for k in np.flatnonzero(collides):
+            ids[k] = world.ids[owner[k]]
+
         off_road = np.zeros(n_traj, dtype=bool)
         first_off = np.full(n_traj, np.nan)
-        if n_traj == 0:
-            return CollisionReport(collides, first_time, ids, np.zeros(0), off_road, first_off, np.zeros(0),
-                                   np.zeros(0), True, self.horizon)
-
-        # Flat per-sample pose data (np.take gathers), the corners' AABB per sample and corners on demand.
-        cos_psi, sin_psi = np.cos(self.poses[..., 2]), np.sin(self.poses[..., 2])
-        self._x, self._y = self.poses[..., 0].ravel(), self.poses[..., 1].ravel()
-        self._cos, self._sin = cos_psi.ravel(), sin_psi.ravel()
-        sample_boxes = _sample_boxes(self.poses, cos_psi, sin_psi, self.length, self.width)  # (4, K, T)
-        corners = _LazyCorners(self.poses, self.length, self.width)
-        delta = self.poses[:, 1:] - self.poses[:, :-1]
-        signed_dpsi = _wrap_angle(delta[..., 2])
-        self._signed_dpsi = signed_dpsi.ravel()
-        dpsi = np.abs(signed_dpsi)  # (K, T-1)
-        chord = np.hypot(delta[..., 0], delta[..., 1])
-        half_turn = 0.5 * dpsi
-        arc = chord * np.where(half_turn > 1e-9, half_turn / np.maximum(np.sin(half_turn), 1e-300), 1.0)
-        ego_accel = arc * dpsi + self.half_diagonal * dpsi**2  # A in the module docstring, [m]
-        # Row tables for the gathers of _relative_to_obstacles: per sample x, y, cos, sin (K * T, 4) and per
-        # interval arc, |dpsi|, A, signed dpsi (K * (T-1), 4).
-        self._sample_table = np.stack([self.poses[..., 0], self.poses[..., 1], cos_psi, sin_psi],
-                                      axis=-1).reshape(-1, 4)
-        self._interval_table = np.stack([arc, dpsi, ego_accel, signed_dpsi], axis=-1).reshape(-1, 4)
-        ego_margin = ego_accel / 8.0
-        margin_out = ego_margin.max(axis=1)
-        bound_out = (2.0 * ego_margin + 0.5 * self.half_diagonal * dpsi).max(axis=1) + CONTACT_TOLERANCE
-
-        road_limit = None  # last interval whose road pairs can matter, per trajectory
-        if world.road_geometry is not None:
-            # A centre outside the road at sample s (the start inside) means that the sweep touches the boundary
-            # in some interval < s: the road pairs after it are not needed.
-            inside = shapely.contains_xy(world.road_geometry, self.poses[..., 0], self.poses[..., 1])  # (K, T)
-            start_inside = inside[:, 0]
-            road_limit = np.where(inside.all(axis=1), n_intervals - 1, np.argmin(inside, axis=1) - 1)
-        k, i, p, sep = self._broad_phase(sample_boxes, ego_margin, road_limit)
-        # Pairs within the contact threshold by their AABBs decide collisions; the others (obstacle pairs within
-        # the clearance horizon only) matter for the clearance alone and are examined lazily below.
-        contact = sep <= 0.0
-        far_k, far_i, far_p, far_sep = k[~contact], i[~contact], p[~contact], sep[~contact]
-        k, i, p, sep = k[contact], i[contact], p[contact], sep[contact]
-        road = world.part_obstacle[p] == _ROAD
-        on_obstacle = ~road
-        n_pairs = len(k)
-        # Relative corners, margins and pre-filter bounds are computed lazily (``has_q``): pairs after a
-        # trajectory's first collision (obstacles) or first off-road interval (road) are never needed.
-        q = np.empty((n_pairs, 8, 2))
-        margin = np.full(n_pairs, np.nan)
-        relative_turn = np.full(n_pairs, np.nan)
-        lower = np.full(n_pairs, np.nan)  # a lower bound of the SAT gap, [m]
-        has_q = np.zeros(n_pairs, dtype=bool)
-        certain = np.zeros(n_pairs, dtype=bool)  # overlap proven by the pre-filter (no SAT needed to decide)
-
-        q_ready = np.zeros(n_pairs, dtype=bool)  # q filled (road pairs get it only when the SAT needs it)
-        n_samples = self.poses.shape[1]
-
-        def prepare(index: np.ndarray) -> None:
-            index = index[~has_q[index]]
-            if index.size == 0:
-                return
-            has_q[index] = True
-            on_road = road[index]
-            seg, obs = index[on_road], index[~on_road]
-            if obs.size:
-                q[obs], margin[obs], relative_turn[obs] = self._relative(
-                    corners, ego_accel, k[obs], i[obs], p[obs], dpsi, arc)
-                lower[obs], certain[obs] = self._prefilter_gap(q[obs], p[obs], want_certain=True)
-                q_ready[obs] = True
-            if seg.size:
-                rows = k[seg] * (n_intervals) + i[seg]
-                margin[seg] = np.take(ego_margin, rows)
-                relative_turn[seg] = np.take(dpsi, rows)
-                lower[seg], certain[seg] = self._road_prefilter(k[seg] * n_samples + i[seg], p[seg])
-
-        def ensure_q(index: np.ndarray) -> None:
-            index = index[~q_ready[index]]
-            if index.size:
-                q[index, :4], q[index, 4:] = corners[k[index], i[index]], corners[k[index], i[index] + 1]
-                q_ready[index] = True
-
-        # ---- stage 1: the exact SAT on the pairs the pre-filter cannot separate within the contact threshold,
-        # in rounds of ``_FIRST_WINDOW`` intervals from each trajectory's first candidate pair on, each round
-        # only on the pairs up to the trajectory's first collision (obstacles; its interval included: its pairs
-        # give the owner, the clearance and the margins) or before its first off-road interval (road).
-        first_off_i = np.full(n_traj, n_intervals)  # interval of the first off-road sweep (n_intervals: none)
-        if world.road_geometry is not None:
-            first_off_i[~start_inside] = 0  # reported at t[0]
-        gap = np.full(n_pairs, np.inf)
-        computed = np.zeros(n_pairs, dtype=bool)
-        candidate = np.flatnonzero(~(road & (first_off_i[k] == 0)))
-        start = np.full(n_traj, n_intervals)
-        np.minimum.at(start, k[candidate], i[candidate])
-        rounds = (i[candidate] - start[k[candidate]]) // _FIRST_WINDOW
-        order = candidate[np.argsort(rounds, kind="stable")]
-        edges = np.searchsorted(np.sort(rounds), np.arange(rounds.max() + 2 if rounds.size else 1))
-        first_hit = np.full(n_traj, n_intervals)  # interval of the first collision (n_intervals: none)
-        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-            index = order[lo:hi]
-            kk, ii, rr = k[index], i[index], road[index]
-            index = index[ii <= np.where(rr, first_off_i[kk] - 1, first_hit[kk])]
-            if index.size == 0:
-                continue
-            prepare(index)
-            kk, ii, rr = k[index], i[index], road[index]
-            live = ii < np.where(rr, first_off_i[kk], first_hit[kk])
-            sure = index[live & certain[index]]  # overlaps the pre-filter proved
-            todo = index[live & ~certain[index] & (lower[index] <= margin[index] + CONTACT_TOLERANCE)]
-            ensure_q(todo)
-            gap[todo] = self._sat_decide(q[todo], p[todo], lower[todo])
-            computed[todo] = True
-            # The SAT is exact for overlap: these pairs touch or intersect.
-            overlap = np.concatenate([sure, todo[gap[todo] <= 0.0]])
-            on_road = road[overlap]
-            np.minimum.at(first_hit, k[overlap[~on_road]], i[overlap[~on_road]])
-            np.minimum.at(first_off_i, k[overlap[on_road]], i[overlap[on_road]])
-        threshold = margin + CONTACT_TOLERANCE
-        near = computed & (gap > 0.0) & (gap <= threshold)  # 0 < SAT gap <= threshold: FCL decides
-        owner = np.full(n_traj, -1)
-        self._confirm_collisions(np.flatnonzero(near & on_obstacle), k, i, p, gap, margin, q, corners,
-                                 first_hit, owner)
-        overlapping = (gap <= 0.0) | certain
-        sat_hit = overlapping & on_obstacle
-        # The obstacle of a collision the SAT decided: the deepest overlapping pair in that interval.
-        decided = sat_hit & (i == first_hit[k]) & (owner[k] < 0)
-        full_gap = np.full(n_pairs, np.nan)  # the SAT gap with all 16 bridges (see _sat), where computed
-        if np.any(decided):
-            index = np.flatnonzero(decided)
-            full_gap[index] = self._sat_decide(q[index], p[index], lower[index], all_bridges=True)
-            index = index[np.lexsort((full_gap[index] - margin[index], k[index]))]
-            first_k, at = np.unique(k[index], return_index=True)
-            owner[first_k] = world.part_obstacle[p[index[at]]]
-        collides[:] = first_hit < n_intervals
-        first_time[collides] = self.times[first_hit[collides]]
-        for kk in np.flatnonzero(collides):
-            ids[kk] = world.ids[owner[kk]]
-
-        if world.road_geometry is not None:
-            self._confirm_off_road(np.flatnonzero(near & road), k, i, gap, margin, corners, first_off_i)
-            off_road[:] = first_off_i < n_intervals
+        if has_road:
+            first_off_i = sat_off
+            if len(road_int):
+                self._confirm_off_road(road_int, road_float, first_off_i)
+            off_road = first_off_i < n_intervals
             first_off[off_road] = self.times[first_off_i[off_road]]
 
-        # ---- clearance: min over the obstacle pairs (up to a colliding trajectory's first collision interval)
-        # of the pair's separation bound minus its margin; the bound is the largest of the SAT gap, the
-        # pre-filter separation and the AABB separation (each a lower bound of the distance, see the module
-        # docstring), and a pair is examined only as far as needed to know that it cannot lower the minimum.
-        examined = on_obstacle & (i <= first_hit[k])
-        self._update_bounds(margin_out, bound_out, k[examined], margin[examined], relative_turn[examined])
-        clearance = np.full(n_traj, self.horizon)
-        lower_value = np.maximum(lower - margin, sep)
-        # The decision's SAT gap (8 bridges) is a lower bound of the full one: with it the pair's value is
-        # bounded from below, and the full SAT runs only where that bound could lower the minimum.
-        done = examined & ~np.isnan(full_gap)
-        np.minimum.at(clearance, k[done], np.maximum(full_gap[done] - margin[done], lower_value[done]))
-        bound = np.where(computed, np.maximum(gap - margin, lower_value), lower_value)
-        self._lower_minimum(clearance, k, p, q, margin, bound, examined & ~done, lower)
-        far = np.flatnonzero((far_i <= first_hit[far_k]) & (far_sep < clearance[far_k]))
-        if far.size:
-            # The nearest far pair of each trajectory by its AABB first, then the others that may lower the min.
-            order = far[np.lexsort((far_sep[far], far_k[far]))]
-            firsts = np.zeros(len(far_k), dtype=bool)
-            firsts[order[np.unique(far_k[order], return_index=True)[1]]] = True
-            for subset in (firsts, ~firsts):
-                sel = np.zeros(len(far_k), dtype=bool)
-                sel[far] = True
-                sel &= subset & (far_sep < clearance[far_k])
-                if not np.any(sel):
-                    continue
-                fk, fi, fp = far_k[sel], far_i[sel], far_p[sel]
-                fq, f_margin, f_turn = self._relative(corners, ego_accel, fk, fi, fp, dpsi, arc)
-                self._update_bounds(margin_out, bound_out, fk, f_margin, f_turn)
-                f_prefilter = self._prefilter_gap(fq, fp)
-                f_lower = np.maximum(f_prefilter - f_margin, far_sep[sel])
-                self._lower_minimum(clearance, fk, fp, fq, f_margin, f_lower, np.ones(len(fk), dtype=bool),
-                                    f_prefilter)
-        clearance = np.minimum(clearance, self.horizon)
+        # The running clearance, margin and bound up to each trajectory's first collision interval (the last
+        # interval for a clear one): the kernel examined the intervals in time order, so these are exact.
+        last = np.minimum(first_hit, n_intervals - 1)
+        at_last = running[np.arange(n_traj), last]  # (K, 3)
+        clearance = np.minimum(at_last[:, 0], self.horizon)
         clearance[collides] = np.minimum(clearance[collides], 0.0)
-        return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out,
-                               bound_out, True, self.horizon)
+        margin_out = np.fmax(ego_bounds[:, 0], at_last[:, 1])
+        bound_out = np.fmax(ego_bounds[:, 1], at_last[:, 2])
+        return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out, bound_out,
+                               True, self.horizon)
 
-    def _update_bounds(self, margin_out: np.ndarray, bound_out: np.ndarray, k: np.ndarray, margin: np.ndarray,
-                       relative_turn: np.ndarray) -> None:
-        """Per-trajectory largest margin and false-alarm bound over the examined pairs (in place)."""
-        np.maximum.at(margin_out, k, margin)
-        np.maximum.at(bound_out, k, 2.0 * margin + 0.5 * self.half_diagonal * relative_turn + CONTACT_TOLERANCE)
-
-    def _lower_minimum(self, clearance: np.ndarray, k: np.ndarray, p: np.ndarray, q: np.ndarray,
-                       margin: np.ndarray, lower_value: np.ndarray, pending: np.ndarray,
-                       prefilter: np.ndarray) -> None:
-        """Lower ``clearance`` (K,) in place by the pending pairs whose lower bound ``lower_value`` is below it:
-        the SAT runs first on each trajectory's most promising pair, then on what can still lower the minimum."""
-        for pass_ in range(2):
-            todo = np.flatnonzero(pending & (lower_value < clearance[k]))
-            if todo.size == 0:
-                break
-            if pass_ == 0:
-                todo = todo[np.lexsort((lower_value[todo], k[todo]))]
-                todo = todo[np.unique(k[todo], return_index=True)[1]]
-            gap = self._sat_decide(q[todo], p[todo], prefilter[todo], all_bridges=True)
-            pending[todo] = False
-            np.minimum.at(clearance, k[todo], np.maximum(gap - margin[todo], lower_value[todo]))
+    def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """Obstacle poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi) for the kernel,
+        cached on the grid."""
+        grid = self.grid
+        tables = grid.derived.get("tables")
+        if tables is None:
+            poses = grid.poses
+            tables = grid.derived["tables"] = (
+                np.ascontiguousarray(np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
+                                               np.sin(poses[..., 2])], axis=-1)),
+                np.ascontiguousarray(np.stack([grid.kink_position, grid.kink_heading], axis=-1)))
+        return tables
 
     def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Broad-phase boxes of the parts, grown by the clearance horizon (obstacle parts only; the road needs
-        no clearance), empty (+inf, -inf) where the obstacle is absent or inactive, as lists of the 4 components
-        (xmin, ymin, xmax, ymax): per interval (P * C * _CHUNK,) flat, per time chunk of ``_CHUNK`` intervals (P, C)
-        and over all intervals (P,).  Cached on the grid."""
+        """World AABBs of the parts (xmin, ymin, xmax, ymax), empty (+inf, +inf, -inf, -inf) where the obstacle is
+        absent or inactive: per interval (P, T-1, 4), per time chunk of ``_CHUNK`` intervals (P, C, 4) and over
+        all intervals (P, 4).  Not grown by the clearance horizon (the kernel compares the separation with it).
+        Cached on the grid per set of active obstacles."""
         grid, world = self.grid, self.world
-        key = (self.horizon, self.active_obstacle.tobytes())
+        key = self.active_obstacle.tobytes()
         cached = grid.derived.get(key)
         if cached is not None:
             return cached
         part_obstacle = world.part_obstacle
         is_obstacle = part_obstacle >= 0
-        grow = np.where(is_obstacle, self.horizon, 0.0)
-        boxes = grid.part_boxes + grow[:, None, None] * np.array([-1.0, -1.0, 1.0, 1.0])
+        boxes = grid.part_boxes.copy()
         present = np.ones(boxes.shape[:2], dtype=bool)
         present[is_obstacle] = (grid.interval_present[part_obstacle[is_obstacle]]
                                 & self.active_obstacle[part_obstacle[is_obstacle], None])
         boxes[~present] = (np.inf, np.inf, -np.inf, -np.inf)
-        n_intervals = boxes.shape[1]
+        n_parts, n_intervals = boxes.shape[:2]
         n_chunks = -(-n_intervals // _CHUNK)
         padded = np.concatenate([boxes, np.repeat(boxes[:, -1:], n_chunks * _CHUNK - n_intervals, axis=1)], 1)
-        padded = padded.reshape(len(boxes), n_chunks, _CHUNK, 4)
+        padded = padded.reshape(n_parts, n_chunks, _CHUNK, 4)
         chunks = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
         totals = np.concatenate([chunks[..., :2].min(axis=1), chunks[..., 2:].max(axis=1)], axis=-1)
-        # Component-major (4, P, ...), flattened per component for np.take.
-        # Per interval padded with empty boxes to whole chunks: rows (part * C + chunk) * _CHUNK + step.
-        empty = np.broadcast_to(np.array([np.inf, np.inf, -np.inf, -np.inf]),
-                                (len(boxes), n_chunks * _CHUNK - n_intervals, 4))
-        boxes = np.concatenate([boxes, empty], axis=1)
-        cached = grid.derived[key] = (
-            [np.ascontiguousarray(boxes[..., c]).ravel() for c in range(4)],
-            [np.ascontiguousarray(chunks[..., c]) for c in range(4)],
-            [np.ascontiguousarray(totals[..., c]) for c in range(4)])
-        if len(grid.derived) > 8:
-            grid.derived.pop(next(iter(grid.derived)))
+        cached = grid.derived[key] = (np.ascontiguousarray(boxes), np.ascontiguousarray(chunks),
+                                      np.ascontiguousarray(totals))
+        if len(grid.derived) > 9:  # the tables and up to 8 sets of active obstacles
+            grid.derived.pop(next(k for k in grid.derived if k != "tables"))
         return cached
 
-    def _dense_broad_phase(self, sweep: np.ndarray, road_limit: np.ndarray | None
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`_broad_phase` for small calls: one dense (K, T-1, P) test of the inflated sweep boxes
-        ``sweep`` (4, K, T-1) against the parts' interval boxes (fewer numpy calls than the hierarchy)."""
-        part_obstacle = self.world.part_obstacle
-        n_traj, n_intervals = sweep.shape[1:]
-        boxes = self._part_boxes()[0]
-        n_parts = len(part_obstacle)
-        box = [b.reshape(n_parts, -1)[:, :n_intervals].T for b in boxes]  # (T-1, P) each
-        hit = (sweep[0][..., None] <= box[2]) & (sweep[2][..., None] >= box[0])
-        hit &= (sweep[1][..., None] <= box[3]) & (sweep[3][..., None] >= box[1])
-        if road_limit is not None:
-            late = np.arange(n_intervals)[None, :, None] > road_limit[:, None, None]
-            hit &= ~(late & (part_obstacle == _ROAD))
-        k, i, p = np.nonzero(hit)
-        s = [x[k, i] for x in sweep]
-        b = [x[i, p] for x in box]
-        grow = np.where(part_obstacle >= 0, self.horizon, 0.0)[p]
-        sep = np.maximum(np.maximum(b[0] - s[2], s[0] - b[2]), np.maximum(b[1] - s[3], s[1] - b[3])) + grow
-        return k, i, p, sep
-
-    def _broad_phase(self, sample_boxes: np.ndarray, ego_margin: np.ndarray, road_limit: np.ndarray | None
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Candidate (trajectory, interval, part) triples whose AABBs overlap: the ego sweep AABB inflated by
-        the contact threshold against the part's interval AABB inflated by the clearance horizon (obstacle
-        parts only: the road needs no clearance), and their AABB separation [m] (<= 0: within contact reach;
-        a lower bound of the true distance of the ego and the part over the interval).  Hierarchical: whole
-        trajectories against the parts' total boxes, then time chunks of ``_CHUNK`` intervals, then intervals."""
-        world = self.world
-        part_obstacle = world.part_obstacle
-        n_parts = len(part_obstacle)
-        empty = np.zeros(0, dtype=np.int64)
-        if n_parts == 0:
-            return empty, empty, empty, np.zeros(0)
-        is_obstacle = part_obstacle >= 0
-        grow = np.where(is_obstacle, self.horizon, 0.0)
-        reach = ego_margin + CONTACT_TOLERANCE  # (K, T-1)
-        n_traj, n_intervals = reach.shape
-        sb = sample_boxes  # (4, K, T)
-        # Inflated interval sweep boxes, component-major (4, K, T-1).
-        sweep = np.concatenate([np.minimum(sb[:2, :, :-1], sb[:2, :, 1:]) - reach,
-                                np.maximum(sb[2:, :, :-1], sb[2:, :, 1:]) + reach])
-        n_chunks = -(-n_intervals // _CHUNK)
-        if n_traj * n_intervals * n_parts <= _DENSE_BROAD_PHASE:
-            return self._dense_broad_phase(sweep, road_limit)
-        pad = n_chunks * _CHUNK - n_intervals
-        padded = np.concatenate([sweep, np.repeat(sweep[..., -1:], pad, axis=-1)], axis=-1).reshape(
-            4, n_traj, n_chunks, _CHUNK)
-        low, high = padded[:2, ..., 0], padded[2:, ..., 0]
-        for step in range(1, _CHUNK):  # elementwise over the chunk (faster than a reduction of 6)
-            low, high = np.minimum(low, padded[:2, ..., step]), np.maximum(high, padded[2:, ..., step])
-        chunk_sweep = np.concatenate([low, high])  # (4, K, C)
-        traj = np.concatenate([chunk_sweep[:2].min(axis=-1), chunk_sweep[2:].max(axis=-1)])  # (4, K)
-        boxes, chunk_boxes, totals = self._part_boxes()
-        overlap = (
-            (traj[0][:, None] <= totals[2]) & (traj[2][:, None] >= totals[0])
-            & (traj[1][:, None] <= totals[3]) & (traj[3][:, None] >= totals[1])
-        )
-        pair_k, pair_p = np.nonzero(overlap)  # (trajectory, part)
-        if pair_k.size == 0:
-            return empty, empty, empty, np.zeros(0)
-        # Time chunks of the overlapping (trajectory, part) pairs (np.take rows: much faster than
-        # multi-index gathers).
-        cs = [np.take(chunk_sweep[c], pair_k, axis=0) for c in range(4)]  # (n, C) each
-        pb = [np.take(chunk_boxes[c], pair_p, axis=0) for c in range(4)]
-        hit = (cs[0] <= pb[2]) & (cs[2] >= pb[0])
-        hit &= (cs[1] <= pb[3]) & (cs[3] >= pb[1])
-        if road_limit is not None:  # road pairs only up to each trajectory's road limit
-            on_road = part_obstacle[pair_p] == _ROAD
-            hit[on_road] &= np.arange(n_chunks) * _CHUNK <= road_limit[pair_k[on_road], None]
-        which, chunk = np.nonzero(hit)
-        ck, cp = pair_k[which], pair_p[which]
-        # Intervals of the overlapping chunks (the padding beyond the last interval repeats it: dropped).
-        steps = np.arange(_CHUNK)
-        interval = chunk[:, None] * _CHUNK + steps  # (m, _CHUNK); the padding has empty part boxes
-        rows = (ck * n_chunks + chunk)[:, None] * _CHUNK + steps
-        part_rows = (cp * n_chunks + chunk)[:, None] * _CHUNK + steps
-        ss = [np.take(padded[c], rows) for c in range(4)]  # padded[c] is (K, C, _CHUNK): take on the flat index
-        pb = [np.take(boxes[c], part_rows) for c in range(4)]
-        hit = (ss[0] <= pb[2]) & (ss[2] >= pb[0])
-        hit &= (ss[1] <= pb[3]) & (ss[3] >= pb[1])
-        if road_limit is not None:
-            on_road = part_obstacle[cp] == _ROAD
-            hit[on_road] &= interval[on_road] <= road_limit[ck[on_road], None]
-        which, step = np.nonzero(hit)
-        k, i, p = ck[which], interval[which, step], cp[which]
-        # AABB separation (<= 0: overlapping) of the inflated sweep box and the part's (ungrown) box, [m]
-        s = [x[which, step] for x in ss]
-        box = [x[which, step] for x in pb]
-        sep = np.maximum(np.maximum(box[0] - s[2], s[0] - box[2]),
-                         np.maximum(box[1] - s[3], s[1] - box[3])) + grow[p]
-        return k, i, p, sep
-
-    def _relative(self, corners: np.ndarray, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
-                  p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Relative corners Q (n, 8, 2) [m] of each candidate in its obstacle's frame (start then end), the
-        margin of the relative sweep [m] and |dpsi_rel| [rad]."""
-        n = len(k)
-        road = self.world.part_obstacle[p] == _ROAD
-        if not np.any(road):
-            return self._relative_to_obstacles(corners, ego_accel, k, i, p, dpsi, arc)
-        # Road segments live in the world frame: the relative sweep is the ego's own.
-        q = np.empty((n, 8, 2))
-        margin = np.empty(n)
-        relative_turn = np.empty(n)
-        kr, ir = k[road], i[road]
-        q[road, :4], q[road, 4:] = corners[kr, ir], corners[kr, ir + 1]
-        margin[road] = ego_accel[kr, ir] / 8.0
-        relative_turn[road] = dpsi[kr, ir]
-        rest = ~road
-        if np.any(rest):
-            q[rest], margin[rest], relative_turn[rest] = self._relative_to_obstacles(
-                corners, ego_accel, k[rest], i[rest], p[rest], dpsi, arc)
-        return q, margin, relative_turn
-
-    def _relative_to_obstacles(self, corners: Any, ego_accel: np.ndarray, k: np.ndarray, i: np.ndarray,
-                               p: np.ndarray, dpsi: np.ndarray, arc: np.ndarray
-                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`_relative` for obstacle parts (no road segments): the corners come straight from the poses
-        (the ego centre in the obstacle frame plus the footprint turned by the relative heading), gathered
-        from flat arrays."""
-        world, grid = self.world, self.grid
-        n = len(k)
-        if n == 0:
-            return np.zeros((0, 8, 2)), np.zeros(0), np.zeros(0)
-        tables = grid.derived.get("tables")
-        if tables is None:
-            poses = grid.poses
-            tables = grid.derived["tables"] = (
-                np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
-                          np.sin(poses[..., 2])], axis=-1).reshape(-1, 5),  # (N * T, 5)
-                np.stack([grid.kink_position, grid.kink_heading], axis=-1).reshape(-1, 2))  # (N * (T-1), 2)
-        obs_table, kink_table = tables
-        n_samples = self.poses.shape[1]
-        j = world.part_obstacle[p]
-        ends = np.arange(2)
-        ego = np.take(self._sample_table, (k * n_samples + i)[:, None] + ends, axis=0)  # (n, 2, 4): x y cos sin
-        obs = np.take(obs_table, (j * n_samples + i)[:, None] + ends, axis=0)  # (n, 2, 5): x y psi cos sin
-        per_interval = np.take(self._interval_table, k * (n_samples - 1) + i, axis=0)  # (n, 4)
-        kink = np.take(kink_table, j * (n_samples - 1) + i, axis=0)  # (n, 2)
-        dx, dy = ego[..., 0] - obs[..., 0], ego[..., 1] - obs[..., 1]  # (n, 2): start, end
-        c, s, oc, os_ = ego[..., 2], ego[..., 3], obs[..., 3], obs[..., 4]
-        x, y = oc * dx + os_ * dy, oc * dy - os_ * dx  # ego centre in the obstacle frame
-        cr, sr = c * oc + s * os_, s * oc - c * os_  # cos, sin of the relative heading
-        half_l, half_w = 0.5 * self.length, 0.5 * self.width
-        a, b, e, f = half_l * cr, half_w * sr, half_l * sr, half_w * cr
-        q = np.empty((n, 8, 2))
-        q4 = q.reshape(n, 2, 4, 2)
-        q4[:, :, 0, 0], q4[:, :, 0, 1] = x + a - b, y + e + f
-        q4[:, :, 1, 0], q4[:, :, 1, 1] = x - a - b, y - e + f
-        q4[:, :, 2, 0], q4[:, :, 2, 1] = x - a + b, y - e - f
-        q4[:, :, 3, 0], q4[:, :, 3, 1] = x + a + b, y + e - f
-        # Margin of the relative sweep (module docstring).
-        signed_dphi = obs[:, 1, 2] - obs[:, 0, 2]
-        dphi = np.abs(signed_dphi)
-        arc, dpsi_i, accel, signed_dpsi = per_interval.T
-        relative_turn = np.abs(signed_dpsi - signed_dphi)
-        travel = np.hypot(obs[:, 1, 0] - obs[:, 0, 0], obs[:, 1, 1] - obs[:, 0, 1])
-        w1 = arc + self.half_diagonal * dpsi_i + travel
-        norm = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2)  # (n, 8)
-        radius = (norm[:, :4] + norm[:, 4:]).max(axis=1)
-        w0 = 0.5 * radius + 0.5 * w1
-        margin = (accel + 2.0 * dphi * w1 + dphi**2 * w0) / 8.0 + kink[:, 0] + kink[:, 1] * w0
-        return q, margin, relative_turn
-
-    def _prefilter_gap(self, q: np.ndarray, p: np.ndarray, want_certain: bool = False):
-        """Separation [m] of the relative sweep and its part along the part's two pre-filter axes: a lower
-        bound of the SAT gap (and so of the distance).  With ``want_certain`` also a (n,) bool that is True
-        where an overlap is certain without the SAT: a corner of the sweep inside a rectangle part, or a
-        sweep that straddles a road segment's line with its whole extent along the segment within it."""
-        if len(p) == 0:
-            return (np.zeros(0), np.zeros(0, dtype=bool)) if want_certain else np.zeros(0)
-        world = self.world
-        axes, extent = world.prefilter_axes[p], world.prefilter_extent[p]  # (n, 2, 2) each
-        qx = np.ascontiguousarray(q[..., 0].T)  # (8, n): point-major and C-contiguous, so that min/max
-        qy = np.ascontiguousarray(q[..., 1].T)  # reduce over the first axis (30 times faster than otherwise)
-        result = np.full(len(p), -np.inf)
-        inside = np.ones(qx.shape, dtype=bool)  # (8, n): corner within the extents along both axes
-        straddle = np.ones(len(p), dtype=bool)
-        for a in range(2):
-            proj = qx * axes[:, a, 0] + qy * axes[:, a, 1]  # (8, n)
-            high, low = proj.max(axis=0), proj.min(axis=0)
-            np.maximum(result, extent[:, a, 0] - high, out=result)
-            np.maximum(result, low - extent[:, a, 1], out=result)
-            if want_certain:
-                inside &= (proj >= extent[:, a, 0]) & (proj <= extent[:, a, 1])
-                straddle &= (high >= extent[:, a, 0]) & (low <= extent[:, a, 1]) if a == 0 else (
-                    (low >= extent[:, a, 0]) & (high <= extent[:, a, 1]))
-        if not want_certain:
-            return result
-        kind = world.prefilter_kind[p]
-        certain = ((kind == 1) & inside.any(axis=0)) | ((kind == 2) & straddle)
-        return result, certain
-
-    def _road_prefilter(self, rows: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_prefilter_gap` (with the certain-overlap flags) for road segments p (n,) and the intervals
-        starting at the flat sample indices ``rows`` (k * T + i), in closed form: the footprint's projection on
-        a unit axis a is centre . a +- (length |a . u| + width |a . v|) / 2 (u, v its axes), and the sweep's
-        is the union over the two samples; no corner gathers."""
-        world = self.world
-        axes = np.take(world.prefilter_axes.reshape(-1, 4), p, axis=0)  # (n, 4): a0x, a0y, a1x, a1y
-        extent = np.take(world.prefilter_extent.reshape(-1, 4), p, axis=0)  # (n, 4): lo0, hi0, lo1, hi1
-        half_l, half_w = 0.5 * self.length, 0.5 * self.width
-        lows, highs = [], []
-        for a in range(2):
-            ax, ay = axes[:, 2 * a], axes[:, 2 * a + 1]
-            low, high = np.inf, -np.inf
-            for r in (rows, rows + 1):
-                x, y = np.take(self._x, r), np.take(self._y, r)
-                c, s = np.take(self._cos, r), np.take(self._sin, r)
-                centre = x * ax + y * ay
-                radius = half_l * np.abs(c * ax + s * ay) + half_w * np.abs(c * ay - s * ax)
-                low, high = np.minimum(low, centre - radius), np.maximum(high, centre + radius)
-            lows.append(low)
-            highs.append(high)
-        result = np.maximum(np.maximum(extent[:, 0] - highs[0], lows[0] - extent[:, 1]),
-                            np.maximum(extent[:, 2] - highs[1], lows[1] - extent[:, 3]))
-        # Certain: the sweep straddles the segment's line (axis 0, the normal) and lies within its extent
-        # along the segment (axis 1), so the line crosses it within the segment.
-        certain = ((highs[0] >= extent[:, 0]) & (lows[0] <= extent[:, 1])
-                   & (lows[1] >= extent[:, 2]) & (highs[1] <= extent[:, 3]))
-        # Certain as well where a segment end lies inside one of the two footprints.
-        ends = np.take(world.segment_ends, p, axis=0)  # (n, 4): ax, ay, bx, by
-        for r in (rows, rows + 1):
-            x, y, c, s = np.take(self._x, r), np.take(self._y, r), np.take(self._cos, r), np.take(self._sin, r)
-            inside_a, inside_b = None, None
-            for ux, uy, half in ((c, s, half_l), (-s, c, half_w)):
-                a_in = np.abs((ends[:, 0] - x) * ux + (ends[:, 1] - y) * uy) <= half
-                b_in = np.abs((ends[:, 2] - x) * ux + (ends[:, 3] - y) * uy) <= half
-                inside_a = a_in if inside_a is None else inside_a & a_in
-                inside_b = b_in if inside_b is None else inside_b & b_in
-            certain |= inside_a | inside_b
-        return result, certain
-
-    @staticmethod
-    def _ego_axes(q: np.ndarray, all_bridges: bool) -> tuple[np.ndarray, np.ndarray]:
-        """Normals (x and y, (n, 12 or 20), not unit) of the ego-side SAT axes of the relative sweeps q (n, 8, 2)."""
-        n = len(q)
-        q0, q1 = q[:, :4], q[:, 4:]
-        # Axes of the ego sweep: the rectangle edge directions at both ends and the corner-to-corner bridges that
-        # can be edges of the hull: a bridge q0[a] -> q1[b] is a hull edge only when its outward normal lies in
-        # the normal cones of corner a of the start and corner b of the end rectangle, which (the end being the
-        # start turned by theta, corners in the same counter-clockwise order) overlap only for
-        # b = a - kk (mod 4), kk in {floor(theta / 90 deg), that + 1}: 8 of the 16 bridges.  A bridge whose
-        # normal is on the boundary of a cone is parallel to a rectangle edge, which is an axis anyway.
-        if all_bridges:  # the other 8 bridges add no hull edge, but often a better bound of the distance
-            bridges = (q1[:, None, :, :] - q0[:, :, None, :]).reshape(n, 16, 2)
-        else:
-            e0, e1 = q0[:, 1] - q0[:, 0], q1[:, 1] - q1[:, 0]
-            theta = np.arctan2(e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0],
-                               e0[:, 0] * e1[:, 0] + e0[:, 1] * e1[:, 1])
-            k_low = np.floor(theta / (0.5 * np.pi)).astype(np.int64)
-            corner = np.arange(4)
-            rows = np.arange(n)[:, None]
-            bridges = np.concatenate([q1[rows, (corner - k_low[:, None]) % 4] - q0,
-                                      q1[rows, (corner - k_low[:, None] - 1) % 4] - q0], axis=1)
-        ego_axes = np.concatenate([q0[:, 1:3] - q0[:, 0:2], q1[:, 1:3] - q1[:, 0:2], bridges], axis=1)
-        ego_x, ego_y = -ego_axes[..., 1], ego_axes[..., 0]  # (n, 12 or 20)
-        return ego_x, ego_y
-
-    def _sat_decide(self, q: np.ndarray, p: np.ndarray, lower: np.ndarray, all_bridges: bool = False
-                    ) -> np.ndarray:
-        """:meth:`_sat` given the pre-filter separation ``lower`` of each pair: for rectangle parts and road
-        segments the part's own SAT axes are among the pre-filter's, so the gap is max(lower, separation along
-        the ego axes), with the part projected in closed form (centre +- half extent); other parts take
-        :meth:`_sat`.  (For road segments the pre-filter's direction axis may raise the gap; it stays a lower
-        bound of the distance, <= 0 exactly on contact.)"""
-        world = self.world
-        gap = np.empty(len(p))
-        if len(p) == 0:
-            return gap
-        kind = world.prefilter_kind[p]
-        rest = np.flatnonzero(kind == 0)
-        if rest.size:
-            gap[rest] = self._sat(q[rest], p[rest], all_bridges=all_bridges)
-        fast = np.flatnonzero(kind > 0) if rest.size else slice(None)
-        qf, pf = q[fast], p[fast]
-        if len(pf) == 0:
-            return gap
-        ax, ay = _unit_axes(*self._ego_axes(qf, all_bridges))  # (m, 12 or 20)
-        qx = np.ascontiguousarray(qf[..., 0].T)[:, :, None]  # (8, m, 1)
-        qy = np.ascontiguousarray(qf[..., 1].T)[:, :, None]
-        proj = qx * ax + qy * ay  # (8, m, 12 or 20)
-        centre, half = world.part_centre[pf], world.part_half[pf]  # (m, 2) each
-        mid = centre[:, 0, None] * ax + centre[:, 1, None] * ay
-        box = (world.prefilter_kind[pf] == 1)[:, None]
-        radius = np.where(box, half[:, 0, None] * np.abs(ax) + half[:, 1, None] * np.abs(ay),
-                          np.abs(half[:, 0, None] * ax + half[:, 1, None] * ay))
-        separation = np.maximum(mid - radius - proj.max(axis=0), proj.min(axis=0) - mid - radius)
-        gap[fast] = np.maximum(separation.max(axis=1), lower[fast])
-        return gap
-
-    def _sat(self, q: np.ndarray, p: np.ndarray, all_bridges: bool = True) -> np.ndarray:
-        """SAT gap [m] of each relative sweep conv(Q) (n, 8, 2) and its part p (n,): the largest separation
-        along the edge normals of both, the bridge directions of the hull and, for discs, the centre-to-corner
-        directions (a lower bound of the distance; <= 0 exactly when they intersect or touch)."""
-        world = self.world
-        n = len(p)
-        gap = np.empty(n)
-        if n == 0:
-            return gap
-        ego_x, ego_y = self._ego_axes(q, all_bridges)
-        qx = np.ascontiguousarray(q[..., 0].T)  # (8, n): point-major and C-contiguous, so that min/max
-        qy = np.ascontiguousarray(q[..., 1].T)  # reduce over the first axis (30 times faster than otherwise)
-        counts = world.part_count[p]
-        groups = np.unique(counts)
-        for count in groups:
-            sel = np.flatnonzero(counts == count) if len(groups) > 1 else slice(None)
-            ps = p[sel]
-            vertices = world._vertices_by_count[int(count)][ps]  # (m, count, 2)
-            if count >= 2:
-                kept = int(world.part_axes[ps].max())  # rows with fewer repeat their first normal
-                extra_x, extra_y = world._normals_by_count[int(count)][:, ps, :kept]  # (2, m, kept) unit normals
-            else:  # discs: the centre-to-corner directions make the gap the exact distance
-                extra_x, extra_y = (qx[:, sel] - vertices[:, 0, 0]).T, (qy[:, sel] - vertices[:, 0, 1]).T
-            ax, ay = _unit_axes(np.concatenate([ego_x[sel], extra_x], axis=1),  # (m, A)
-                                np.concatenate([ego_y[sel], extra_y], axis=1))
-            proj_q = qx[:, sel, None] * ax + qy[:, sel, None] * ay  # (8, m, A)
-            vx, vy = vertices[..., 0].T, vertices[..., 1].T  # (count, m)
-            proj_b = vx[:, :, None] * ax + vy[:, :, None] * ay  # (count, m, A)
-            radius = world.part_radius[ps][:, None]
-            separation = np.maximum(proj_b.min(axis=0) - radius - proj_q.max(axis=0),
-                                    proj_q.min(axis=0) - proj_b.max(axis=0) - radius)
-            gap[sel] = separation.max(axis=1)
-        return gap
-
-    @staticmethod
-    def _to_local(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        """World points (n, m, 2) into the frames of poses (n, 3)."""
-        c, s = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
-        dx = points[..., 0] - pose[:, None, 0]
-        dy = points[..., 1] - pose[:, None, 1]
-        return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
-
-    def _confirm_collisions(self, near: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, cand_p: np.ndarray,
-                            gap: np.ndarray, margin: np.ndarray, q: np.ndarray, corners: np.ndarray,
-                            first_hit: np.ndarray, owner: np.ndarray) -> None:
-        """FCL on the near pairs (0 < SAT gap <= threshold) before each trajectory's first SAT-decided
-        collision, in (trajectory, time, gap) order; stop at each trajectory's first hit."""
-        near = near[cand_i[near] < first_hit[cand_k[near]]]
+    def _confirm_collisions(self, near_int: np.ndarray, near_float: np.ndarray, first_hit: np.ndarray,
+                            owner: np.ndarray) -> None:
+        """FCL on the near pairs (0 < SAT gap <= threshold; rows k, i, p / gap, margin, q) before each
+        trajectory's first SAT-decided collision, in (trajectory, time, gap) order; stop at each trajectory's
+        first hit (``first_hit`` and ``owner`` updated in place)."""
+        cand_k, cand_i, cand_p = near_int.T
+        near = np.flatnonzero(cand_i < first_hit[cand_k])
         if near.size == 0:
             return
-        near = near[np.lexsort((gap[near], cand_i[near], cand_k[near]))]
+        near = near[np.lexsort((near_float[near, 0], cand_i[near], cand_k[near]))]
         world, grid = self.world, self.grid
         tested_static: set[tuple[int, int]] = set()
         request = fcl.DistanceRequest()
@@ -1384,18 +875,20 @@ class _Checker:
             if i >= first_hit[k]:
                 continue
             j = int(world.part_obstacle[cand_p[c]])
-            threshold = margin[c] + CONTACT_TOLERANCE
+            threshold = near_float[c, 1] + CONTACT_TOLERANCE
             if world.is_static[j]:
                 if (k, i) in tested_static:
                     continue
                 tested_static.add((k, i))
-                hit_obstacle = self._static_query(np.concatenate([corners[k, i], corners[k, i + 1]]), threshold)
+                corners = footprint_corners(self.poses[k, i:i + 2], self.length, self.width).reshape(8, 2)
+                hit_obstacle = self._static_query(corners, threshold)
             else:
                 # Per-time-step placement: the obstacle at its pose at t_i; the ego sweep is the relative sweep
                 # (corners in the obstacle frame at t_i and t_i+1) mapped back to the world with the t_i pose.
                 pose0 = grid.poses[j, i]
                 c0, s0 = math.cos(pose0[2]), math.sin(pose0[2])
-                ego = _ego_sweep_object(q[c] @ np.array([[c0, s0], [-s0, c0]]) + pose0[:2])
+                q = near_float[c, 2:].reshape(8, 2)
+                ego = _ego_sweep_object(q @ np.array([[c0, s0], [-s0, c0]]) + pose0[:2])
                 placement = _transform(pose0)
                 hit_obstacle = None
                 for obj in world._fcl_parts[j]:
@@ -1430,14 +923,14 @@ class _Checker:
         world._static_manager.distance(ego, fcl.DistanceData(), callback)
         return best[1] if best[0] <= threshold else None
 
-    def _confirm_off_road(self, near: np.ndarray, cand_k: np.ndarray, cand_i: np.ndarray, gap: np.ndarray,
-                          margin: np.ndarray, corners: np.ndarray, first_off: np.ndarray) -> None:
-        """FCL distance of the near sweeps to the road's wall mesh, in time order per trajectory, before each
-        trajectory's first off-road interval found so far."""
-        near = near[cand_i[near] < first_off[cand_k[near]]]
+    def _confirm_off_road(self, road_int: np.ndarray, road_float: np.ndarray, first_off: np.ndarray) -> None:
+        """FCL distance of the near sweeps (rows k, i / gap, margin) to the road's wall mesh, in time order per
+        trajectory, before each trajectory's first off-road interval found so far (``first_off`` in place)."""
+        cand_k, cand_i = road_int.T
+        near = np.flatnonzero(cand_i < first_off[cand_k])
         if near.size == 0:
             return
-        near = near[np.lexsort((gap[near], cand_i[near], cand_k[near]))]
+        near = near[np.lexsort((road_float[near, 0], cand_i[near], cand_k[near]))]
         walls = self.world._road_walls
         request = fcl.DistanceRequest()
         tested: set[tuple[int, int]] = set()
@@ -1446,8 +939,9 @@ class _Checker:
             if (k, i) in tested or i >= first_off[k]:
                 continue
             tested.add((k, i))
-            ego = _ego_sweep_object(np.concatenate([corners[k, i], corners[k, i + 1]]))
-            if fcl.distance(ego, walls, request, fcl.DistanceResult()) <= margin[c] + CONTACT_TOLERANCE:
+            corners = footprint_corners(self.poses[k, i:i + 2], self.length, self.width).reshape(8, 2)
+            ego = _ego_sweep_object(corners)
+            if fcl.distance(ego, walls, request, fcl.DistanceResult()) <= road_float[c, 1] + CONTACT_TOLERANCE:
                 first_off[k] = i
 
 

@@ -223,7 +223,7 @@ def test_deciding_sat_and_overlap_proofs_agree_with_shapely() -> None:
     """The 8-bridge SAT (hull bridges only), the closed-form part projections and the pre-filter's overlap
     proofs against shapely distances of the swept hull, for rectangles, discs, polygons and road segments,
     with rotations of exactly 0, +-90 and 180 degrees among random ones."""
-    from planner.collision import _Checker
+    from planner import _collision_kernels as kernels
 
     rng = np.random.default_rng(11)
     obstacles = [Obstacle("r", Rectangle(4.0, 2.0), (ObstacleState(0.0, 0.0, 0.0, 0.3),)),
@@ -231,8 +231,7 @@ def test_deciding_sat_and_overlap_proofs_agree_with_shapely() -> None:
                  Obstacle("p", Polygon(((0, 0), (3, 0), (3, 1), (1, 2), (0, 1))), ())]
     road = shapely.Polygon([(-3, -3), (3, -2.5), (2, 3), (-2.5, 2)])
     world = CollisionWorld(obstacles, road, vehicle_size=SIZE)
-    checker = _Checker.__new__(_Checker)
-    checker.world, checker.length, checker.width = world, *SIZE
+    parts = (world.part_int, world.part_float, world.part_vertices_padded, world.part_normals)
     n = 3000
     c0 = rng.uniform(-7.0, 7.0, (n, 2))
     psi0 = rng.uniform(-4.0, 4.0, n)
@@ -257,20 +256,17 @@ def test_deciding_sat_and_overlap_proofs_agree_with_shapely() -> None:
     local[rect] = q[rect] @ np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
     hulls_local = [shapely.MultiPoint(qq).convex_hull for qq in local]
     distance = np.array([h.distance(part_shapes[pp]) for h, pp in zip(hulls_local, p, strict=True)])
-    lower, certain = checker._prefilter_gap(local, p, want_certain=True)
-    gap = checker._sat_decide(local, p, lower)
+    lower, certain = kernels.prefilter_gaps(local, p, world.part_int, world.part_float)
+    gap = kernels.sat_gaps(local, p, lower, False, *parts)
     assert not np.any(gap > distance + 1e-9)  # a lower bound of the distance
     assert np.array_equal(gap <= 1e-9, distance <= 1e-9)  # <= 0 exactly on contact
     assert not np.any(certain & (distance > 1e-9))  # proofs are overlaps
-    assert np.all(checker._sat_decide(local, p, lower, all_bridges=True) >= gap - 1e-12)
+    assert np.all(kernels.sat_gaps(local, p, lower, True, *parts) >= gap - 1e-12)
     # Road segments (world frame), closed-form pre-filter.
-    checker.poses = poses
-    checker._x, checker._y = poses[..., 0].ravel(), poses[..., 1].ravel()
-    checker._cos, checker._sin = np.cos(poses[..., 2]).ravel(), np.sin(poses[..., 2]).ravel()
     segments = rng.choice(np.flatnonzero(world.part_obstacle < 0), n)
     distance = np.array([h.distance(part_shapes[s]) for h, s in zip(hulls, segments, strict=True)])
-    lower, certain = checker._road_prefilter(np.arange(n) * 2, segments)
-    gap = checker._sat_decide(q, segments, lower)
+    lower, certain = kernels.road_prefilters(poses, segments, *SIZE, world.part_float)
+    gap = kernels.sat_gaps(q, segments, lower, False, *parts)
     assert not np.any(lower > distance + 1e-9)
     assert not np.any(gap > distance + 1e-9)
     assert np.array_equal(gap <= 1e-9, distance <= 1e-9)
