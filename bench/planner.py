@@ -8,7 +8,14 @@ Planners, all in the same run:
   ompl       the OMPL backend (KPIECE1), same budget
   reference  a fine action set, deeper, a 10 s budget: tells whether a clear stop exists
   tree-20ms, tree-10ms   the tree search with smaller budgets (how fast it reaches the others' success)
+  tree-noval, ompl-noval the tree and OMPL without ST validation (the search alone)
 Success rate = clear stops found / clear stops that exist, where "exist" = the reference or any planner found one.
+
+Time to a clear result: for the tree the moment its first clear solution became the best (``timing_ms
+["first_solution"]``, its ST validation included when validating: the search could stop there); for the other
+planners, which stop at their first goal, the whole planning time.  The success-versus-time table counts the
+scenarios with a clear result by t; "t to reach" is the first t at which a planner reaches a given rate (the
+OMPL backend's final one), and the ratio says how much sooner the tree gets there.
 
     .venv/bin/python -m bench.planner [--generated 500] [--reference-budget-ms 10000] [--jobs 2] [--skip-ompl]
 """
@@ -16,6 +23,7 @@ Success rate = clear stops found / clear stops that exist, where "exist" = the r
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import time
@@ -38,11 +46,14 @@ def _planners(reference_budget_ms: float, skip_ompl: bool) -> dict[str, dict]:
         "straight": {"budget_ms": BUDGET_MS, "b_values": (-1.0,), "steering": (1,), "max_depth": 0},
         "single": {"budget_ms": BUDGET_MS, "max_depth": 0},
         "ompl": {"budget_ms": BUDGET_MS, "planner": "ompl"},
+        "tree-noval": {"budget_ms": BUDGET_MS, "validate": False},
+        "ompl-noval": {"budget_ms": BUDGET_MS, "planner": "ompl", "validate": False},
         "reference": {"budget_ms": reference_budget_ms, "max_depth": 4, "max_expansions": 20_000,
                       "validate": False, **FINE_ACTIONS},
     }
     if skip_ompl:
         planners.pop("ompl")
+        planners.pop("ompl-noval")
     return planners
 
 
@@ -64,13 +75,15 @@ def _run_one(job):
     try:
         result = plan(scenario, **options)
     except Exception as error:  # a benchmark records failures instead of stopping
-        return (set_name, index, planner_name, "error", float("nan"), float("nan"), None, repr(error), float("nan"))
+        return (set_name, index, planner_name, "error", float("nan"), float("nan"), None, repr(error), float("nan"),
+                float("nan"))
     wall_ms = (time.perf_counter() - start) * 1000.0
     t_stop = float(result.trajectory[-1, 0]) if result.trajectory.size else float("nan")
     passed = (result.validation or {}).get("passed")
     # planning time = the budgeted part (search + validation); setup (collision world) is reported apart
     plan_ms = result.timing_ms.get("total", wall_ms)
-    return (set_name, index, planner_name, result.status.value, plan_ms, t_stop, passed, "", wall_ms)
+    clear_ms = result.timing_ms.get("first_solution", plan_ms) if result.status.value == "collision_free" else math.inf
+    return (set_name, index, planner_name, result.status.value, plan_ms, t_stop, passed, "", wall_ms, clear_ms)
 
 
 def _warm_up(with_ompl: bool) -> None:
@@ -85,6 +98,40 @@ def _warm_up(with_ompl: bool) -> None:
 
 def _pctl(values, q):
     return float(np.percentile(values, q)) if values else float("nan")
+
+
+CURVE_MS = (2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+
+
+def _time_to_rate(clear_ms: list[float], existing: int, rate: float) -> float:
+    """First time [ms] at which the share of the existing clear stops found reaches ``rate`` (inf: never)."""
+    needed = math.ceil(rate * existing - 1e-9)
+    if needed <= 0:
+        return 0.0
+    ordered = sorted(clear_ms)
+    return ordered[needed - 1] if needed <= len(ordered) and math.isfinite(ordered[needed - 1]) else math.inf
+
+
+def _print_time_curves(set_name: str, n: int, exists: list[bool], by_key: dict, planners: dict) -> None:
+    """Success versus time to a clear result, and how soon the tree reaches the OMPL backend's rate."""
+    existing = max(1, sum(exists))
+    curves = {}
+    for name in ("tree", "ompl", "tree-noval", "ompl-noval"):
+        if name in planners:
+            curves[name] = [by_key[(set_name, i, name)][9] for i in range(n) if exists[i]]
+    if not curves:
+        return
+    print(f"{set_name}: success (share of the {existing} existing clear stops) by time to a clear result")
+    print(f"{'planner':<11}" + "".join(f"{f'<= {t:g} ms':>11}" for t in CURVE_MS))
+    for name, times in curves.items():
+        print(f"{name:<11}" + "".join(f"{100 * sum(x <= t for x in times) / existing:>10.1f}%" for t in CURVE_MS))
+    for tree, ompl in (("tree", "ompl"), ("tree-noval", "ompl-noval")):
+        if tree in curves and ompl in curves:
+            rate = sum(math.isfinite(x) for x in curves[ompl]) / existing
+            t_ompl, t_tree = _time_to_rate(curves[ompl], existing, rate), _time_to_rate(curves[tree], existing, rate)
+            print(f"{ompl}'s final rate {100 * rate:.1f}%: {ompl} reaches it at {t_ompl:.1f} ms, {tree} at "
+                  f"{t_tree:.1f} ms (x{t_ompl / t_tree if t_tree > 0 else math.inf:.1f} sooner)")
+    print()
 
 
 def main() -> None:
@@ -141,6 +188,7 @@ def main() -> None:
                   f"{statistics.median(walls) if walls else float('nan'):>9.1f} "
                   f"{statistics.fmean(t_stop) if t_stop else float('nan'):>9.2f} {st:>8}")
         print()
+        _print_time_curves(set_name, n, exists, by_key, planners)
     errors = [r for r in records if r[3] == "error"]
     if errors:
         print(f"{len(errors)} errors, first: {errors[0]}")

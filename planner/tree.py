@@ -136,6 +136,7 @@ class TreePlanner:
         solutions_seen: list[Candidate] = []
         expansions = 0
         slowest_expansion_ms = 0.0
+        first_solution_ms = None  # [ms] when the first (validated, if validating) clear solution became the best
         termination = Termination.EXHAUSTED
         while open_nodes:
             if best is not None and best.cost <= open_nodes[0][0][0] + opts.optimality_gap + COST_TIE:
@@ -162,6 +163,8 @@ class TreePlanner:
                         continue
                     best = candidate
             first_solution = first_solution and best is not None
+            if first_solution:
+                first_solution_ms = budget.elapsed_ms()
             # an iteration = the expansion and the validation of its new solutions: the reserve keeps one back
             slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
             if first_solution:  # switch to best-first by bound, dropping what cannot improve
@@ -190,7 +193,11 @@ class TreePlanner:
             if termination is Termination.OPTIMAL:
                 termination = Termination.EXHAUSTED
         if best is not None or solutions_seen:
-            return self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, tuple(edges))
+            result = self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats,
+                                           tuple(edges))
+            if first_solution_ms is not None:
+                result = replace(result, timing_ms={**result.timing_ms, "first_solution": first_solution_ms})
+            return result
         if best_impact is not None:
             return self.validated_result([best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats,
                                           tuple(edges))

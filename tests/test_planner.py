@@ -141,6 +141,14 @@ def test_impossible_scenarios_minimize_the_contact_speed(library_results):
     assert result.contact.speed <= straight.contact.speed + 1e-9
 
 
+def test_timing_reports_when_the_first_clear_solution_was_found(library_results):
+    clear = library_results["stopped-car-ahead-swerve-left"]
+    assert clear.status is PlanStatus.COLLISION_FREE and clear.validation["passed"]
+    assert 0.0 < clear.timing_ms["first_solution"] <= clear.timing_ms["search"] <= clear.timing_ms["total"]
+    # no clear stop at all: nothing to time
+    assert "first_solution" not in library_results["stopped-car-too-close"].timing_ms
+
+
 def test_results_are_deterministic():
     scenario = LIBRARY["stopped-car-ahead-swerve-left"]
     options = {"budget_ms": 60_000.0, "max_expansions": 25}
