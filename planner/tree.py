@@ -36,7 +36,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from primitives import MIN_SPEED, PrimitiveError, State, extended_primitive, extended_states, is_admissible
+from primitives import (
+    MIN_SPEED,
+    PrimitiveError,
+    State,
+    extended_kinds,
+    extended_primitive,
+    extended_states,
+    is_admissible,
+)
 from scenarios import follower_ids
 
 from .collision import CollisionWorld, check_trajectories
@@ -354,11 +362,12 @@ class TreePlanner:
         head_t = np.arange(node.path.shape[0]) * dt
         trajectory = np.column_stack([np.concatenate([head_t, tail_t]), np.concatenate([node.path, tail])])
         trajectory[-1, 4:] = 0.0  # exactly at rest
-        steps = []
-        for i, (b, s, duration) in enumerate(node.actions + ((chosen.b, chosen.s, chosen.t_stop),)):
-            step_start = int(round(sum(a[2] for a in node.actions[:i]) / dt))
-            steps.append(PrimitiveStep(b, s, duration, self._kind(trajectory[step_start, 1:], b, s)))
-        return trajectory, tuple(steps)
+        actions = node.actions + ((chosen.b, chosen.s, chosen.t_stop),)
+        step_starts = np.round(np.cumsum([0.0] + [a[2] for a in node.actions]) / dt).astype(int)
+        kinds = self._kinds(trajectory[step_starts, 1:], [a[0] for a in actions], [a[1] for a in actions])
+        steps = tuple(PrimitiveStep(b, s, duration, kind) for (b, s, duration), kind in zip(actions, kinds,
+                                                                                             strict=True))
+        return trajectory, steps
 
     def validated_result(self, ranked: list[Candidate], status: PlanStatus, termination: Termination,
                           budget: Budget, stats: dict[str, int], edges: tuple[np.ndarray, ...]) -> PlanResult:
@@ -408,6 +417,14 @@ class TreePlanner:
                           termination=termination, planner="tree",
                           timing_ms={"search": search_ms, "validation": total - search_ms, "total": total},
                           stats=stats, validation=validation, tree_edges=edges)
+
+    def _kinds(self, start_rows: np.ndarray, b: list[float], s: list[int]) -> list[str]:
+        """Paper types of the primitives started at ``start_rows`` (one batched evaluation; "?" for a start
+        that rounding made inadmissible)."""
+        try:
+            return [str(kind) for kind in extended_kinds(start_rows, self.params, np.array(b), np.array(s))]
+        except PrimitiveError:
+            return [self._kind(row, bb, ss) for row, bb, ss in zip(start_rows, b, s, strict=True)]
 
     def _kind(self, state_row: np.ndarray, b: float, s: int) -> str:
         try:
