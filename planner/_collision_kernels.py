@@ -151,7 +151,7 @@ def prefilter(q: np.ndarray, p: int, part_int: np.ndarray, part_float: np.ndarra
     """Separation [m] of the relative sweep q (8, 2) and obstacle part p along the part's two pre-filter axes (a
     lower bound of the SAT gap), and whether an overlap is certain: a corner of q inside a box part."""
     result = -np.inf
-    inside = np.ones(8, dtype=np.bool_)
+    inside = 255  # bit v: corner v within the extents along the axes so far
     for a in range(2):
         ux, uy = part_float[p, F_AXES + 2 * a], part_float[p, F_AXES + 2 * a + 1]
         lo, hi = part_float[p, F_EXTENT + 2 * a], part_float[p, F_EXTENT + 2 * a + 1]
@@ -160,41 +160,44 @@ def prefilter(q: np.ndarray, p: int, part_int: np.ndarray, part_float: np.ndarra
             value = q[v, 0] * ux + q[v, 1] * uy
             low = min(low, value)
             high = max(high, value)
-            inside[v] &= (value >= lo) & (value <= hi)
+            if value < lo or value > hi:
+                inside &= ~(1 << v)
         result = max(result, lo - high, low - hi)
-    return result, part_int[p, 1] == KIND_BOX and inside.any()
+    return result, part_int[p, 1] == KIND_BOX and inside != 0
 
 
 @_jit
-def road_prefilter(pose0: np.ndarray, pose1: np.ndarray, p: int, half_length: float, half_width: float,
+def road_prefilter(samples: np.ndarray, i: int, p: int, half_length: float, half_width: float,
                    part_float: np.ndarray) -> tuple[float, bool]:
-    """Pre-filter separation [m] of the ego sweep between the samples pose0 and pose1 (x, y, cos psi, sin psi)
-    and road segment p, in closed form (a footprint's projection on a unit axis a is centre . a +- (length
-    |a . u| + width |a . v|) / 2), and whether an overlap is certain: the sweep straddles the segment's line
-    with its whole extent along the segment within the segment, or a segment end lies inside a footprint."""
+    """Pre-filter separation [m] of the ego sweep between the samples i and i + 1 (rows x, y, cos psi, sin psi
+    of ``samples``) and road segment p, in closed form (a footprint's projection on a unit axis a is
+    centre . a +- (length |a . u| + width |a . v|) / 2), and whether an overlap is certain: the sweep
+    straddles the segment's line with its whole extent along the segment within the segment, or a segment end
+    lies inside a footprint."""
     result = -np.inf
-    lows = np.empty(2)
-    highs = np.empty(2)
+    e = F_EXTENT
+    certain = True
     for a in range(2):
         ux, uy = part_float[p, F_AXES + 2 * a], part_float[p, F_AXES + 2 * a + 1]
         low, high = np.inf, -np.inf
-        for pose in (pose0, pose1):
-            x, y, c, s = pose[0], pose[1], pose[2], pose[3]
+        for s in range(i, i + 2):
+            x, y, c, sn = samples[s, 0], samples[s, 1], samples[s, 2], samples[s, 3]
             centre = x * ux + y * uy
-            radius = half_length * abs(c * ux + s * uy) + half_width * abs(c * uy - s * ux)
+            radius = half_length * abs(c * ux + sn * uy) + half_width * abs(c * uy - sn * ux)
             low = min(low, centre - radius)
             high = max(high, centre + radius)
-        lows[a], highs[a] = low, high
-        result = max(result, part_float[p, F_EXTENT + 2 * a] - high, low - part_float[p, F_EXTENT + 2 * a + 1])
-    e = F_EXTENT
-    certain = (highs[0] >= part_float[p, e] and lows[0] <= part_float[p, e + 1]
-               and lows[1] >= part_float[p, e + 2] and highs[1] <= part_float[p, e + 3])
-    for pose in (pose0, pose1):
-        x, y, c, s = pose[0], pose[1], pose[2], pose[3]
+        lo, hi = part_float[p, e + 2 * a], part_float[p, e + 2 * a + 1]
+        result = max(result, lo - high, low - hi)
+        if a == 0:  # straddles the segment's line
+            certain = high >= lo and low <= hi
+        else:  # within the segment along it
+            certain = certain and low >= lo and high <= hi
+    for s in range(i, i + 2):
+        x, y, c, sn = samples[s, 0], samples[s, 1], samples[s, 2], samples[s, 3]
         for end in range(2):
             dx = part_float[p, F_ENDS + 2 * end] - x
             dy = part_float[p, F_ENDS + 2 * end + 1] - y
-            if abs(dx * c + dy * s) <= half_length and abs(-dx * s + dy * c) <= half_width:
+            if abs(dx * c + dy * sn) <= half_length and abs(-dx * sn + dy * c) <= half_width:
                 certain = True
     return result, certain
 
@@ -212,31 +215,32 @@ def _footprint(x: float, y: float, c: float, s: float, half_length: float, half_
 
 
 @_jit
-def relative_sweep(ego0: np.ndarray, ego1: np.ndarray, obs0: np.ndarray, obs1: np.ndarray, kink: np.ndarray,
-                   interval: np.ndarray, half_length: float, half_width: float, half_diagonal: float,
-                   q: np.ndarray) -> tuple[float, float]:
-    """Relative corners q (8, 2) of the ego footprint in the obstacle's frame at both ends of an interval (ego
-    samples x, y, cos, sin; obstacle poses x, y, psi, cos, sin; its kinks e_pos, e_psi; the ego interval's
-    arc, |dpsi|, A, signed dpsi), and the sweep margin [m] and |dpsi_rel| [rad] (planner.collision docstring)."""
+def relative_sweep(samples: np.ndarray, intervals: np.ndarray, i: int, obs_grid: np.ndarray, obs_kink: np.ndarray,
+                   j: int, half_length: float, half_width: float, half_diagonal: float, q: np.ndarray
+                   ) -> tuple[float, float]:
+    """Relative corners q (8, 2) of the ego footprint in the frame of obstacle j at both ends of interval i
+    (``samples`` rows x, y, cos, sin; ``intervals`` rows arc, |dpsi|, A, signed dpsi), and the sweep margin [m]
+    and |dpsi_rel| [rad] (see the planner.collision docstring)."""
     for end in range(2):
-        ego = ego0 if end == 0 else ego1
-        obs = obs0 if end == 0 else obs1
-        dx, dy = ego[0] - obs[0], ego[1] - obs[1]
-        oc, os_ = obs[3], obs[4]
-        c, s = ego[2], ego[3]
-        _footprint(oc * dx + os_ * dy, oc * dy - os_ * dx, c * oc + s * os_, s * oc - c * os_,
+        s = i + end
+        dx, dy = samples[s, 0] - obs_grid[j, s, 0], samples[s, 1] - obs_grid[j, s, 1]
+        oc, os_ = obs_grid[j, s, 3], obs_grid[j, s, 4]
+        c, sn = samples[s, 2], samples[s, 3]
+        _footprint(oc * dx + os_ * dy, oc * dy - os_ * dx, c * oc + sn * os_, sn * oc - c * os_,
                    half_length, half_width, q, 4 * end)
-    signed_dphi = obs1[2] - obs0[2]
+    signed_dphi = obs_grid[j, i + 1, 2] - obs_grid[j, i, 2]
     dphi = abs(signed_dphi)
-    arc, dpsi, accel, signed_dpsi = interval[0], interval[1], interval[2], interval[3]
+    arc, dpsi, accel, signed_dpsi = intervals[i, 0], intervals[i, 1], intervals[i, 2], intervals[i, 3]
     relative_turn = abs(signed_dpsi - signed_dphi)
-    travel = math.hypot(obs1[0] - obs0[0], obs1[1] - obs0[1])
+    tx, ty = obs_grid[j, i + 1, 0] - obs_grid[j, i, 0], obs_grid[j, i + 1, 1] - obs_grid[j, i, 1]
+    travel = math.sqrt(tx * tx + ty * ty)
     w1 = arc + half_diagonal * dpsi + travel
     radius = 0.0
     for v in range(4):
-        radius = max(radius, math.hypot(q[v, 0], q[v, 1]) + math.hypot(q[v + 4, 0], q[v + 4, 1]))
+        radius = max(radius, math.sqrt(q[v, 0] * q[v, 0] + q[v, 1] * q[v, 1])
+                     + math.sqrt(q[v + 4, 0] * q[v + 4, 0] + q[v + 4, 1] * q[v + 4, 1]))
     w0 = 0.5 * radius + 0.5 * w1
-    margin = (accel + 2.0 * dphi * w1 + dphi * dphi * w0) / 8.0 + kink[0] + kink[1] * w0
+    margin = (accel + 2.0 * dphi * w1 + dphi * dphi * w0) / 8.0 + obs_kink[j, i, 0] + obs_kink[j, i, 1] * w0
     return margin, relative_turn
 
 
@@ -250,9 +254,12 @@ def ego_tables(poses: np.ndarray, half_diagonal: float, samples: np.ndarray, int
         samples[s, 0], samples[s, 1] = poses[s, 0], poses[s, 1]
         samples[s, 2], samples[s, 3] = math.cos(poses[s, 2]), math.sin(poses[s, 2])
     for i in range(n_samples - 1):
-        signed = math.pi - (math.pi - (poses[i + 1, 2] - poses[i, 2])) % (2.0 * math.pi)
+        signed = poses[i + 1, 2] - poses[i, 2]
+        if not -math.pi < signed <= math.pi:  # wrap to (-pi, pi] (fmod is slow: only where needed)
+            signed = math.pi - (math.pi - signed) % (2.0 * math.pi)
         dpsi = abs(signed)
-        chord = math.hypot(poses[i + 1, 0] - poses[i, 0], poses[i + 1, 1] - poses[i, 1])
+        dx, dy = poses[i + 1, 0] - poses[i, 0], poses[i + 1, 1] - poses[i, 1]
+        chord = math.sqrt(dx * dx + dy * dy)
         half_turn = 0.5 * dpsi
         arc = chord * (half_turn / max(math.sin(half_turn), 1e-300) if half_turn > 1e-9 else 1.0)
         intervals[i, 0], intervals[i, 1] = arc, dpsi
@@ -260,9 +267,32 @@ def ego_tables(poses: np.ndarray, half_diagonal: float, samples: np.ndarray, int
 
 
 @_jit
-def _box_separation(a: np.ndarray, b: np.ndarray) -> float:
-    """Separation [m] of two AABBs (xmin, ymin, xmax, ymax): <= 0 when they overlap (inf for an empty b)."""
-    return max(max(b[0] - a[2], a[0] - b[2]), max(b[1] - a[3], a[1] - b[3]))
+def _box_separation(a: np.ndarray, row: int, b: np.ndarray, p: int, column: int) -> float:
+    """Separation [m] of the AABBs a[row] and b[p, column] (xmin, ymin, xmax, ymax): <= 0 when they overlap
+    (inf for an empty b)."""
+    return max(max(b[p, column, 0] - a[row, 2], a[row, 0] - b[p, column, 2]),
+               max(b[p, column, 1] - a[row, 3], a[row, 1] - b[p, column, 3]))
+
+
+@_jit
+def _within(a: np.ndarray, row: int, b: np.ndarray, p: int, column: int, reach: float) -> bool:
+    """Whether the AABBs a[row] and b[p, column] are at most ``reach`` apart (``_box_separation <= reach``;
+    False for an empty b), without branches (the broad phase's tests are unpredictable)."""
+    return ((b[p, column, 0] - a[row, 2] <= reach) & (a[row, 0] - b[p, column, 2] <= reach)
+            & (b[p, column, 1] - a[row, 3] <= reach) & (a[row, 1] - b[p, column, 3] <= reach))
+
+
+@_jit
+def _clear(box: np.ndarray) -> None:
+    """Make the AABB box[0] empty."""
+    box[0, 0], box[0, 1], box[0, 2], box[0, 3] = np.inf, np.inf, -np.inf, -np.inf
+
+
+@_jit
+def _union(box: np.ndarray, row: int, other: np.ndarray, other_row: int) -> None:
+    """Grow the AABB box[row] to contain other[other_row]."""
+    box[row, 0], box[row, 1] = min(box[row, 0], other[other_row, 0]), min(box[row, 1], other[other_row, 1])
+    box[row, 2], box[row, 3] = max(box[row, 2], other[other_row, 2]), max(box[row, 3], other[other_row, 3])
 
 
 @_jit
@@ -321,6 +351,7 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
         for s in range(n_samples):
             largest = max(largest, abs(poses[k, s, 0]), abs(poses[k, s, 1]))
     slack = 1e-12 * (1.0 + 2.0 * largest + length + width)  # sample boxes widened for rounding
+    total_boxes_3d = total_boxes.reshape(n_parts, 1, 4)
     grow = np.empty(n_parts)
     for p in range(n_parts):
         grow[p] = 0.0 if part_int[p, 0] == ROAD else horizon
@@ -340,8 +371,8 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
     samples = np.empty((n_samples, 4))
     intervals = np.empty((n_intervals, 4))
     sweep = np.empty((n_intervals, 4))
-    trajectory_box = np.empty(4)
-    chunk_sweep = np.empty(4)
+    trajectory_box = np.empty((1, 4))
+    chunk_sweep = np.empty((1, 4))
     candidates = np.empty(n_parts, dtype=np.int64)
     chunk_candidates = np.empty(n_parts, dtype=np.int64)
     q = np.empty((8, 2))
@@ -352,8 +383,7 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
     for k in range(n_traj):
         ego_tables(poses[k], half_diagonal, samples, intervals)
         ego_margin_max, ego_bound_max = -np.inf, -np.inf
-        trajectory_box[0], trajectory_box[1] = np.inf, np.inf
-        trajectory_box[2], trajectory_box[3] = -np.inf, -np.inf
+        _clear(trajectory_box)
         for i in range(n_intervals):
             ego_margin = intervals[i, 2] / 8.0
             ego_margin_max = max(ego_margin_max, ego_margin)
@@ -369,17 +399,13 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                 else:
                     sweep[i, 0], sweep[i, 1] = min(sweep[i, 0], x - hx), min(sweep[i, 1], y - hy)
                     sweep[i, 2], sweep[i, 3] = max(sweep[i, 2], x + hx), max(sweep[i, 3], y + hy)
-            trajectory_box[0], trajectory_box[1] = min(trajectory_box[0], sweep[i, 0]), min(trajectory_box[1],
-                                                                                             sweep[i, 1])
-            trajectory_box[2], trajectory_box[3] = max(trajectory_box[2], sweep[i, 2]), max(trajectory_box[3],
-                                                                                             sweep[i, 3])
+            _union(trajectory_box, 0, sweep, i)
         ego_bounds[k, 0], ego_bounds[k, 1] = ego_margin_max, ego_bound_max + tolerance
 
         n_candidates = 0
-        for p in range(n_parts):
-            if _box_separation(trajectory_box, total_boxes[p]) <= grow[p]:
-                candidates[n_candidates] = p
-                n_candidates += 1
+        for p in range(n_parts):  # branch-free append: the tests are unpredictable
+            candidates[n_candidates] = p
+            n_candidates += _within(trajectory_box, 0, total_boxes_3d, p, 0, grow[p])
         road_done = not start_inside[k]
         if road_done:
             sat_off[k] = 0
@@ -389,17 +415,14 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
             if obstacles_done and road_done:
                 break
             first, stop = c * chunk, min((c + 1) * chunk, n_intervals)
-            chunk_sweep[0], chunk_sweep[1] = np.inf, np.inf
-            chunk_sweep[2], chunk_sweep[3] = -np.inf, -np.inf
+            _clear(chunk_sweep)
             for i in range(first, stop):
-                chunk_sweep[0], chunk_sweep[1] = min(chunk_sweep[0], sweep[i, 0]), min(chunk_sweep[1], sweep[i, 1])
-                chunk_sweep[2], chunk_sweep[3] = max(chunk_sweep[2], sweep[i, 2]), max(chunk_sweep[3], sweep[i, 3])
+                _union(chunk_sweep, 0, sweep, i)
             n_chunk = 0
             for a in range(n_candidates):
                 p = candidates[a]
-                if _box_separation(chunk_sweep, chunk_boxes[p, c]) <= grow[p]:
-                    chunk_candidates[n_chunk] = p
-                    n_chunk += 1
+                chunk_candidates[n_chunk] = p
+                n_chunk += _within(chunk_sweep, 0, chunk_boxes, p, c, grow[p])
             for i in range(first, stop):
                 if obstacles_done and road_done:
                     break
@@ -413,20 +436,18 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                     j = part_int[p, 0]
                     if (j == ROAD and road_done) or (j != ROAD and obstacles_done):
                         continue
-                    separation = _box_separation(sweep[i], boxes[p, i])
-                    if separation > grow[p]:
+                    if not _within(sweep, i, boxes, p, i, grow[p]):
                         continue
+                    separation = _box_separation(sweep, i, boxes, p, i)
                     if j == ROAD:
-                        lower, certain = road_prefilter(samples[i], samples[i + 1], p, half_length, half_width,
-                                                        part_float)
+                        lower, certain = road_prefilter(samples, i, p, half_length, half_width, part_float)
                         if certain:
                             off_here = True
                         elif lower <= threshold_road:
                             if not have_world_q:
-                                for end in range(2):
-                                    sample = samples[i + end]
-                                    _footprint(sample[0], sample[1], sample[2], sample[3], half_length,
-                                               half_width, world_q, 4 * end)
+                                for s in range(i, i + 2):
+                                    _footprint(samples[s, 0], samples[s, 1], samples[s, 2], samples[s, 3],
+                                               half_length, half_width, world_q, 4 * (s - i))
                                 have_world_q = True
                             gap = sat_gap(world_q, p, lower, False, part_int, part_float, part_vertices,
                                           part_normals, ax, ay)
@@ -441,9 +462,8 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                         continue
                     if separation > 0.0 and separation >= clearance:
                         continue  # a clearance-only pair that cannot lower the minimum
-                    margin, relative_turn = relative_sweep(
-                        samples[i], samples[i + 1], obs_grid[j, i], obs_grid[j, i + 1], obs_kink[j, i],
-                        intervals[i], half_length, half_width, half_diagonal, q)
+                    margin, relative_turn = relative_sweep(samples, intervals, i, obs_grid, obs_kink, j,
+                                                           half_length, half_width, half_diagonal, q)
                     lower, certain = prefilter(q, p, part_int, part_float)
                     bound = max(lower - margin, separation)  # a lower bound of the pair's clearance value
                     overlap = False
@@ -508,12 +528,12 @@ def road_prefilters(poses: np.ndarray, p: np.ndarray, length: float, width: floa
     """:func:`road_prefilter` of the sweeps between the poses (n, 2, 3) and road segments p (n,)."""
     lower = np.empty(len(p))
     certain = np.empty(len(p), dtype=np.bool_)
-    pose0, pose1 = np.empty(4), np.empty(4)
+    samples = np.empty((2, 4))
     for c in range(len(p)):
-        for pose, row in ((pose0, 0), (pose1, 1)):
-            pose[0], pose[1] = poses[c, row, 0], poses[c, row, 1]
-            pose[2], pose[3] = math.cos(poses[c, row, 2]), math.sin(poses[c, row, 2])
-        lower[c], certain[c] = road_prefilter(pose0, pose1, p[c], 0.5 * length, 0.5 * width, part_float)
+        for row in range(2):
+            samples[row, 0], samples[row, 1] = poses[c, row, 0], poses[c, row, 1]
+            samples[row, 2], samples[row, 3] = math.cos(poses[c, row, 2]), math.sin(poses[c, row, 2])
+        lower[c], certain[c] = road_prefilter(samples, 0, p[c], 0.5 * length, 0.5 * width, part_float)
     return lower, certain
 
 

@@ -370,6 +370,7 @@ class CollisionWorld:
         self.vehicle_size = None if vehicle_size is None else (float(vehicle_size[0]), float(vehicle_size[1]))
         self.obstacles = tuple(obstacles)
         self.ids: tuple[str, ...] = tuple(o.id for o in self.obstacles)
+        self._id_or_none: tuple[str | None, ...] = (*self.ids, None)  # index -1: None
         self.is_static = np.array([o.is_static for o in self.obstacles], dtype=bool)
         part_vertices: list[np.ndarray] = []
         part_radius: list[float] = []
@@ -651,9 +652,8 @@ def _validate(t: Any, poses: Any) -> tuple[np.ndarray, np.ndarray]:
         raise CollisionInputError(
             f"poses must have shape (K, {len(t)}, 3) (x, y, psi at the {len(t)} times of t), got {poses.shape}"
         )
-    bad_pose = np.argwhere(~np.isfinite(poses))
-    if len(bad_pose):
-        k, i, c = bad_pose[0]
+    if not np.isfinite(poses).all():
+        k, i, c = np.argwhere(~np.isfinite(poses))[0]
         raise CollisionInputError(f"poses must be finite, got poses[{k}, {i}, {c}] = {float(poses[k, i, c])!r}")
     return t, poses
 
@@ -791,9 +791,7 @@ class _Checker:
         collides = first_hit < n_intervals
         first_time = np.full(n_traj, np.nan)
         first_time[collides] = self.times[first_hit[collides]]
-        ids: list[str | None] = [None] * n_traj
-        for k in np.flatnonzero(collides):
-            ids[k] = world.ids[owner[k]]
+        ids: list[str | None] = list(map(world._id_or_none.__getitem__, owner.tolist()))  # owner -1: None
 
         off_road = np.zeros(n_traj, dtype=bool)
         first_off = np.full(n_traj, np.nan)
