@@ -59,7 +59,7 @@ EXPANSION_BATCH = 4  # nodes expanded together (same t0): one evaluation and one
 EXPANSION_SCAN = 16  # how deep into the open list the batch may reach
 VALIDATION_MS_PER_S = 3.0  # [ms per s of trajectory]: ST simulation cost measured by bench/validation.py
 RESERVE_FACTOR = 1.25  # iterations vary: keep back a quarter more than the slowest one so far
-RESULT_ASSEMBLY_MS = 4.0  # [ms] building the result (trajectory, primitive types) after the search
+RESULT_ASSEMBLY_MS = 1.5  # [ms] building the result after the search (measured: median 0.4, p90 0.7 ms)
 
 
 @dataclass(frozen=True, eq=False)
