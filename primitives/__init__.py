@@ -1,6 +1,6 @@
 """Closed-form braking primitives: the Basic and Extended Model (Terhar & Icking), CTRA, braking areas.
 
-Depends only on numpy and scipy (and shapely for :func:`braking_area`'s polygons).
+Depends on numpy and numba (compiled piece kernels), and shapely for :func:`braking_area`'s polygons.
 Units: m, s, rad, m/s, m/s^2, rad/s.
 """
 

@@ -12,6 +12,9 @@ converges to the exact rule.  Breakpoints are those of the exact rule.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from .errors import InadmissibleStartError, InvalidParameterError, InvalidStateError
@@ -150,8 +153,9 @@ def _check_chords(chords) -> int:
 # --- breakpoints ----------------------------------------------------------------------------------------------
 
 
+@numba.njit(cache=True, error_model="numpy")
 def _first_friction_contact(v0, k0, a, friction, rho, t_ft):
-    """First time the line k0 + rho t meets the friction curve c / v(t)^2, for rows where it does in [0, t_FT].
+    """First time [s] the line k0 + rho t meets the friction curve c / v(t)^2, where it does in [0, t_FT].
 
     In w = v / v0 the contact solves P w^3 - (kappa0 + P) w^2 + 1 = 0 (kappa0 = k0 / F0, P = rho t_stop / F0,
     F0 = c / v0^2): the paper's cubic (eqs. 52-56) made dimensionless and normalised by its leading coefficient.
@@ -165,25 +169,24 @@ def _first_friction_contact(v0, k0, a, friction, rho, t_ft):
     shift = (kappa0 + p_) / (3.0 * p_)  # w = y + shift; depressed cubic y^3 + p y + q
     p = -3.0 * shift * shift
     q = -2.0 * shift**3 + 1.0 / p_
-    radius = np.sqrt(np.maximum(-p / 3.0, 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos_arg = np.clip(-0.5 * q / np.maximum(radius**3, 1e-300), -1.0, 1.0)
-    w = 2.0 * radius * np.cos(np.arccos(cos_arg) / 3.0) + shift
-    t = np.clip(t_stop * (1.0 - w), 0.0, t_ft)
+    radius = math.sqrt(max(-p / 3.0, 0.0))
+    cos_arg = min(max(-0.5 * q / max(radius**3, 1e-300), -1.0), 1.0)
+    w = 2.0 * radius * math.cos(math.acos(cos_arg) / 3.0) + shift
+    t = min(max(t_stop * (1.0 - w), 0.0), t_ft)
     for _ in range(2):
         v = v0 + a * t
         g = friction / (v * v) - k0 - rho * t
         slope = -2.0 * a * friction / v**3 - rho  # < 0 on [0, t_FT)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.where(slope < 0.0, g / slope, 0.0)
-        t = np.clip(t - step, 0.0, t_ft)
+        step = g / slope if slope < 0.0 else 0.0
+        t = min(max(t - step, 0.0), t_ft)
     return t
 
 
+@numba.njit(cache=True, error_model="numpy")
 def stretch_boundaries(v0, k0, a, friction, rho, r_turn):
-    """Breakpoints of the exact rule, vectorized over rows.
+    """Breakpoints of the exact rule for one primitive.
 
-    Parameters (all ``(N,)``): v0 [m/s] > 0, k0 [1/m] start curvature in the s-frame (admissible), a [m/s^2] < 0,
+    Parameters: v0 [m/s] > 0, k0 [1/m] start curvature in the s-frame (admissible), a [m/s^2] < 0,
     friction = a_max sqrt(1-b^2) [m/s^2] (0 for b = -1), rho [1/(m s)], r_turn [m].
 
     Returns ``(t_t0_end, t_f_end, t_t1_end, k0_used, k_t1)``: the stretches are T0 = [0, t_t0_end],
@@ -191,98 +194,112 @@ def stretch_boundaries(v0, k0, a, friction, rho, r_turn):
     k0_used is k0 snapped onto a limit it is within LIMIT_TOLERANCE of; k_t1 the curvature where T1 starts.
     """
     t_stop = -v0 / a
+    if friction == 0.0:  # straight braking: one F stretch on the zero friction curve
+        return 0.0, t_stop, t_stop, k0, 0.0
     k_max = 1.0 / r_turn
+    if k0 >= k_max * (1.0 - LIMIT_TOLERANCE):  # starts on R: everything on R
+        return 0.0, 0.0, 0.0, k_max, 0.0
     f0 = friction / (v0 * v0)
-    straight = friction == 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v_ft = np.cbrt(-2.0 * a * friction / rho)  # friction curve's slope equals rho (paper eq. 28)
-        v_fr = np.sqrt(friction * r_turn)  # friction curve meets 1/r_turn (paper eqs. 69-70)
+    v_ft = np.cbrt(-2.0 * a * friction / rho)  # friction curve's slope equals rho (paper eq. 28)
+    v_fr = math.sqrt(friction * r_turn)  # friction curve meets 1/r_turn (paper eqs. 69-70)
     t_ft = (v_ft - v0) / a
     t_fr = (v_fr - v0) / a
 
-    on_radius = ~straight & (k0 >= k_max * (1.0 - LIMIT_TOLERANCE))
-    on_friction = ~straight & ~on_radius & (k0 >= f0 * (1.0 - LIMIT_TOLERANCE)) & (t_ft > 0.0)
-    k0 = np.where(on_radius, k_max, np.where(on_friction, f0, k0))
+    on_friction = k0 >= f0 * (1.0 - LIMIT_TOLERANCE) and t_ft > 0.0
+    if on_friction:
+        k0 = f0
     t_tr0 = (k_max - k0) / rho  # the start line reaches 1/r_turn
-
-    candidate = ~straight & ~on_radius & ~on_friction & (t_ft > 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        gap_at_ft = friction / (v_ft * v_ft) - k0 - rho * t_ft
-    candidate &= gap_at_ft <= 0.0
-    t_tf = np.full(v0.shape, np.inf)
-    if candidate.any():
-        t_tf[candidate] = _first_friction_contact(v0[candidate], k0[candidate], a[candidate],
-                                                  friction[candidate], rho[candidate], t_ft[candidate])
-    hits_friction = candidate & (t_tf < t_tr0)
-    has_friction = on_friction | hits_friction
-
-    f_start = np.where(on_friction, 0.0, t_tf)
-    to_radius = t_fr <= t_ft  # leaves F for R, else along the tangent line (T1)
-    f_end = np.where(to_radius, t_fr, t_ft)
-    with np.errstate(invalid="ignore"):
-        k_t1 = friction / (v_ft * v_ft)
-    t1_end = np.where(to_radius, f_end, np.minimum(t_ft + (k_max - k_t1) / rho, t_stop))
-
-    t0_end = np.where(has_friction, f_start, np.minimum(t_tr0, t_stop))
-    f_end = np.where(has_friction, f_end, t0_end)
-    t1_end = np.where(has_friction, t1_end, t0_end)
-    # straight braking: one F stretch on the zero friction curve; start on R: everything on R
-    t0_end = np.where(straight | on_radius, 0.0, t0_end)
-    f_end = np.where(straight, t_stop, np.where(on_radius, 0.0, f_end))
-    t1_end = np.where(straight, t_stop, np.where(on_radius, 0.0, t1_end))
-    return t0_end, f_end, t1_end, k0, np.where(has_friction & ~to_radius, k_t1, 0.0)
+    has_friction = on_friction
+    f_start = 0.0
+    if not on_friction and t_ft > 0.0 and friction / (v_ft * v_ft) - k0 - rho * t_ft <= 0.0:
+        f_start = _first_friction_contact(v0, k0, a, friction, rho, t_ft)
+        has_friction = f_start < t_tr0
+    if not has_friction:
+        t0_end = min(t_tr0, t_stop)
+        return t0_end, t0_end, t0_end, k0, 0.0
+    if t_fr <= t_ft:  # leaves F for R
+        return f_start, t_fr, t_fr, k0, 0.0
+    k_t1 = friction / (v_ft * v_ft)  # else along the tangent line (T1)
+    return f_start, t_ft, min(t_ft + (k_max - k_t1) / rho, t_stop), k0, k_t1
 
 
-def _chord_nodes(t_begin, t_end, k_begin, v0, a, rho, chords):
-    """Chord node times ``(N, 2 chords + 1)`` of a T stretch: apex split, then ``chords`` equal chords a part."""
-    duration = t_end - t_begin
-    v_begin = v0 + a * t_begin
-    apex = -(a * k_begin + rho * v_begin) / (2.0 * a * rho)  # paper eq. 35, from the stretch start
-    split = np.clip(apex, 0.0, duration)
-    fractions = np.linspace(0.0, 1.0, chords + 1)
-    first = t_begin[:, None] + split[:, None] * fractions[None, :]
-    second = (t_begin + split)[:, None] + (duration - split)[:, None] * fractions[None, 1:]
-    return np.concatenate([first, second], axis=1)
+@numba.njit(cache=True, error_model="numpy")
+def _chord_columns(row, column, t_begin, t_end, k_begin, t_line, v0, a, rho, fractions, start, duration,
+                   yaw_start, yaw_slope):
+    """Fill the ``2 (len(fractions) - 1)`` T chords of a stretch [t_begin, t_end] [s] from ``column`` on.
+
+    The stretch's curvature is the line k_begin + rho (t - t_line); the chords of its yaw rate v k are split at
+    the parabola's apex (paper eq. 35), then ``chords`` equal chords a part.
+    """
+    chords = fractions.size - 1
+    span = t_end - t_begin
+    apex = -(a * k_begin + rho * (v0 + a * t_begin)) / (2.0 * a * rho)  # from the stretch start
+    split = min(max(apex, 0.0), span)
+    previous_t = t_begin
+    previous_yaw = (v0 + a * t_begin) * (k_begin + rho * (t_begin - t_line))
+    for c in range(1, 2 * chords + 1):
+        if c <= chords:
+            node = t_begin + split * fractions[c]
+        else:
+            node = (t_begin + split) + (span - split) * fractions[c - chords]
+        yaw = (v0 + a * node) * (k_begin + rho * (node - t_line))
+        k = column + c - 1
+        start[row, k] = previous_t
+        duration[row, k] = node - previous_t
+        yaw_start[row, k] = previous_yaw
+        yaw_slope[row, k] = (yaw - previous_yaw) / duration[row, k] if duration[row, k] > 0.0 else 0.0
+        previous_t, previous_yaw = node, yaw
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _table_kernel(starts, b, s, a_max, rho, r_turn, fractions):
+    n = starts.shape[0]
+    chords = fractions.size - 1
+    p = 4 * chords + 2
+    a = np.empty(n)
+    friction = np.empty(n)
+    z = np.empty(n)
+    kind = np.empty((n, p), dtype=np.int8)
+    start = np.empty((n, p))
+    duration = np.empty((n, p))
+    yaw_start = np.zeros((n, p))
+    yaw_slope = np.zeros((n, p))
+    code = np.empty(n, dtype=np.int64)
+    f_col, r_col = 2 * chords, p - 1
+    for i in range(n):
+        v0 = starts[i, 3]
+        root = math.sqrt(max(0.0, 1.0 - b[i] * b[i]))
+        a[i] = b[i] * a_max
+        friction[i] = a_max * root
+        z[i] = root / b[i]
+        t_stop = -v0 / a[i]
+        t0_end, f_end, t1_end, k0, k_t1 = stretch_boundaries(v0, s[i] * starts[i, 4] / v0, a[i], friction[i], rho,
+                                                             r_turn)
+        _chord_columns(i, 0, 0.0, t0_end, k0, 0.0, v0, a[i], rho, fractions, start, duration, yaw_start, yaw_slope)
+        _chord_columns(i, f_col + 1, f_end, t1_end, k_t1, f_end, v0, a[i], rho, fractions, start, duration,
+                       yaw_start, yaw_slope)
+        kind[i, :] = KIND_T
+        kind[i, f_col] = KIND_F
+        kind[i, r_col] = KIND_R
+        start[i, f_col], duration[i, f_col] = t0_end, f_end - t0_end
+        start[i, r_col], duration[i, r_col] = t1_end, t_stop - t1_end
+        code[i] = 0 if friction[i] == 0.0 else ((t0_end > 0.0) * 1 + (f_end > t0_end) * 2 + (t1_end > f_end) * 4
+                                                 + (t_stop > t1_end) * 8)
+    return a, friction, z, kind, start, duration, yaw_start, yaw_slope, code
 
 
 def build_table(starts, params: VehicleParams, b, s, chords: int) -> tuple[PieceTable, np.ndarray]:
     """Piece table and stretch-type code (bits T0=1, F=2, T1=4, R=8; 0 = straight) of validated inputs."""
     n = starts.shape[0]
-    v0 = starts[:, 3]
-    a = b * params.a_max
-    friction = params.a_max * np.sqrt(np.maximum(0.0, 1.0 - b * b))
-    z = np.sqrt(np.maximum(0.0, 1.0 - b * b)) / b
-    rho = np.full(n, params.curvature_rate_max)
-    r_turn = np.full(n, params.r_turn)
-    k0 = s * starts[:, 4] / v0
-    t_stop = -v0 / a
-    t0_end, f_end, t1_end, k0, k_t1 = stretch_boundaries(v0, k0, a, friction, rho, r_turn)
-
-    nodes0 = _chord_nodes(np.zeros(n), t0_end, k0, v0, a, rho, chords)
-    nodes1 = _chord_nodes(f_end, t1_end, k_t1, v0, a, rho, chords)
-    yaw0 = (v0[:, None] + a[:, None] * nodes0) * (k0[:, None] + rho[:, None] * nodes0)
-    yaw1 = (v0[:, None] + a[:, None] * nodes1) * (k_t1[:, None] + rho[:, None] * (nodes1 - f_end[:, None]))
-
-    def chord_columns(nodes, yaw):
-        duration = np.diff(nodes, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            slope = np.where(duration > 0.0, np.diff(yaw, axis=1) / duration, 0.0)
-        return nodes[:, :-1], duration, yaw[:, :-1], slope
-
-    c0 = chord_columns(nodes0, yaw0)
-    c1 = chord_columns(nodes1, yaw1)
-    single = np.zeros((n, 1))
-    start = np.concatenate([c0[0], t0_end[:, None], c1[0], t1_end[:, None]], axis=1)
-    duration = np.concatenate([c0[1], (f_end - t0_end)[:, None], c1[1], (t_stop - t1_end)[:, None]], axis=1)
-    yaw_start = np.concatenate([c0[2], single, c1[2], single], axis=1)
-    yaw_slope = np.concatenate([c0[3], single, c1[3], single], axis=1)
-    kind = np.concatenate([np.full((n, 2 * chords), KIND_T), np.full((n, 1), KIND_F),
-                           np.full((n, 2 * chords), KIND_T), np.full((n, 1), KIND_R)], axis=1).astype(np.int8)
-    rows = RowParams(x0=starts[:, 0].copy(), y0=starts[:, 1].copy(), psi0=starts[:, 2].copy(), v0=v0.copy(), a=a,
-                     friction=friction, z=z, r_turn=r_turn, s=s.astype(float))
-    table = PieceTable(rows, kind, start, duration, yaw_start, yaw_slope)
-    code = ((t0_end > 0) * 1 + (f_end > t0_end) * 2 + (t1_end > f_end) * 4 + (t_stop > t1_end) * 8)
-    return table, np.where(friction == 0.0, 0, code)
+    starts = np.ascontiguousarray(starts, dtype=float)
+    s = np.ascontiguousarray(s, dtype=float)
+    a, friction, z, kind, start, duration, yaw_start, yaw_slope, code = _table_kernel(
+        starts, np.ascontiguousarray(b, dtype=float), s, float(params.a_max), float(params.curvature_rate_max),
+        float(params.r_turn), np.linspace(0.0, 1.0, chords + 1))
+    rows = RowParams(x0=starts[:, 0].copy(), y0=starts[:, 1].copy(), psi0=starts[:, 2].copy(),
+                     v0=starts[:, 3].copy(), a=a, friction=friction, z=z, r_turn=np.full(n, float(params.r_turn)),
+                     s=s.copy())
+    return PieceTable(rows, kind, start, duration, yaw_start, yaw_slope), code
 
 
 def _segments(code: int, bounds: tuple[float, float, float, float]) -> tuple[tuple[str, float, float], ...]:

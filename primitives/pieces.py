@@ -1,15 +1,18 @@
-"""Piece tables: a batch of primitives as rows of closed-form pieces, evaluated without Python loops.
+"""Piece tables: a batch of primitives as rows of closed-form pieces, evaluated in compiled kernels.
 
 A primitive is a chain of pieces of three kinds (T: linear yaw rate, F: friction spiral, R: circle), each
 continuing the pose and speed where the previous one ended.  A batch of N primitives shares one column layout
-of P piece slots; unused slots have zero duration.  Everything here is vectorized over rows and columns.
+of P piece slots; unused slots have zero duration.  The kernels (numba) loop over rows, pieces and samples: a
+batch of a few dozen short trajectories would otherwise cost hundreds of small numpy calls.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
+import numba
 import numpy as np
 
 from .closed_forms import (
@@ -74,29 +77,21 @@ class PieceTable:
 
     @cached_property
     def _start_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        """Heading ``(N, P+1)`` [rad] and complex position ``(N, P+1)`` [m] at every piece start, and the end."""
-        n, p = self.shape
-        params = _row_columns(self.rows, (n, p))
-        v_start = params["v0"] + params["a"] * self.start
-        dpsi = _piece_heading(self.kind, v_start, params, self.yaw_start, self.yaw_slope, self.duration)
-        local = _piece_displacement(self.kind, v_start, params, self.yaw_start, self.yaw_slope, self.duration)
-        heading = np.empty((n, p + 1))
-        heading[:, 0] = self.rows.psi0
-        np.cumsum(params["s"] * dpsi, axis=1, out=heading[:, 1:])
-        heading[:, 1:] += self.rows.psi0[:, None]
-        world = np.exp(1j * heading[:, :-1]) * _to_world_side(local, params["s"])
-        position = np.empty((n, p + 1), dtype=complex)
-        position[:, 0] = self.rows.x0 + 1j * self.rows.y0
-        np.cumsum(world, axis=1, out=position[:, 1:])
-        position[:, 1:] += position[:, :1]
-        return heading, position
+        """Heading ``(N, P+1)`` [rad] and position ``(N, P+1, 2)`` [m] at every piece start, and the end."""
+        return _start_poses_kernel(*self._kernel_args())
+
+    def _kernel_args(self) -> tuple[np.ndarray, ...]:
+        rows = self.rows
+        columns = (rows.x0, rows.y0, rows.psi0, rows.v0, rows.a, rows.friction, rows.z, rows.r_turn, rows.s)
+        table = (self.start, self.duration, self.yaw_start, self.yaw_slope)
+        return (tuple(np.ascontiguousarray(c, dtype=float) for c in columns), np.ascontiguousarray(self.kind),
+                tuple(np.ascontiguousarray(c, dtype=float) for c in table))
 
     def stop_states(self) -> np.ndarray:
         """``(N, 5)`` states x, y, psi, v, yaw_rate at the stop (v = 0, yaw_rate = 0)."""
         heading, position = self._start_poses
         out = np.zeros((self.shape[0], 5))
-        out[:, 0] = position[:, -1].real
-        out[:, 1] = position[:, -1].imag
+        out[:, :2] = position[:, -1]
         out[:, 2] = heading[:, -1]
         return out
 
@@ -106,110 +101,137 @@ class PieceTable:
         Positions are chained from sample to sample inside each piece: every closed form is then evaluated
         over a short step, where it is cheapest and most accurate, and summed from the piece's start pose.
         """
-        n, p = self.shape
-        t_stop = self.rows.t_stop
         t = np.asarray(t, dtype=float)
-        t = np.clip(np.broadcast_to(t, (n, t.shape[-1])), 0.0, t_stop[:, None])
-        m = t.shape[1]
-        is_sorted = bool(np.all(t[:, 1:] >= t[:, :-1]))
-        if not is_sorted:
-            order = np.argsort(t, axis=1, kind="stable")
-            t = np.take_along_axis(t, order, axis=1)
-        # Row-wise searchsorted in one call: normalise each row's times to [0, 1] and offset row i by i.
-        offsets = np.arange(n, dtype=float)[:, None]
-        keys = (self.start / t_stop[:, None] + offsets).ravel()
-        flat = np.searchsorted(keys, (t / t_stop[:, None] + offsets).ravel(), side="right") - 1
-        col = np.clip(flat.reshape(n, m) - np.arange(n)[:, None] * p, 0, p - 1)
-        row = np.broadcast_to(np.arange(n)[:, None], (n, m))
-
-        params = _row_columns(self.rows, (n, m))
-        kind = self.kind[row, col]
-        yaw_start, yaw_slope = self.yaw_start[row, col], self.yaw_slope[row, col]
-        piece_start = self.start[row, col]
-        v_start = params["v0"] + params["a"] * piece_start
-        tau = np.maximum(t - piece_start, 0.0)
-        same_piece = np.zeros((n, m), dtype=bool)
-        same_piece[:, 1:] = col[:, 1:] == col[:, :-1]
-        anchor = np.zeros((n, m))  # time since the piece start of the previous sample in the same piece
-        anchor[:, 1:] = np.where(same_piece[:, 1:], tau[:, :-1], 0.0)
-
-        a = params["a"]
+        times = np.ascontiguousarray(t.reshape(-1, t.shape[-1]))
+        if times.shape[0] not in (1, self.shape[0]):
+            raise ValueError(f"t must be (M,) or (N, M) with N = {self.shape[0]}, got shape {t.shape}")
         heading, position = self._start_poses
-        psi_start = heading[row, col]
-        psi_anchor = psi_start + params["s"] * _piece_heading(kind, v_start, params, yaw_start, yaw_slope, anchor)
-        step = _piece_displacement(kind, v_start + a * anchor, params, yaw_start + yaw_slope * anchor, yaw_slope,
-                                   tau - anchor)
-        world = np.exp(1j * psi_anchor) * _to_world_side(step, params["s"])
-        chained = np.cumsum(world, axis=1)
-        run_first = np.maximum.accumulate(np.where(same_piece, 0, np.arange(m)[None, :]), axis=1)
-        before_run = np.take_along_axis(chained, run_first, axis=1) - np.take_along_axis(world, run_first, axis=1)
-        xy = position[row, col] + (chained - before_run)
-
-        out = np.empty((n, m, 5))
-        out[..., 0] = xy.real
-        out[..., 1] = xy.imag
-        out[..., 2] = psi_start + params["s"] * _piece_heading(kind, v_start, params, yaw_start, yaw_slope, tau)
-        at_rest = t >= t_stop[:, None]  # exactly at rest from t_stop on, not a rounding residue away
-        v = np.where(at_rest, 0.0, np.maximum(v_start + a * tau, 0.0))
-        out[..., 3] = v
-        out[..., 4] = np.where(at_rest, 0.0,
-                               params["s"] * _piece_yaw_rate(kind, v, params, yaw_start, yaw_slope, tau))
-        if is_sorted:
-            return out
-        unsorted = np.empty_like(out)
-        np.put_along_axis(unsorted, order[..., None], out, axis=1)
-        return unsorted
+        return _states_kernel(*self._kernel_args(), heading, position, times)
 
 
-def _row_columns(rows: RowParams, shape: tuple[int, int]) -> dict[str, np.ndarray]:
-    """Per-row constants as read-only ``shape`` views (no copies)."""
-    return {name: np.broadcast_to(value[:, None], shape) for name, value in vars(rows).items()}
+# --- compiled kernels: one row at a time, one piece or sample at a time ---------------------------------------
+# rows = (x0, y0, psi0, v0, a, friction, z, r_turn, s) and table = (start, duration, yaw_start, yaw_slope) as in
+# RowParams and PieceTable.
 
 
-def _to_world_side(local: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """s-frame displacement -> displacement for steering direction s (a right turn mirrors a left turn)."""
-    return np.where(s > 0, local, np.conj(local))
+@numba.njit(cache=True)
+def _piece_heading(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) -> float:
+    """Heading change [rad] of a piece after ``tau`` [s] (s-frame)."""
+    if tau <= 0.0:  # zero-length steps turn nothing
+        return 0.0
+    if kind == KIND_T:
+        return linear_yaw_heading(yaw_start, yaw_slope, tau)
+    if kind == KIND_F:
+        return friction_heading(z, friction_log_speed(v_start, a, tau))
+    if kind == KIND_R:
+        return radius_heading(v_start, a, r_turn, tau)
+    return 0.0
 
 
-def _piece_heading(kind, v_start, params, yaw_start, yaw_slope, tau) -> np.ndarray:
-    """Heading change [rad] of each piece after ``tau`` [s] (s-frame)."""
-    dpsi = np.zeros(kind.shape)
-    for code in (KIND_T, KIND_F, KIND_R):
-        sel = (kind == code) & (tau > 0.0)  # zero-length steps turn nothing
-        if not sel.any():
-            continue
-        tau1 = tau[sel]
-        if code == KIND_T:
-            dpsi[sel] = linear_yaw_heading(yaw_start[sel], yaw_slope[sel], tau1)
-        elif code == KIND_F:
-            dpsi[sel] = friction_heading(params["z"][sel], friction_log_speed(v_start[sel], params["a"][sel], tau1))
-        else:
-            dpsi[sel] = radius_heading(v_start[sel], params["a"][sel], params["r_turn"][sel], tau1)
-    return dpsi
+@numba.njit(cache=True)
+def _piece_displacement(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) -> complex:
+    """Local complex displacement [m] of a piece after ``tau`` [s] (s-frame, start heading 0)."""
+    if tau <= 0.0:  # zero-length steps move nothing
+        return 0j
+    if kind == KIND_T:
+        return linear_yaw_displacement(v_start, a, yaw_start, yaw_slope, tau)
+    if kind == KIND_F:
+        return friction_displacement(v_start, a, z, friction_log_speed(v_start, a, tau))
+    if kind == KIND_R:
+        return radius_displacement(r_turn, radius_heading(v_start, a, r_turn, tau))
+    return 0j
 
 
-def _piece_displacement(kind, v_start, params, yaw_start, yaw_slope, tau) -> np.ndarray:
-    """Local complex displacement [m] of each piece after ``tau`` [s] (s-frame, start heading 0)."""
-    local = np.zeros(kind.shape, dtype=complex)
-    for code in (KIND_T, KIND_F, KIND_R):
-        sel = (kind == code) & (tau > 0.0)  # zero-length steps move nothing
-        if not sel.any():
-            continue
-        v1, a1, tau1 = v_start[sel], params["a"][sel], tau[sel]
-        if code == KIND_T:
-            local[sel] = linear_yaw_displacement(v1, a1, yaw_start[sel], yaw_slope[sel], tau1)
-        elif code == KIND_F:
-            local[sel] = friction_displacement(v1, a1, params["z"][sel], friction_log_speed(v1, a1, tau1))
-        else:
-            r_turn = params["r_turn"][sel]
-            local[sel] = radius_displacement(r_turn, radius_heading(v1, a1, r_turn, tau1))
-    return local
+@numba.njit(cache=True)
+def _piece_yaw_rate(kind, v, friction, r_turn, yaw_start, yaw_slope, tau) -> float:
+    """s-frame yaw rate [rad/s] at speed ``v`` [m/s] (already clipped at 0) inside a piece."""
+    if kind == KIND_T:
+        return yaw_start + yaw_slope * tau
+    if kind == KIND_F:
+        return friction / v if v > 0.0 else 0.0
+    if kind == KIND_R:
+        return v / r_turn
+    return 0.0
 
 
-def _piece_yaw_rate(kind, v, params, yaw_start, yaw_slope, tau):
-    """s-frame yaw rate [rad/s] at speed ``v`` (already clipped at 0) inside each piece."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        friction = np.where(v > 0.0, params["friction"] / v, 0.0)
-    yaw = np.where(kind == KIND_T, yaw_start + yaw_slope * tau, 0.0)
-    yaw = np.where(kind == KIND_F, friction, yaw)
-    return np.where(kind == KIND_R, v / params["r_turn"], yaw)
+@numba.njit(cache=True)
+def _world(local: complex, heading: float, s: float) -> complex:
+    """s-frame displacement ``local`` [m] rotated to ``heading`` [rad]; a right turn mirrors a left turn."""
+    if s < 0.0:
+        local = local.conjugate()
+    return complex(math.cos(heading), math.sin(heading)) * local
+
+
+@numba.njit(cache=True)
+def _start_poses_kernel(rows, kind, table):
+    x0, y0, psi0, v0, a, friction, z, r_turn, s = rows
+    start, duration, yaw_start, yaw_slope = table
+    n, p = kind.shape
+    heading = np.empty((n, p + 1))
+    position = np.empty((n, p + 1, 2))
+    for i in range(n):
+        heading[i, 0] = psi0[i]
+        position[i, 0, 0] = x0[i]
+        position[i, 0, 1] = y0[i]
+        turned = 0.0  # summed apart from the start pose: psi0 and (x0, y0) may be large
+        moved = 0j
+        for k in range(p):
+            v_start = v0[i] + a[i] * start[i, k]
+            args = (kind[i, k], v_start, a[i], z[i], r_turn[i], yaw_start[i, k], yaw_slope[i, k], duration[i, k])
+            moved += _world(_piece_displacement(*args), heading[i, k], s[i])
+            turned += s[i] * _piece_heading(*args)
+            heading[i, k + 1] = psi0[i] + turned
+            position[i, k + 1, 0] = x0[i] + moved.real
+            position[i, k + 1, 1] = y0[i] + moved.imag
+    return heading, position
+
+
+@numba.njit(cache=True)
+def _states_kernel(rows, kind, table, heading, position, times):
+    x0, y0, psi0, v0, a, friction, z, r_turn, s = rows
+    start, duration, yaw_start, yaw_slope = table
+    n, p = kind.shape
+    m = times.shape[1]
+    out = np.empty((n, m, 5))
+    t = np.empty(m)
+    for i in range(n):
+        t_stop = -v0[i] / a[i]
+        row_times = times[i if times.shape[0] > 1 else 0]
+        is_sorted = True
+        for j in range(m):
+            t[j] = min(max(row_times[j], 0.0), t_stop)
+            if j > 0 and t[j] < t[j - 1]:
+                is_sorted = False
+        order = np.arange(m) if is_sorted else np.argsort(t, kind="mergesort")
+        col = 0
+        previous_col = -1
+        previous_tau = 0.0
+        run = 0j  # displacement since the start of the current piece [m]
+        for q in range(m):
+            j = order[q]
+            while col + 1 < p and start[i, col + 1] <= t[j]:  # the last piece starting at or before t
+                col += 1
+            piece_start = start[i, col]
+            tau = max(t[j] - piece_start, 0.0)
+            anchor = previous_tau if col == previous_col else 0.0  # previous sample's time in this piece
+            if col != previous_col:
+                run = 0j
+            v_start = v0[i] + a[i] * piece_start
+            k, w1, slope = kind[i, col], yaw_start[i, col], yaw_slope[i, col]
+            psi_anchor = heading[i, col] + s[i] * _piece_heading(k, v_start, a[i], z[i], r_turn[i], w1, slope, anchor)
+            step = _piece_displacement(k, v_start + a[i] * anchor, a[i], z[i], r_turn[i], w1 + slope * anchor, slope,
+                                       tau - anchor)
+            run += _world(step, psi_anchor, s[i])
+            out[i, j, 0] = position[i, col, 0] + run.real
+            out[i, j, 1] = position[i, col, 1] + run.imag
+            out[i, j, 2] = heading[i, col] + s[i] * _piece_heading(k, v_start, a[i], z[i], r_turn[i], w1, slope, tau)
+            if t[j] >= t_stop:  # exactly at rest from t_stop on, not a rounding residue away
+                out[i, j, 3] = 0.0
+                out[i, j, 4] = 0.0
+            else:
+                v = max(v_start + a[i] * tau, 0.0)
+                out[i, j, 3] = v
+                out[i, j, 4] = s[i] * _piece_yaw_rate(k, v, friction[i], r_turn[i], w1, slope, tau)
+            previous_col = col
+            previous_tau = tau
+    return out
