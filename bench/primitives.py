@@ -5,14 +5,23 @@ for v0 = 5, 10 and 20 m/s; CTRA steps at dt = 0.01112 s.  Parameters as in the p
 r_turn = 12.5 m); the Extended Model rows add the bmw_320i wheelbase and steering rate.  Prints medians over
 repeats and the ratios measured in the same run.
 
+A second table times the Extended Model against its last numpy implementation (BASELINE_COMMIT, loaded from
+git into a temporary package) on the v0 = 20 m/s rows and on the tree planner's call pattern: 31 primitives x
+70 samples (dt = 0.05 s, chords = 1), one ``extended_states`` call per expansion.
+
     .venv/bin/python -m bench.primitives [--repeats N]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,12 +32,17 @@ from primitives import (
     basic_trajectories,
     ctra_stop_states,
     ctra_trajectories,
+    extended_states,
     extended_stop_states,
     extended_trajectories,
+    is_admissible,
 )
 
 DT_CTRA = 0.01112  # [s], the paper's step
 SPEEDS = (5.0, 10.0, 20.0)  # [m/s]
+BASELINE_COMMIT = "b52d4e5349051787792c23b6ecbac7ba6ca752a9"  # last numpy-only piece tables
+PLANNER_DT = 0.05  # [s]
+PLANNER_SAMPLES = 70
 
 
 def median_seconds(fn, repeats: int) -> float:
@@ -39,6 +53,69 @@ def median_seconds(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def load_baseline(directory: str):
+    """The ``primitives`` package of BASELINE_COMMIT as ``primitives_baseline``, or None without git."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        names = subprocess.run(["git", "-C", str(root), "ls-tree", "--name-only", BASELINE_COMMIT, "primitives/"],
+                               check=True, capture_output=True, text=True).stdout.split()
+        package = Path(directory) / "primitives_baseline"
+        package.mkdir()
+        for name in names:
+            text = subprocess.run(["git", "-C", str(root), "show", f"{BASELINE_COMMIT}:{name}"], check=True,
+                                  capture_output=True, text=True).stdout
+            (package / Path(name).name).write_text(text)
+    except (OSError, subprocess.CalledProcessError) as error:
+        print(f"baseline {BASELINE_COMMIT[:10]} unavailable ({error}); no ratios against it")
+        return None
+    sys.path.insert(0, directory)
+    return importlib.import_module("primitives_baseline")
+
+
+def planner_pattern(params):
+    """31 admissible starts (seeded) with the planner's actions, and its sample times (the planner's call)."""
+    rng = np.random.default_rng(1)
+    n = 44
+    starts = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-1, 1, n),
+                              rng.uniform(10, 30, n), rng.uniform(-0.05, 0.05, n)])
+    b = rng.choice([-1.0, -0.95, -0.8, -0.6], n)
+    s = rng.choice([-1.0, 1.0], n)
+    ok = is_admissible(starts, params, b, s)
+    return starts[ok], b[ok], s[ok], np.arange(PLANNER_SAMPLES) * PLANNER_DT
+
+
+def baseline_table(args, params, b) -> None:
+    with tempfile.TemporaryDirectory() as directory:
+        old = load_baseline(directory)
+        if old is None:
+            return
+        old_params = old.VehicleParams(a_max=params.a_max, r_turn=params.r_turn, wheelbase=params.wheelbase,
+                                       steer_rate_max=params.steer_rate_max)
+        start = State(0.0, 0.0, 0.0, 20.0, 0.0)
+        old_start = old.State(0.0, 0.0, 0.0, 20.0, 0.0)
+        bmw = VehicleParams.preset("bmw_320i")
+        old_bmw = old.VehicleParams.preset("bmw_320i")
+        starts, pb, ps, t = planner_pattern(bmw)
+        cases = (
+            ("1000 stop states, v0 = 20 m/s", lambda: old.extended_stop_states(old_start, old_params, b, 1),
+             lambda: extended_stop_states(start, params, b, 1)),
+            ("1000 trajectories x 250, v0 = 20", lambda: old.extended_trajectories(old_start, old_params, b, 1, 250),
+             lambda: extended_trajectories(start, params, b, 1, 250)),
+            (f"planner: {len(pb)} x {t.size} samples, dt {PLANNER_DT}",
+             lambda: old.extended_states(starts, old_bmw, pb, ps, t, chords=1),
+             lambda: extended_states(starts, bmw, pb, ps, t, chords=1)),
+        )
+        print(f"\nExtended Model against the numpy baseline (git {BASELINE_COMMIT[:10]}): median [ms], ratio = "
+              f"baseline / now")
+        header = f"{'':<36} {'baseline':>9} {'now':>9} {'ratio':>7}"
+        print(header)
+        print("-" * len(header))
+        for name, before, after in cases:
+            repeats = args.repeats * (10 if "planner" in name else 1)
+            t_before, t_after = median_seconds(before, repeats), median_seconds(after, repeats)
+            print(f"{name:<36} {t_before * 1e3:9.3f} {t_after * 1e3:9.3f} {t_before / t_after:7.1f}")
 
 
 def main() -> None:
@@ -78,6 +155,7 @@ def main() -> None:
           f"Extended x{rows[2][3] / rows[0][3]:.2f} (flat = independent of v0)")
     print(f"targets: ratio at v0 = 20 m/s >= 50 (Basic: {rows[2][1] / rows[2][2]:.0f}); "
           f"1000 stop states < 2 ms (Basic: {rows[2][2] * 1e3:.3f} ms, Extended: {rows[2][3] * 1e3:.3f} ms)")
+    baseline_table(args, params, b)
 
 
 if __name__ == "__main__":

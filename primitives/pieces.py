@@ -205,7 +205,7 @@ def _states_kernel(rows, kind, table, heading, position, times):
         order = np.arange(m) if is_sorted else np.argsort(t, kind="mergesort")
         col = 0
         previous_col = -1
-        previous_tau = 0.0
+        previous_tau = previous_psi = 0.0  # time [s] in the piece and heading [rad] of the previous sample
         run = 0j  # displacement since the start of the current piece [m]
         for q in range(m):
             j = order[q]
@@ -213,18 +213,18 @@ def _states_kernel(rows, kind, table, heading, position, times):
                 col += 1
             piece_start = start[i, col]
             tau = max(t[j] - piece_start, 0.0)
-            anchor = previous_tau if col == previous_col else 0.0  # previous sample's time in this piece
             if col != previous_col:
-                run = 0j
+                previous_tau, previous_psi, run = 0.0, heading[i, col], 0j
             v_start = v0[i] + a[i] * piece_start
             k, w1, slope = kind[i, col], yaw_start[i, col], yaw_slope[i, col]
-            psi_anchor = heading[i, col] + s[i] * _piece_heading(k, v_start, a[i], z[i], r_turn[i], w1, slope, anchor)
-            step = _piece_displacement(k, v_start + a[i] * anchor, a[i], z[i], r_turn[i], w1 + slope * anchor, slope,
-                                       tau - anchor)
-            run += _world(step, psi_anchor, s[i])
+            if tau > previous_tau:
+                step = _piece_displacement(k, v_start + a[i] * previous_tau, a[i], z[i], r_turn[i],
+                                           w1 + slope * previous_tau, slope, tau - previous_tau)
+                run += _world(step, previous_psi, s[i])
+            psi = heading[i, col] + s[i] * _piece_heading(k, v_start, a[i], z[i], r_turn[i], w1, slope, tau)
             out[i, j, 0] = position[i, col, 0] + run.real
             out[i, j, 1] = position[i, col, 1] + run.imag
-            out[i, j, 2] = heading[i, col] + s[i] * _piece_heading(k, v_start, a[i], z[i], r_turn[i], w1, slope, tau)
+            out[i, j, 2] = psi
             if t[j] >= t_stop:  # exactly at rest from t_stop on, not a rounding residue away
                 out[i, j, 3] = 0.0
                 out[i, j, 4] = 0.0
@@ -232,6 +232,5 @@ def _states_kernel(rows, kind, table, heading, position, times):
                 v = max(v_start + a[i] * tau, 0.0)
                 out[i, j, 3] = v
                 out[i, j, 4] = s[i] * _piece_yaw_rate(k, v, friction[i], r_turn[i], w1, slope, tau)
-            previous_col = col
-            previous_tau = tau
+            previous_col, previous_tau, previous_psi = col, tau, psi
     return out
