@@ -38,12 +38,16 @@ PART_FLOATS = 17
 _NEAR_INTS, _NEAR_FLOATS = 3, 18  # near obstacle pairs: k, i, p / gap, margin, q (8 x 2)
 
 _jit = numba.njit(cache=True, nogil=True)
+# The small helpers of the inner loops are inlined at numba's IR level: as separate functions every call
+# increments and decrements the reference counts of its array arguments (atomic operations that took a quarter
+# of the run time in the broad phase).
+_inline = numba.njit(cache=True, nogil=True, inline="always")
 
 
 # ------------------------------------------------------------------------------------------ geometry
 
 
-@_jit
+@_inline
 def _normalise(ax: np.ndarray, ay: np.ndarray, start: int, stop: int) -> None:
     """Make the axes ax/ay[start:stop] unit; a degenerate (zero-length) axis becomes (1, 0)."""
     for a in range(start, stop):
@@ -55,7 +59,7 @@ def _normalise(ax: np.ndarray, ay: np.ndarray, start: int, stop: int) -> None:
             ay[a] /= norm
 
 
-@_jit
+@_inline
 def ego_axes(q: np.ndarray, all_bridges: bool, ax: np.ndarray, ay: np.ndarray) -> int:
     """Unit ego-side SAT axes of the relative sweep q (8, 2) into ax, ay; returns their number (12 or 20).
 
@@ -90,17 +94,6 @@ def ego_axes(q: np.ndarray, all_bridges: bool, ax: np.ndarray, ay: np.ndarray) -
 
 
 @_jit
-def _project(q: np.ndarray, ux: float, uy: float) -> tuple[float, float]:
-    """min and max of the points q (m, 2) along (ux, uy)."""
-    low, high = np.inf, -np.inf
-    for v in range(q.shape[0]):
-        value = q[v, 0] * ux + q[v, 1] * uy
-        low = min(low, value)
-        high = max(high, value)
-    return low, high
-
-
-@_jit
 def sat_gap(q: np.ndarray, p: int, lower: float, all_bridges: bool, part_int: np.ndarray, part_float: np.ndarray,
             part_vertices: np.ndarray, part_normals: np.ndarray, ax: np.ndarray, ay: np.ndarray) -> float:
     """SAT gap [m] of the relative sweep conv(q) (8, 2) and part p: a lower bound of their distance, <= 0
@@ -118,7 +111,10 @@ def sat_gap(q: np.ndarray, p: int, lower: float, all_bridges: bool, part_int: np
         best = -np.inf
         for a in range(n):
             ux, uy = ax[a], ay[a]
-            low, high = _project(q, ux, uy)
+            low, high = np.inf, -np.inf
+            for v in range(8):
+                value = q[v, 0] * ux + q[v, 1] * uy
+                low, high = min(low, value), max(high, value)
             mid = cx * ux + cy * uy
             if kind == KIND_BOX:
                 radius = hx * abs(ux) + hy * abs(uy)
@@ -127,21 +123,27 @@ def sat_gap(q: np.ndarray, p: int, lower: float, all_bridges: bool, part_int: np
             best = max(best, mid - radius - high, low - mid - radius)
         return max(best, lower)
     count = part_int[p, 2]
-    vertices = part_vertices[p, :count]
     if count >= 2:
         for e in range(part_int[p, 3]):
             ax[n + e], ay[n + e] = part_normals[p, e, 0], part_normals[p, e, 1]
         extra = part_int[p, 3]
     else:  # a disc: the centre-to-corner directions make the gap the exact distance
         for v in range(8):
-            ax[n + v], ay[n + v] = q[v, 0] - vertices[0, 0], q[v, 1] - vertices[0, 1]
+            ax[n + v], ay[n + v] = q[v, 0] - part_vertices[p, 0, 0], q[v, 1] - part_vertices[p, 0, 1]
         extra = 8
     _normalise(ax, ay, n, n + extra)
     radius = part_float[p, F_RADIUS]
     best = -np.inf
     for a in range(n + extra):
-        low, high = _project(q, ax[a], ay[a])
-        part_low, part_high = _project(vertices, ax[a], ay[a])
+        ux, uy = ax[a], ay[a]
+        low, high = np.inf, -np.inf
+        for v in range(8):
+            value = q[v, 0] * ux + q[v, 1] * uy
+            low, high = min(low, value), max(high, value)
+        part_low, part_high = np.inf, -np.inf
+        for v in range(count):
+            value = part_vertices[p, v, 0] * ux + part_vertices[p, v, 1] * uy
+            part_low, part_high = min(part_low, value), max(part_high, value)
         best = max(best, part_low - radius - high, low - part_high - radius)
     return best
 
@@ -202,7 +204,7 @@ def road_prefilter(samples: np.ndarray, i: int, p: int, half_length: float, half
     return result, certain
 
 
-@_jit
+@_inline
 def _footprint(x: float, y: float, c: float, s: float, half_length: float, half_width: float, q: np.ndarray,
                row: int) -> None:
     """Counter-clockwise corners (front-left first) of the footprint at (x, y) with heading (c, s) into
@@ -266,40 +268,18 @@ def ego_tables(poses: np.ndarray, half_diagonal: float, samples: np.ndarray, int
         intervals[i, 2], intervals[i, 3] = arc * dpsi + half_diagonal * dpsi * dpsi, signed
 
 
-@_jit
-def _box_separation(a: np.ndarray, row: int, b: np.ndarray, p: int, column: int) -> float:
-    """Separation [m] of the AABBs a[row] and b[p, column] (xmin, ymin, xmax, ymax): <= 0 when they overlap
-    (inf for an empty b)."""
-    return max(max(b[p, column, 0] - a[row, 2], a[row, 0] - b[p, column, 2]),
-               max(b[p, column, 1] - a[row, 3], a[row, 1] - b[p, column, 3]))
+@_inline
+def _separation(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1: float, v1: float) -> float:
+    """Separation [m] of the AABBs (x0, y0, x1, y1) and (u0, v0, u1, v1): <= 0 when they overlap (inf for an
+    empty second box).  Scalars only: array arguments would cost reference-count updates per call."""
+    return max(max(u0 - x1, x0 - u1), max(v0 - y1, y0 - v1))
 
 
-@_jit
-def _within(a: np.ndarray, row: int, b: np.ndarray, p: int, column: int, reach: float) -> bool:
-    """Whether the AABBs a[row] and b[p, column] are at most ``reach`` apart (``_box_separation <= reach``;
-    False for an empty b), without branches (the broad phase's tests are unpredictable)."""
-    return ((b[p, column, 0] - a[row, 2] <= reach) & (a[row, 0] - b[p, column, 2] <= reach)
-            & (b[p, column, 1] - a[row, 3] <= reach) & (a[row, 1] - b[p, column, 3] <= reach))
-
-
-@_jit
-def _clear(box: np.ndarray) -> None:
-    """Make the AABB box[0] empty."""
-    box[0, 0], box[0, 1], box[0, 2], box[0, 3] = np.inf, np.inf, -np.inf, -np.inf
-
-
-@_jit
-def _union(box: np.ndarray, row: int, other: np.ndarray, other_row: int) -> None:
-    """Grow the AABB box[row] to contain other[other_row]."""
-    box[row, 0], box[row, 1] = min(box[row, 0], other[other_row, 0]), min(box[row, 1], other[other_row, 1])
-    box[row, 2], box[row, 3] = max(box[row, 2], other[other_row, 2]), max(box[row, 3], other[other_row, 3])
-
-
-@_jit
-def _grow_rows(array: np.ndarray) -> np.ndarray:
-    bigger = np.empty((2 * array.shape[0], array.shape[1]), dtype=array.dtype)
-    bigger[:array.shape[0]] = array
-    return bigger
+@_inline
+def _within(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1: float, v1: float,
+            reach: float) -> bool:
+    """Whether ``_separation(...) <= reach``, without branches (the broad phase's tests are unpredictable)."""
+    return (u0 - x1 <= reach) & (x0 - u1 <= reach) & (v0 - y1 <= reach) & (y0 - v1 <= reach)
 
 
 # --------------------------------------------------------------------------------------------- the check
@@ -309,7 +289,7 @@ def _grow_rows(array: np.ndarray) -> np.ndarray:
 def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float, horizon: float,
                 start_inside: np.ndarray, obs_grid: np.ndarray, obs_kink: np.ndarray, part_int: np.ndarray,
                 part_float: np.ndarray, part_vertices: np.ndarray, part_normals: np.ndarray, boxes: np.ndarray,
-                chunk_boxes: np.ndarray, total_boxes: np.ndarray, chunk: int):
+                chunk_boxes: np.ndarray, total_boxes: np.ndarray, chunk: int, capacity: int):
     """Everything of planner.collision's check but the FCL near-contact decisions, one trajectory at a time.
 
     For each trajectory k (poses (K, T, 3)), in time order: the hierarchical AABB broad phase (whole trajectory,
@@ -334,10 +314,11 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
         (-inf: none).
     ego_bounds : (K, 2) float64
         The largest ego margin (A / 8) and ego false-alarm bound over all intervals, [m].
-    near_int, near_float : (M, 3) int64, (M, 18) float64
+    near_int, near_float, n_near : (capacity, 3) int64, (capacity, 18) float64, int
         Obstacle pairs with 0 < SAT gap <= margin + tolerance (FCL decides), in (k, i) order: k, i, p / gap,
-        margin, the relative corners q (8 x 2).
-    road_int, road_float : (R, 2) int64, (R, 2) float64
+        margin, the relative corners q (8 x 2); the first min(n_near, capacity) rows are filled (when n_near
+        exceeds ``capacity``, run again with a capacity of at least n_near).
+    road_int, road_float, n_road : (capacity, 2) int64, (capacity, 2) float64, int
         The same for road segments, before each trajectory's proven off-road interval: k, i / gap, margin.
     """
     n_traj, n_samples = poses.shape[0], poses.shape[1]
@@ -351,7 +332,6 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
         for s in range(n_samples):
             largest = max(largest, abs(poses[k, s, 0]), abs(poses[k, s, 1]))
     slack = 1e-12 * (1.0 + 2.0 * largest + length + width)  # sample boxes widened for rounding
-    total_boxes_3d = total_boxes.reshape(n_parts, 1, 4)
     grow = np.empty(n_parts)
     for p in range(n_parts):
         grow[p] = 0.0 if part_int[p, 0] == ROAD else horizon
@@ -361,18 +341,18 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
     sat_off = np.full(n_traj, n_intervals, dtype=np.int64)
     running = np.full((n_traj, n_intervals, 3), np.nan)
     ego_bounds = np.empty((n_traj, 2))
-    near_int = np.empty((16, _NEAR_INTS), dtype=np.int64)
-    near_float = np.empty((16, _NEAR_FLOATS))
+    # Fixed capacity (growing buffers would be reassigned in the loop, with reference-count updates per pair);
+    # the counts go on beyond it, and the caller runs again with a larger capacity when they exceed it.
+    near_int = np.empty((capacity, _NEAR_INTS), dtype=np.int64)
+    near_float = np.empty((capacity, _NEAR_FLOATS))
     n_near = 0
-    road_int = np.empty((16, 2), dtype=np.int64)
-    road_float = np.empty((16, 2))
+    road_int = np.empty((capacity, 2), dtype=np.int64)
+    road_float = np.empty((capacity, 2))
     n_road = 0
 
     samples = np.empty((n_samples, 4))
     intervals = np.empty((n_intervals, 4))
     sweep = np.empty((n_intervals, 4))
-    trajectory_box = np.empty((1, 4))
-    chunk_sweep = np.empty((1, 4))
     candidates = np.empty(n_parts, dtype=np.int64)
     chunk_candidates = np.empty(n_parts, dtype=np.int64)
     q = np.empty((8, 2))
@@ -383,7 +363,7 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
     for k in range(n_traj):
         ego_tables(poses[k], half_diagonal, samples, intervals)
         ego_margin_max, ego_bound_max = -np.inf, -np.inf
-        _clear(trajectory_box)
+        tx0, ty0, tx1, ty1 = np.inf, np.inf, -np.inf, -np.inf  # the trajectory's sweep box
         for i in range(n_intervals):
             ego_margin = intervals[i, 2] / 8.0
             ego_margin_max = max(ego_margin_max, ego_margin)
@@ -399,13 +379,15 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                 else:
                     sweep[i, 0], sweep[i, 1] = min(sweep[i, 0], x - hx), min(sweep[i, 1], y - hy)
                     sweep[i, 2], sweep[i, 3] = max(sweep[i, 2], x + hx), max(sweep[i, 3], y + hy)
-            _union(trajectory_box, 0, sweep, i)
+            tx0, ty0 = min(tx0, sweep[i, 0]), min(ty0, sweep[i, 1])
+            tx1, ty1 = max(tx1, sweep[i, 2]), max(ty1, sweep[i, 3])
         ego_bounds[k, 0], ego_bounds[k, 1] = ego_margin_max, ego_bound_max + tolerance
 
         n_candidates = 0
         for p in range(n_parts):  # branch-free append: the tests are unpredictable
             candidates[n_candidates] = p
-            n_candidates += _within(trajectory_box, 0, total_boxes_3d, p, 0, grow[p])
+            n_candidates += _within(tx0, ty0, tx1, ty1, total_boxes[p, 0], total_boxes[p, 1], total_boxes[p, 2],
+                                    total_boxes[p, 3], grow[p])
         road_done = not start_inside[k]
         if road_done:
             sat_off[k] = 0
@@ -415,17 +397,20 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
             if obstacles_done and road_done:
                 break
             first, stop = c * chunk, min((c + 1) * chunk, n_intervals)
-            _clear(chunk_sweep)
+            cx0, cy0, cx1, cy1 = np.inf, np.inf, -np.inf, -np.inf  # the chunk's sweep box
             for i in range(first, stop):
-                _union(chunk_sweep, 0, sweep, i)
+                cx0, cy0 = min(cx0, sweep[i, 0]), min(cy0, sweep[i, 1])
+                cx1, cy1 = max(cx1, sweep[i, 2]), max(cy1, sweep[i, 3])
             n_chunk = 0
             for a in range(n_candidates):
                 p = candidates[a]
                 chunk_candidates[n_chunk] = p
-                n_chunk += _within(chunk_sweep, 0, chunk_boxes, p, c, grow[p])
+                n_chunk += _within(cx0, cy0, cx1, cy1, chunk_boxes[p, c, 0], chunk_boxes[p, c, 1],
+                                   chunk_boxes[p, c, 2], chunk_boxes[p, c, 3], grow[p])
             for i in range(first, stop):
                 if obstacles_done and road_done:
                     break
+                x0, y0, x1, y1 = sweep[i, 0], sweep[i, 1], sweep[i, 2], sweep[i, 3]
                 ego_margin = intervals[i, 2] / 8.0
                 threshold_road = ego_margin + tolerance
                 have_world_q = False
@@ -436,9 +421,10 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                     j = part_int[p, 0]
                     if (j == ROAD and road_done) or (j != ROAD and obstacles_done):
                         continue
-                    if not _within(sweep, i, boxes, p, i, grow[p]):
+                    u0, v0, u1, v1 = boxes[p, i, 0], boxes[p, i, 1], boxes[p, i, 2], boxes[p, i, 3]
+                    if not _within(x0, y0, x1, y1, u0, v0, u1, v1, grow[p]):
                         continue
-                    separation = _box_separation(sweep, i, boxes, p, i)
+                    separation = _separation(x0, y0, x1, y1, u0, v0, u1, v1)
                     if j == ROAD:
                         lower, certain = road_prefilter(samples, i, p, half_length, half_width, part_float)
                         if certain:
@@ -454,10 +440,9 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                             if gap <= 0.0:
                                 off_here = True
                             elif gap <= threshold_road:
-                                if n_road == road_int.shape[0]:
-                                    road_int, road_float = _grow_rows(road_int), _grow_rows(road_float)
-                                road_int[n_road, 0], road_int[n_road, 1] = k, i
-                                road_float[n_road, 0], road_float[n_road, 1] = gap, ego_margin
+                                if n_road < capacity:
+                                    road_int[n_road, 0], road_int[n_road, 1] = k, i
+                                    road_float[n_road, 0], road_float[n_road, 1] = gap, ego_margin
                                 n_road += 1
                         continue
                     if separation > 0.0 and separation >= clearance:
@@ -480,13 +465,12 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                             if gap <= 0.0:
                                 overlap = True
                             elif gap <= threshold:
-                                if n_near == near_int.shape[0]:
-                                    near_int, near_float = _grow_rows(near_int), _grow_rows(near_float)
-                                near_int[n_near, 0], near_int[n_near, 1], near_int[n_near, 2] = k, i, p
-                                near_float[n_near, 0], near_float[n_near, 1] = gap, margin
-                                for v in range(8):
-                                    near_float[n_near, 2 + 2 * v] = q[v, 0]
-                                    near_float[n_near, 3 + 2 * v] = q[v, 1]
+                                if n_near < capacity:
+                                    near_int[n_near, 0], near_int[n_near, 1], near_int[n_near, 2] = k, i, p
+                                    near_float[n_near, 0], near_float[n_near, 1] = gap, margin
+                                    for v in range(8):
+                                        near_float[n_near, 2 + 2 * v] = q[v, 0]
+                                        near_float[n_near, 3 + 2 * v] = q[v, 1]
                                 n_near += 1
                     if overlap or bound < clearance:
                         full = sat_gap(q, p, lower, True, part_int, part_float, part_vertices, part_normals, ax, ay)
@@ -504,8 +488,8 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                 if off_here and not road_done:
                     sat_off[k] = i
                     road_done = True
-    return (sat_hit, owner_part, sat_off, running, ego_bounds, near_int[:n_near], near_float[:n_near],
-            road_int[:n_road], road_float[:n_road])
+    return (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
+            n_road)
 
 
 # ------------------------------------------------------------------------------- vectorised entry points

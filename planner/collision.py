@@ -775,11 +775,18 @@ class _Checker:
             start_inside = np.ones(n_traj, dtype=bool)
         obs_grid, obs_kink = self._obstacle_tables()
         boxes, chunk_boxes, total_boxes = self._part_boxes()
-        (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, road_int,
-         road_float) = kernels.check_batch(
-            self.poses, self.length, self.width, CONTACT_TOLERANCE, self.horizon, start_inside, obs_grid, obs_kink,
-            world.part_int, world.part_float, world.part_vertices_padded, world.part_normals, boxes, chunk_boxes,
-            total_boxes, _CHUNK)
+        capacity = 64 + 4 * n_traj  # near contacts are rare; with more, the kernel runs again with room for all
+        while True:
+            (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
+             n_road) = kernels.check_batch(
+                self.poses, self.length, self.width, CONTACT_TOLERANCE, self.horizon, start_inside, obs_grid,
+                obs_kink, world.part_int, world.part_float, world.part_vertices_padded, world.part_normals, boxes,
+                chunk_boxes, total_boxes, _CHUNK, capacity)
+            if max(n_near, n_road) <= capacity:
+                break
+            capacity = max(n_near, n_road)
+        near_int, near_float, road_int, road_float = (
+            near_int[:n_near], near_float[:n_near], road_int[:n_road], road_float[:n_road])
 
         # FCL decides the near contacts (0 < SAT gap <= threshold) before each trajectory's first proven overlap.
         first_hit = sat_hit
