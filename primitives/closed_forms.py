@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from .compiled import njit
 
 # --- T: linear yaw rate  w(tau) = w1 + m tau  ------------------------------------------------------------------
 # A double power series in the quadratic (mu = m tau^2 / 2) and the linear (lambda = w1 tau) heading terms, on
@@ -49,7 +50,7 @@ def _term_limits(count: int) -> np.ndarray:
 _TERM_LIMITS = _term_limits(_SERIES_LINEAR_TERMS)
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def _terms_needed(largest: float, available: int) -> int:
     """Fewest terms of sum x^k / k! (at most ``available``) that reach 1e-17 relative for |x| <= largest."""
     k = 1
@@ -58,7 +59,7 @@ def _terms_needed(largest: float, available: int) -> int:
     return k
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def _linear_yaw_series(v1: float, a: float, w1: float, m: float, tau: float) -> complex:
     """``int_0^tau (v1 + a s) exp(i (w1 s + m s^2 / 2)) ds`` [m] where |w1 tau| <= 1 and |m| tau^2 / 2 <= 0.05."""
     lam = w1 * tau
@@ -79,7 +80,7 @@ def _linear_yaw_series(v1: float, a: float, w1: float, m: float, tau: float) -> 
     return tau * (v1 * sum_a + a * tau * sum_b)
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def linear_yaw_displacement(v1: float, a: float, w1: float, m: float, tau: float) -> complex:
     """Displacement [m] with yaw rate ``w1 + m*tau`` [rad/s] and speed ``v1 + a*tau``, complex, s-frame.
 
@@ -100,7 +101,7 @@ def linear_yaw_displacement(v1: float, a: float, w1: float, m: float, tau: float
     return out
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def linear_yaw_heading(w1: float, m: float, tau: float) -> float:
     """Heading change [rad] of a T piece: ``w1 tau + m tau^2 / 2``."""
     return w1 * tau + 0.5 * m * tau * tau
@@ -109,7 +110,7 @@ def linear_yaw_heading(w1: float, m: float, tau: float) -> float:
 # --- F: yaw rate on the friction circle  w = c / v, heading psi1 + z ln(v / v1)  -------------------------------
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def friction_log_speed(v1: float, a: float, tau: float) -> float:
     """``ln(v(tau) / v1)`` [-], computed with log1p for short pieces; -inf at the stop, 0 for tau = 0."""
     if tau <= 0.0:
@@ -117,13 +118,13 @@ def friction_log_speed(v1: float, a: float, tau: float) -> float:
     return math.log1p(max(a * tau / v1, -1.0))
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def friction_heading(z: float, log_speed: float) -> float:
     """Heading change [rad] on F: ``z ln(v/v1)``; 0 for z = 0 (b = -1, straight) even at the stop."""
     return 0.0 if z == 0.0 else z * log_speed
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def friction_displacement(v1: float, a: float, z: float, log_speed: float) -> complex:
     """Displacement [m] on F (paper eq. 41): ``v1^2/a * (exp((2 + i z) w) - 1) / (2 + i z)``, w = ln(v/v1).
 
@@ -140,13 +141,13 @@ def friction_displacement(v1: float, a: float, z: float, log_speed: float) -> co
 # --- R: circle of radius r_turn  ---------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def radius_heading(v1: float, a: float, r_turn: float, tau: float) -> float:
     """Heading change [rad] on R: ``(v1 tau + a tau^2 / 2) / r_turn``."""
     return (v1 * tau + 0.5 * a * tau * tau) / r_turn
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def radius_displacement(r_turn: float, heading_change: float) -> complex:
     """Displacement [m] on R (paper eq. 45): ``r (sin phi + i (1 - cos phi))``, written without cancellation."""
     half = math.sin(0.5 * heading_change)

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from .compiled import njit
 from .errors import InadmissibleStartError, InvalidParameterError, InvalidStateError
 from .params import VehicleParams
 from .pieces import KIND_F, KIND_R, KIND_T, PieceTable, RowParams
@@ -153,7 +153,7 @@ def _check_chords(chords) -> int:
 # --- breakpoints ----------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def _first_friction_contact(v0, k0, a, friction, rho, t_ft):
     """First time [s] the line k0 + rho t meets the friction curve c / v(t)^2, where it does in [0, t_FT].
 
@@ -182,7 +182,7 @@ def _first_friction_contact(v0, k0, a, friction, rho, t_ft):
     return t
 
 
-@numba.njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def stretch_boundaries(v0, k0, a, friction, rho, r_turn):
     """Breakpoints of the exact rule for one primitive.
 
@@ -223,7 +223,7 @@ def stretch_boundaries(v0, k0, a, friction, rho, r_turn):
     return f_start, t_ft, min(t_ft + (k_max - k_t1) / rho, t_stop), k0, k_t1
 
 
-@numba.njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def _chord_columns(row, column, t_begin, t_end, k_begin, t_line, v0, a, rho, fractions, start, duration,
                    yaw_start, yaw_slope):
     """Fill the ``2 (len(fractions) - 1)`` T chords of a stretch [t_begin, t_end] [s] from ``column`` on.
@@ -251,7 +251,7 @@ def _chord_columns(row, column, t_begin, t_end, k_begin, t_line, v0, a, rho, fra
         previous_t, previous_yaw = node, yaw
 
 
-@numba.njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def _table_kernel(starts, b, s, a_max, rho, r_turn, fractions):
     n = starts.shape[0]
     chords = fractions.size - 1

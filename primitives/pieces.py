@@ -12,7 +12,6 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 
-import numba
 import numpy as np
 
 from .closed_forms import (
@@ -24,6 +23,7 @@ from .closed_forms import (
     radius_displacement,
     radius_heading,
 )
+from .compiled import njit
 
 KIND_NONE, KIND_T, KIND_F, KIND_R = 0, 1, 2, 3
 
@@ -114,7 +114,7 @@ class PieceTable:
 # RowParams and PieceTable.
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def _piece_heading(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) -> float:
     """Heading change [rad] of a piece after ``tau`` [s] (s-frame)."""
     if tau <= 0.0:  # zero-length steps turn nothing
@@ -128,7 +128,7 @@ def _piece_heading(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) -> fl
     return 0.0
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def _piece_displacement(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) -> complex:
     """Local complex displacement [m] of a piece after ``tau`` [s] (s-frame, start heading 0)."""
     if tau <= 0.0:  # zero-length steps move nothing
@@ -142,7 +142,7 @@ def _piece_displacement(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) 
     return 0j
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def _piece_yaw_rate(kind, v, friction, r_turn, yaw_start, yaw_slope, tau) -> float:
     """s-frame yaw rate [rad/s] at speed ``v`` [m/s] (already clipped at 0) inside a piece."""
     if kind == KIND_T:
@@ -154,7 +154,7 @@ def _piece_yaw_rate(kind, v, friction, r_turn, yaw_start, yaw_slope, tau) -> flo
     return 0.0
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def _world(local: complex, heading: float, s: float) -> complex:
     """s-frame displacement ``local`` [m] rotated to ``heading`` [rad]; a right turn mirrors a left turn."""
     if s < 0.0:
@@ -162,7 +162,7 @@ def _world(local: complex, heading: float, s: float) -> complex:
     return complex(math.cos(heading), math.sin(heading)) * local
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def _start_poses_kernel(rows, kind, table):
     x0, y0, psi0, v0, a, friction, z, r_turn, s = rows
     start, duration, yaw_start, yaw_slope = table
@@ -186,7 +186,7 @@ def _start_poses_kernel(rows, kind, table):
     return heading, position
 
 
-@numba.njit(cache=True)
+@njit(error_model="numpy")
 def _states_kernel(rows, kind, table, heading, position, times):
     x0, y0, psi0, v0, a, friction, z, r_turn, s = rows
     start, duration, yaw_start, yaw_slope = table
