@@ -16,9 +16,11 @@ order); the search stops when the best cost is at or below every open bound (opt
 depth), when nothing is left, after ``max_expansions`` expansions, or when the time budget runs out.  Only the
 last of these depends on the clock; the first three give identical results for identical input.
 
-With validation on (the default), a solution becomes the best only after the CommonRoad ST model has tracked
-it within the thresholds (``planner.validation``): the search goes on for a trackable one, and the rejected
-ones stay fallbacks, reported with their failed validation when nothing better is found.  Until the first
+With validation on (the default), the first solution becomes the best only after the CommonRoad ST model has
+tracked it within the thresholds (``planner.validation``): the search goes on for a trackable one, and the
+rejected ones stay fallbacks, reported with their failed validation when nothing better is found.  Later
+improvements are validated once the search ends, the best first and then the earlier bests, down to the
+validated first solution (so one validation is kept in the reserve, not one per improvement).  Until the first
 solution the open list is ordered greedily (nodes on the completion whose first contact was slowest first);
 afterwards by lower bound.  Up to four nodes with the same t0 are expanded in one batch.
 
@@ -145,6 +147,9 @@ class TreePlanner:
         expansions = 0
         slowest_expansion_ms = 0.0
         first_solution_ms = None  # [ms] when the first (validated, if validating) clear solution became the best
+        trackable: Candidate | None = None  # the first solution, validated in the search
+        improvements: list[Candidate] = []  # earlier bests after it (not validated yet), in order of finding
+        validation_ms = 0.0  # [ms] the longest validation so far (the reserve keeps one for the final best)
         termination = Termination.EXHAUSTED
         while open_nodes:
             if best is not None and best.cost <= open_nodes[0][0][0] + opts.optimality_gap + COST_TIE:
@@ -153,7 +158,10 @@ class TreePlanner:
             if expansions >= opts.max_expansions:
                 termination = Termination.EXPANSION_LIMIT
                 break
-            if expansions > 0 and budget.expired(reserve_ms=self._reserve_ms(slowest_expansion_ms, best)):
+            reserve_ms = self._reserve_ms(slowest_expansion_ms, best)
+            if best is not None and best is not trackable and self._st_validation:
+                reserve_ms += RESERVE_FACTOR * validation_ms  # the final best still needs its validation
+            if expansions > 0 and budget.expired(reserve_ms=reserve_ms):
                 termination = Termination.TIMEOUT
                 break
             batch = self._pop_batch(open_nodes)
@@ -165,10 +173,18 @@ class TreePlanner:
                 solutions_seen.append(candidate)
                 # a strictly better cost only: equal trajectories reached through more primitives lose the tie
                 if best is None or candidate.cost < best.cost - COST_TIE:
-                    # with validation on, only a plan the ST model can follow becomes the best: the search goes
-                    # on for one when it cannot (the rejected ones stay fallbacks)
-                    if self._st_validation and not self._validate(candidate).passed:
-                        continue
+                    # with validation on, the first solution must be one the ST model can follow: the search
+                    # goes on for one when it cannot (the rejected ones stay fallbacks).  Later improvements are
+                    # validated at the end, best first, down to this trackable one.
+                    if best is None and self._st_validation:
+                        validation_started = budget.elapsed_ms()
+                        passed = self._validate(candidate).passed
+                        validation_ms = max(validation_ms, budget.elapsed_ms() - validation_started)
+                        if not passed:
+                            continue
+                        trackable = candidate
+                    if best is not None:
+                        improvements.append(best)
                     best = candidate
             first_solution = first_solution and best is not None
             if first_solution:
@@ -194,7 +210,10 @@ class TreePlanner:
         stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges),
                  "solutions": len(solutions_seen)}
         if best is not None:
-            ranked = [best]  # validated already when validation is on
+            # the best first, then the earlier bests (cheapest first), ending with the validated first solution
+            ranked = [best] + improvements[::-1][:MAX_VALIDATION_CANDIDATES - 2]
+            if trackable is not None and trackable not in ranked:
+                ranked.append(trackable)
         elif solutions_seen:  # clear plans, none of them trackable so far: try the spares, then report honestly
             spares = sorted(self.spares, key=lambda c: c.cost)[:MAX_VALIDATION_CANDIDATES]
             ranked = sorted(solutions_seen, key=lambda c: c.cost) + spares
@@ -380,13 +399,13 @@ class TreePlanner:
 
             first_report = None
             last_ms = 0.0
+            out_of_budget = False
             for candidate in ranked[:MAX_VALIDATION_CANDIDATES]:
                 cached = id(candidate) in self._reports
                 estimate = last_ms or VALIDATION_MS_PER_S * (candidate.node.steps * self.options.dt + candidate.t_stop)
-                if not cached and budget.expired(reserve_ms=estimate):  # a validation would overrun the budget
-                    if tried == 0 and validation is None:
-                        validation = {"model": "ST", "passed": None, "reason": "not validated: budget"}
-                    break
+                if not cached and budget.expired(reserve_ms=estimate):  # a validation would overrun the budget:
+                    out_of_budget = True  # only candidates validated already can still be chosen
+                    continue
                 validation_started = budget.elapsed_ms()
                 try:
                     report = self._validate(candidate)
@@ -405,6 +424,8 @@ class TreePlanner:
                 cost = chosen.cost + weights.clearance * (max(0.0, weights.clearance_target - clearance)
                                                           - max(0.0, weights.clearance_target - chosen.min_clearance))
                 chosen = replace(chosen, cost=cost, min_clearance=clearance, exact=True)
+            if validation is None and first_report is None and out_of_budget:
+                validation = {"model": "ST", "passed": None, "reason": "not validated: budget"}
             if validation is None and first_report is not None:
                 validation = first_report.to_dict()
                 validation["reason"] = (f"no candidate passed ({tried} tried); best: {first_report.reason}")
