@@ -51,7 +51,7 @@ _inline = numba.njit(cache=True, nogil=True, inline="always")
 def _normalise(ax: np.ndarray, ay: np.ndarray, start: int, stop: int) -> None:
     """Make the axes ax/ay[start:stop] unit; a degenerate (zero-length) axis becomes (1, 0)."""
     for a in range(start, stop):
-        norm = math.hypot(ax[a], ay[a])
+        norm = math.sqrt(ax[a] * ax[a] + ay[a] * ay[a])
         if norm < 1e-12:
             ax[a], ay[a] = 1.0, 0.0
         else:
@@ -148,7 +148,7 @@ def sat_gap(q: np.ndarray, p: int, lower: float, all_bridges: bool, part_int: np
     return best
 
 
-@_jit
+@_inline
 def prefilter(q: np.ndarray, p: int, part_int: np.ndarray, part_float: np.ndarray) -> tuple[float, bool]:
     """Separation [m] of the relative sweep q (8, 2) and obstacle part p along the part's two pre-filter axes (a
     lower bound of the SAT gap), and whether an overlap is certain: a corner of q inside a box part."""
@@ -168,7 +168,7 @@ def prefilter(q: np.ndarray, p: int, part_int: np.ndarray, part_float: np.ndarra
     return result, part_int[p, 1] == KIND_BOX and inside != 0
 
 
-@_jit
+@_inline
 def road_prefilter(samples: np.ndarray, i: int, p: int, half_length: float, half_width: float,
                    part_float: np.ndarray) -> tuple[float, bool]:
     """Pre-filter separation [m] of the ego sweep between the samples i and i + 1 (rows x, y, cos psi, sin psi
@@ -216,7 +216,7 @@ def _footprint(x: float, y: float, c: float, s: float, half_length: float, half_
     q[row + 3, 0], q[row + 3, 1] = x + a + b, y + e - f
 
 
-@_jit
+@_inline
 def relative_sweep(samples: np.ndarray, intervals: np.ndarray, i: int, obs_grid: np.ndarray, obs_kink: np.ndarray,
                    j: int, half_length: float, half_width: float, half_diagonal: float, q: np.ndarray
                    ) -> tuple[float, float]:
