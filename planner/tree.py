@@ -285,13 +285,12 @@ class TreePlanner:
         steps0 = nodes[0].steps
         if any(node.steps != steps0 for node in nodes):
             raise ValueError("expand_batch needs nodes with the same time offset")
-        owner, b, s = [], [], []
-        for j, node in enumerate(nodes):
-            ok = is_admissible(node.state, self.params, self.action_b, self.action_s)
-            owner.append(np.full(int(ok.sum()), j))
-            b.append(self.action_b[ok])
-            s.append(self.action_s[ok])
-        owner, b, s = np.concatenate(owner), np.concatenate(b), np.concatenate(s)
+        n_actions = self.action_b.size
+        node_states = np.stack([node.state for node in nodes])
+        all_owner = np.repeat(np.arange(len(nodes)), n_actions)
+        all_b, all_s = np.tile(self.action_b, len(nodes)), np.tile(self.action_s, len(nodes))
+        ok = is_admissible(node_states[all_owner], self.params, all_b, all_s)  # one call for the whole batch
+        owner, b, s = all_owner[ok], all_b[ok], all_s[ok]
         if b.size == 0:
             return [], [], []
         starts = np.stack([nodes[j].state for j in owner])
