@@ -168,9 +168,8 @@ DEFAULT_CLEARANCE_HORIZON = 2.0
 
 EGO_HALF_HEIGHT = 1.0  # [m], z half-extent of the ego prism: strictly more than the obstacles' so that 3D = 2D
 OBSTACLE_HALF_HEIGHT = 0.5  # [m]
-_FIRST_WINDOW = 6  # sample intervals of the first SAT round (from each trajectory's first near pair)
 _CHUNK = 6  # sample intervals per time chunk of the broad phase
-_DENSE_BROAD_PHASE = 60_000  # trajectories x intervals x parts up to which the broad phase is one dense test
+_NEAR_CAPACITY = 64  # near-contact rows the kernel holds beyond 4 per trajectory (more: it runs again)
 MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into triangles (keeps SAT arrays small)
 _ROAD = -1  # obstacle index of the road-boundary pseudo obstacle
 
@@ -775,7 +774,7 @@ class _Checker:
             start_inside = np.ones(n_traj, dtype=bool)
         obs_grid, obs_kink = self._obstacle_tables()
         boxes, chunk_boxes, total_boxes = self._part_boxes()
-        capacity = 64 + 4 * n_traj  # near contacts are rare; with more, the kernel runs again with room for all
+        capacity = _NEAR_CAPACITY + 4 * n_traj  # near contacts are rare; with more, the kernel runs again
         while True:
             (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
              n_road) = kernels.check_batch(
