@@ -41,8 +41,8 @@ For a static obstacle dphi = |do| = e = 0 and the margin is the ego's own: ``(el
 (for a 4.5 x 1.8 m car turning 0.05 rad per step over a 1 m chord: 0.0067 m).  A pair collides when the
 distance between conv(Q0 u Q1) and the obstacle is <= margin + CONTACT_TOLERANCE =: threshold.
 
-What decides (pre-filter, numpy SAT or FCL)
--------------------------------------------
+What decides (pre-filter, SAT or FCL)
+-------------------------------------
 Only pairs whose world AABBs overlap (the ego sweep's inflated by the ego margin + CONTACT_TOLERANCE, the
 obstacle part's over the interval) are examined; the others are farther apart than that at every time of the
 interval.  A moving part's interval box is the union of its world AABBs at t_i and t_i+1, grown by
@@ -86,7 +86,8 @@ that interval is at most
 
     false_alarm_bound = 2 margin + d |dpsi_rel| / 2 + CONTACT_TOLERANCE                  [m]
 
-(``CollisionReport.false_alarm_bound`` holds the per-trajectory largest value over the pairs examined; for pure
+(``CollisionReport.false_alarm_bound`` holds the per-trajectory largest value over the pairs that can decide a
+collision, i.e. those within contact reach up to the first collision, and the ego's own intervals; for pure
 translation it is just ``CONTACT_TOLERANCE``: the swept area of a translating convex shape is exactly the hull
 of its end shapes).  In addition, an obstacle counts in a whole interval when it is present at any time in it
 (an obstacle that appears or vanishes inside an interval is treated as present, held at its first or last pose,
@@ -108,21 +109,22 @@ the Euclidean distance for discs and whenever the closest features are a vertex 
 contacts it underestimates.  Negative values mean collision: then its magnitude is the penetration depth of the
 inflated sweep (an over-estimate of the true depth).  Values are capped at ``clearance_horizon`` (pairs farther
 away are not examined): ``clearance_horizon`` means "at least this".  The minimum is exact for this definition
-but computed lazily: the 16-bridge SAT runs only on pairs whose cheaper bounds (the pre-filter, the AABB
-separation and, where the decision computed it, the 8-bridge gap, which is never larger) are below the minimum
-found so far.  For a colliding trajectory ``min_clearance`` (<= 0) covers the intervals up to its first
-collision only.
+but computed lazily: each trajectory's intervals are examined in time order, and a pair's 16-bridge SAT runs
+only when its cheaper bounds (the AABB separation, then the pre-filter and, where the decision computed it, the
+8-bridge gap, which is never larger) are below the minimum found so far (the overlapping pairs of the first
+collision interval always get it: it ranks the owner).  For a colliding trajectory ``min_clearance`` (<= 0)
+covers the intervals up to its first collision only.
 
 Drivable area
 -------------
 ``off_road[k]`` is True when the swept footprint (inflated by the ego margin) touches the boundary of the
 drivable area (exterior or hole rings, each segment a two-vertex part of a pseudo obstacle: decided like an
 obstacle part above, near contact -> FCL distance against a wall mesh of the boundary) or the first reference
-point is outside it (``shapely.contains_xy``).  Because consecutive sweeps overlap, a trajectory that starts
-inside and never touches the boundary stays inside.  Conversely, when the reference point at sample s is
-outside (start inside), some sweep before s touches the boundary, so road pairs after interval s - 1 are not
-examined (they cannot be the first).  ``first_off_road_time`` is t_i of the first such interval (t[0] for a
-start outside).
+point is outside it (``shapely.contains_xy``; then no road pairs are examined).  Because consecutive sweeps
+overlap, a trajectory that starts inside and never touches the boundary stays inside; one that leaves the road
+(a reference point outside at some sample) has a sweep that intersects the boundary before it, which the SAT
+proves.  Road pairs are examined in time order up to the first interval with a proven touch.
+``first_off_road_time`` is t_i of the first off-road interval (t[0] for a start outside).
 
 Times
 -----
@@ -131,18 +133,19 @@ reported times are absolute, so a caller can check only the part of a motion aft
 
 Speed
 -----
-Everything is numpy over index pairs (no dense (K*T, P) arrays but for small calls): a hierarchical AABB broad
-phase (whole trajectories against the parts' total boxes, then time chunks of ``_CHUNK`` intervals, then
-intervals, with ``np.take`` gathers on flat component-major arrays; absent obstacles have empty boxes; up to
-``_DENSE_BROAD_PHASE`` trajectory-interval-part triples one dense test, for fewer numpy calls), then rounds of
-``_FIRST_WINDOW`` intervals from each trajectory's first candidate pair: relative corners (straight from the
-poses: the ego centre in the obstacle frame and the relative heading), margins and the pre-filter, then the
-deciding SAT, only for the pairs up to each trajectory's first collision (its interval included, for the owner
-and the clearance) or before its first off-road interval.  Road pairs get no corners unless the SAT needs them.
-FCL runs only on the near-contact pairs before each trajectory's first collision, in (trajectory, time) order,
-stopping at the first hit.  Pairs within the clearance horizon but not within contact reach matter only for
-``min_clearance`` and are examined lazily (nearest first).  The obstacle side (poses, presence, kinks, part
-boxes, broad-phase boxes per horizon) is cached per time grid.
+The per-pair work runs in one numba kernel (``planner._collision_kernels.check_batch``, compiled once per
+machine and cached), one trajectory at a time and its intervals in time order: a hierarchical AABB broad phase
+(the trajectory's sweep box against the parts' total boxes, then time chunks of ``_CHUNK`` intervals, then
+intervals; absent or excluded obstacles have empty boxes), then per candidate pair the relative corners
+(straight from the poses: the ego centre in the obstacle frame and the relative heading), the margin, the
+pre-filter and the deciding SAT.  Obstacle pairs are examined up to the trajectory's first interval with a
+proven overlap (that interval included, for the owner and the clearance), road pairs up to its first proven
+off-road interval; pairs within the clearance horizon but not within contact reach only lower the running
+clearance minimum.  The kernel returns the near-contact pairs (0 < SAT gap <= threshold); FCL then runs, in
+Python, on those before each trajectory's first proven collision or off-road interval, in (trajectory, time,
+gap) order, stopping at each trajectory's first hit, and the clearance, margin and false-alarm bound are read
+from the kernel's per-interval running values at the final first collision interval.  The obstacle side
+(poses, presence, kinks, part boxes per set of active obstacles) is cached per time grid.
 """
 
 from __future__ import annotations
@@ -200,9 +203,11 @@ class CollisionReport:
     first_off_road_time : (K,) float ndarray, [s]
         nan when the trajectory stays on the road (or the scenario has no road).
     margin : (K,) float ndarray, [m]
-        Largest sweep inflation of the pairs examined for each trajectory.
+        Largest sweep inflation for each trajectory: the ego's own over all intervals and those of the obstacle
+        pairs within contact reach examined for the decision (intervals up to the first collision).
     false_alarm_bound : (K,) float ndarray, [m]
-        A reported collision means the true footprint came within this distance of the obstacle (see above).
+        A reported collision means the true footprint came within this distance of the obstacle (see above);
+        over the same intervals and pairs as ``margin``.
     clearance_is_lower_bound : bool
         Always True: ``min_clearance`` never exceeds the true clearance.
     clearance_horizon : float, [m]
@@ -344,7 +349,7 @@ class _TimeGridCache:
     kink_heading: np.ndarray  # (N, T-1) [rad] deviation of the true heading from the chord
     part_boxes: np.ndarray  # (P, T-1, 4) world AABB of each part over each interval (xmin, ymin, xmax, ymax)
     part_total_boxes: np.ndarray  # (P, 4) union over the present intervals
-    derived: dict = field(default_factory=dict)  # broad-phase boxes per clearance horizon (_Checker._part_boxes)
+    derived: dict = field(default_factory=dict)  # kernel tables and part boxes per set of active obstacles
 
 
 class CollisionWorld:
@@ -353,7 +358,7 @@ class CollisionWorld:
     Static obstacles live in an FCL ``DynamicAABBTreeCollisionManager`` at their world pose; moving obstacles
     are FCL objects in their local frame that are placed at their pose for each time step they are tested at.
     Each obstacle is also held as convex parts (vertices in the obstacle's local frame, radius > 0 for discs)
-    for the numpy broad phase and the SAT gap.
+    for the compiled broad phase and the SAT gap (packed into arrays for the kernels).
 
     Parameters
     ----------
