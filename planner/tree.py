@@ -150,6 +150,7 @@ class TreePlanner:
         trackable: Candidate | None = None  # the first solution, validated in the search
         improvements: list[Candidate] = []  # earlier bests after it (not validated yet), in order of finding
         validation_ms = 0.0  # [ms] the longest validation so far (the reserve keeps one for the final best)
+        first_solution_expansions = 0
         termination = Termination.EXHAUSTED
         while open_nodes:
             if best is not None and best.cost <= open_nodes[0][0][0] + opts.optimality_gap + COST_TIE:
@@ -189,6 +190,7 @@ class TreePlanner:
             first_solution = first_solution and best is not None
             if first_solution:
                 first_solution_ms = budget.elapsed_ms()
+                first_solution_expansions = expansions
             # an iteration = the expansion and the validation of its new solutions: the reserve keeps one back
             slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
             if first_solution:  # switch to best-first by bound, dropping what cannot improve
@@ -208,7 +210,7 @@ class TreePlanner:
         if termination is Termination.EXHAUSTED and best is not None:
             termination = Termination.OPTIMAL  # nothing left to expand: the best is optimal for the action set
         stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges),
-                 "solutions": len(solutions_seen)}
+                 "solutions": len(solutions_seen), "first_solution_expansions": first_solution_expansions}
         if best is not None:
             # the best first, then the earlier bests (cheapest first), ending with the validated first solution
             ranked = [best] + improvements[::-1][:MAX_VALIDATION_CANDIDATES - 2]

@@ -145,6 +145,7 @@ def test_timing_reports_when_the_first_clear_solution_was_found(library_results)
     clear = library_results["stopped-car-ahead-swerve-left"]
     assert clear.status is PlanStatus.COLLISION_FREE and clear.validation["passed"]
     assert 0.0 < clear.timing_ms["first_solution"] <= clear.timing_ms["search"] <= clear.timing_ms["total"]
+    assert 1 <= clear.stats["first_solution_expansions"] <= clear.stats["expansions"]
     # no clear stop at all: nothing to time
     assert "first_solution" not in library_results["stopped-car-too-close"].timing_ms
 
