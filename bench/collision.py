@@ -15,10 +15,14 @@ Planner pattern: one call per tree node as ``planner.tree`` makes it: the 11 to-
 of a library scenario (with its road, followers excluded) at dt = 0.05 s, ``clearance_horizon=1.0``, in ms per
 call: narrow-street-parked-cars (11 x 53 samples) and highway-debris-swerve cut to 11 x 150 samples.
 
-``--baseline REV`` (default fa76089, the checker before the pre-filter proofs and index-pair broad phase;
-4a44ddc is the one before the first speed-up) times the same rows with
-``planner/collision.py`` of that git revision, loaded from ``git show`` into a scratch module, side by side
-("before" / "after"); ``--baseline ''`` skips it.
+``--baseline REV`` (default 1af3c65, the numpy checker before the numba kernels; fa76089 is the one before the
+pre-filter proofs and index-pair broad phase, 4a44ddc the one before the first speed-up) times the same rows
+with ``planner/collision.py`` of that git revision, loaded from ``git show`` into a scratch module, side by side
+("before" / "after"); ``--baseline ''`` skips it.  (Revisions from 1af3c65 on import the kernels of the working
+tree's ``planner._collision_kernels``, so only the numpy ones load as a baseline.)
+
+The kernels are compiled once per machine (numba cache); the first call of a fresh process pays the cache load
+and numba's start-up (a few tenths of a second), which the warm-up call of each row absorbs.
 """
 
 from __future__ import annotations
@@ -216,7 +220,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--dc-python", default="/tmp/cr_dc_venv/bin/python")
-    parser.add_argument("--baseline", default="fa76089", help="git revision to compare with ('' for none)")
+    parser.add_argument("--baseline", default="1af3c65", help="git revision to compare with ('' for none)")
     args = parser.parse_args()
     rng = np.random.default_rng(7)
     t = np.arange(SAMPLES) * DT
