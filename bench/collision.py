@@ -18,8 +18,8 @@ call: narrow-street-parked-cars (11 x 53 samples) and highway-debris-swerve cut 
 ``--baseline REV`` (default 1af3c65, the numpy checker before the numba kernels; fa76089 is the one before the
 pre-filter proofs and index-pair broad phase, 4a44ddc the one before the first speed-up) times the same rows
 with ``planner/collision.py`` of that git revision, loaded from ``git show`` into a scratch module, side by side
-("before" / "after"); ``--baseline ''`` skips it.  (Revisions from 1af3c65 on import the kernels of the working
-tree's ``planner._collision_kernels``, so only the numpy ones load as a baseline.)
+("before" / "after"); ``--baseline ''`` skips it.  (Later revisions import the kernels of the working tree's
+``planner._collision_kernels``: compare those only while the kernel module is unchanged.)
 
 The kernels are compiled once per machine (numba cache); the first call of a fresh process pays the cache load
 and numba's start-up (a few tenths of a second), which the warm-up call of each row absorbs.
@@ -156,7 +156,8 @@ def baseline_module(revision: str) -> Any:
         return None
     with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as handle:
         handle.write(out.stdout)
-    spec = importlib.util.spec_from_file_location(f"collision_{revision}", handle.name)
+    # In the planner package, so that a revision with kernels imports them (those of the working tree).
+    spec = importlib.util.spec_from_file_location(f"planner.collision_{revision}", handle.name)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up
     spec.loader.exec_module(module)
