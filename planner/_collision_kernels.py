@@ -332,6 +332,9 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
         for s in range(n_samples):
             largest = max(largest, abs(poses[k, s, 0]), abs(poses[k, s, 1]))
     slack = 1e-12 * (1.0 + 2.0 * largest + length + width)  # sample boxes widened for rounding
+    # Runtime flags rather than the constants True / False: numba would compile sat_gap once per literal.
+    all_bridges = chunk > 0
+    hull_bridges_only = not all_bridges
     grow = np.empty(n_parts)
     for p in range(n_parts):
         grow[p] = 0.0 if part_int[p, 0] == ROAD else horizon
@@ -435,7 +438,7 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                                     _footprint(samples[s, 0], samples[s, 1], samples[s, 2], samples[s, 3],
                                                half_length, half_width, world_q, 4 * (s - i))
                                 have_world_q = True
-                            gap = sat_gap(world_q, p, lower, False, part_int, part_float, part_vertices,
+                            gap = sat_gap(world_q, p, lower, hull_bridges_only, part_int, part_float, part_vertices,
                                           part_normals, ax, ay)
                             if gap <= 0.0:
                                 off_here = True
@@ -459,8 +462,8 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                         if certain:
                             overlap = True
                         elif lower <= threshold:
-                            gap = sat_gap(q, p, lower, False, part_int, part_float, part_vertices, part_normals,
-                                          ax, ay)
+                            gap = sat_gap(q, p, lower, hull_bridges_only, part_int, part_float, part_vertices,
+                                          part_normals, ax, ay)
                             bound = max(bound, gap - margin)
                             if gap <= 0.0:
                                 overlap = True
@@ -473,7 +476,8 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                                         near_float[n_near, 3 + 2 * v] = q[v, 1]
                                 n_near += 1
                     if overlap or bound < clearance:
-                        full = sat_gap(q, p, lower, True, part_int, part_float, part_vertices, part_normals, ax, ay)
+                        full = sat_gap(q, p, lower, all_bridges, part_int, part_float, part_vertices, part_normals,
+                                       ax, ay)
                         clearance = min(clearance, max(full - margin, bound))
                         if overlap:
                             hit_here = True
