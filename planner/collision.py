@@ -492,6 +492,7 @@ class CollisionWorld:
             self.prefilter_axes.reshape(n_parts, 4), self.prefilter_extent.reshape(n_parts, 4), self.part_centre,
             self.part_half, self.segment_ends, self.part_radius]).reshape(n_parts, kernels.PART_FLOATS)
         self._grid_cache: OrderedDict[bytes, _TimeGridCache] = OrderedDict()
+        self._base_grids: dict[float, _TimeGridCache] = {}  # per step: the uniform grid from t = 0 (see time_grid)
         self._active_masks: dict[frozenset[str], np.ndarray] = {}
 
     def active_mask(self, excluded: frozenset[str]) -> np.ndarray:
@@ -561,12 +562,33 @@ class CollisionWorld:
     # ----------------------------------------------------------------------------------- time-grid arrays
 
     def time_grid(self, t: np.ndarray) -> _TimeGridCache:
-        """Obstacle poses, presence, kink deviations and part AABBs on the grid ``t`` (cached, LRU of 64)."""
+        """Obstacle poses, presence, kink deviations and part AABBs on the grid ``t`` (cached, LRU of 64).
+
+        A uniform grid t = (m0 + k) * step (the planner's: every node at a multiple of its dt) is a slice of one
+        base grid per step, computed once for as long as needed, so a new time offset costs a slice, not a
+        recomputation (the sliced arrays are the ones the grid itself would give, up to rounding of t)."""
         key = t.tobytes()
         cached = self._grid_cache.get(key)
         if cached is not None:
             self._grid_cache.move_to_end(key)
             return cached
+        uniform = _uniform_grid(t)
+        if uniform is None:
+            cached = self._compute_grid(t)
+        else:
+            step, first = uniform
+            base = self._base_grids.get(step)
+            if base is None or base.poses.shape[1] < first + len(t):
+                length = max(first + len(t), 2 * base.poses.shape[1] if base is not None else 0, 64)
+                base = self._base_grids[step] = self._compute_grid(np.arange(length) * step)
+            cached = _slice_grid(base, first, len(t), self.part_obstacle)
+        self._grid_cache[key] = cached
+        if len(self._grid_cache) > 64:
+            self._grid_cache.popitem(last=False)
+        return cached
+
+    def _compute_grid(self, t: np.ndarray) -> _TimeGridCache:
+        """:meth:`time_grid` computed from the obstacles' states (not cached)."""
         n_obstacles, n_times = len(self.obstacles), len(t)
         poses = np.zeros((n_obstacles, n_times, 3))
         interval_present = np.ones((n_obstacles, n_times - 1), dtype=bool)
@@ -626,11 +648,42 @@ class CollisionWorld:
                 part_total[p, 2:] = part_boxes[p, present, 2:].max(axis=0)
             else:  # never present: a box no query can reach
                 part_total[p] = (np.inf, np.inf, -np.inf, -np.inf)
-        cached = _TimeGridCache(poses, interval_present, kink_position, kink_heading, part_boxes, part_total)
-        self._grid_cache[key] = cached
-        if len(self._grid_cache) > 64:
-            self._grid_cache.popitem(last=False)
-        return cached
+        return _TimeGridCache(poses, interval_present, kink_position, kink_heading, part_boxes, part_total)
+
+
+_MAX_BASE_SAMPLES = 20_000  # a base grid longer than this (later offsets) is not kept: such grids are computed
+
+
+def _uniform_grid(t: np.ndarray) -> tuple[float, int] | None:
+    """(step [s], m0) when ``t`` is (m0 + k) * step for k = 0..T-1 with an integer m0 >= 0 (to 1e-9 of a step),
+    else None.  The step is rounded to 1e-12 s so that grids of the same dt share one base grid."""
+    if len(t) < 2:
+        return None
+    step = round(float(t[1] - t[0]), 12)
+    if not step > 0.0:
+        return None
+    first = round(float(t[0]) / step)
+    if first < 0 or abs(float(t[0]) / step - first) > 1e-9 or first + len(t) > _MAX_BASE_SAMPLES:
+        return None
+    expected = (first + np.arange(len(t))) * step
+    if np.max(np.abs(t - expected)) > 1e-9 * step:
+        return None
+    return step, first
+
+
+def _slice_grid(base: _TimeGridCache, first: int, n_times: int, part_obstacle: np.ndarray) -> _TimeGridCache:
+    """The samples first .. first + n_times - 1 of a base grid (the intervals between them), with the part
+    totals over the slice's present intervals."""
+    samples, intervals = slice(first, first + n_times), slice(first, first + n_times - 1)
+    interval_present = base.interval_present[:, intervals]
+    part_boxes = base.part_boxes[:, intervals]
+    present = np.ones(part_boxes.shape[:2], dtype=bool)
+    is_obstacle = part_obstacle >= 0
+    present[is_obstacle] = interval_present[part_obstacle[is_obstacle]]
+    masked = np.where(present[..., None], part_boxes, np.array([np.inf, np.inf, -np.inf, -np.inf]))
+    part_total = np.concatenate([masked[..., :2].min(axis=1), masked[..., 2:].max(axis=1)], axis=-1)
+    return _TimeGridCache(base.poses[:, samples], interval_present, base.kink_position[:, intervals],
+                          base.kink_heading[:, intervals], part_boxes, part_total)
 
 
 # ---------------------------------------------------------------------------------------- input checking

@@ -272,3 +272,24 @@ def test_deciding_sat_and_overlap_proofs_agree_with_shapely() -> None:
     assert np.array_equal(gap <= 1e-9, distance <= 1e-9)
     assert not np.any(certain & (distance > 1e-9))
     assert certain.sum() > 100 and (gap <= 0).sum() > certain.sum()
+
+
+def test_uniform_grids_are_slices_of_one_base_grid_equal_to_computing_them() -> None:
+    # the planner checks every node on t0 + k dt: those grids come from one base grid per dt
+    from scenarios import load_library
+
+    scenario = load_library()["cut-in-braking"]
+    world = CollisionWorld.from_scenario(scenario)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        first, n = int(rng.integers(0, 120)), int(rng.integers(2, 90))
+        t = first * 0.05 + np.arange(n) * 0.05
+        sliced, computed = world.time_grid(t), world._compute_grid(t)
+        for name in ("poses", "interval_present", "kink_position", "kink_heading", "part_boxes",
+                     "part_total_boxes"):
+            np.testing.assert_allclose(getattr(sliced, name), getattr(computed, name), rtol=0, atol=1e-9,
+                                       err_msg=name)
+    assert list(world._base_grids) == [0.05]
+    # a grid off the multiples of its step is computed, not sliced
+    t = 0.013 + np.arange(10) * 0.05
+    assert world.time_grid(t).poses.shape[1] == 10 and list(world._base_grids) == [0.05]
