@@ -102,6 +102,11 @@ class TreePlanner:
         self.params = scenario.vehicle
         excluded = frozenset() if options.count_followers else follower_ids(scenario)
         self.world = CollisionWorld.from_scenario(scenario, exclude_ids=excluded)
+        # The obstacle side on the planner's time grid (every check is a slice of it), prepared before the budget
+        # starts: up to the slowest stop of the action set, from the start or from any node (speed only falls).
+        start = scenario.initial_state
+        slowest_stop = start.v / (abs(max(options.actions.b_values)) * self.params.a_max)
+        self.world.time_grid(np.arange(int(math.ceil(slowest_stop / options.dt)) + 2) * options.dt)
         self.vehicle_size = (self.params.length, self.params.width)
         actions = options.actions
         pairs = [(b, s) for b in actions.b_values for s in actions.steering if b > -1.0 or s == actions.steering[0]]

@@ -368,9 +368,11 @@ def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
                  if len(combined) >= window else combined.mean())
     friction = vehicle.a_max
 
-    # The ST vehicle's footprint over time, on the checker's grid (t from 0, the plan's step).
+    # The ST vehicle's footprint over time, on the checker's grid (t from 0, the plan's step; a uniform grid, so
+    # that the planner's world has the obstacle side ready): held at the stop up to the next multiple of dt.
     dt = float(trajectory[1, 0] - trajectory[0, 0])
-    grid = np.append(np.arange(0.0, sim[-1, 0], dt), sim[-1, 0])
+    stop_time = float(sim[-1, 0])
+    grid = np.arange(int(math.ceil(stop_time / dt - 1e-9)) + 1) * dt
     poses = np.column_stack([np.interp(grid, sim[:, 0], sim[:, i]) for i in (1, 2)]
                             + [np.interp(grid, sim[:, 0], np.unwrap(sim[:, 3]))])
     if world is None:
@@ -384,8 +386,8 @@ def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
     collided = bool(report.collides[0])
     off_road = bool(report.off_road[0])
     if not count_after_stop:  # the checker reports the start of the first touching interval
-        collided = collided and report.first_collision_time[0] < grid[-1] - 1e-9
-        off_road = off_road and report.first_off_road_time[0] < grid[-1] - 1e-9
+        collided = collided and report.first_collision_time[0] < stop_time - 1e-9
+        off_road = off_road and report.first_off_road_time[0] < stop_time - 1e-9
     planned_peak = _planned_peak_acceleration(trajectory)
     reasons = []
     if max_lateral > thresholds.max_lateral_error:
