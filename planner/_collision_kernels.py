@@ -13,9 +13,12 @@ Array layouts (built by ``planner.collision``):
   (antiparallel duplicates dropped), zero-padded to the largest vertex count V.
 * ``obs_grid`` (N, T, 5): obstacle poses on the time grid as x, y, psi, cos psi, sin psi; ``obs_kink``
   (N, T-1, 2): the kink deviations e_pos [m], e_psi [rad] per interval.
-* ``boxes`` (P, T-1, 4), ``chunk_boxes`` (P, C, 4), ``total_boxes`` (P, 4): world AABBs (xmin, ymin, xmax,
-  ymax) of each part per interval, per chunk of ``chunk`` intervals and over all intervals; empty (+inf, +inf,
-  -inf, -inf) where the obstacle is absent or inactive.
+* ``boxes`` (P, T-1, 4), ``chunk_boxes`` (P, C, 4): world AABBs (xmin, ymin, xmax, ymax) of each part per
+  interval and per chunk of ``chunk`` intervals; empty (+inf, +inf, -inf, -inf) where the obstacle is absent or
+  inactive.  The chunks may be those of a longer grid that the call's grid is a slice of (the planner's grids
+  t0 + k dt): chunk c covers the call's intervals c * chunk - ``chunk_phase`` .. (c + 1) * chunk - 1 -
+  ``chunk_phase``, and the arrays of a slice are views (strided), not copies.  The parts' boxes over the whole
+  call are the union of the covering chunks (a superset where a chunk reaches beyond the call: only a filter).
 
 All kernels are ``cache=True`` (compiled once per machine into ``__pycache__``, or numba's user-wide cache
 when the source directory is read-only) and ``nogil=True``.
@@ -289,7 +292,7 @@ def _within(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1
 def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float, horizon: float,
                 start_inside: np.ndarray, obs_grid: np.ndarray, obs_kink: np.ndarray, part_int: np.ndarray,
                 part_float: np.ndarray, part_vertices: np.ndarray, part_normals: np.ndarray, boxes: np.ndarray,
-                chunk_boxes: np.ndarray, total_boxes: np.ndarray, chunk: int, capacity: int):
+                chunk_boxes: np.ndarray, chunk_phase: int, chunk: int, capacity: int):
     """Everything of planner.collision's check but the FCL near-contact decisions, one trajectory at a time.
 
     For each trajectory k (poses (K, T, 3)), in time order: the hierarchical AABB broad phase (whole trajectory,
@@ -324,7 +327,18 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
     n_traj, n_samples = poses.shape[0], poses.shape[1]
     n_intervals = n_samples - 1
     n_parts = part_int.shape[0]
-    n_chunks = chunk_boxes.shape[1]
+    # The chunks covering the grid's intervals: chunk c spans intervals c * chunk - chunk_phase .. (a slice of a
+    # longer grid shares that grid's chunks); the parts' total boxes are the union over these chunks.
+    first_chunk = chunk_phase // chunk
+    last_chunk = (chunk_phase + n_samples - 2) // chunk
+    total_boxes = np.empty((part_int.shape[0], 4))
+    for p in range(part_int.shape[0]):
+        total_boxes[p, 0], total_boxes[p, 1], total_boxes[p, 2], total_boxes[p, 3] = np.inf, np.inf, -np.inf, -np.inf
+        for c in range(first_chunk, last_chunk + 1):
+            total_boxes[p, 0] = min(total_boxes[p, 0], chunk_boxes[p, c, 0])
+            total_boxes[p, 1] = min(total_boxes[p, 1], chunk_boxes[p, c, 1])
+            total_boxes[p, 2] = max(total_boxes[p, 2], chunk_boxes[p, c, 2])
+            total_boxes[p, 3] = max(total_boxes[p, 3], chunk_boxes[p, c, 3])
     half_length, half_width = 0.5 * length, 0.5 * width
     half_diagonal = 0.5 * math.hypot(length, width)
     largest = 0.0
@@ -396,10 +410,10 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
             sat_off[k] = 0
         obstacles_done = False
         clearance, margin_max, bound_max = horizon, -np.inf, -np.inf
-        for c in range(n_chunks):
+        for c in range(first_chunk, last_chunk + 1):
             if obstacles_done and road_done:
                 break
-            first, stop = c * chunk, min((c + 1) * chunk, n_intervals)
+            first, stop = max(c * chunk - chunk_phase, 0), min((c + 1) * chunk - chunk_phase, n_intervals)
             cx0, cy0, cx1, cy1 = np.inf, np.inf, -np.inf, -np.inf  # the chunk's sweep box
             for i in range(first, stop):
                 cx0, cy0 = min(cx0, sweep[i, 0]), min(cy0, sweep[i, 1])

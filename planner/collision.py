@@ -348,8 +348,19 @@ class _TimeGridCache:
     kink_position: np.ndarray  # (N, T-1) [m] deviation of the true position from the chord
     kink_heading: np.ndarray  # (N, T-1) [rad] deviation of the true heading from the chord
     part_boxes: np.ndarray  # (P, T-1, 4) world AABB of each part over each interval (xmin, ymin, xmax, ymax)
-    part_total_boxes: np.ndarray  # (P, 4) union over the present intervals
+    part_obstacle: np.ndarray  # (P,) the world's part owners (_ROAD for road segments)
     derived: dict = field(default_factory=dict)  # kernel tables and part boxes per set of active obstacles
+    base: _TimeGridCache | None = None  # a slice of this uniform base grid (its derived tables are shared) ...
+    offset: int = 0  # ... from this sample on
+
+    @property
+    def part_total_boxes(self) -> np.ndarray:
+        """(P, 4) union of each part's boxes over its present intervals (+inf, +inf, -inf, -inf: never)."""
+        present = np.ones(self.part_boxes.shape[:2], dtype=bool)
+        is_obstacle = self.part_obstacle >= 0
+        present[is_obstacle] = self.interval_present[self.part_obstacle[is_obstacle]]
+        masked = np.where(present[..., None], self.part_boxes, np.array([np.inf, np.inf, -np.inf, -np.inf]))
+        return np.concatenate([masked[..., :2].min(axis=1), masked[..., 2:].max(axis=1)], axis=-1)
 
 
 class CollisionWorld:
@@ -581,7 +592,7 @@ class CollisionWorld:
             if base is None or base.poses.shape[1] < first + len(t):
                 length = max(first + len(t), 2 * base.poses.shape[1] if base is not None else 0, 64)
                 base = self._base_grids[step] = self._compute_grid(np.arange(length) * step)
-            cached = _slice_grid(base, first, len(t), self.part_obstacle)
+            cached = _slice_grid(base, first, len(t))
         self._grid_cache[key] = cached
         if len(self._grid_cache) > 64:
             self._grid_cache.popitem(last=False)
@@ -615,7 +626,6 @@ class CollisionWorld:
                 np.maximum.at(kink_position[j], i, np.hypot(*(true_pose[:, :2] - chord[:, :2]).T))
                 np.maximum.at(kink_heading[j], i, np.abs(true_pose[:, 2] - chord[:, 2]))
         part_boxes = np.zeros((len(self.part_vertices), n_times - 1, 4))
-        part_total = np.zeros((len(self.part_vertices), 4))
         for p, vertices in enumerate(self.part_vertices):
             j = self.part_obstacle[p]
             if j == _ROAD or self.is_static[j]:
@@ -625,7 +635,6 @@ class CollisionWorld:
                 r = self.part_radius[p]
                 box = np.concatenate([world.min(axis=0) - r, world.max(axis=0) + r])
                 part_boxes[p] = box
-                part_total[p] = box
                 continue
             # Moving part: the union of its world AABBs at both ends of each interval, grown by the deviation of
             # a vertex from its chord (|u| dphi^2 / 8 for the linear pose interpolation, |u| = part reach) and
@@ -642,13 +651,7 @@ class CollisionWorld:
             part_boxes[p, :, 1] = np.minimum(ymin[:-1], ymin[1:]) - grow
             part_boxes[p, :, 2] = np.maximum(xmax[:-1], xmax[1:]) + grow
             part_boxes[p, :, 3] = np.maximum(ymax[:-1], ymax[1:]) + grow
-            present = interval_present[j]
-            if np.any(present):
-                part_total[p, :2] = part_boxes[p, present, :2].min(axis=0)
-                part_total[p, 2:] = part_boxes[p, present, 2:].max(axis=0)
-            else:  # never present: a box no query can reach
-                part_total[p] = (np.inf, np.inf, -np.inf, -np.inf)
-        return _TimeGridCache(poses, interval_present, kink_position, kink_heading, part_boxes, part_total)
+        return _TimeGridCache(poses, interval_present, kink_position, kink_heading, part_boxes, self.part_obstacle)
 
 
 _MAX_BASE_SAMPLES = 20_000  # a base grid longer than this (later offsets) is not kept: such grids are computed
@@ -671,19 +674,12 @@ def _uniform_grid(t: np.ndarray) -> tuple[float, int] | None:
     return step, first
 
 
-def _slice_grid(base: _TimeGridCache, first: int, n_times: int, part_obstacle: np.ndarray) -> _TimeGridCache:
-    """The samples first .. first + n_times - 1 of a base grid (the intervals between them), with the part
-    totals over the slice's present intervals."""
+def _slice_grid(base: _TimeGridCache, first: int, n_times: int) -> _TimeGridCache:
+    """The samples first .. first + n_times - 1 of a base grid and the intervals between them (views)."""
     samples, intervals = slice(first, first + n_times), slice(first, first + n_times - 1)
-    interval_present = base.interval_present[:, intervals]
-    part_boxes = base.part_boxes[:, intervals]
-    present = np.ones(part_boxes.shape[:2], dtype=bool)
-    is_obstacle = part_obstacle >= 0
-    present[is_obstacle] = interval_present[part_obstacle[is_obstacle]]
-    masked = np.where(present[..., None], part_boxes, np.array([np.inf, np.inf, -np.inf, -np.inf]))
-    part_total = np.concatenate([masked[..., :2].min(axis=1), masked[..., 2:].max(axis=1)], axis=-1)
-    return _TimeGridCache(base.poses[:, samples], interval_present, base.kink_position[:, intervals],
-                          base.kink_heading[:, intervals], part_boxes, part_total)
+    return _TimeGridCache(base.poses[:, samples], base.interval_present[:, intervals],
+                          base.kink_position[:, intervals], base.kink_heading[:, intervals],
+                          base.part_boxes[:, intervals], base.part_obstacle, base=base, offset=first)
 
 
 # ---------------------------------------------------------------------------------------- input checking
@@ -814,7 +810,7 @@ class _Checker:
             self.grid = _TimeGridCache(
                 self.grid.poses[:, :1].repeat(2, axis=1), self.grid.interval_present[:, :1],
                 np.zeros_like(self.grid.kink_position[:, :1]), np.zeros_like(self.grid.kink_heading[:, :1]),
-                self.grid.part_boxes[:, :1], self.grid.part_boxes[:, 0],
+                self.grid.part_boxes[:, :1], world.part_obstacle,
             )
         self.active_obstacle = world.active_mask(excluded)
 
@@ -831,14 +827,14 @@ class _Checker:
         else:
             start_inside = np.ones(n_traj, dtype=bool)
         obs_grid, obs_kink = self._obstacle_tables()
-        boxes, chunk_boxes, total_boxes = self._part_boxes()
+        boxes, chunk_boxes, chunk_phase = self._part_boxes()
         capacity = _NEAR_CAPACITY + 4 * n_traj  # near contacts are rare; with more, the kernel runs again
         while True:
             (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
              n_road) = kernels.check_batch(
                 self.poses, self.length, self.width, CONTACT_TOLERANCE, self.horizon, start_inside, obs_grid,
                 obs_kink, world.part_int, world.part_float, world.part_vertices_padded, world.part_normals, boxes,
-                chunk_boxes, total_boxes, _CHUNK, capacity)
+                chunk_boxes, chunk_phase, _CHUNK, capacity)
             if max(n_near, n_road) <= capacity:
                 break
             capacity = max(n_near, n_road)
@@ -879,8 +875,8 @@ class _Checker:
 
     def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """Obstacle poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi) for the kernel,
-        cached on the grid."""
-        grid = self.grid
+        cached on the grid (on its base grid for a slice: views of the base's tables)."""
+        grid = self.grid.base if self.grid.base is not None else self.grid
         tables = grid.derived.get("tables")
         if tables is None:
             poses = grid.poses
@@ -888,36 +884,43 @@ class _Checker:
                 np.ascontiguousarray(np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
                                                np.sin(poses[..., 2])], axis=-1)),
                 np.ascontiguousarray(np.stack([grid.kink_position, grid.kink_heading], axis=-1)))
-        return tables
+        if grid is self.grid:
+            return tables
+        first, n_times = self.grid.offset, self.grid.poses.shape[1]
+        return tables[0][:, first:first + n_times], tables[1][:, first:first + n_times - 1]
 
-    def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, int]:
         """World AABBs of the parts (xmin, ymin, xmax, ymax), empty (+inf, +inf, -inf, -inf) where the obstacle is
-        absent or inactive: per interval (P, T-1, 4), per time chunk of ``_CHUNK`` intervals (P, C, 4) and over
-        all intervals (P, 4).  Not grown by the clearance horizon (the kernel compares the separation with it).
-        Cached on the grid per set of active obstacles."""
+        absent or inactive: per interval (P, T-1, 4) and per time chunk of ``_CHUNK`` intervals (P, C, 4), with
+        the chunk phase (the grid's first interval's index in the chunks' count: chunk c covers intervals
+        c * _CHUNK - phase .. of the grid).  Not grown by the clearance horizon (the kernel compares the
+        separation with it).  Cached per set of active obstacles on the grid, or on the base grid of a slice
+        (then the boxes are a view and the chunks the base's, aligned to the base)."""
         grid, world = self.grid, self.world
+        base = grid.base if grid.base is not None else grid
         key = self.active_obstacle.tobytes()
-        cached = grid.derived.get(key)
-        if cached is not None:
-            return cached
-        part_obstacle = world.part_obstacle
-        is_obstacle = part_obstacle >= 0
-        boxes = grid.part_boxes.copy()
-        present = np.ones(boxes.shape[:2], dtype=bool)
-        present[is_obstacle] = (grid.interval_present[part_obstacle[is_obstacle]]
-                                & self.active_obstacle[part_obstacle[is_obstacle], None])
-        boxes[~present] = (np.inf, np.inf, -np.inf, -np.inf)
-        n_parts, n_intervals = boxes.shape[:2]
-        n_chunks = -(-n_intervals // _CHUNK)
-        padded = np.concatenate([boxes, np.repeat(boxes[:, -1:], n_chunks * _CHUNK - n_intervals, axis=1)], 1)
-        padded = padded.reshape(n_parts, n_chunks, _CHUNK, 4)
-        chunks = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
-        totals = np.concatenate([chunks[..., :2].min(axis=1), chunks[..., 2:].max(axis=1)], axis=-1)
-        cached = grid.derived[key] = (np.ascontiguousarray(boxes), np.ascontiguousarray(chunks),
-                                      np.ascontiguousarray(totals))
-        if len(grid.derived) > 9:  # the tables and up to 8 sets of active obstacles
-            grid.derived.pop(next(k for k in grid.derived if k != "tables"))
-        return cached
+        cached = base.derived.get(key)
+        if cached is None:
+            part_obstacle = world.part_obstacle
+            is_obstacle = part_obstacle >= 0
+            boxes = base.part_boxes.copy()
+            present = np.ones(boxes.shape[:2], dtype=bool)
+            present[is_obstacle] = (base.interval_present[part_obstacle[is_obstacle]]
+                                    & self.active_obstacle[part_obstacle[is_obstacle], None])
+            boxes[~present] = (np.inf, np.inf, -np.inf, -np.inf)
+            n_parts, n_intervals = boxes.shape[:2]
+            n_chunks = -(-n_intervals // _CHUNK)
+            padded = np.concatenate([boxes, np.repeat(boxes[:, -1:], n_chunks * _CHUNK - n_intervals, axis=1)], 1)
+            padded = padded.reshape(n_parts, n_chunks, _CHUNK, 4)
+            chunks = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
+            cached = base.derived[key] = (np.ascontiguousarray(boxes), np.ascontiguousarray(chunks))
+            if len(base.derived) > 9:  # the tables and up to 8 sets of active obstacles
+                base.derived.pop(next(k for k in base.derived if k != "tables"))
+        boxes, chunks = cached
+        if base is grid:
+            return boxes, chunks, 0
+        first, n_intervals = grid.offset, grid.part_boxes.shape[1]
+        return boxes[:, first:first + n_intervals], chunks, first
 
     def _confirm_collisions(self, near_int: np.ndarray, near_float: np.ndarray, first_hit: np.ndarray,
                             owner: np.ndarray) -> None:
