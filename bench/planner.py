@@ -87,8 +87,12 @@ def _run_one(job):
 
 
 def _warm_up(with_ompl: bool) -> None:
-    """Pool initializer: import the planner and start the OMPL worker before anything is timed."""
-    import planner  # noqa: F401
+    """Pool initializer: import the planner, load its compiled kernels (one validated plan) and start the OMPL
+    worker before anything is timed."""
+    from planner import plan
+    from scenarios import load_library
+
+    plan(load_library()["stopped-car-ahead-swerve-left"], budget_ms=1000.0)
 
     if with_ompl:
         from planner.ompl_backend import start_worker
