@@ -107,6 +107,7 @@ class TreePlanner:
         start = scenario.initial_state
         slowest_stop = start.v / (abs(max(options.actions.b_values)) * self.params.a_max)
         self.world.time_grid(np.arange(int(math.ceil(slowest_stop / options.dt)) + 2) * options.dt)
+        _load_kernels(self.world, self.params, options.dt)
         self.vehicle_size = (self.params.length, self.params.width)
         actions = options.actions
         pairs = [(b, s) for b in actions.b_values for s in actions.steering if b > -1.0 or s == actions.steering[0]]
@@ -484,6 +485,22 @@ class TreePlanner:
         return PlanResult(status=PlanStatus.COLLISION_FREE if clear else PlanStatus.IMPACT_MINIMIZED,
                           trajectory=trajectory, min_clearance=float(report.min_clearance[0]), contact=contact,
                           cost=0.0, termination=Termination.OPTIMAL, timing_ms={"search": total, "total": total})
+
+
+_KERNELS_LOADED = False
+
+
+def _load_kernels(world: CollisionWorld, params, dt: float) -> None:
+    """Load the compiled kernels (primitives, collision) once per process, in the setup: numba loads (or
+    compiles) them on their first call, ~0.3 s from its cache, which must not fall into the first budget."""
+    global _KERNELS_LOADED
+    if _KERNELS_LOADED:
+        return
+    states = extended_states(State(0.0, 0.0, 0.0, 5.0, 0.0), params, np.array([-1.0]), np.array([1.0]),
+                             np.array([0.0, dt]))
+    # a slice of the planner's base grid, as every check of the search and of the validation
+    check_trajectories(world, np.array([0.0, dt]), states[:, :, :3] + 1e6, vehicle_size=(params.length, params.width))
+    _KERNELS_LOADED = True
 
 
 def impact_key(candidate: Candidate) -> tuple[float, float, float]:

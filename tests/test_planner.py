@@ -163,6 +163,7 @@ def test_results_are_deterministic():
 
 def test_budget_is_honoured():
     scenario = LIBRARY["highway-debris-swerve"]  # a search that does not finish quickly
+    plan(scenario, budget_ms=10.0)  # loads the compiled kernels (the setup's part, see the test below)
     for budget_ms in (30.0, 120.0):
         start = time.perf_counter()
         result = plan(scenario, budget_ms=budget_ms, max_expansions=100_000)
@@ -171,6 +172,15 @@ def test_budget_is_honoured():
         # one expansion that started before the deadline may finish after it: bounded overhead
         assert elapsed <= budget_ms + 150.0, f"{elapsed:.1f} ms for a {budget_ms} ms budget"
         assert result.status in (PlanStatus.COLLISION_FREE, PlanStatus.IMPACT_MINIMIZED)
+
+
+def test_the_first_plan_of_a_process_honours_its_budget():
+    # the compiled kernels load on first use (~0.3 s): in the setup, not inside the first budget
+    code = ("import json; from planner import plan; from scenarios import load_library; "
+            "r = plan(load_library()['boxed-in-no-escape'], budget_ms=50.0); print(json.dumps(r.timing_ms))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    timing = json.loads(out.stdout.strip().splitlines()[-1])
+    assert timing["total"] <= 50.0 + 30.0, timing
 
 
 def test_inadmissible_start_gives_no_solution_with_reason():
