@@ -6,7 +6,7 @@ Planners, all in the same run:
   straight   straight full braking only (b = -1, no concatenation)
   single     the best single full-stop primitive (all (b, s) of the action set, depth 0)
   ompl       the OMPL backend (KPIECE1), same budget
-  reference  a fine action set, deeper, a 10 s budget: tells whether a clear stop exists
+  reference  a fine action set, deeper, a 10 s budget: tells whether a clear (and a trackable) stop exists
   tree-20ms, tree-10ms   the tree search with smaller budgets (how fast it reaches the others' success)
   tree-noval, ompl-noval the tree and OMPL without ST validation (the search alone)
 Success rate = clear stops found / clear stops that exist, where "exist" = the reference or any planner found one.
@@ -49,7 +49,7 @@ def _planners(reference_budget_ms: float, skip_ompl: bool) -> dict[str, dict]:
         "tree-noval": {"budget_ms": BUDGET_MS, "validate": False},
         "ompl-noval": {"budget_ms": BUDGET_MS, "planner": "ompl", "validate": False},
         "reference": {"budget_ms": reference_budget_ms, "max_depth": 4, "max_expansions": 20_000,
-                      "validate": False, **FINE_ACTIONS},
+                      **FINE_ACTIONS},
     }
     if skip_ompl:
         planners.pop("ompl")
@@ -165,16 +165,21 @@ def main() -> None:
     by_key = {(r[0], r[1], r[2]): r for r in records}
     print(f"planner benchmark: budget {BUDGET_MS:.0f} ms, reference budget {args.reference_budget_ms:.0f} ms, "
           f"{args.jobs} processes, {os.cpu_count()} cores, wall {elapsed:.0f} s")
-    print("success = clear stops found / clear stops known to exist (reference or any planner found one)\n")
+    print("success = clear stops found / clear stops known to exist (reference or any planner found one); "
+          "trackable = the same for clear stops that pass ST validation (the reference validates too, and "
+          "searches on when a clear stop fails)\n")
     print("plan ms = the budgeted planning time (search + validation); wall ms = plan() including the setup "
           "(building the collision world)\n")
     header = (f"{'set':<11} {'planner':<10} {'n':>4} {'clear':>6} {'exist':>6} {'success':>8} {'impact':>7} "
-              f"{'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'wall med':>9} {'t_stop s':>9} {'ST pass':>8}")
+              f"{'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'wall med':>9} {'t_stop s':>9} {'ST pass':>8} "
+              f"{'trackable':>9}")
     print(header)
     print("-" * len(header))
     for set_name, scenarios in sets.items():
         n = len(scenarios)
         exists = [any(by_key[(set_name, i, p)][3] == "collision_free" for p in planners) for i in range(n)]
+        trackable_exists = [any(by_key[(set_name, i, p)][3] == "collision_free" and by_key[(set_name, i, p)][6]
+                                for p in planners) for i in range(n)]
         for name in planners:
             rows = [by_key[(set_name, i, name)] for i in range(n)]
             clear = [r[3] == "collision_free" for r in rows]
@@ -186,11 +191,13 @@ def main() -> None:
             impact = sum(r[3] == "impact_minimized" for r in rows)
             success = found / max(1, sum(exists))
             st = f"{100 * sum(validated) / len(validated):.1f}%" if validated else "-"
+            tracked = sum(c and bool(r[6]) and e for c, r, e in zip(clear, rows, trackable_exists, strict=True))
+            trackable = f"{100 * tracked / max(1, sum(trackable_exists)):.1f}%" if validated else "-"
             print(f"{set_name:<11} {name:<10} {n:>4} {sum(clear):>6} {sum(exists):>6} {100 * success:>7.1f}% "
                   f"{impact:>7} {statistics.median(times) if times else float('nan'):>10.1f} "
                   f"{_pctl(times, 95):>8.1f} {max(times) if times else float('nan'):>8.1f} "
                   f"{statistics.median(walls) if walls else float('nan'):>9.1f} "
-                  f"{statistics.fmean(t_stop) if t_stop else float('nan'):>9.2f} {st:>8}")
+                  f"{statistics.fmean(t_stop) if t_stop else float('nan'):>9.2f} {st:>8} {trackable:>9}")
         print()
         _print_time_curves(set_name, n, exists, by_key, planners)
     errors = [r for r in records if r[3] == "error"]
