@@ -246,7 +246,8 @@ class TreePlanner:
 
             trajectory, _ = self._trajectory(candidate)
             self._reports[key] = (candidate, validate_trajectory(self.scenario, trajectory, world=self.world,
-                                                                 count_after_stop=self.options.count_after_stop))
+                                                                 count_after_stop=self.options.count_after_stop,
+                                                                 stop_at_failure=True))
         return self._reports[key][1]
 
     def _pop_batch(self, open_nodes: list) -> list[Node]:

@@ -245,9 +245,10 @@ def _straight_tracking(trajectory: np.ndarray) -> np.ndarray:
 
 
 def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params, *, control_dt: float = 0.02,
-                      gains: ControllerGains = ControllerGains()) -> np.ndarray:
+                      gains: ControllerGains = ControllerGains(), abort_lateral: float = math.inf) -> np.ndarray:
     """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model; returns (M, 9) rows of
-    t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still."""
+    t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still
+    (or at the first step whose lateral error exceeds ``abort_lateral`` [m]: a plan that fails needs no more)."""
     if not np.any(trajectory[:, 5]):
         return _straight_tracking(trajectory)
     t_ref, x_ref, y_ref, psi_ref, v_ref, delta_kin = _reference(trajectory, vehicle.wheelbase)
@@ -288,7 +289,7 @@ def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params,
         e_lat = -math.sin(pr) * dx + math.cos(pr) * dy
         e_psi = math.remainder(state[4] - pr, math.tau)
         rows.append((t, state[0], state[1], state[4], state[3], state[5], state[6], e_lat, e_psi))
-        if state[3] <= 0.0 or t > t_end + 5.0:
+        if state[3] <= 0.0 or t > t_end + 5.0 or abs(e_lat) > abort_lateral:
             break
         h = control_dt
         dr_next = ref_at(t + h)[4]
@@ -329,8 +330,12 @@ def _planned_peak_acceleration(trajectory: np.ndarray) -> float:
 def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
                         thresholds: ValidationThresholds = ValidationThresholds(),
                         gains: ControllerGains = ControllerGains(), world=None, count_after_stop: bool = False,
-                        exclude_ids=None) -> ValidationReport:
+                        exclude_ids=None, stop_at_failure: bool = False) -> ValidationReport:
     """Validate a plan (a PlanResult or an (N, 6) array t, x, y, psi, v, yaw_rate) against the ST model.
+
+    ``stop_at_failure`` ends the simulation as soon as the lateral error exceeds its threshold (the planner's
+    way, when it screens candidates): the report then covers the ST path up to there, and its max lateral
+    error is the first value beyond the threshold, a lower bound of the whole run's.
 
     ``world`` may be the planner's CollisionWorld (saves rebuilding it); otherwise it is built from the
     scenario with the default follower policy.  Raises ValidationError when it cannot run.
@@ -353,7 +358,9 @@ def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
     st_params = st_parameters if st_parameters is not None else st_parameters_for(
         vehicle, getattr(scenario, "vehicle_preset", None))
 
-    sim = simulate_tracking(trajectory, vehicle, st_params, gains=gains)
+    abort = thresholds.max_lateral_error if stop_at_failure else math.inf
+    sim = simulate_tracking(trajectory, vehicle, st_params, gains=gains, abort_lateral=abort)
+    aborted = bool(abs(sim[-1, 7]) > abort)
     max_lateral = float(np.max(np.abs(sim[:, 7])))
     max_heading = float(np.max(np.abs(sim[:, 8])))
     stop_error = float(math.hypot(sim[-1, 1] - trajectory[-1, 1], sim[-1, 2] - trajectory[-1, 2]))
@@ -391,7 +398,8 @@ def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
     planned_peak = _planned_peak_acceleration(trajectory)
     reasons = []
     if max_lateral > thresholds.max_lateral_error:
-        reasons.append(f"lateral error {max_lateral:.3f} m exceeds {thresholds.max_lateral_error} m")
+        reasons.append(f"lateral error {max_lateral:.3f} m exceeds {thresholds.max_lateral_error} m"
+                       + (f" (simulation stopped there, at t = {sim[-1, 0]:.2f} s)" if aborted else ""))
     if planned_peak > thresholds.max_acceleration_ratio * friction:
         reasons.append(f"the plan's combined acceleration {planned_peak:.2f} m/s^2 exceeds mu g = "
                        f"{friction:.2f} m/s^2 (x {thresholds.max_acceleration_ratio:g} allowed)")

@@ -133,6 +133,19 @@ def test_a_curvature_jump_the_steering_cannot_follow_fails():
     assert "lateral error" in report.reason and report.max_lateral_error > 0.5
 
 
+def test_stopping_at_the_first_failure_gives_the_same_verdict_sooner():
+    scenario = _open_scenario(State(0, 0, 0, 10.0, 0))
+    failing = _curvature_jump(1.0 / BMW.r_turn)
+    full, early = (validate_trajectory(scenario, failing, stop_at_failure=flag) for flag in (False, True))
+    assert not full.passed and not early.passed and "simulation stopped there" in early.reason
+    assert 0.5 < early.max_lateral_error <= full.max_lateral_error
+    assert early.st_path[-1, 0] < full.st_path[-1, 0]  # it simulated less
+    passing = _trajectory(extended_primitive(State(0, 0, 0, 10.0, 0.05), BMW, -0.8, 1))
+    full, early = (validate_trajectory(scenario, passing, stop_at_failure=flag) for flag in (False, True))
+    assert full.passed and early.passed
+    assert early.max_lateral_error == full.max_lateral_error and len(early.st_path) == len(full.st_path)
+
+
 def test_braking_harder_than_friction_allows_fails():
     dt, v0, a = 0.05, 15.0, -12.5  # 12.5 m/s^2 > 1.1 mu g = 11.3 m/s^2
     t = np.append(np.arange(0.0, v0 / -a, dt), v0 / -a)
