@@ -73,6 +73,15 @@ class ActionSet:
         if isinstance(self.chords, bool) or not isinstance(self.chords, int) or not 1 <= self.chords <= 64:
             raise PlanOptionsError(f"chords must be an integer in [1, 64], got {self.chords!r}")
 
+    def refined(self, dt: float) -> ActionSet | None:
+        """The set of a second, finer search: two thirds of each duration (on the dt grid, at least dt) and the
+        longest one, for shorter edges and so finer manoeuvres; None when that is no finer."""
+        finer = {max(1, round(2.0 * d / (3.0 * dt))) * dt for d in self.durations} | {max(self.durations)}
+        durations = tuple(sorted(round(d, 9) for d in finer))
+        if set(durations) <= set(self.durations):
+            return None
+        return replace(self, durations=durations)
+
 
 @dataclass(frozen=True)
 class CostWeights:
@@ -107,7 +116,9 @@ class PlanOptions:
     count_followers : count collisions with vehicles behind the ego (default: assigned to the follower, ignored);
     count_after_stop : count collisions while the ego already stands still (default: no, the ego is at rest);
     optimality_gap : the search ends as "optimal" once the best cost is within this of every open lower bound
-    (cost units, i.e. seconds of stopping time; 0 = exact for the action set).
+    (cost units, i.e. seconds of stopping time; 0 = exact for the action set);  refine : when the search
+    exhausts its action set without a clear stop, spend the rest of the budget on a second search with finer
+    edge durations (:meth:`ActionSet.refined`).
     """
 
     planner: str = "tree"
@@ -123,6 +134,7 @@ class PlanOptions:
     weights: CostWeights = field(default_factory=CostWeights)
     ompl_planner: str = "KPIECE1"
     optimality_gap: float = 0.05
+    refine: bool = True
 
     def __post_init__(self) -> None:
         gap = _finite("optimality_gap", self.optimality_gap)
@@ -143,7 +155,7 @@ class PlanOptions:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
                 raise PlanOptionsError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
-        for name in ("validate", "count_followers", "count_after_stop"):
+        for name in ("validate", "count_followers", "count_after_stop", "refine"):
             if not isinstance(getattr(self, name), bool):
                 raise PlanOptionsError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.ompl_planner not in ("KPIECE1", "RRT", "EST"):

@@ -140,6 +140,7 @@ class TreePlanner:
             return self.no_solution(self.inadmissible_reason(start), budget)
 
         counter = itertools.count()
+        self._use_durations(opts.actions.durations)
         self.spares = []  # clear candidates that did not improve the best (fallbacks for validation)
         self._reports = {}
         root = Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
@@ -157,8 +158,18 @@ class TreePlanner:
         improvements: list[Candidate] = []  # earlier bests after it (not validated yet), in order of finding
         validation_ms = 0.0  # [ms] the longest validation so far (the reserve keeps one for the final best)
         first_solution_expansions = 0
+        stats_refined = False  # the second, finer search ran
         termination = Termination.EXHAUSTED
-        while open_nodes:
+        refined = opts.actions.refined(opts.dt) if opts.refine else None
+        while open_nodes or (refined is not None and best is None and not solutions_seen
+                             and not budget.expired(reserve_ms=self._reserve_ms(slowest_expansion_ms, best))):
+            if not open_nodes:
+                # Coarse-to-fine: the action set is exhausted without a clear stop and budget is left; search again
+                # from the start with shorter edges (the best impact so far stays).
+                self._use_durations(refined.durations)
+                refined = None
+                open_nodes = [((0.0, root.lower_bound), next(counter), root)]
+                stats_refined = True
             if best is not None and best.cost <= open_nodes[0][0][0] + opts.optimality_gap + COST_TIE:
                 termination = Termination.OPTIMAL
                 break
@@ -215,8 +226,10 @@ class TreePlanner:
                     edges.append(edge)
         if termination is Termination.EXHAUSTED and best is not None:
             termination = Termination.OPTIMAL  # nothing left to expand: the best is optimal for the action set
+        self._use_durations(opts.actions.durations)
         stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges),
-                 "solutions": len(solutions_seen), "first_solution_expansions": first_solution_expansions}
+                 "solutions": len(solutions_seen), "first_solution_expansions": first_solution_expansions,
+                 "refined": int(stats_refined)}
         if best is not None:
             # the best first, then the earlier bests (cheapest first), ending with the validated first solution
             ranked = [best] + improvements[::-1][:MAX_VALIDATION_CANDIDATES - 2]
@@ -249,6 +262,10 @@ class TreePlanner:
                                                                  count_after_stop=self.options.count_after_stop,
                                                                  stop_at_failure=True))
         return self._reports[key][1]
+
+    def _use_durations(self, durations: tuple[float, ...]) -> None:
+        """Edge durations of the search from now on [s] (multiples of dt)."""
+        self._duration_steps = [int(round(d / self.options.dt)) for d in durations]
 
     def _pop_batch(self, open_nodes: list) -> list[Node]:
         """The best open node and, expanded with it, the next best ones that share its time offset (among the

@@ -183,6 +183,23 @@ def test_the_first_plan_of_a_process_honours_its_budget():
     assert timing["total"] <= 50.0 + 30.0, timing
 
 
+def test_an_exhausted_coarse_search_is_refined_with_shorter_edges():
+    from scenarios import generate_scenarios
+
+    # generated scenario 94: the default edges (0.3, 0.6 s) leave no clear stop; two thirds of them find one
+    scenario = generate_scenarios(seed=2026, count=95)[94]
+    coarse = plan(scenario, refine=False, budget_ms=2000.0)
+    assert coarse.status is PlanStatus.IMPACT_MINIMIZED and coarse.termination is Termination.EXHAUSTED
+    refined = plan(scenario, budget_ms=2000.0)
+    assert refined.stats["refined"] == 1 and refined.status is PlanStatus.COLLISION_FREE
+    durations = {round(p.duration, 9) for p in refined.primitives[:-1]}
+    assert durations <= {0.2, 0.4, 0.6} and durations & {0.2, 0.4}
+    # (the ST model cannot follow this zig-zag: reported honestly)
+    assert refined.validation["passed"] is False
+    first = plan(LIBRARY["stopped-car-ahead-swerve-left"], budget_ms=2000.0)
+    assert first.status is PlanStatus.COLLISION_FREE and first.stats["refined"] == 0
+
+
 def test_inadmissible_start_gives_no_solution_with_reason():
     scenario = LIBRARY["stopped-car-ahead"]
     spinning = replace(scenario, initial_state=State(0.0, 0.0, 0.0, 16.0, 1.5))  # 24 m/s^2 lateral
@@ -204,6 +221,11 @@ def test_custom_action_set_and_weights_are_used():
         plan(scenario, durations=(0.33,))
     with pytest.raises(PlanOptionsError, match=r"weights.time must be > 0"):
         plan(scenario, weights={"time": 0.0})
+    with pytest.raises(PlanOptionsError, match=r"refine must be true or false, got 'yes'"):
+        plan(scenario, refine="yes")
+    assert ActionSet().refined(0.05).durations == (0.2, 0.4, 0.6)
+    assert ActionSet(durations=(0.1, 0.3)).refined(0.1).durations == (0.1, 0.2, 0.3)
+    assert ActionSet(durations=(0.05,)).refined(0.05) is None  # nothing finer on the dt grid
 
 
 def test_plan_cli_prints_the_result_json(tmp_path):
