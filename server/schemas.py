@@ -213,6 +213,8 @@ class PlanOptionsIn(_Model):
     validate_: bool | None = Field(None, alias="validate", description="Run the ST-model validation.")
     count_followers: bool | None = Field(None, description="Count collisions with vehicles behind the ego.")
     count_after_stop: bool | None = Field(None, description="Count collisions while the ego stands still.")
+    refine: bool | None = Field(None, description="When the action set is exhausted without a clear stop, search "
+                                                  "again with shorter edges while the budget lasts.")
     actions: ActionsIn | None = None
     weights: WeightsIn | None = None
     ompl_planner: Literal["KPIECE1", "RRT", "EST"] | None = None
