@@ -145,7 +145,10 @@ clearance minimum.  The kernel returns the near-contact pairs (0 < SAT gap <= th
 Python, on those before each trajectory's first proven collision or off-road interval, in (trajectory, time,
 gap) order, stopping at each trajectory's first hit, and the clearance, margin and false-alarm bound are read
 from the kernel's per-interval running values at the final first collision interval.  The obstacle side
-(poses, presence, kinks, part boxes per set of active obstacles) is cached per time grid.
+(poses, presence, kinks, part boxes per set of active obstacles) is cached per time grid; a uniform grid
+(m0 + k) * step, as every node of the planner checks (t0 + k dt), is a slice of one base grid per step: the
+kernel gets views of the base's arrays and the base's chunk boxes with the slice's phase, so a new time offset
+costs neither a recomputation nor a copy.
 """
 
 from __future__ import annotations
