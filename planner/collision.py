@@ -586,14 +586,17 @@ class CollisionWorld:
         if cached is not None:
             self._grid_cache.move_to_end(key)
             return cached
-        uniform = _uniform_grid(t)
+        # a base grid keeps (parts x samples) boxes: long ones (late offsets, many road segments) are not kept
+        max_samples = max(256, _MAX_BASE_BOXES // max(1, len(self.part_vertices)))
+        uniform = _uniform_grid(t, max_samples)
         if uniform is None:
             cached = self._compute_grid(t)
         else:
             step, first = uniform
             base = self._base_grids.get(step)
             if base is None or base.poses.shape[1] < first + len(t):
-                length = max(first + len(t), 2 * base.poses.shape[1] if base is not None else 0, 64)
+                length = min(max(first + len(t), 2 * base.poses.shape[1] if base is not None else 0, 64),
+                             max(first + len(t), max_samples))
                 base = self._base_grids[step] = self._compute_grid(np.arange(length) * step)
             cached = _slice_grid(base, first, len(t))
         self._grid_cache[key] = cached
@@ -657,19 +660,20 @@ class CollisionWorld:
         return _TimeGridCache(poses, interval_present, kink_position, kink_heading, part_boxes, self.part_obstacle)
 
 
-_MAX_BASE_SAMPLES = 20_000  # a base grid longer than this (later offsets) is not kept: such grids are computed
+_MAX_BASE_BOXES = 2_000_000  # parts x samples of a base grid (64 MB of boxes); longer grids are computed
 
 
-def _uniform_grid(t: np.ndarray) -> tuple[float, int] | None:
-    """(step [s], m0) when ``t`` is (m0 + k) * step for k = 0..T-1 with an integer m0 >= 0 (to 1e-9 of a step),
-    else None.  The step is rounded to 1e-12 s so that grids of the same dt share one base grid."""
+def _uniform_grid(t: np.ndarray, max_samples: int) -> tuple[float, int] | None:
+    """(step [s], m0) when ``t`` is (m0 + k) * step for k = 0..T-1 with an integer m0 >= 0 (to 1e-9 of a step)
+    and m0 + T <= ``max_samples``, else None.  The step is rounded to 1e-12 s so that grids of the same dt share
+    one base grid."""
     if len(t) < 2:
         return None
     step = round(float(t[1] - t[0]), 12)
     if not step > 0.0:
         return None
     first = round(float(t[0]) / step)
-    if first < 0 or abs(float(t[0]) / step - first) > 1e-9 or first + len(t) > _MAX_BASE_SAMPLES:
+    if first < 0 or abs(float(t[0]) / step - first) > 1e-9 or first + len(t) > max_samples:
         return None
     expected = (first + np.arange(len(t))) * step
     if np.max(np.abs(t - expected)) > 1e-9 * step:

@@ -293,3 +293,7 @@ def test_uniform_grids_are_slices_of_one_base_grid_equal_to_computing_them() -> 
     # a grid off the multiples of its step is computed, not sliced
     t = 0.013 + np.arange(10) * 0.05
     assert world.time_grid(t).poses.shape[1] == 10 and list(world._base_grids) == [0.05]
+    # so is one far beyond what a base grid keeps (parts x samples): the base stays as long as it was
+    length = world._base_grids[0.05].poses.shape[1]
+    t = 1e5 * 0.05 + np.arange(10) * 0.05
+    assert world.time_grid(t).base is None and world._base_grids[0.05].poses.shape[1] == length
