@@ -295,5 +295,5 @@ def test_uniform_grids_are_slices_of_one_base_grid_equal_to_computing_them() -> 
     assert world.time_grid(t).poses.shape[1] == 10 and list(world._base_grids) == [0.05]
     # so is one far beyond what a base grid keeps (parts x samples): the base stays as long as it was
     length = world._base_grids[0.05].poses.shape[1]
-    t = 1e5 * 0.05 + np.arange(10) * 0.05
+    t = 1e6 * 0.05 + np.arange(10) * 0.05  # 1e6 samples x 5 parts > 2e6
     assert world.time_grid(t).base is None and world._base_grids[0.05].poses.shape[1] == length
