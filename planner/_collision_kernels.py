@@ -21,15 +21,17 @@ Array layouts (built by ``planner.collision``):
   call are the union of the covering chunks (a superset where a chunk reaches beyond the call: only a filter).
 
 All kernels are ``cache=True`` (compiled once per machine into ``__pycache__``, or numba's user-wide cache
-when the source directory is read-only) and ``nogil=True``.
+when the source directory is read-only; compiled in every process, with one warning, when neither is
+writable: :func:`primitives.compiled.njit`) and ``nogil=True``.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from primitives.compiled import njit
 
 ROAD = -1  # part_int obstacle index of road segments
 
@@ -40,11 +42,11 @@ PART_FLOATS = 17
 
 _NEAR_INTS, _NEAR_FLOATS = 3, 18  # near obstacle pairs: k, i, p / gap, margin, q (8 x 2)
 
-_jit = numba.njit(cache=True, nogil=True)
+_jit = njit(nogil=True)
 # The small helpers of the inner loops are inlined at numba's IR level: as separate functions every call
 # increments and decrements the reference counts of its array arguments (atomic operations that took a quarter
 # of the run time in the broad phase).
-_inline = numba.njit(cache=True, nogil=True, inline="always")
+_inline = njit(nogil=True, inline="always")
 
 
 # ------------------------------------------------------------------------------------------ geometry

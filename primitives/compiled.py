@@ -21,8 +21,9 @@ def njit(**options):
             return numba.njit(cache=True, **options)(func)
         except RuntimeError as error:  # "cannot cache function ...: no locator available"
             if not _warned:
-                warnings.warn(f"primitives: numba cannot cache its kernels ({error}); compiling them in this "
-                              f"process (set NUMBA_CACHE_DIR to a writable directory)", RuntimeWarning, stacklevel=2)
+                warnings.warn(f"failsafe: numba cannot cache its compiled kernels ({error}); compiling them in "
+                              f"this process (set NUMBA_CACHE_DIR to a writable directory)", RuntimeWarning,
+                              stacklevel=2)
                 _warned = True
             return numba.njit(**options)(func)
     return decorate

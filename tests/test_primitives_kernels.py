@@ -77,9 +77,17 @@ def test_works_without_a_writable_numba_cache():
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             import primitives
+            assert sum("cannot cache" in str(w.message) for w in caught) == 1, [str(w.message) for w in caught]
+            # the collision checker's kernels take the same way (no second warning)
+            from planner.collision import CollisionWorld, check_trajectories
+            from scenarios.model import Circle, Obstacle, ObstacleState
         assert sum("cannot cache" in str(w.message) for w in caught) == 1, [str(w.message) for w in caught]
         p = primitives.VehicleParams.preset("bmw_320i")
         out = primitives.extended_states(np.array([[1.0, 2.0, 0.3, 20.0, 0.02]]), p, -0.8, 1, [0.0, 1.0, 9.0])
+        world = CollisionWorld([Obstacle("o", Circle(1.0), (ObstacleState(0.0, 5.0, 0.0, 0.0),))],
+                               vehicle_size=(4.5, 1.8))
+        poses = np.array([[[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]], [[0.0, 9.0, 0.0], [10.0, 9.0, 0.0]]])
+        assert check_trajectories(world, [0.0, 1.0], poses).collides.tolist() == [True, False]
         print(out.tolist())
     """)
     root = Path(__file__).resolve().parents[1]
