@@ -37,7 +37,7 @@ def main() -> None:
         world = CollisionWorld.from_scenario(scenario, exclude_ids=follower_ids(scenario))
         # the obstacle side on the plan's time grid, as the planner prepares it in its setup
         dt = float(result.trajectory[1, 0] - result.trajectory[0, 0])
-        world.time_grid(np.arange(int(np.ceil(result.trajectory[-1, 0] / dt)) + 40) * dt)
+        world.prepare(dt, result.trajectory[-1, 0] + 2.0)  # the ST path may stop a little later than the plan
         start = time.perf_counter()
         simulate_tracking(result.trajectory, scenario.vehicle, st_params)
         sim_ms.append((time.perf_counter() - start) * 1000.0)

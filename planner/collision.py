@@ -575,6 +575,11 @@ class CollisionWorld:
 
     # ----------------------------------------------------------------------------------- time-grid arrays
 
+    def prepare(self, dt: float, duration: float) -> None:
+        """Build the obstacle side of every uniform grid k * dt up to ``duration`` [s] now (the base grid that
+        their checks slice, see :meth:`time_grid`), e.g. before a time budget starts."""
+        self.time_grid(np.arange(int(math.ceil(duration / dt)) + 2) * dt)
+
     def time_grid(self, t: np.ndarray) -> _TimeGridCache:
         """Obstacle poses, presence, kink deviations and part AABBs on the grid ``t`` (cached, LRU of 64).
 
@@ -594,9 +599,8 @@ class CollisionWorld:
         else:
             step, first = uniform
             base = self._base_grids.get(step)
-            if base is None or base.poses.shape[1] < first + len(t):
-                length = min(max(first + len(t), 2 * base.poses.shape[1] if base is not None else 0, 64),
-                             max(first + len(t), max_samples))
+            if base is None or base.poses.shape[1] < first + len(t):  # grow by doubling (first + len(t) fits)
+                length = min(max(first + len(t), 2 * base.poses.shape[1] if base is not None else 0, 64), max_samples)
                 base = self._base_grids[step] = self._compute_grid(np.arange(length) * step)
             cached = _slice_grid(base, first, len(t))
         self._grid_cache[key] = cached

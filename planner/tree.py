@@ -106,14 +106,14 @@ class TreePlanner:
         # starts: up to the slowest stop of the action set, from the start or from any node (speed only falls).
         start = scenario.initial_state
         slowest_stop = start.v / (abs(max(options.actions.b_values)) * self.params.a_max)
-        self.world.time_grid(np.arange(int(math.ceil(slowest_stop / options.dt)) + 2) * options.dt)
+        self.world.prepare(options.dt, slowest_stop)
         _load_kernels(self.world, self.params, options.dt)
         self.vehicle_size = (self.params.length, self.params.width)
         actions = options.actions
         pairs = [(b, s) for b in actions.b_values for s in actions.steering if b > -1.0 or s == actions.steering[0]]
         self.action_b = np.array([b for b, _ in pairs])
         self.action_s = np.array([s for _, s in pairs], dtype=float)
-        self._duration_steps = [int(round(d / options.dt)) for d in actions.durations]
+        self._use_durations(actions.durations)
         self.spares: list[Candidate] = []
         self._reports: dict[int, tuple[Candidate, object]] = {}  # id -> (candidate kept alive, ST report)
         self._st_validation = False  # validate solutions during the search (ST parameters available)
@@ -319,7 +319,7 @@ class TreePlanner:
         owner, b, s = all_owner[ok], all_b[ok], all_s[ok]
         if b.size == 0:
             return [], [], []
-        starts = np.stack([nodes[j].state for j in owner])
+        starts = node_states[owner]
         t_stop = -starts[:, 3] / (b * self.params.a_max)
         n_samples = int(math.ceil(t_stop.max() / dt - 1e-9)) + 1
         completion = extended_states(starts, self.params, b, s, np.arange(n_samples) * dt, chords=opts.actions.chords)
