@@ -51,10 +51,6 @@ class RowParams:
         """Time to standstill [s], ``(N,)``."""
         return -self.v0 / self.a
 
-    def take(self, rows: np.ndarray) -> RowParams:
-        """The rows ``rows`` of every field."""
-        return RowParams(**{name: getattr(self, name)[rows] for name in self.__dataclass_fields__})
-
 
 @dataclass(frozen=True, eq=False)
 class PieceTable:
