@@ -22,54 +22,18 @@ import json
 import math
 import os
 import resource
-import signal
-import socket
 import statistics
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 
+from server.testing import running_server
+
 REPO = Path(__file__).resolve().parents[1]
 PRIMITIVE = {"vehicle": {"preset": "bmw_320i"}, "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 16.0, "yaw_rate": 0.0},
              "b": -0.8, "s": 1}
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def start_server(workers: int, env: dict[str, str], repo: Path = REPO) -> tuple[subprocess.Popen, str]:
-    port = _free_port()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "failsafe_cli.main", "serve", "--host", "127.0.0.1", "--port", str(port),
-         "--workers", str(workers), "--log-level", "warning"],
-        cwd=repo, env={**os.environ, **env}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        start_new_session=True)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{base}/healthz", timeout=1.0).status_code == 200:
-                return process, base
-        except httpx.TransportError:
-            time.sleep(0.1)
-    process.kill()
-    raise RuntimeError("the server did not start within 60 s")
-
-
-def stop_server(process: subprocess.Popen) -> None:
-    process.send_signal(signal.SIGINT)
-    try:
-        process.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait(timeout=10)
 
 
 class _RawConnection:
@@ -110,17 +74,40 @@ class _RawConnection:
             self.reader = self.writer = None
 
 
+class _Tally:
+    """What the clients of one case saw: latencies [ms], statuses, the terminations of fail-safe answers and
+    transport errors."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.latencies: list[float] = []
+        self.statuses: dict[int, int] = {}
+        self.terminations: dict[str, int] = {}
+        self.errors = 0
+
+    def answer(self, started: float, status: int, body: bytes) -> None:
+        """An answer to a request sent at ``started`` (time.perf_counter)."""
+        self.latencies.append((time.perf_counter() - started) * 1000.0)
+        self.statuses[status] = self.statuses.get(status, 0) + 1
+        if self.path == "/v1/fail-safe" and status == 200:
+            termination = json.loads(body)["termination"]
+            self.terminations[termination] = self.terminations.get(termination, 0) + 1
+
+    def summary(self, clients: int, elapsed: float) -> dict:
+        lat = np.array(self.latencies) if self.latencies else np.array([math.nan])
+        return {"path": self.path, "clients": clients, "seconds": round(elapsed, 2), "requests": len(self.latencies),
+                "rps": round(len(self.latencies) / elapsed, 1), "p50_ms": round(float(np.percentile(lat, 50)), 1),
+                "p99_ms": round(float(np.percentile(lat, 99)), 1), "max_ms": round(float(lat.max()), 1),
+                "statuses": self.statuses, "transport_errors": self.errors, "terminations": self.terminations}
+
+
 async def load_raw(base: str, path: str, body: dict, clients: int, seconds: float) -> dict:
     """Like :func:`load`, with :class:`_RawConnection` clients (much less client CPU per request)."""
-    latencies: list[float] = []
-    statuses: dict[int, int] = {}
-    terminations: dict[str, int] = {}
-    errors = 0
+    tally = _Tally(path)
     payload = json.dumps(body).encode()
     stop_at = time.monotonic() + seconds
 
     async def one_client() -> None:
-        nonlocal errors
         connection = _RawConnection(base, path, payload)
         try:
             while time.monotonic() < stop_at:
@@ -128,60 +115,39 @@ async def load_raw(base: str, path: str, body: dict, clients: int, seconds: floa
                 try:
                     status, answer = await asyncio.wait_for(connection.post(), timeout=30.0)
                 except (OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, TimeoutError):
-                    errors += 1
+                    tally.errors += 1
                     await connection.close()
                     continue
-                latencies.append((time.perf_counter() - started) * 1000.0)
-                statuses[status] = statuses.get(status, 0) + 1
-                if path == "/v1/fail-safe" and status == 200:
-                    termination = json.loads(answer)["termination"]
-                    terminations[termination] = terminations.get(termination, 0) + 1
+                tally.answer(started, status, answer)
         finally:
             await connection.close()
 
     began = time.monotonic()
     await asyncio.gather(*(one_client() for _ in range(clients)))
-    return _summary(path, clients, time.monotonic() - began, latencies, statuses, errors, terminations)
-
-
-def _summary(path: str, clients: int, elapsed: float, latencies: list[float], statuses: dict[int, int],
-             errors: int, terminations: dict[str, int]) -> dict:
-    lat = np.array(latencies) if latencies else np.array([math.nan])
-    return {"path": path, "clients": clients, "seconds": round(elapsed, 2), "requests": len(latencies),
-            "rps": round(len(latencies) / elapsed, 1), "p50_ms": round(float(np.percentile(lat, 50)), 1),
-            "p99_ms": round(float(np.percentile(lat, 99)), 1), "max_ms": round(float(lat.max()), 1),
-            "statuses": statuses, "transport_errors": errors, "terminations": terminations}
+    return tally.summary(clients, time.monotonic() - began)
 
 
 async def load(base: str, path: str, body: dict, clients: int, seconds: float) -> dict:
     """``clients`` closed-loop clients posting ``body`` for ``seconds``; latencies [ms] and outcomes."""
-    latencies: list[float] = []
-    statuses: dict[int, int] = {}
-    terminations: dict[str, int] = {}
-    errors = 0
+    tally = _Tally(path)
     payload = json.dumps(body).encode()
     stop_at = time.monotonic() + seconds
     limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
     async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=limits) as client:
         async def one_client() -> None:
-            nonlocal errors
             while time.monotonic() < stop_at:
                 started = time.perf_counter()
                 try:
                     response = await client.post(path, content=payload, headers={"content-type": "application/json"})
                 except httpx.HTTPError:
-                    errors += 1
+                    tally.errors += 1
                     continue
-                latencies.append((time.perf_counter() - started) * 1000.0)
-                statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
-                if path == "/v1/fail-safe" and response.status_code == 200:
-                    termination = response.json()["termination"]
-                    terminations[termination] = terminations.get(termination, 0) + 1
+                tally.answer(started, response.status_code, response.content)
 
         began = time.monotonic()
         await asyncio.gather(*(one_client() for _ in range(clients)))
         elapsed = time.monotonic() - began
-    return _summary(path, clients, elapsed, latencies, statuses, errors, terminations)
+    return tally.summary(clients, elapsed)
 
 
 def _cpu_s() -> float:
@@ -238,15 +204,12 @@ def main(argv: list[str] | None = None) -> None:
     results: dict[tuple[str, str], list[dict]] = {}
     for run in range(args.repeat):
         for server, repo in servers.items():
-            process, base = start_server(args.workers, {"FAILSAFE_API_KEY": ""}, repo)
-            try:
+            with running_server({"FAILSAFE_API_KEY": ""}, workers=args.workers, cwd=repo) as base:
                 for name, (path, body) in cases.items():
                     result = run_case(base, path, body, args)
                     results.setdefault((server, name), []).append(result)
                     if args.repeat > 1:
                         print(f"  run {run + 1} {server:8s} " + _line(name, result, args), flush=True)
-            finally:
-                stop_server(process)
     print(f"medians of {args.repeat} run(s):" if args.repeat > 1 else "results:")
     for (server, name), runs in results.items():
         merged = {key: statistics.median(r[key] for r in runs)

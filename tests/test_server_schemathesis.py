@@ -21,7 +21,8 @@ from schemathesis.specs.openapi.checks import (
     response_schema_conformance,
     status_code_conformance,
 )
-from test_server_support import running_server
+
+from server.testing import running_server
 
 SEED = 20240613
 EXAMPLES = {GenerationMode.POSITIVE: 1200, GenerationMode.NEGATIVE: 600}

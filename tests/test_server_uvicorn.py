@@ -8,11 +8,11 @@ from concurrent.futures import ThreadPoolExecutor
 import httpx
 import numpy as np
 import pytest
-from test_server_support import running_server
 from typer.testing import CliRunner
 
 from failsafe_cli.main import app as cli
 from scenarios import library_paths
+from server.testing import running_server
 
 LIBRARY = sorted(library_paths())
 

@@ -1,4 +1,13 @@
-"""Helpers for the server tests (no tests here): a real uvicorn process on a loopback port."""
+"""A real ``failsafe serve`` (uvicorn and its worker pool) on a loopback port, for tests and benchmarks.
+
+    from server.testing import running_server
+
+    with running_server(workers=2) as base:   # e.g. "http://127.0.0.1:40123"
+        ...                                   # POST to f"{base}/v1/fail-safe"
+
+The server runs in its own process group; it is stopped with SIGINT (uvicorn's graceful shutdown), then
+killed if it does not stop within 20 s.
+"""
 
 from __future__ import annotations
 
@@ -9,13 +18,12 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
-
-REPO = Path(__file__).resolve().parents[1]
-STARTUP_TIMEOUT_S = 60.0
+STARTUP_TIMEOUT_S = 60.0  # [s] for /healthz to answer (a cold numba cache compiles the kernels first)
 
 
 def free_port() -> int:
@@ -25,28 +33,34 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
+def _healthy(base: str) -> bool:
+    try:
+        with urllib.request.urlopen(f"{base}/healthz", timeout=1.0) as answer:
+            return answer.status == 200
+    except (urllib.error.URLError, OSError):
+        return False
+
+
 @contextlib.contextmanager
-def running_server(env: dict[str, str] | None = None, workers: int = 2,
-                   log_path: Path | None = None) -> Iterator[str]:
-    """Run ``failsafe serve`` on 127.0.0.1 in a subprocess; yield its base URL; stop it (bounded waits)."""
+def running_server(env: dict[str, str] | None = None, workers: int = 2, log_path: Path | None = None,
+                   cwd: Path | None = None) -> Iterator[str]:
+    """Run ``failsafe serve`` on 127.0.0.1 in a subprocess; yield its base URL; stop it (bounded waits).
+
+    ``env`` is added to this process's environment (e.g. ``FAILSAFE_*`` settings); ``log_path`` receives the
+    server's output (discarded otherwise); ``cwd`` is where ``python -m failsafe_cli.main`` runs, so another
+    checkout's code is served when it is given (the benchmark's baseline)."""
     port = free_port()
     environment = {**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"}
     command = [sys.executable, "-m", "failsafe_cli.main", "serve", "--host", "127.0.0.1", "--port", str(port),
                "--workers", str(workers), "--log-level", "warning"]
     log = open(log_path, "wb") if log_path else subprocess.DEVNULL  # noqa: SIM115
-    process = subprocess.Popen(command, cwd=REPO, env=environment, stdout=log, stderr=log,
-                               start_new_session=True)
+    process = subprocess.Popen(command, cwd=cwd, env=environment, stdout=log, stderr=log, start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        while True:
+        while not _healthy(base):
             if process.poll() is not None:
                 raise RuntimeError(f"the server exited with {process.returncode} before it answered")
-            try:
-                if httpx.get(f"{base}/healthz", timeout=1.0).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the server did not answer /healthz within {STARTUP_TIMEOUT_S} s")
             time.sleep(0.1)
