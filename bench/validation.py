@@ -1,9 +1,9 @@
 """ST validation benchmark: time per trajectory and the share of planner results that pass.
 
 Plans the scenario library and a seeded generated set (validation off), then validates every collision-free
-plan with the CommonRoad ST model, timing the simulation alone and the whole check (with the collision check
-of the ST path against a prebuilt world). Target: <= 10 ms for a 3 s trajectory; >= 99 % of collision-free
-results pass.
+plan with the CommonRoad ST model, timing the simulation alone (compiled, and the same loop interpreted with
+vehiclemodels' functions as they are: the baseline) and the whole check (with the collision check of the ST path
+against a prebuilt world). Target: <= 10 ms for a 3 s trajectory; >= 99 % of collision-free results pass.
 
     .venv/bin/python -m bench.validation [--generated 200] [--budget-ms 100]
 """
@@ -28,7 +28,7 @@ def main() -> None:
     args = parser.parse_args()
 
     scenarios = list(load_library().values()) + generate_scenarios(seed=2026, count=args.generated)
-    sim_ms, total_ms, durations, passed, failures = [], [], [], [], []
+    sim_ms, interpreted_ms, total_ms, durations, passed, failures = [], [], [], [], [], []
     for scenario in scenarios:
         result = plan(scenario, budget_ms=args.budget_ms, validate=False)
         if result.status is not PlanStatus.COLLISION_FREE or len(result.trajectory) < 2:
@@ -42,6 +42,9 @@ def main() -> None:
         simulate_tracking(result.trajectory, scenario.vehicle, st_params)
         sim_ms.append((time.perf_counter() - start) * 1000.0)
         start = time.perf_counter()
+        simulate_tracking(result.trajectory, scenario.vehicle, st_params, compiled=False)
+        interpreted_ms.append((time.perf_counter() - start) * 1000.0)
+        start = time.perf_counter()
         report = validate_trajectory(scenario, result, world=world)
         total_ms.append((time.perf_counter() - start) * 1000.0)
         durations.append(float(result.trajectory[-1, 0]))
@@ -51,11 +54,17 @@ def main() -> None:
 
     durations_a = np.array(durations)
     per_3s_sim = np.array(sim_ms) / durations_a * 3.0
+    per_3s_interpreted = np.array(interpreted_ms) / durations_a * 3.0
+    curved = np.array(interpreted_ms) > 10 * np.array(sim_ms).min()  # straight plans skip the integration
     per_3s_total = np.array(total_ms) / durations_a * 3.0
     print(f"validated {len(passed)} collision-free plans ({len(scenarios)} scenarios, budget {args.budget_ms} ms)")
     print(f"trajectory duration: median {statistics.median(durations):.2f} s, max {max(durations):.2f} s")
     print(f"ST simulation:    median {statistics.median(sim_ms):.2f} ms per trajectory, "
           f"{np.median(per_3s_sim):.2f} ms per 3 s of trajectory")
+    print(f"  interpreted:    median {statistics.median(interpreted_ms):.2f} ms per trajectory, "
+          f"{np.median(per_3s_interpreted):.2f} ms per 3 s; compiled x{np.median(per_3s_interpreted / per_3s_sim):.1f} "
+          f"faster (median ratio per plan; curved plans only: "
+          f"x{np.median(per_3s_interpreted[curved] / per_3s_sim[curved]):.1f})")
     print(f"whole validation: median {statistics.median(total_ms):.2f} ms per trajectory, "
           f"{np.median(per_3s_total):.2f} ms per 3 s (incl. the collision check of the ST path)")
     print(f"pass rate of plans made without validation: {100.0 * sum(passed) / max(1, len(passed)):.1f} % "

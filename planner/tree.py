@@ -59,7 +59,7 @@ MIN_CHILD_SPEED = 0.5  # [m/s]: below this a further branch cannot change the ou
 MAX_VALIDATION_CANDIDATES = 8  # next-best clear candidates tried when the best one fails ST validation
 EXPANSION_BATCH = 4  # nodes expanded together (same t0): one evaluation and one collision check for all
 EXPANSION_SCAN = 16  # how deep into the open list the batch may reach
-VALIDATION_MS_PER_S = 3.0  # [ms per s of trajectory]: ST simulation cost measured by bench/validation.py
+VALIDATION_MS_PER_S = 1.5  # [ms per s of trajectory]: ST validation, ~2.5x bench/validation.py's median
 RESERVE_FACTOR = 1.25  # iterations vary: keep back a quarter more than the slowest one so far
 RESULT_ASSEMBLY_MS = 1.5  # [ms] building the result after the search (measured: median 0.4, p90 0.7 ms)
 
@@ -117,11 +117,12 @@ class TreePlanner:
         self.spares: list[Candidate] = []
         self._reports: dict[int, tuple[Candidate, object]] = {}  # id -> (candidate kept alive, ST report)
         self._st_validation = False  # validate solutions during the search (ST parameters available)
-        if options.validate:  # load the ST parameters now (once per process, ~0.1 s), not inside the budget
-            from .validation import ValidationError, st_parameters_for
+        if options.validate:  # load the ST parameters and model now (once per process, ~0.4 s), not in the budget
+            from .validation import ValidationError, load_compiled_model, st_parameters_for
 
             try:
                 st_parameters_for(self.params, getattr(scenario, "vehicle_preset", None))
+                load_compiled_model()
                 self._st_validation = True
             except ValidationError:
                 pass  # a custom vehicle: validation will say so in the result

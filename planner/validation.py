@@ -38,12 +38,18 @@ from __future__ import annotations
 
 import functools
 import math
+import types
+import warnings
+from collections import namedtuple
 from dataclasses import asdict, dataclass
 
 import numpy as np
 from vehiclemodels.parameters_vehicle1 import parameters_vehicle1
 from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
 from vehiclemodels.parameters_vehicle3 import parameters_vehicle3
+from vehiclemodels.utils.acceleration_constraints import acceleration_constraints
+from vehiclemodels.utils.steering_constraints import steering_constraints
+from vehiclemodels.utils.vehicle_dynamics_ks_cog import vehicle_dynamics_ks_cog
 from vehiclemodels.vehicle_dynamics_st import vehicle_dynamics_st
 
 from primitives import VehicleParams
@@ -159,29 +165,42 @@ def _stiffness_rate(p) -> float:
 # ------------------------------------------------------------------------------------------- simulation
 
 
-def _rk4_step(x: list[float], u: list[float], p, h: float) -> list[float]:
-    k1 = vehicle_dynamics_st(x, u, p)
-    k2 = vehicle_dynamics_st([xi + 0.5 * h * ki for xi, ki in zip(x, k1, strict=True)], u, p)
-    k3 = vehicle_dynamics_st([xi + 0.5 * h * ki for xi, ki in zip(x, k2, strict=True)], u, p)
-    k4 = vehicle_dynamics_st([xi + h * ki for xi, ki in zip(x, k3, strict=True)], u, p)
-    return [xi + h / 6.0 * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)]
+def _rk4(x: np.ndarray, u: np.ndarray, p, h: float) -> np.ndarray:
+    """One classical Runge-Kutta 4 step of the ST model (``_st_rhs``) over ``h`` [s]."""
+    k1 = _st_rhs(x, u, p)
+    xs = np.empty(7)
+    for i in range(7):
+        xs[i] = x[i] + 0.5 * h * k1[i]
+    k2 = _st_rhs(xs, u, p)
+    for i in range(7):
+        xs[i] = x[i] + 0.5 * h * k2[i]
+    k3 = _st_rhs(xs, u, p)
+    for i in range(7):
+        xs[i] = x[i] + h * k3[i]
+    k4 = _st_rhs(xs, u, p)
+    out = np.empty(7)
+    for i in range(7):
+        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return out
 
 
-def simulate_st(x0, inputs, duration: float, p, *, step: float = 0.01) -> np.ndarray:
+def simulate_st(x0, inputs, duration: float, p, *, step: float = 0.01, compiled: bool = True) -> np.ndarray:
     """Integrate ``vehicle_dynamics_st`` from ``x0`` with constant ``inputs`` [steer rate, acceleration] for
     ``duration`` [s]; returns the ``(7,)`` end state.  (The bare model, without the controller or the cut at
     v = 0: for reproducing vehiclemodels' own examples.)"""
-    x = [float(v) for v in x0]
-    u = [float(v) for v in inputs]
+    kernels = _kernels(compiled)
+    x = np.array(x0, dtype=float)
+    u = np.array(inputs, dtype=float)
+    record = kernels.parameters(p)
     rate = _stiffness_rate(p)
     t = 0.0
     while t < duration - 1e-12:
         h = min(step, duration - t)
         if abs(x[3]) >= 0.1:  # dynamic branch: stiff like rate / v
             h = min(h, 2.0 * abs(x[3]) / rate)
-        x = _rk4_step(x, u, p, h)
+        x = kernels.rk4(x, u, record, h)
         t += h
-    return np.array(x)
+    return x
 
 
 def _reference(trajectory: np.ndarray, wheelbase: float):
@@ -244,77 +263,188 @@ def _straight_tracking(trajectory: np.ndarray) -> np.ndarray:
     return rows
 
 
-def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params, *, control_dt: float = 0.02,
-                      gains: ControllerGains = ControllerGains(), abort_lateral: float = math.inf) -> np.ndarray:
-    """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model; returns (M, 9) rows of
-    t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still
-    (or at the first step whose lateral error exceeds ``abort_lateral`` [m]: a plan that fails needs no more)."""
-    if not np.any(trajectory[:, 5]):
-        return _straight_tracking(trajectory)
-    t_ref, x_ref, y_ref, psi_ref, v_ref, delta_kin = _reference(trajectory, vehicle.wheelbase)
-    # planned acceleration per sample interval (exact for constant-acceleration primitives)
-    accel = np.diff(trajectory[:, 4]) / np.diff(trajectory[:, 0])
-    delta_ref = _steady_state_steering(v_ref, delta_kin / vehicle.wheelbase, np.append(accel, accel[-1]),
-                                       st_params, vehicle.wheelbase)
-    t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref = (arr.tolist() for arr in
-                                                      (t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref))
-    a_ref = accel.tolist()
-    yaw_ref = trajectory[:, 5].tolist()
-    n = len(t_ref)
-    t_end = t_ref[-1]
-    dt_ref = t_ref[1] - t_ref[0]
-    v_delta_max = st_params.steering.v_max
-    rate = _stiffness_rate(st_params)
+def _wrap_angle(angle: float) -> float:
+    """``angle`` [rad] wrapped into [-pi, pi)."""
+    return angle - math.tau * math.floor(angle / math.tau + 0.5)
 
-    def ref_at(t: float):
-        # uniform samples except a shorter last interval that ends exactly at the stop
-        i = min(max(int((t - t_ref[0]) / dt_ref), 0), n - 2)
-        if t > t_ref[i + 1]:
-            i = min(i + 1, n - 2)
-        j = i + 1
-        f = min(max((t - t_ref[i]) / (t_ref[j] - t_ref[i]), 0.0), 1.0)
-        dpsi = math.remainder(psi_ref[j] - psi_ref[i], math.tau)
-        return (x_ref[i] + f * (x_ref[j] - x_ref[i]), y_ref[i] + f * (y_ref[j] - y_ref[i]), psi_ref[i] + f * dpsi,
-                v_ref[i] + f * (v_ref[j] - v_ref[i]), delta_ref[i] + f * (delta_ref[j] - delta_ref[i]), a_ref[i],
-                yaw_ref[i] + f * (yaw_ref[j] - yaw_ref[i]))
 
-    start = trajectory[0]
-    steering0 = _initial_steering(start[4], start[5], a_ref[0], st_params, vehicle.wheelbase)
-    state = [start[1], start[2], steering0, start[4], start[3], start[5], 0.0]
-    rows = []
-    t = t_ref[0]
+def _ref_at(t: float, ref: np.ndarray, dt_ref: float):
+    """The plan at time ``t`` [s], linear between its samples (rows of ``ref``: t, x, y, psi, v, delta_ref, a,
+    yaw_rate; uniform samples except a shorter last interval that ends exactly at the stop)."""
+    n = ref.shape[1]
+    i = min(max(int((t - ref[0, 0]) / dt_ref), 0), n - 2)
+    if t > ref[0, i + 1]:
+        i = min(i + 1, n - 2)
+    j = i + 1
+    f = min(max((t - ref[0, i]) / (ref[0, j] - ref[0, i]), 0.0), 1.0)
+    dpsi = _wrap_angle(ref[3, j] - ref[3, i])
+    return (ref[1, i] + f * (ref[1, j] - ref[1, i]), ref[2, i] + f * (ref[2, j] - ref[2, i]), ref[3, i] + f * dpsi,
+            ref[4, i] + f * (ref[4, j] - ref[4, i]), ref[5, i] + f * (ref[5, j] - ref[5, i]), ref[6, i],
+            ref[7, i] + f * (ref[7, j] - ref[7, i]))
+
+
+def _track(ref: np.ndarray, x0: np.ndarray, p, control_dt: float, gains: np.ndarray, wheelbase: float,
+           v_delta_max: float, rate: float, abort_lateral: float) -> np.ndarray:
+    """The tracking loop of :func:`simulate_tracking` (rows as there); ``gains`` = preview, min_look_ahead,
+    steering, speed, yaw_damping of :class:`ControllerGains`."""
+    preview, min_look_ahead, k_steering, k_speed, k_yaw = gains[0], gains[1], gains[2], gains[3], gains[4]
+    n = ref.shape[1]
+    t_end = ref[0, n - 1]
+    dt_ref = ref[0, 1] - ref[0, 0]
+    max_rows = int((t_end + 5.0 - ref[0, 0]) / control_dt) + 3
+    rows = np.empty((max_rows, 9))
+    state = x0.copy()
+    u = np.empty(2)
+    count = 0
+    t = ref[0, 0]
     while True:
-        xr, yr, pr, vr, dr, ar, rr = ref_at(t)
+        xr, yr, pr, vr, dr, ar, rr = _ref_at(t, ref, dt_ref)
         dx, dy = state[0] - xr, state[1] - yr
         e_lat = -math.sin(pr) * dx + math.cos(pr) * dy
-        e_psi = math.remainder(state[4] - pr, math.tau)
-        rows.append((t, state[0], state[1], state[4], state[3], state[5], state[6], e_lat, e_psi))
-        if state[3] <= 0.0 or t > t_end + 5.0 or abs(e_lat) > abort_lateral:
+        e_psi = _wrap_angle(state[4] - pr)
+        rows[count, 0] = t
+        rows[count, 1] = state[0]
+        rows[count, 2] = state[1]
+        rows[count, 3] = state[4]
+        rows[count, 4] = state[3]
+        rows[count, 5] = state[5]
+        rows[count, 6] = state[6]
+        rows[count, 7] = e_lat
+        rows[count, 8] = e_psi
+        count += 1
+        if state[3] <= 0.0 or t > t_end + 5.0 or abs(e_lat) > abort_lateral or count == max_rows:
             break
         h = control_dt
-        dr_next = ref_at(t + h)[4]
+        dr_next = _ref_at(t + h, ref, dt_ref)[4]
         # preview (pure-pursuit-like) feedback: steer the look-ahead point, v * preview ahead, onto the path
-        look_ahead = max(gains.min_look_ahead, state[3] * gains.preview)
+        look_ahead = max(min_look_ahead, state[3] * preview)
         course_error = e_psi + state[6]  # the ST vehicle moves along psi + beta, not psi
         offset = e_lat + look_ahead * math.sin(course_error)
-        target = dr - vehicle.wheelbase * 2.0 * offset / (look_ahead * look_ahead)
-        target -= gains.yaw_damping * vehicle.wheelbase * (state[5] - rr) / max(state[3], 1.0)
-        steer_rate = (dr_next - dr) / h + gains.steering * (target - state[2])
-        steer_rate = max(-v_delta_max, min(v_delta_max, steer_rate))
-        accel = ar + gains.speed * (vr - state[3])
-        if accel < 0.0:  # cut at v = 0: stop exactly instead of driving into reverse
-            h = min(h, state[3] / -accel)
+        target = dr - wheelbase * 2.0 * offset / (look_ahead * look_ahead)
+        target -= k_yaw * wheelbase * (state[5] - rr) / max(state[3], 1.0)
+        steer_rate = (dr_next - dr) / h + k_steering * (target - state[2])
+        u[0] = max(-v_delta_max, min(v_delta_max, steer_rate))
+        u[1] = ar + k_speed * (vr - state[3])
+        if u[1] < 0.0:  # cut at v = 0: stop exactly instead of driving into reverse
+            h = min(h, state[3] / -u[1])
         remaining = h
         while remaining > 1e-12:
             sub = remaining
             if state[3] >= 0.1:
                 sub = min(sub, 2.0 * state[3] / rate)
-            state = _rk4_step(state, [steer_rate, accel], st_params, sub)
+            state = _rk4(state, u, p, sub)
             remaining -= sub
-        if accel < 0.0 and h < control_dt:
+        if u[1] < 0.0 and h < control_dt:
             state[3] = 0.0
         t += h
-    return np.array(rows)
+    return rows[:count]
+
+
+def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params, *, control_dt: float = 0.02,
+                      gains: ControllerGains = ControllerGains(), abort_lateral: float = math.inf,
+                      compiled: bool = True) -> np.ndarray:
+    """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model; returns (M, 9) rows of
+    t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still
+    (or at the first step whose lateral error exceeds ``abort_lateral`` [m]: a plan that fails needs no more).
+
+    ``compiled=False`` runs the same loop in the interpreter with vehiclemodels' functions as they are (the
+    check of the compiled run, and the baseline of bench.validation)."""
+    if not np.any(trajectory[:, 5]):
+        return _straight_tracking(trajectory)
+    kernels = _kernels(compiled)
+    t_ref, x_ref, y_ref, psi_ref, v_ref, delta_kin = _reference(trajectory, vehicle.wheelbase)
+    # planned acceleration per sample interval (exact for constant-acceleration primitives)
+    accel = np.diff(trajectory[:, 4]) / np.diff(trajectory[:, 0])
+    accel = np.append(accel, accel[-1])
+    delta_ref = _steady_state_steering(v_ref, delta_kin / vehicle.wheelbase, accel, st_params, vehicle.wheelbase)
+    ref = np.ascontiguousarray(np.stack([t_ref, x_ref, y_ref, psi_ref, v_ref, delta_ref, accel, trajectory[:, 5]]))
+    start = trajectory[0]
+    steering0 = _initial_steering(start[4], start[5], accel[0], st_params, vehicle.wheelbase)
+    x0 = np.array([start[1], start[2], steering0, start[4], start[3], start[5], 0.0])
+    gain_values = np.array([gains.preview, gains.min_look_ahead, gains.steering, gains.speed, gains.yaw_damping],
+                           dtype=float)
+    return kernels.track(ref, x0, kernels.parameters(st_params), float(control_dt), gain_values,
+                         float(vehicle.wheelbase), float(st_params.steering.v_max), _stiffness_rate(st_params),
+                         float(abort_lateral))
+
+
+# ------------------------------------------------------------------------------------------- compiled kernels
+
+# The ST model's right-hand side as the plain functions call it: vehiclemodels' own function.  The compiled
+# kernels are the same functions with this name (and the helpers they call) bound to numba-compiled versions.
+_st_rhs = vehicle_dynamics_st
+
+_Tire = namedtuple("_Tire", "p_dy1 p_ky1")
+_Steering = namedtuple("_Steering", "min max v_min v_max")
+_Longitudinal = namedtuple("_Longitudinal", "v_min v_max v_switch a_max")
+_STRecord = namedtuple("_STRecord", "a b h_s m I_z tire steering longitudinal")
+
+
+def _st_record(p) -> _STRecord:
+    """The fields of a vehiclemodels parameter object that the ST model reads, as a record numba can pass."""
+    return _STRecord(float(p.a), float(p.b), float(p.h_s), float(p.m), float(p.I_z),
+                     _Tire(float(p.tire.p_dy1), float(p.tire.p_ky1)),
+                     _Steering(*(float(getattr(p.steering, f)) for f in _Steering._fields)),
+                     _Longitudinal(*(float(getattr(p.longitudinal, f)) for f in _Longitudinal._fields)))
+
+
+def _rebind(func, **names):
+    """``func`` (its own code) with the global names in ``names`` bound to other objects."""
+    namespace = {**func.__globals__, **names}
+    return types.FunctionType(func.__code__, namespace, func.__name__, func.__defaults__, func.__closure__)
+
+
+@dataclass(frozen=True)
+class _Kernels:
+    track: object
+    rk4: object
+    rhs: object  # the ST model's right-hand side (x, u, parameters) -> list of 7 derivatives
+    parameters: object  # vehiclemodels parameter object -> what ``track`` and ``rk4`` take
+
+
+_INTERPRETED = _Kernels(_track, _rk4, vehicle_dynamics_st, lambda p: p)
+
+
+@functools.cache
+def _compiled_kernels() -> _Kernels:
+    """vehiclemodels' ST model (vehicle_dynamics_st, the kinematic model it switches to below 0.1 m/s and the
+    input constraints), compiled from its own code by numba, and the tracking loop around it (about 0.2 us per
+    model call against ~4 us interpreted).  Loads from numba's cache (or compiles, once per machine) on the
+    first call; falls back to the interpreter, with one warning, when numba cannot compile vehiclemodels."""
+    from primitives.compiled import njit
+
+    try:
+        steering = njit()(steering_constraints)
+        acceleration = njit()(acceleration_constraints)
+        kinematic = njit()(_rebind(vehicle_dynamics_ks_cog, steering_constraints=steering,
+                                   acceleration_constraints=acceleration))
+        rhs = njit()(_rebind(vehicle_dynamics_st, steering_constraints=steering,
+                             acceleration_constraints=acceleration, vehicle_dynamics_ks_cog=kinematic))
+        wrap = njit()(_wrap_angle)
+        rk4 = njit()(_rebind(_rk4, _st_rhs=rhs))
+        ref_at = njit()(_rebind(_ref_at, _wrap_angle=wrap))
+        track = njit()(_rebind(_track, _rk4=rk4, _ref_at=ref_at, _wrap_angle=wrap))
+        kernels = _Kernels(track, rk4, rhs, _st_record)
+        # compile (or load) now, on a tiny curved plan, so that an incompatible vehiclemodels shows here
+        p = _st_record(_commonroad_vehicle("bmw_320i"))
+        ref = np.array([[0.0, 0.1], [0.0, 1.0], [0.0, 0.0], [0.0, 0.01], [10.0, 9.0], [0.0, 0.0], [-10.0, -10.0],
+                        [0.1, 0.1]])
+        track(ref, np.array([0.0, 0.0, 0.0, 10.0, 0.0, 0.1, 0.0]), p, 0.02, np.ones(5), 2.5, 0.4, 100.0, math.inf)
+        return kernels
+    except Exception as error:  # numba's errors have no common base; any of them means: run interpreted
+        warnings.warn(f"failsafe: numba cannot compile the ST model of vehiclemodels ({type(error).__name__}: "
+                      f"{str(error).splitlines()[0] if str(error) else ''}); validating with the interpreted "
+                      f"model (about 20x slower)", RuntimeWarning, stacklevel=2)
+        return _INTERPRETED
+
+
+def _kernels(compiled: bool) -> _Kernels:
+    return _compiled_kernels() if compiled else _INTERPRETED
+
+
+def load_compiled_model() -> bool:
+    """Load (or compile) the compiled ST model now, outside any time budget; True when compiled."""
+    return _compiled_kernels() is not _INTERPRETED
 
 
 # ------------------------------------------------------------------------------------------- validation

@@ -61,6 +61,61 @@ def test_st_integration_matches_scipy_at_speed():
     assert np.allclose(ours, reference, atol=2e-6)
 
 
+def _st_inputs_across_the_space(rng, count: int):
+    """States and inputs over the whole ST input space: both branches (|v| < 0.1 m/s kinematic), reversing,
+    steering angles and rates beyond the limits, accelerations beyond a_max and at the speed limits."""
+    x = np.column_stack([rng.uniform(-50, 50, count), rng.uniform(-50, 50, count), rng.uniform(-1.2, 1.2, count),
+                         rng.choice([rng.uniform(-14, 52, count), rng.uniform(-0.1, 0.1, count)], axis=0),
+                         rng.uniform(-4, 4, count), rng.uniform(-2, 2, count), rng.uniform(-0.5, 0.5, count)])
+    x[:8, 3] = [0.0, 0.1, -0.1, 0.0999, 7.319, 50.8, -13.9, 60.0]  # the branch switch, v_switch, the limits
+    x[:4, 2] = [1.066, -1.066, 1.2, -1.2]
+    u = np.column_stack([rng.uniform(-0.6, 0.6, count), rng.uniform(-15, 15, count)])
+    u[:6] = [[0.4, 0.0], [-0.4, -11.5], [0.0, 11.5], [0.5, -20.0], [-0.5, 20.0], [0.0, 0.0]]
+    return x, u
+
+
+@pytest.mark.parametrize("vehicle", ["ford_escort", "bmw_320i", "vw_vanagon"])
+def test_compiled_st_model_is_vehiclemodels_own(vehicle):
+    """The compiled right-hand side the validation integrates against vehiclemodels' function itself."""
+    from planner.validation import _compiled_kernels
+
+    kernels = _compiled_kernels()
+    assert kernels.rhs is not st_dynamics
+    p = commonroad_vehicle(vehicle)
+    record = kernels.parameters(p)
+    x, u = _st_inputs_across_the_space(np.random.default_rng(11), 2000)
+    for xi, ui in zip(x, u, strict=True):
+        expected = st_dynamics(xi.tolist(), ui.tolist(), p)
+        assert np.allclose(kernels.rhs(xi, ui, record), expected, rtol=1e-13, atol=1e-13), (xi, ui)
+
+
+def test_compiled_tracking_is_the_interpreted_loop():
+    """simulate_tracking's compiled loop against the same loop run by the interpreter on vehiclemodels' own
+    functions, on plans of every primitive type, a failing plan and an aborted run."""
+    found = _primitives_of_every_type(np.random.default_rng(3), per_type=1, v_range=(3.0, 25.0))
+    plans = [_trajectory(group[0]) for group in found.values()] + [_curvature_jump(1.0 / BMW.r_turn)]
+    p = st_parameters_for(BMW)
+    for trajectory in plans:
+        for abort in (math.inf, 0.3):
+            compiled = simulate_tracking(trajectory, BMW, p, abort_lateral=abort)
+            interpreted = simulate_tracking(trajectory, BMW, p, abort_lateral=abort, compiled=False)
+            assert compiled.shape == interpreted.shape
+            assert np.allclose(compiled, interpreted, rtol=1e-9, atol=1e-9)
+
+
+def test_validation_falls_back_to_the_interpreter_when_numba_cannot_compile(monkeypatch):
+    import primitives.compiled
+    from planner import validation
+
+    def refuse(**options):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(primitives.compiled, "njit", refuse)
+    with pytest.warns(RuntimeWarning, match="cannot compile the ST model"):
+        kernels = validation._compiled_kernels.__wrapped__()
+    assert kernels is validation._INTERPRETED
+
+
 # --- tracking -----------------------------------------------------------------------------------------------------
 
 
