@@ -7,7 +7,7 @@ from dataclasses import replace
 from typing import Any
 
 from .options import PlanOptions
-from .result import Budget, PlanResult
+from .result import Budget, PlanResult, collection_paused
 from .tree import TreePlanner
 
 
@@ -27,9 +27,11 @@ def plan(scenario, options: PlanOptions | None = None, **kwargs: Any) -> PlanRes
     if options.planner == "ompl":
         from .ompl_backend import solve_with_ompl
 
-        return solve_with_ompl(scenario, options, budget)
+        with collection_paused():  # the parent's part: waiting for the worker's reply and unpickling it
+            return solve_with_ompl(scenario, options, budget)
     started = time.perf_counter()
     planner = TreePlanner(scenario, options)  # builds the collision world: per scenario, outside the budget
     setup_ms = (time.perf_counter() - started) * 1000.0
-    result = planner.solve(budget)
+    with collection_paused():
+        result = planner.solve(budget)
     return replace(result, timing_ms={"setup": setup_ms, **result.timing_ms})

@@ -83,7 +83,7 @@ from typing import Any
 import numpy as np
 
 from .options import PlanOptions
-from .result import Budget, PlanResult, PlanStatus, Termination
+from .result import Budget, PlanResult, PlanStatus, Termination, collection_paused
 from .tree import COST_TIE, TreePlanner, impact_key
 
 HARD_TIMEOUT_MARGIN_S = 0.25
@@ -293,7 +293,8 @@ def _worker_main(requests: Connection, replies: Connection, seed: int) -> None:
         except (EOFError, OSError):
             return
         try:
-            result = _OmplSearch(scenario, options).solve(deadline)
+            with collection_paused():
+                result = _OmplSearch(scenario, options).solve(deadline)
             if "validation" in result.timing_ms and result.validation is not None:
                 _VALIDATION_SECONDS.add(result.timing_ms["validation"] / 1000.0)
             reply = ("ok", result)

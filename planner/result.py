@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -55,6 +57,20 @@ class Budget:
 
     def elapsed_ms(self) -> float:
         return (time.perf_counter() - self._started) * 1000.0
+
+
+@contextlib.contextmanager
+def collection_paused():
+    """No cyclic garbage collection inside a budget: a full collection in a long-running process takes tens of
+    milliseconds (33 ms measured in one process after 300 plans), more than any reserve kept for it.  Reference
+    counting still frees the search's objects at once; cycles wait for the next collection after the plan."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 @dataclass(frozen=True)

@@ -162,16 +162,45 @@ def test_results_are_deterministic():
 
 
 def test_budget_is_honoured():
-    scenario = LIBRARY["highway-debris-swerve"]  # a search that does not finish quickly
+    scenario = LIBRARY["highway-debris-swerve"]
     plan(scenario, budget_ms=10.0)  # loads the compiled kernels (the setup's part, see the test below)
+    # a search that does not finish quickly: six b values, three durations, depth 6 (~2,000 expansions in 2 s)
+    slow = {"max_depth": 6, "durations": (0.2, 0.4, 0.6), "b_values": (-1.0, -0.95, -0.9, -0.8, -0.7, -0.6),
+            "max_expansions": 100_000}
     for budget_ms in (30.0, 120.0):
         start = time.perf_counter()
-        result = plan(scenario, budget_ms=budget_ms, max_expansions=100_000)
+        result = plan(scenario, budget_ms=budget_ms, **slow)
         elapsed = (time.perf_counter() - start) * 1000.0
         assert result.termination is Termination.TIMEOUT
         # one expansion that started before the deadline may finish after it: bounded overhead
         assert elapsed <= budget_ms + 150.0, f"{elapsed:.1f} ms for a {budget_ms} ms budget"
         assert result.status in (PlanStatus.COLLISION_FREE, PlanStatus.IMPACT_MINIMIZED)
+
+
+def test_no_garbage_collection_inside_the_budget(monkeypatch):
+    """A full collection of a long-running process takes tens of ms: plan() pauses it for the search and
+    leaves the collector as the caller had it."""
+    import gc
+
+    from planner import tree
+
+    enabled_in_solve = []
+    solve = tree.TreePlanner.solve
+
+    def recording_solve(self, budget):
+        enabled_in_solve.append(gc.isenabled())
+        return solve(self, budget)
+
+    monkeypatch.setattr(tree.TreePlanner, "solve", recording_solve)
+    scenario = LIBRARY["stopped-car-ahead"]
+    plan(scenario, budget_ms=50.0)
+    assert enabled_in_solve == [False] and gc.isenabled()
+    gc.disable()
+    try:
+        plan(scenario, budget_ms=50.0)
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
 
 
 def test_the_first_plan_of_a_process_honours_its_budget():
