@@ -808,6 +808,25 @@ def check_trajectories(
     return _Checker(world, t, grid_t, poses, length, width, excluded, clearance_horizon, t_offset).run()
 
 
+def check_planned(world: CollisionWorld, t: np.ndarray, poses: np.ndarray, vehicle_size: tuple[float, float],
+                  clearance_horizon: float, t_offset: float = 0.0) -> CollisionReport:
+    """:func:`check_trajectories` on a world for arrays that are valid by construction, without the input checks
+    (for the planner's own calls, which check thousands of batches of its model's states).
+
+    The caller guarantees what :func:`check_trajectories` would check: ``t`` (T,) a float ndarray, T >= 2,
+    finite, strictly increasing from t[0] = 0 [s]; ``poses`` (K, T, 3) finite float x [m], y [m], psi [rad];
+    ``vehicle_size`` two sizes > 0 [m]; ``clearance_horizon`` finite >= 0 [m]; ``t_offset`` finite [s].  The
+    report is that of ``check_trajectories(world, t, poses, vehicle_size=..., clearance_horizon=...,
+    t_offset=...)``, bit for bit."""
+    if len(t) < 2:  # the single-sample special case lives in check_trajectories
+        return check_trajectories(world, t, poses, vehicle_size=vehicle_size, clearance_horizon=clearance_horizon,
+                                  t_offset=t_offset)
+    t_offset = float(t_offset)
+    grid_t = t + t_offset if t_offset else t
+    return _Checker(world, t, grid_t, np.ascontiguousarray(poses), float(vehicle_size[0]), float(vehicle_size[1]),
+                    frozenset(), clearance_horizon, t_offset).run()
+
+
 class _Checker:
     """One call of :func:`check_trajectories` (holds the per-call arrays; not part of the API)."""
 

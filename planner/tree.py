@@ -35,11 +35,13 @@ import heapq
 import itertools
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from primitives import (
     MIN_SPEED,
+    ExtendedActions,
     PrimitiveError,
     State,
     extended_kinds,
@@ -49,7 +51,7 @@ from primitives import (
 )
 from scenarios import follower_ids
 
-from .collision import CollisionWorld, check_trajectories
+from .collision import CollisionWorld, check_planned, check_trajectories
 from .options import PlanOptions
 from .result import Budget, Contact, PlanResult, PlanStatus, PrimitiveStep, Termination
 
@@ -93,6 +95,21 @@ class Candidate:
     exact: bool = True  # False: cost and clearance measured on the completion only (a lower/upper bound)
 
 
+class _Spares(NamedTuple):
+    """One batch's clear completions that did not improve the best: ``rows`` of the batch's arrays (per
+    completion, as in Candidate; kept whole, not copied)."""
+
+    rows: np.ndarray  # (R,) the spares' completions, in the batch's order
+    nodes: list[Node]
+    owner: np.ndarray  # index into nodes
+    b: np.ndarray
+    s: np.ndarray
+    completion: np.ndarray  # (R, n, 5)
+    t_stop: np.ndarray  # [s]
+    cost: np.ndarray
+    min_clearance: np.ndarray  # [m]
+
+
 class TreePlanner:
     """The tree search for one scenario; ``solve(budget)`` may be called repeatedly."""
 
@@ -113,8 +130,13 @@ class TreePlanner:
         pairs = [(b, s) for b in actions.b_values for s in actions.steering if b > -1.0 or s == actions.steering[0]]
         self.action_b = np.array([b for b, _ in pairs])
         self.action_s = np.array([s for _, s in pairs], dtype=float)
+        self.action_a = self.action_b * self.params.a_max  # [m/s^2] each action's deceleration (negative)
+        self.model = ExtendedActions(self.params, self.action_b, self.action_s, chords=actions.chords)
+        self._grids: dict[int, np.ndarray] = {}  # n -> the sample times k * dt, k < n [s] (the same every batch)
         self._use_durations(actions.durations)
-        self.spares: list[Candidate] = []
+        # clear candidates that did not improve the best, as blocks of one batch's arrays (most are never used:
+        # only the cheapest few become Candidates, see _cheapest_spares)
+        self._spare_blocks: list[_Spares] = []
         self._reports: dict[int, tuple[Candidate, object]] = {}  # id -> (candidate kept alive, ST report)
         self._st_validation = False  # validate solutions during the search (ST parameters available)
         if options.validate:  # load the ST parameters and model now (once per process, ~0.4 s), not in the budget
@@ -142,7 +164,7 @@ class TreePlanner:
 
         counter = itertools.count()
         self._use_durations(opts.actions.durations)
-        self.spares = []  # clear candidates that did not improve the best (fallbacks for validation)
+        self._spare_blocks = []  # clear candidates that did not improve the best (fallbacks for validation)
         self._reports = {}
         root = Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
         # Until a first solution exists, nodes are expanded greedily: those whose generating completion hit its
@@ -237,7 +259,7 @@ class TreePlanner:
             if trackable is not None and trackable not in ranked:
                 ranked.append(trackable)
         elif solutions_seen:  # clear plans, none of them trackable so far: try the spares, then report honestly
-            spares = sorted(self.spares, key=lambda c: c.cost)[:MAX_VALIDATION_CANDIDATES]
+            spares = self._cheapest_spares(MAX_VALIDATION_CANDIDATES)
             ranked = sorted(solutions_seen, key=lambda c: c.cost) + spares
             if termination is Termination.OPTIMAL:
                 termination = Termination.EXHAUSTED
@@ -285,10 +307,34 @@ class TreePlanner:
     def _path_clearance(self, node: Node, completion: np.ndarray) -> float:
         """Signed clearance lower bound [m] of the node's path followed by ``completion``, checked from t = 0."""
         poses = np.concatenate([node.path[:, :3], completion[1:, :3]])[None]
-        report = check_trajectories(self.world, np.arange(poses.shape[1]) * self.options.dt, poses,
-                                    vehicle_size=self.vehicle_size,
-                                    clearance_horizon=self.options.weights.clearance_target)
+        report = check_planned(self.world, self._grid(poses.shape[1]), poses, self.vehicle_size,
+                               self.options.weights.clearance_target)
         return float(report.min_clearance[0])
+
+    def _grid(self, n: int) -> np.ndarray:
+        """The sample times k * dt, k = 0 .. n - 1 [s] (cached: every batch uses a few of them)."""
+        grid = self._grids.get(n)
+        if grid is None:
+            grid = self._grids[n] = np.arange(n) * self.options.dt
+            grid.flags.writeable = False  # shared by every call
+        return grid
+
+    def _cheapest_spares(self, count: int) -> list[Candidate]:
+        """The ``count`` cheapest spares as Candidates, in the order of ``sorted(spares, key=cost)`` (stable: ties
+        in the order they were found)."""
+        if not self._spare_blocks:
+            return []
+        blocks = self._spare_blocks
+        costs = np.concatenate([block.cost[block.rows] for block in blocks])
+        block_of = np.repeat(np.arange(len(blocks)), [block.rows.size for block in blocks])
+        row_of = np.concatenate([block.rows for block in blocks])
+        spares = []
+        for i in np.argsort(costs, kind="stable")[:count]:
+            block, r = blocks[block_of[i]], row_of[i]
+            spares.append(Candidate(block.nodes[block.owner[r]], float(block.b[r]), int(block.s[r]),
+                                    block.completion[r], float(block.t_stop[r]), float(block.cost[r]),
+                                    float(block.min_clearance[r]), None, exact=False))
+        return spares
 
     def _reserve_ms(self, slowest_expansion_ms: float, best: Candidate | None) -> float:
         """Time kept back from the search so that the result is ready within the budget: one more expansion
@@ -301,97 +347,107 @@ class TreePlanner:
 
     def expand(self, node: Node, best_cost: float):
         """Completions of ``node`` for every admissible (b, s), checked in one batch; returns
-        (clear solutions, colliding candidates, children with their edge paths)."""
+        (clear solutions, [the best colliding candidate] or [], children with their edge paths)."""
         return self.expand_batch([node], best_cost)
 
     def expand_batch(self, nodes: list[Node], best_cost: float):
         """Expand nodes that share their time offset t0 together: all their completions in one evaluation and
-        one collision check (the checker's cost per trajectory falls with the batch size)."""
+        one collision check (the checker's cost per trajectory falls with the batch size).
+
+        Returns (clear solutions that may improve ``best_cost``, the batch's best colliding candidate by
+        :func:`impact_key` (the first of equals) as a list of at most one, children with their edge paths); the
+        other clear completions are kept as spares.  Nodes are the root (checked by ``solve``) or states the
+        model produced, so the model's and the checker's input checks are not repeated here."""
         opts = self.options
         dt = opts.dt
         steps0 = nodes[0].steps
         if any(node.steps != steps0 for node in nodes):
             raise ValueError("expand_batch needs nodes with the same time offset")
-        n_actions = self.action_b.size
         node_states = np.stack([node.state for node in nodes])
-        all_owner = np.repeat(np.arange(len(nodes)), n_actions)
-        all_b, all_s = np.tile(self.action_b, len(nodes)), np.tile(self.action_s, len(nodes))
-        ok = is_admissible(node_states[all_owner], self.params, all_b, all_s)  # one call for the whole batch
-        owner, b, s = all_owner[ok], all_b[ok], all_s[ok]
-        if b.size == 0:
+        owner, action = np.nonzero(self.model.admissible(node_states))  # node-major, actions in their order
+        if owner.size == 0:
             return [], [], []
+        b, s = self.action_b[action], self.action_s[action]
         starts = node_states[owner]
-        t_stop = -starts[:, 3] / (b * self.params.a_max)
+        t_stop = -starts[:, 3] / self.action_a[action]
         n_samples = int(math.ceil(t_stop.max() / dt - 1e-9)) + 1
-        completion = extended_states(starts, self.params, b, s, np.arange(n_samples) * dt, chords=opts.actions.chords)
+        grid = self._grid(n_samples)
+        completion = self.model.states(starts, action, grid)
         t0 = steps0 * dt
         # Only the completions are checked (from t0 on): the nodes' paths were clear when their parents were
         # expanded.  Clearance beyond the cost's target earns nothing: measuring it further would only cost time.
-        report = check_trajectories(self.world, np.arange(n_samples) * dt, completion[:, :, :3],
-                                    vehicle_size=self.vehicle_size, clearance_horizon=opts.weights.clearance_target,
-                                    t_offset=t0)
+        weights = opts.weights
+        report = check_planned(self.world, grid, completion[:, :, :3], self.vehicle_size, weights.clearance_target,
+                               t_offset=t0)
         collision_time = np.where(report.collides, report.first_collision_time, np.inf)
         off_road_time = np.where(report.off_road, report.first_off_road_time, np.inf)
         contact_time = np.minimum(collision_time, off_road_time)
         if not opts.count_after_stop:
             contact_time = np.where(contact_time >= t0 + t_stop, np.inf, contact_time)
         yaw = np.abs(completion[:, :, 4])
-        effort = np.array([n.effort for n in nodes])[owner] + dt * (yaw.sum(axis=1) - 0.5 * (yaw[:, 0] + yaw[:, -1]))
-        weights = opts.weights
+        node_effort = np.array([n.effort for n in nodes])[owner]
+        effort = node_effort + dt * (yaw.sum(axis=1) - 0.5 * (yaw[:, 0] + yaw[:, -1]))
         cost = (weights.time * (t0 + t_stop)
                 + weights.clearance * np.maximum(0.0, weights.clearance_target - report.min_clearance)
                 + weights.steering * effort)
 
-        solutions, impacts, spares = [], [], []
-        promise = np.zeros(b.size)  # first-contact speed of each completion (0 = clear)
-        for k in range(b.size):
+        clear = np.isinf(contact_time)
+        solutions = []
+        is_spare = clear & ~(cost < best_cost)
+        for k in np.flatnonzero(clear & (cost < best_cost)):
+            # the completion's clearance bounds the whole trajectory's from above, so this cost is a lower bound;
+            # a candidate that may improve is re-measured along its whole path for its exact cost
             node = nodes[owner[k]]
-            if math.isinf(contact_time[k]):
-                # the completion's clearance bounds the whole trajectory's from above, so this cost is a lower
-                # bound; a candidate that may improve is re-measured along its whole path for its exact cost
-                if cost[k] < best_cost:
-                    clearance = self._path_clearance(node, completion[k]) if node.steps else report.min_clearance[k]
-                    exact = cost[k] + weights.clearance * (max(0.0, weights.clearance_target - clearance)
-                                                           - max(0.0, weights.clearance_target
-                                                                 - report.min_clearance[k]))
-                    if exact < best_cost:
-                        solutions.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
-                                                   float(exact), float(clearance), None))
-                        continue
-                # not better than the best: kept as a spare for when validation rejects the better ones
-                spares.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
-                                        float(cost[k]), float(report.min_clearance[k]), None, exact=False))
-                continue
-            index = min(max(int(round((contact_time[k] - t0) / dt)), 0), n_samples - 1)
-            hit_road = off_road_time[k] <= collision_time[k]
-            obstacle = ROAD_ID if hit_road else (report.obstacle_ids[k] or "unknown")
-            contact = Contact(float(contact_time[k]), obstacle, float(completion[k, index, 3]))
-            promise[k] = contact.speed
-            impacts.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
+            clearance = self._path_clearance(node, completion[k]) if node.steps else report.min_clearance[k]
+            exact = cost[k] + weights.clearance * (max(0.0, weights.clearance_target - clearance)
+                                                   - max(0.0, weights.clearance_target - report.min_clearance[k]))
+            if exact < best_cost:
+                solutions.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
+                                           float(exact), float(clearance), None))
+            else:
+                is_spare[k] = True
+        if is_spare.any():  # not better than the best: spares for when validation rejects the better ones
+            self._spare_blocks.append(_Spares(np.flatnonzero(is_spare), nodes, owner, b, s, completion, t_stop, cost,
+                                              report.min_clearance))
+
+        # first-contact speed of each completion (0 = clear), at the sample nearest to the contact
+        promise = np.zeros(b.size)
+        impacts = []
+        hit = np.flatnonzero(~clear)
+        if hit.size:
+            index = np.clip(np.rint((contact_time[hit] - t0) / dt), 0, n_samples - 1).astype(np.int64)
+            promise[hit] = completion[hit, index, 3]
+            # impact_key order (speed, then the latest contact, then cost); lexsort is stable: the first of equals
+            k = hit[np.lexsort((cost[hit], -contact_time[hit], promise[hit]))[0]]
+            obstacle = ROAD_ID if off_road_time[k] <= collision_time[k] else (report.obstacle_ids[k] or "unknown")
+            contact = Contact(float(contact_time[k]), obstacle, float(promise[k]))
+            impacts.append(Candidate(nodes[owner[k]], float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
                                      float(cost[k]), float(report.min_clearance[k]), contact))
 
         children = []
-        for k in range(b.size):
-            node = nodes[owner[k]]
-            if len(node.actions) >= opts.max_depth:
-                continue
-            for steps in self._duration_steps:
+        deep = np.array([len(node.actions) < opts.max_depth for node in nodes])[owner]
+        if deep.any():
+            picked, bounds, efforts = [], {}, {}
+            for j, steps in enumerate(self._duration_steps):
+                if steps >= n_samples:  # longer than every completion: no child (steps dt > t_stop - dt)
+                    continue
                 duration = steps * dt
-                if duration >= t_stop[k] - dt or contact_time[k] < t0 + duration:
-                    continue
-                child_state = completion[k, steps]
-                if child_state[3] < MIN_CHILD_SPEED:
-                    continue
-                yaw_edge = yaw[k, :steps + 1]
-                child_effort = node.effort + dt * (yaw_edge.sum() - 0.5 * (yaw_edge[0] + yaw_edge[-1]))
-                bound = (weights.time * (t0 + duration + child_state[3] / self.params.a_max)
-                         + weights.steering * child_effort)
-                if bound >= best_cost - COST_TIE:
-                    continue
+                speed = completion[:, steps, 3]
+                yaw_edge = yaw[:, :steps + 1]
+                child_effort = node_effort + dt * (yaw_edge.sum(axis=1) - 0.5 * (yaw_edge[:, 0] + yaw_edge[:, -1]))
+                bound = weights.time * (t0 + duration + speed / self.params.a_max) + weights.steering * child_effort
+                keep = (deep & ~(duration >= t_stop - dt) & ~(contact_time < t0 + duration)
+                        & ~(speed < MIN_CHILD_SPEED) & ~(bound >= best_cost - COST_TIE))
+                keep = np.flatnonzero(keep)
+                picked.append(np.column_stack([keep, np.full(keep.size, j)]))
+                bounds[j], efforts[j] = bound, child_effort
+            pairs = np.concatenate(picked) if picked else np.zeros((0, 2), dtype=np.int64)
+            for k, j in pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))].tolist():  # by completion, then duration
+                node, steps = nodes[owner[k]], self._duration_steps[j]
                 child = Node(node.steps + steps, np.concatenate([node.path, completion[k, 1:steps + 1]]),
-                             node.actions + ((float(b[k]), int(s[k]), duration),), child_effort, bound, promise[k])
+                             node.actions + ((float(b[k]), int(s[k]), steps * dt),), efforts[j][k], bounds[j][k],
+                             promise[k])
                 children.append((child, completion[k, :steps + 1, :2].copy()))
-        self.spares.extend(spares)
         return solutions, impacts, children
 
     # ------------------------------------------------------------------------------------------------ results

@@ -11,6 +11,7 @@ from .errors import InadmissibleStartError, InvalidParameterError, InvalidStateE
 from .extended import (
     LIMIT_TOLERANCE,
     MIN_SPEED,
+    ExtendedActions,
     extended_kinds,
     extended_primitive,
     extended_states,
@@ -27,6 +28,7 @@ __all__ = [
     "MIN_SPEED",
     "PRESET_NAMES",
     "BrakingArea",
+    "ExtendedActions",
     "InadmissibleStartError",
     "InvalidParameterError",
     "InvalidStateError",

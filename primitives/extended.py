@@ -19,7 +19,7 @@ import numpy as np
 from .compiled import njit
 from .errors import InadmissibleStartError, InvalidParameterError, InvalidStateError
 from .params import VehicleParams
-from .pieces import KIND_F, KIND_R, KIND_T, PieceTable, RowParams
+from .pieces import KIND_F, KIND_R, KIND_T, PieceTable, RowParams, columns_states
 from .primitive import Primitive
 from .state import State
 
@@ -58,20 +58,15 @@ def _first_bad(mask: np.ndarray) -> tuple[int, ...]:
     return tuple(int(i) for i in np.argwhere(mask)[0])
 
 
-def validate_inputs(state, params: VehicleParams, b, s, *, check_admissible: bool = True):
-    """Broadcast and check the inputs of a batch of primitives.
-
-    Returns ``(starts (N, 5), b (N,), s (N,))``.  Raises InvalidParameterError for b and s,
-    InvalidStateError for the state and InadmissibleStartError for a start outside the stable region.
-    """
+def _check_params(params) -> None:
     if not isinstance(params, VehicleParams):
         raise InvalidParameterError(f"params must be a VehicleParams, got {type(params).__name__}")
-    starts = _start_rows(state)
+
+
+def _checked_actions(b, s) -> tuple[np.ndarray, np.ndarray]:
+    """b and s as float arrays, checked: b in [-1, 0), s in {+1, -1}."""
     b = np.asarray(b, dtype=float)
     s = np.asarray(s, dtype=float)
-    shape = np.broadcast_shapes(starts.shape[:1] if starts.shape[0] > 1 else (), b.shape, s.shape)
-    size = int(np.prod(shape)) if shape else 1
-
     bad = ~np.isfinite(b) | (b < -1.0) | (b >= 0.0)
     if bad.any():
         i = _first_bad(np.atleast_1d(bad))
@@ -83,6 +78,20 @@ def validate_inputs(state, params: VehicleParams, b, s, *, check_admissible: boo
         i = _first_bad(np.atleast_1d(bad))
         raise InvalidParameterError(f"s must be +1 (left) or -1 (right), got {float(np.atleast_1d(s)[i])!r}"
                                     f"{_where(i, s.size)}")
+    return b, s
+
+
+def validate_inputs(state, params: VehicleParams, b, s, *, check_admissible: bool = True):
+    """Broadcast and check the inputs of a batch of primitives.
+
+    Returns ``(starts (N, 5), b (N,), s (N,))``.  Raises InvalidParameterError for b and s,
+    InvalidStateError for the state and InadmissibleStartError for a start outside the stable region.
+    """
+    _check_params(params)
+    starts = _start_rows(state)
+    b, s = _checked_actions(b, s)
+    shape = np.broadcast_shapes(starts.shape[:1] if starts.shape[0] > 1 else (), b.shape, s.shape)
+    size = int(np.prod(shape)) if shape else 1
     for column, name in enumerate(("x", "y", "psi", "v", "yaw_rate")):
         bad = ~np.isfinite(starts[:, column])
         if bad.any():
@@ -392,3 +401,81 @@ def extended_kinds(state, params: VehicleParams, b, s) -> np.ndarray:
     starts, b, s = validate_inputs(state, params, b, s)
     _, code = build_table(starts, params, b, s, 1)
     return _TYPE_NAMES[code]
+
+
+class ExtendedActions:
+    """The Extended Model for one vehicle and a fixed list of actions (b, s), evaluated from many starts.
+
+    For callers that evaluate the same actions again and again (the planner: every node tries all of them):
+    params, b, s and chords are checked and everything that depends on them alone (friction limits, the chord
+    fractions) is prepared once; each call then checks its starts with one pass over the array (the full,
+    per-field message of :func:`validate_inputs` only when that pass fails).  Results are bit for bit those of
+    :func:`is_admissible` and :func:`extended_states` on the same inputs.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    b, s : (A,) array_like
+        Braking factors in [-1, 0) and steering directions (+1 left, -1 right) of the actions.
+    chords : int
+        Chords per T stretch part, as in :func:`extended_states`.
+    """
+
+    def __init__(self, params: VehicleParams, b, s, chords: int = 1):
+        _check_params(params)
+        b, s = _checked_actions(b, s)
+        if b.ndim != 1 or b.shape != s.shape:
+            raise InvalidParameterError(f"b and s must be two (A,) arrays of one length, got shapes {b.shape} and "
+                                        f"{s.shape}")
+        self.params = params
+        self.b = np.ascontiguousarray(b)  # (A,) [-]
+        self.s = np.ascontiguousarray(s)  # (A,) [-]
+        self.chords = _check_chords(chords)
+        self.a = self.b * params.a_max  # (A,) [m/s^2] longitudinal acceleration
+        friction = params.a_max * np.sqrt(np.maximum(0.0, 1.0 - self.b * self.b))  # (A,) [m/s^2], as is_admissible
+        self._straight = friction == 0.0  # b = -1: admissible only without a yaw rate
+        # lateral / inf = 0 keeps the straight columns finite; they are set from lateral == 0 below
+        self._friction = np.where(self._straight, np.inf, friction)
+        self._fractions = np.linspace(0.0, 1.0, self.chords + 1)
+        self._kernel_params = (float(params.a_max), float(params.curvature_rate_max), float(params.r_turn))
+
+    def _check_starts(self, starts) -> np.ndarray:
+        """(K, 5) float starts, checked in one pass; validate_inputs words the error when that pass fails."""
+        rows = np.asarray(starts, dtype=float)
+        if not (rows.ndim == 2 and rows.shape[1] == 5 and np.isfinite(rows).all()
+                and (rows.shape[0] == 0 or rows[:, 3].min() >= MIN_SPEED)):
+            validate_inputs(rows, self.params, self.b[:1], self.s[:1], check_admissible=False)
+            raise InvalidStateError(f"starts must be a (K, 5) array, got shape {rows.shape}")
+        return rows
+
+    def admissible(self, starts) -> np.ndarray:
+        """``(K, A)`` bool: whether start k is stable for action a (the test of :func:`is_admissible`).
+
+        ``starts`` : (K, 5) x [m], y [m], psi [rad], v [m/s] >= MIN_SPEED, yaw_rate [rad/s].
+        """
+        rows = self._check_starts(starts)
+        v, yaw_rate = rows[:, 3], np.abs(rows[:, 4])
+        lateral = yaw_rate * v  # [m/s^2]
+        ok = lateral[:, None] / self._friction - 1.0 <= LIMIT_TOLERANCE
+        if self._straight.any():
+            ok[:, self._straight] = (lateral == 0.0)[:, None]
+        ok &= (yaw_rate / v * self.params.r_turn - 1.0 <= LIMIT_TOLERANCE)[:, None]
+        return ok
+
+    def states(self, starts, actions: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """States ``(N, M, 5)`` of the primitives of ``actions`` (N,) (indices into b, s) from ``starts``
+        (N, 5), at the common times ``t`` (M,) [s] (clipped to each primitive's stop), as
+        :func:`extended_states`.  The starts must be admissible for their actions (see :meth:`admissible`);
+        that is not checked again."""
+        rows = np.ascontiguousarray(self._check_starts(starts))
+        times = np.asarray(t, dtype=float)
+        if times.ndim != 1 or not np.isfinite(times).all():
+            raise InvalidParameterError(f"t must be a finite (M,) array, got shape {times.shape}")
+        s = self.s[actions]
+        a, friction, z, kind, start, duration, yaw_start, yaw_slope, _ = _table_kernel(
+            rows, self.b[actions], s, *self._kernel_params, self._fractions)
+        # the layout of PieceTable's kernel arguments (contiguous columns), without building the table
+        columns = (rows[:, 0].copy(), rows[:, 1].copy(), rows[:, 2].copy(), rows[:, 3].copy(), a, friction, z,
+                   np.full(rows.shape[0], self._kernel_params[2]), s)
+        return columns_states(columns, kind, (start, duration, yaw_start, yaw_slope),
+                              np.ascontiguousarray(times[None, :]))

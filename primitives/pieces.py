@@ -105,6 +105,15 @@ class PieceTable:
         return _states_kernel(*self._kernel_args(), heading, position, times)
 
 
+def columns_states(rows: tuple[np.ndarray, ...], kind: np.ndarray, table: tuple[np.ndarray, ...],
+                   times: np.ndarray) -> np.ndarray:
+    """:meth:`PieceTable.states` on arrays already in the kernels' layout (``rows`` and ``table`` as below,
+    each C-contiguous float64, ``kind`` C-contiguous int8, ``times`` C-contiguous (1, M) or (N, M) [s]),
+    without building a table: for callers that made them so (``ExtendedActions``)."""
+    heading, position = _start_poses_kernel(rows, kind, table)
+    return _states_kernel(rows, kind, table, heading, position, times)
+
+
 # --- compiled kernels: one row at a time, one piece or sample at a time ---------------------------------------
 # rows = (x0, y0, psi0, v0, a, friction, z, r_turn, s) and table = (start, duration, yaw_start, yaw_slope) as in
 # RowParams and PieceTable.
