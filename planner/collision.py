@@ -508,6 +508,8 @@ class CollisionWorld:
         self._grid_cache: OrderedDict[bytes, _TimeGridCache] = OrderedDict()
         self._base_grids: dict[float, _TimeGridCache] = {}  # per step: the uniform grid from t = 0 (see time_grid)
         self._active_masks: dict[frozenset[str], np.ndarray] = {}
+        # the owner of each part and -1 last, so that the kernel's "no part" (-1) maps to "no obstacle" (-1)
+        self._part_owner = np.append(self.part_obstacle, -1)
 
     def active_mask(self, excluded: frozenset[str]) -> np.ndarray:
         """(N,) bool: the obstacles not in ``excluded`` (cached per set)."""
@@ -868,36 +870,33 @@ class _Checker:
             if max(n_near, n_road) <= capacity:
                 break
             capacity = max(n_near, n_road)
-        near_int, near_float, road_int, road_float = (
-            near_int[:n_near], near_float[:n_near], road_int[:n_road], road_float[:n_road])
 
         # FCL decides the near contacts (0 < SAT gap <= threshold) before each trajectory's first proven overlap.
+        # (Few numpy calls from here on: the planner makes thousands of small checks.)
         first_hit = sat_hit
-        owner = np.full(n_traj, -1)
-        decided = owner_part >= 0
-        owner[decided] = world.part_obstacle[owner_part[decided]]
-        if len(near_int):
-            self._confirm_collisions(near_int, near_float, first_hit, owner)
+        owner = world._part_owner[owner_part]  # a new array: FCL's decisions are written into it
+        if n_near:
+            self._confirm_collisions(near_int[:n_near], near_float[:n_near], first_hit, owner)
         collides = first_hit < n_intervals
-        first_time = np.full(n_traj, np.nan)
-        first_time[collides] = self.times[first_hit[collides]]
+        first_time = np.where(collides, self.times[first_hit], np.nan)  # first_hit <= n_intervals: a sample
         ids: list[str | None] = list(map(world._id_or_none.__getitem__, owner.tolist()))  # owner -1: None
 
-        off_road = np.zeros(n_traj, dtype=bool)
-        first_off = np.full(n_traj, np.nan)
         if has_road:
             first_off_i = sat_off
-            if len(road_int):
-                self._confirm_off_road(road_int, road_float, first_off_i)
+            if n_road:
+                self._confirm_off_road(road_int[:n_road], road_float[:n_road], first_off_i)
             off_road = first_off_i < n_intervals
-            first_off[off_road] = self.times[first_off_i[off_road]]
+            first_off = np.where(off_road, self.times[first_off_i], np.nan)
+        else:
+            off_road = np.zeros(n_traj, dtype=bool)
+            first_off = np.full(n_traj, np.nan)
 
         # The running clearance, margin and bound up to each trajectory's first collision interval (the last
         # interval for a clear one): the kernel examined the intervals in time order, so these are exact.
         last = np.minimum(first_hit, n_intervals - 1)
         at_last = running[np.arange(n_traj), last]  # (K, 3)
         clearance = np.minimum(at_last[:, 0], self.horizon)
-        clearance[collides] = np.minimum(clearance[collides], 0.0)
+        clearance = np.where(collides, np.minimum(clearance, 0.0), clearance)
         margin_out = np.fmax(ego_bounds[:, 0], at_last[:, 1])
         bound_out = np.fmax(ego_bounds[:, 1], at_last[:, 2])
         return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out, bound_out,

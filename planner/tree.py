@@ -314,9 +314,8 @@ class TreePlanner:
     def _grid(self, n: int) -> np.ndarray:
         """The sample times k * dt, k = 0 .. n - 1 [s] (cached: every batch uses a few of them)."""
         grid = self._grids.get(n)
-        if grid is None:
+        if grid is None:  # shared by every call: never written to (kept writable, the type the kernels load)
             grid = self._grids[n] = np.arange(n) * self.options.dt
-            grid.flags.writeable = False  # shared by every call
         return grid
 
     def _cheapest_spares(self, count: int) -> list[Candidate]:
@@ -363,14 +362,14 @@ class TreePlanner:
         steps0 = nodes[0].steps
         if any(node.steps != steps0 for node in nodes):
             raise ValueError("expand_batch needs nodes with the same time offset")
-        node_states = np.stack([node.state for node in nodes])
+        node_states = np.array([node.state for node in nodes])
         owner, action = np.nonzero(self.model.admissible(node_states))  # node-major, actions in their order
         if owner.size == 0:
             return [], [], []
         b, s = self.action_b[action], self.action_s[action]
         starts = node_states[owner]
         t_stop = -starts[:, 3] / self.action_a[action]
-        n_samples = int(math.ceil(t_stop.max() / dt - 1e-9)) + 1
+        n_samples = int(math.ceil(float(t_stop.max()) / dt - 1e-9)) + 1
         grid = self._grid(n_samples)
         completion = self.model.states(starts, action, grid)
         t0 = steps0 * dt
@@ -415,7 +414,7 @@ class TreePlanner:
         impacts = []
         hit = np.flatnonzero(~clear)
         if hit.size:
-            index = np.clip(np.rint((contact_time[hit] - t0) / dt), 0, n_samples - 1).astype(np.int64)
+            index = np.minimum(np.maximum(np.rint((contact_time[hit] - t0) / dt), 0), n_samples - 1).astype(np.int64)
             promise[hit] = completion[hit, index, 3]
             # impact_key order (speed, then the latest contact, then cost); lexsort is stable: the first of equals
             k = hit[np.lexsort((cost[hit], -contact_time[hit], promise[hit]))[0]]
@@ -426,27 +425,32 @@ class TreePlanner:
 
         children = []
         deep = np.array([len(node.actions) < opts.max_depth for node in nodes])[owner]
+        durations = self._duration_steps
         if deep.any():
-            picked, bounds, efforts = [], {}, {}
-            for j, steps in enumerate(self._duration_steps):
+            # which (completion, duration) pairs make children: one column per duration, then row-major order
+            # (by completion, then duration) is the order of the per-candidate loops this replaces
+            keep = np.zeros((b.size, len(durations)), dtype=bool)
+            bounds = np.empty(keep.shape)
+            efforts = np.empty(keep.shape)
+            for j, steps in enumerate(durations):
                 if steps >= n_samples:  # longer than every completion: no child (steps dt > t_stop - dt)
                     continue
                 duration = steps * dt
                 speed = completion[:, steps, 3]
-                yaw_edge = yaw[:, :steps + 1]
-                child_effort = node_effort + dt * (yaw_edge.sum(axis=1) - 0.5 * (yaw_edge[:, 0] + yaw_edge[:, -1]))
-                bound = weights.time * (t0 + duration + speed / self.params.a_max) + weights.steering * child_effort
-                keep = (deep & ~(duration >= t_stop - dt) & ~(contact_time < t0 + duration)
-                        & ~(speed < MIN_CHILD_SPEED) & ~(bound >= best_cost - COST_TIE))
-                keep = np.flatnonzero(keep)
-                picked.append(np.column_stack([keep, np.full(keep.size, j)]))
-                bounds[j], efforts[j] = bound, child_effort
-            pairs = np.concatenate(picked) if picked else np.zeros((0, 2), dtype=np.int64)
-            for k, j in pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))].tolist():  # by completion, then duration
-                node, steps = nodes[owner[k]], self._duration_steps[j]
+                yaw_edge = yaw[:, :steps + 1]  # row sums as in a per-row yaw_edge.sum(): the same rounding
+                efforts[:, j] = node_effort + dt * (yaw_edge.sum(axis=1) - 0.5 * (yaw_edge[:, 0] + yaw_edge[:, -1]))
+                bounds[:, j] = (weights.time * (t0 + duration + speed / self.params.a_max)
+                                + weights.steering * efforts[:, j])
+                keep[:, j] = (deep & ~(duration >= t_stop - dt) & ~(contact_time < t0 + duration)
+                              & ~(speed < MIN_CHILD_SPEED) & ~(bounds[:, j] >= best_cost - COST_TIE))
+            ks, js = np.nonzero(keep)
+            b_list, s_list, promise_list = b.tolist(), s.tolist(), promise.tolist()
+            for k, j, effort_kj, bound_kj in zip(ks.tolist(), js.tolist(), efforts[ks, js].tolist(),
+                                                 bounds[ks, js].tolist(), strict=True):
+                node, steps = nodes[owner[k]], durations[j]
                 child = Node(node.steps + steps, np.concatenate([node.path, completion[k, 1:steps + 1]]),
-                             node.actions + ((float(b[k]), int(s[k]), steps * dt),), efforts[j][k], bounds[j][k],
-                             promise[k])
+                             node.actions + ((b_list[k], int(s_list[k]), steps * dt),), effort_kj, bound_kj,
+                             promise_list[k])
                 children.append((child, completion[k, :steps + 1, :2].copy()))
         return solutions, impacts, children
 

@@ -403,6 +403,12 @@ def extended_kinds(state, params: VehicleParams, b, s) -> np.ndarray:
     return _TYPE_NAMES[code]
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
 class ExtendedActions:
     """The Extended Model for one vehicle and a fixed list of actions (b, s), evaluated from many starts.
 
@@ -472,10 +478,13 @@ class ExtendedActions:
         if times.ndim != 1 or not np.isfinite(times).all():
             raise InvalidParameterError(f"t must be a finite (M,) array, got shape {times.shape}")
         s = self.s[actions]
+        # read-only views: the argument types extended_states passes (its inputs are broadcast views), so that
+        # the kernels' compiled versions are the ones it loads (numba compiles one per array mutability)
         a, friction, z, kind, start, duration, yaw_start, yaw_slope, _ = _table_kernel(
-            rows, self.b[actions], s, *self._kernel_params, self._fractions)
-        # the layout of PieceTable's kernel arguments (contiguous columns), without building the table
-        columns = (rows[:, 0].copy(), rows[:, 1].copy(), rows[:, 2].copy(), rows[:, 3].copy(), a, friction, z,
-                   np.full(rows.shape[0], self._kernel_params[2]), s)
+            _read_only(rows), _read_only(self.b[actions]), _read_only(s), *self._kernel_params, self._fractions)
+        # the layout of PieceTable's kernel arguments (contiguous columns: the rows of the transposed copy),
+        # without building the table
+        x0, y0, psi0, v0 = rows[:, :4].T.copy()
+        columns = (x0, y0, psi0, v0, a, friction, z, np.full(rows.shape[0], self._kernel_params[2]), s)
         return columns_states(columns, kind, (start, duration, yaw_start, yaw_slope),
-                              np.ascontiguousarray(times[None, :]))
+                              np.ascontiguousarray(times.reshape(1, -1)))
