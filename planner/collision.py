@@ -352,7 +352,8 @@ class _TimeGridCache:
     kink_heading: np.ndarray  # (N, T-1) [rad] deviation of the true heading from the chord
     part_boxes: np.ndarray  # (P, T-1, 4) world AABB of each part over each interval (xmin, ymin, xmax, ymax)
     part_obstacle: np.ndarray  # (P,) the world's part owners (_ROAD for road segments)
-    derived: dict = field(default_factory=dict)  # kernel tables and part boxes per set of active obstacles
+    derived: dict = field(default_factory=dict)  # kernel tables and part boxes per set of active obstacles (of a
+    # base grid; a slice keeps its views of them here)
     base: _TimeGridCache | None = None  # a slice of this uniform base grid (its derived tables are shared) ...
     offset: int = 0  # ... from this sample on
 
@@ -858,8 +859,16 @@ class _Checker:
             start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
         else:
             start_inside = np.ones(n_traj, dtype=bool)
-        obs_grid, obs_kink = self._obstacle_tables()
-        boxes, chunk_boxes, chunk_phase = self._part_boxes()
+        # The obstacle side for this grid and set of active obstacles.  On a slice of a base grid (the planner's,
+        # which checks the same slice many times) its views are kept in the slice's own, otherwise unused, dict.
+        if self.grid.base is None:
+            obstacle_side = (*self._obstacle_tables(), *self._part_boxes())
+        else:
+            key = self.active_obstacle.tobytes()
+            obstacle_side = self.grid.derived.get(key)
+            if obstacle_side is None:
+                obstacle_side = self.grid.derived[key] = (*self._obstacle_tables(), *self._part_boxes())
+        obs_grid, obs_kink, boxes, chunk_boxes, chunk_phase = obstacle_side
         capacity = _NEAR_CAPACITY + 4 * n_traj  # near contacts are rare; with more, the kernel runs again
         while True:
             (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,

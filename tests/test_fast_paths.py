@@ -208,3 +208,30 @@ def test_cheapest_spares_in_cost_order():
     assert costs == sorted(costs)
     assert [c.cost for c in planner._cheapest_spares(3)] == costs[:3]
     assert all(not c.exact and c.contact is None for c in spares)
+
+
+def test_the_search_uses_only_the_compiled_versions_the_setup_loads():
+    # numba compiles one version per argument type (read-only arrays are a type of their own): a fast path that
+    # passed other types would compile or load one inside the first budget.  In a fresh process: the versions
+    # of the model's kernels after the setup (TreePlanner) are all the search uses.
+    code = """
+import json
+from planner.options import PlanOptions
+from planner.tree import TreePlanner
+from primitives import extended, pieces
+from scenarios import generate_scenarios, load_library
+kernels = (pieces._states_kernel, pieces._start_poses_kernel, extended._table_kernel)
+scenarios = list(load_library().values())[:8] + generate_scenarios(seed=2026, count=12)
+planners = [TreePlanner(scenario, PlanOptions(validate=False, budget_ms=10_000)) for scenario in scenarios]
+before = [len(k.signatures) for k in kernels]
+for planner in planners:
+    planner.solve(__import__("planner").result.Budget(10_000))
+print(json.dumps([before, [len(k.signatures) for k in kernels]]))
+"""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    before, after = json.loads(out.stdout.strip().splitlines()[-1])
+    assert after == before
