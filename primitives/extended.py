@@ -471,12 +471,18 @@ class ExtendedActions:
     def states(self, starts, actions: np.ndarray, t: np.ndarray) -> np.ndarray:
         """States ``(N, M, 5)`` of the primitives of ``actions`` (N,) (indices into b, s) from ``starts``
         (N, 5), at the common times ``t`` (M,) [s] (clipped to each primitive's stop), as
-        :func:`extended_states`.  The starts must be admissible for their actions (see :meth:`admissible`);
-        that is not checked again."""
+        :func:`extended_states`; a start inadmissible for its action raises InadmissibleStartError as there."""
         rows = np.ascontiguousarray(self._check_starts(starts))
         times = np.asarray(t, dtype=float)
         if times.ndim != 1 or not np.isfinite(times).all():
             raise InvalidParameterError(f"t must be a finite (M,) array, got shape {times.shape}")
+        v, yaw_rate = rows[:, 3], np.abs(rows[:, 4])
+        lateral = yaw_rate * v  # [m/s^2]; the test of admissible() for each row's own action
+        ok = ((lateral / self._friction[actions] - 1.0 <= LIMIT_TOLERANCE)
+              & (~self._straight[actions] | (lateral == 0.0))
+              & (yaw_rate / v * self.params.r_turn - 1.0 <= LIMIT_TOLERANCE))
+        if not ok.all():
+            _check_admissible(rows, self.params, self.b[actions])  # raises, naming the limit and the excess
         s = self.s[actions]
         # read-only views: the argument types extended_states passes (its inputs are broadcast views), so that
         # the kernels' compiled versions are the ones it loads (numba compiles one per array mutability)

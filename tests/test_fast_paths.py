@@ -17,6 +17,7 @@ from planner.options import PlanOptions
 from planner.tree import COST_TIE, MIN_CHILD_SPEED, Node, TreePlanner, impact_key
 from primitives import (
     ExtendedActions,
+    InadmissibleStartError,
     InvalidParameterError,
     InvalidStateError,
     VehicleParams,
@@ -77,6 +78,18 @@ def test_bad_starts_are_named(column, value, field):
         actions.admissible(starts)
     with pytest.raises(InvalidStateError, match=field):
         actions.states(starts, np.zeros(5, dtype=int), np.array([0.0, 0.1]))
+
+
+def test_inadmissible_starts_are_rejected_as_by_extended_states():
+    actions = ExtendedActions(PARAMS, B, S)
+    starts = random_starts(5, 40)
+    ok = actions.admissible(starts)
+    k, a = np.argwhere(~ok)[0]
+    with pytest.raises(InadmissibleStartError, match="inadmissible") as caught:
+        actions.states(starts[[k]], np.array([a]), np.array([0.0, 0.1]))
+    with pytest.raises(InadmissibleStartError) as expected:
+        extended_states(starts[[k]], PARAMS, B[[a]], S[[a]], np.array([0.0, 0.1]))
+    assert str(caught.value) == str(expected.value)
 
 
 def test_bad_shapes_and_actions_are_rejected():
