@@ -292,10 +292,14 @@ def _within(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1
 
 @_jit
 def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float, horizon: float,
-                start_inside: np.ndarray, obs_grid: np.ndarray, obs_kink: np.ndarray, part_int: np.ndarray,
-                part_float: np.ndarray, part_vertices: np.ndarray, part_normals: np.ndarray, boxes: np.ndarray,
-                chunk_boxes: np.ndarray, chunk_phase: int, chunk: int, capacity: int):
+                start_inside: np.ndarray, obs_tables: np.ndarray, obs_kink_tables: np.ndarray, obs_first: int,
+                part_int: np.ndarray, part_float: np.ndarray, part_vertices: np.ndarray, part_normals: np.ndarray,
+                boxes: np.ndarray, chunk_boxes: np.ndarray, chunk_phase: int, chunk: int, capacity: int):
     """Everything of planner.collision's check but the FCL near-contact decisions, one trajectory at a time.
+
+    The obstacle tables come whole (a base grid's, C-contiguous) with the index ``obs_first`` of the call's
+    first sample in them: slicing here, not in the caller, keeps one compiled version for every grid (a slice
+    of several obstacles' tables would be non-contiguous, of one obstacle's contiguous).
 
     For each trajectory k (poses (K, T, 3)), in time order: the hierarchical AABB broad phase (whole trajectory,
     chunks of ``chunk`` intervals, intervals; the ego sweep box inflated by its margin + ``tolerance``, the
@@ -328,6 +332,8 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
     """
     n_traj, n_samples = poses.shape[0], poses.shape[1]
     n_intervals = n_samples - 1
+    obs_grid = obs_tables[:, obs_first:obs_first + n_samples]
+    obs_kink = obs_kink_tables[:, obs_first:obs_first + n_intervals]
     n_parts = part_int.shape[0]
     # The chunks covering the grid's intervals: chunk c spans intervals c * chunk - chunk_phase .. (a slice of a
     # longer grid shares that grid's chunks); the parts' total boxes are the union over these chunks.

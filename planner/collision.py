@@ -868,14 +868,14 @@ class _Checker:
             obstacle_side = self.grid.derived.get(key)
             if obstacle_side is None:
                 obstacle_side = self.grid.derived[key] = (*self._obstacle_tables(), *self._part_boxes())
-        obs_grid, obs_kink, boxes, chunk_boxes, chunk_phase = obstacle_side
+        obs_tables, obs_kink_tables, obs_first, boxes, chunk_boxes, chunk_phase = obstacle_side
         capacity = _NEAR_CAPACITY + 4 * n_traj  # near contacts are rare; with more, the kernel runs again
         while True:
             (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
              n_road) = kernels.check_batch(
-                self.poses, self.length, self.width, CONTACT_TOLERANCE, self.horizon, start_inside, obs_grid,
-                obs_kink, world.part_int, world.part_float, world.part_vertices_padded, world.part_normals, boxes,
-                chunk_boxes, chunk_phase, _CHUNK, capacity)
+                self.poses, self.length, self.width, CONTACT_TOLERANCE, self.horizon, start_inside, obs_tables,
+                obs_kink_tables, obs_first, world.part_int, world.part_float, world.part_vertices_padded,
+                world.part_normals, boxes, chunk_boxes, chunk_phase, _CHUNK, capacity)
             if max(n_near, n_road) <= capacity:
                 break
             capacity = max(n_near, n_road)
@@ -911,9 +911,10 @@ class _Checker:
         return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out, bound_out,
                                True, self.horizon)
 
-    def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray]:
+    def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray, int]:
         """Obstacle poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi) for the kernel,
-        cached on the grid (on its base grid for a slice: views of the base's tables)."""
+        cached on the grid (for a slice: the base grid's whole tables), and the index of the grid's first sample
+        in them."""
         grid = self.grid.base if self.grid.base is not None else self.grid
         tables = grid.derived.get("tables")
         if tables is None:
@@ -922,10 +923,7 @@ class _Checker:
                 np.ascontiguousarray(np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
                                                np.sin(poses[..., 2])], axis=-1)),
                 np.ascontiguousarray(np.stack([grid.kink_position, grid.kink_heading], axis=-1)))
-        if grid is self.grid:
-            return tables
-        first, n_times = self.grid.offset, self.grid.poses.shape[1]
-        return tables[0][:, first:first + n_times], tables[1][:, first:first + n_times - 1]
+        return (*tables, 0 if grid is self.grid else self.grid.offset)
 
     def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, int]:
         """World AABBs of the parts (xmin, ymin, xmax, ymax), empty (+inf, +inf, -inf, -inf) where the obstacle is

@@ -35,7 +35,6 @@ import heapq
 import itertools
 import math
 from dataclasses import dataclass, replace
-from typing import NamedTuple
 
 import numpy as np
 
@@ -92,22 +91,6 @@ class Candidate:
     cost: float
     min_clearance: float
     contact: Contact | None
-    exact: bool = True  # False: cost and clearance measured on the completion only (a lower/upper bound)
-
-
-class _Spares(NamedTuple):
-    """One batch's clear completions that did not improve the best: ``rows`` of the batch's arrays (per
-    completion, as in Candidate; kept whole, not copied)."""
-
-    rows: np.ndarray  # (R,) the spares' completions, in the batch's order
-    nodes: list[Node]
-    owner: np.ndarray  # index into nodes
-    b: np.ndarray
-    s: np.ndarray
-    completion: np.ndarray  # (R, n, 5)
-    t_stop: np.ndarray  # [s]
-    cost: np.ndarray
-    min_clearance: np.ndarray  # [m]
 
 
 class TreePlanner:
@@ -134,9 +117,6 @@ class TreePlanner:
         self.model = ExtendedActions(self.params, self.action_b, self.action_s, chords=actions.chords)
         self._grids: dict[int, np.ndarray] = {}  # n -> the sample times k * dt, k < n [s] (the same every batch)
         self._use_durations(actions.durations)
-        # clear candidates that did not improve the best, as blocks of one batch's arrays (most are never used:
-        # only the cheapest few become Candidates, see _cheapest_spares)
-        self._spare_blocks: list[_Spares] = []
         self._reports: dict[int, tuple[Candidate, object]] = {}  # id -> (candidate kept alive, ST report)
         self._st_validation = False  # validate solutions during the search (ST parameters available)
         if options.validate:  # load the ST parameters and model now (once per process, ~0.4 s), not in the budget
@@ -164,7 +144,6 @@ class TreePlanner:
 
         counter = itertools.count()
         self._use_durations(opts.actions.durations)
-        self._spare_blocks = []  # clear candidates that did not improve the best (fallbacks for validation)
         self._reports = {}
         root = Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
         # Until a first solution exists, nodes are expanded greedily: those whose generating completion hit its
@@ -258,9 +237,8 @@ class TreePlanner:
             ranked = [best] + improvements[::-1][:MAX_VALIDATION_CANDIDATES - 2]
             if trackable is not None and trackable not in ranked:
                 ranked.append(trackable)
-        elif solutions_seen:  # clear plans, none of them trackable so far: try the spares, then report honestly
-            spares = self._cheapest_spares(MAX_VALIDATION_CANDIDATES)
-            ranked = sorted(solutions_seen, key=lambda c: c.cost) + spares
+        elif solutions_seen:  # clear plans, none of them trackable: the cheapest, reported with its validation
+            ranked = sorted(solutions_seen, key=lambda c: c.cost)
             if termination is Termination.OPTIMAL:
                 termination = Termination.EXHAUSTED
         if best is not None or solutions_seen:
@@ -318,23 +296,6 @@ class TreePlanner:
             grid = self._grids[n] = np.arange(n) * self.options.dt
         return grid
 
-    def _cheapest_spares(self, count: int) -> list[Candidate]:
-        """The ``count`` cheapest spares as Candidates, in the order of ``sorted(spares, key=cost)`` (stable: ties
-        in the order they were found)."""
-        if not self._spare_blocks:
-            return []
-        blocks = self._spare_blocks
-        costs = np.concatenate([block.cost[block.rows] for block in blocks])
-        block_of = np.repeat(np.arange(len(blocks)), [block.rows.size for block in blocks])
-        row_of = np.concatenate([block.rows for block in blocks])
-        spares = []
-        for i in np.argsort(costs, kind="stable")[:count]:
-            block, r = blocks[block_of[i]], row_of[i]
-            spares.append(Candidate(block.nodes[block.owner[r]], float(block.b[r]), int(block.s[r]),
-                                    block.completion[r], float(block.t_stop[r]), float(block.cost[r]),
-                                    float(block.min_clearance[r]), None, exact=False))
-        return spares
-
     def _reserve_ms(self, slowest_expansion_ms: float, best: Candidate | None) -> float:
         """Time kept back from the search so that the result is ready within the budget: one more expansion
         (the slowest so far) and, when validating, an ST validation of the best trajectory (simulation at about
@@ -354,9 +315,11 @@ class TreePlanner:
         one collision check (the checker's cost per trajectory falls with the batch size).
 
         Returns (clear solutions that may improve ``best_cost``, the batch's best colliding candidate by
-        :func:`impact_key` (the first of equals) as a list of at most one, children with their edge paths); the
-        other clear completions are kept as spares.  Nodes are the root (checked by ``solve``) or states the
-        model produced, so the model's and the checker's input checks are not repeated here."""
+        :func:`impact_key` (the first of equals) as a list of at most one, children with their edge paths).
+        A clear completion that cannot improve is dropped: until a first solution is accepted every clear one is
+        a solution, and afterwards the validated first solution ends the ranking.  Nodes are the root (checked
+        by ``solve``) or states the model produced, so the model's and the checker's input checks are not
+        repeated here."""
         opts = self.options
         dt = opts.dt
         steps0 = nodes[0].steps
@@ -392,7 +355,6 @@ class TreePlanner:
 
         clear = np.isinf(contact_time)
         solutions = []
-        is_spare = clear & ~(cost < best_cost)
         for k in np.flatnonzero(clear & (cost < best_cost)):
             # the completion's clearance bounds the whole trajectory's from above, so this cost is a lower bound;
             # a candidate that may improve is re-measured along its whole path for its exact cost
@@ -403,11 +365,6 @@ class TreePlanner:
             if exact < best_cost:
                 solutions.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
                                            float(exact), float(clearance), None))
-            else:
-                is_spare[k] = True
-        if is_spare.any():  # not better than the best: spares for when validation rejects the better ones
-            self._spare_blocks.append(_Spares(np.flatnonzero(is_spare), nodes, owner, b, s, completion, t_stop, cost,
-                                              report.min_clearance))
 
         # first-contact speed of each completion (0 = clear), at the sample nearest to the contact
         promise = np.zeros(b.size)
@@ -504,12 +461,6 @@ class TreePlanner:
                 if report.passed:
                     chosen, validation = candidate, report.to_dict()
                     break
-            if not chosen.exact:  # a spare: measure its clearance and cost along its whole path
-                clearance = self._path_clearance(chosen.node, chosen.completion)
-                weights = self.options.weights
-                cost = chosen.cost + weights.clearance * (max(0.0, weights.clearance_target - clearance)
-                                                          - max(0.0, weights.clearance_target - chosen.min_clearance))
-                chosen = replace(chosen, cost=cost, min_clearance=clearance, exact=True)
             if validation is None and first_report is None and out_of_budget:
                 validation = {"model": "ST", "passed": None, "reason": "not validated: budget"}
             if validation is None and first_report is not None:

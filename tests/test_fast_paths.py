@@ -206,35 +206,23 @@ def test_expansion_matches_the_per_candidate_loops(name):
         checked += 1
 
 
-def test_cheapest_spares_in_cost_order():
-    scenario = load_library()["stopped-car-ahead"]
-    planner = TreePlanner(scenario, PlanOptions(validate=False))
-    root = Node(0, scenario.initial_state.as_array()[None, :], (), 0.0, 0.0)
-    _, _, children = planner.expand(root, math.inf)
-    planner._spare_blocks = []
-    for child, _ in children[:4]:  # nothing improves on -inf: every clear completion becomes a spare
-        solutions, _, _ = planner.expand(child, -math.inf)
-        assert not solutions
-    spares = planner._cheapest_spares(1000)
-    assert spares, "the scenario has clear completions"
-    costs = [c.cost for c in spares]
-    assert costs == sorted(costs)
-    assert [c.cost for c in planner._cheapest_spares(3)] == costs[:3]
-    assert all(not c.exact and c.contact is None for c in spares)
-
-
 def test_the_search_uses_only_the_compiled_versions_the_setup_loads():
     # numba compiles one version per argument type (read-only arrays are a type of their own): a fast path that
     # passed other types would compile or load one inside the first budget.  In a fresh process: the versions
-    # of the model's kernels after the setup (TreePlanner) are all the search uses.
+    # of the model's and the collision checker's kernels after the setup (TreePlanner) are all the search uses.
+    # (The first scenario has one obstacle, the others more: their obstacle tables have other memory layouts.)
     code = """
 import json
+from planner import _collision_kernels
 from planner.options import PlanOptions
 from planner.tree import TreePlanner
 from primitives import extended, pieces
 from scenarios import generate_scenarios, load_library
-kernels = (pieces._states_kernel, pieces._start_poses_kernel, extended._table_kernel)
-scenarios = list(load_library().values())[:8] + generate_scenarios(seed=2026, count=12)
+kernels = (pieces._states_kernel, pieces._start_poses_kernel, extended._table_kernel, _collision_kernels.check_batch)
+library = load_library()
+scenarios = ([library["boxed-in-no-escape"]] + [s for name, s in library.items() if name != "boxed-in-no-escape"][:7]
+             + generate_scenarios(seed=2026, count=12))
+assert len(scenarios[0].obstacles) == 1 and all(len(s.obstacles) > 1 for s in scenarios[-12:][:3])
 planners = [TreePlanner(scenario, PlanOptions(validate=False, budget_ms=10_000)) for scenario in scenarios]
 before = [len(k.signatures) for k in kernels]
 for planner in planners:

@@ -101,7 +101,10 @@ def test_library_scenario_matches_the_plan_command_path(client, name):
 
 
 def test_budget_runs_out_returns_best_so_far(client):
-    document = {**library_document("narrow-street-parked-cars"), "options": {"budget_ms": 20.0, "validate": False}}
+    # a search that cannot finish in 20 ms (the default one does on this scenario)
+    slow = {"budget_ms": 20.0, "validate": False, "max_depth": 6, "max_expansions": 100_000,
+            "actions": {"b_values": [-1.0, -0.95, -0.9, -0.8, -0.7, -0.6], "durations": [0.2, 0.4, 0.6]}}
+    document = {**library_document("narrow-street-parked-cars"), "options": slow}
     response = client.post("/v1/fail-safe", json=document)
     assert response.status_code == 200, response.text
     body = response.json()
