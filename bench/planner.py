@@ -138,6 +138,13 @@ def _print_time_curves(set_name: str, n: int, exists: list[bool], by_key: dict, 
     print()
 
 
+def _found_by(by_key: dict, set_name: str, index: int, planners: dict) -> str:
+    """The planners that found a clear stop for one scenario, marked where their plan fails ST validation."""
+    found = [(name, by_key[(set_name, index, name)][6]) for name in planners
+             if by_key[(set_name, index, name)][3] == "collision_free"]
+    return ", ".join(name + ("" if passed or passed is None else " (fails ST)") for name, passed in found)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--generated", type=int, default=500)
@@ -198,6 +205,10 @@ def main() -> None:
                   f"{_pctl(times, 95):>8.1f} {max(times) if times else float('nan'):>8.1f} "
                   f"{statistics.median(walls) if walls else float('nan'):>9.1f} "
                   f"{statistics.fmean(t_stop) if t_stop else float('nan'):>9.2f} {st:>8} {trackable:>9}")
+        missed = [i for i in range(n) if exists[i] and by_key[(set_name, i, "tree")][3] != "collision_free"]
+        if missed:
+            print(f"tree missed {len(missed)}: " + "; ".join(
+                f"{scenarios[i].name} by {_found_by(by_key, set_name, i, planners)}" for i in missed))
         print()
         _print_time_curves(set_name, n, exists, by_key, planners)
     errors = [r for r in records if r[3] == "error"]

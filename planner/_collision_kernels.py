@@ -11,14 +11,17 @@ Array layouts (built by ``planner.collision``):
   per axis), the centre and half extent of box parts / road segments, the segment end points and the radius.
 * ``part_vertices``, ``part_normals`` (P, V, 2): vertices in the obstacle's local frame and unit edge normals
   (antiparallel duplicates dropped), zero-padded to the largest vertex count V.
-* ``obs_grid`` (N, T, 5): obstacle poses on the time grid as x, y, psi, cos psi, sin psi; ``obs_kink``
-  (N, T-1, 2): the kink deviations e_pos [m], e_psi [rad] per interval.
-* ``boxes`` (P, T-1, 4), ``chunk_boxes`` (P, C, 4): world AABBs (xmin, ymin, xmax, ymax) of each part per
+* ``obs_tables`` (N, T', 5): obstacle poses on the time grid as x, y, psi, cos psi, sin psi; ``obs_kink_tables``
+  (N, T'-1, 2): the kink deviations e_pos [m], e_psi [rad] per interval.
+* ``part_boxes`` (P, T'-1, 4), ``chunk_boxes`` (P, C, 4): world AABBs (xmin, ymin, xmax, ymax) of each part per
   interval and per chunk of ``chunk`` intervals; empty (+inf, +inf, -inf, -inf) where the obstacle is absent or
-  inactive.  The chunks may be those of a longer grid that the call's grid is a slice of (the planner's grids
-  t0 + k dt): chunk c covers the call's intervals c * chunk - ``chunk_phase`` .. (c + 1) * chunk - 1 -
-  ``chunk_phase``, and the arrays of a slice are views (strided), not copies.  The parts' boxes over the whole
-  call are the union of the covering chunks (a superset where a chunk reaches beyond the call: only a filter).
+  inactive.
+* These four may be those of a longer grid (T' >= T samples) that the call's grid is a slice of, from its sample
+  ``first`` on (the planner's grids t0 + k dt): chunk c covers the call's intervals c * chunk - ``first`` ..
+  (c + 1) * chunk - 1 - ``first``.  The kernel slices them itself, so that the caller passes the same
+  (C-contiguous) arrays for every slice: a slice taken outside would be non-contiguous for several obstacles and
+  contiguous for one, and numba compiles one version per layout.  The parts' boxes over the whole call are the
+  union of the covering chunks (a superset where a chunk reaches beyond the call: only a filter).
 
 All kernels are ``cache=True`` (compiled once per machine into ``__pycache__``, or numba's user-wide cache
 when the source directory is read-only; compiled in every process, with one warning, when neither is
@@ -292,14 +295,10 @@ def _within(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1
 
 @_jit
 def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float, horizon: float,
-                start_inside: np.ndarray, obs_tables: np.ndarray, obs_kink_tables: np.ndarray, obs_first: int,
-                part_int: np.ndarray, part_float: np.ndarray, part_vertices: np.ndarray, part_normals: np.ndarray,
-                boxes: np.ndarray, chunk_boxes: np.ndarray, chunk_phase: int, chunk: int, capacity: int):
+                start_inside: np.ndarray, obs_tables: np.ndarray, obs_kink_tables: np.ndarray, part_int: np.ndarray,
+                part_float: np.ndarray, part_vertices: np.ndarray, part_normals: np.ndarray, part_boxes: np.ndarray,
+                chunk_boxes: np.ndarray, first: int, chunk: int, capacity: int):
     """Everything of planner.collision's check but the FCL near-contact decisions, one trajectory at a time.
-
-    The obstacle tables come whole (a base grid's, C-contiguous) with the index ``obs_first`` of the call's
-    first sample in them: slicing here, not in the caller, keeps one compiled version for every grid (a slice
-    of several obstacles' tables would be non-contiguous, of one obstacle's contiguous).
 
     For each trajectory k (poses (K, T, 3)), in time order: the hierarchical AABB broad phase (whole trajectory,
     chunks of ``chunk`` intervals, intervals; the ego sweep box inflated by its margin + ``tolerance``, the
@@ -332,8 +331,10 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
     """
     n_traj, n_samples = poses.shape[0], poses.shape[1]
     n_intervals = n_samples - 1
-    obs_grid = obs_tables[:, obs_first:obs_first + n_samples]
-    obs_kink = obs_kink_tables[:, obs_first:obs_first + n_intervals]
+    obs_grid = obs_tables[:, first:first + n_samples]
+    obs_kink = obs_kink_tables[:, first:first + n_intervals]
+    boxes = part_boxes[:, first:first + n_intervals]
+    chunk_phase = first
     n_parts = part_int.shape[0]
     # The chunks covering the grid's intervals: chunk c spans intervals c * chunk - chunk_phase .. (a slice of a
     # longer grid shares that grid's chunks); the parts' total boxes are the union over these chunks.

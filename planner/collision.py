@@ -868,14 +868,14 @@ class _Checker:
             obstacle_side = self.grid.derived.get(key)
             if obstacle_side is None:
                 obstacle_side = self.grid.derived[key] = (*self._obstacle_tables(), *self._part_boxes())
-        obs_tables, obs_kink_tables, obs_first, boxes, chunk_boxes, chunk_phase = obstacle_side
+        obs_tables, obs_kink_tables, boxes, chunk_boxes, first = obstacle_side
         capacity = _NEAR_CAPACITY + 4 * n_traj  # near contacts are rare; with more, the kernel runs again
         while True:
             (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
              n_road) = kernels.check_batch(
                 self.poses, self.length, self.width, CONTACT_TOLERANCE, self.horizon, start_inside, obs_tables,
-                obs_kink_tables, obs_first, world.part_int, world.part_float, world.part_vertices_padded,
-                world.part_normals, boxes, chunk_boxes, chunk_phase, _CHUNK, capacity)
+                obs_kink_tables, world.part_int, world.part_float, world.part_vertices_padded, world.part_normals,
+                boxes, chunk_boxes, first, _CHUNK, capacity)
             if max(n_near, n_road) <= capacity:
                 break
             capacity = max(n_near, n_road)
@@ -911,10 +911,9 @@ class _Checker:
         return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out, bound_out,
                                True, self.horizon)
 
-    def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray, int]:
+    def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """Obstacle poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi) for the kernel,
-        cached on the grid (for a slice: the base grid's whole tables), and the index of the grid's first sample
-        in them."""
+        cached on the grid (for a slice: the base grid's whole tables; the kernel slices them)."""
         grid = self.grid.base if self.grid.base is not None else self.grid
         tables = grid.derived.get("tables")
         if tables is None:
@@ -923,7 +922,7 @@ class _Checker:
                 np.ascontiguousarray(np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
                                                np.sin(poses[..., 2])], axis=-1)),
                 np.ascontiguousarray(np.stack([grid.kink_position, grid.kink_heading], axis=-1)))
-        return (*tables, 0 if grid is self.grid else self.grid.offset)
+        return tables
 
     def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, int]:
         """World AABBs of the parts (xmin, ymin, xmax, ymax), empty (+inf, +inf, -inf, -inf) where the obstacle is
@@ -931,7 +930,8 @@ class _Checker:
         the chunk phase (the grid's first interval's index in the chunks' count: chunk c covers intervals
         c * _CHUNK - phase .. of the grid).  Not grown by the clearance horizon (the kernel compares the
         separation with it).  Cached per set of active obstacles on the grid, or on the base grid of a slice
-        (then the boxes are a view and the chunks the base's, aligned to the base)."""
+        (then boxes and chunks are the base's, and the phase is the slice's first interval in them: the kernel
+        slices the boxes itself)."""
         grid, world = self.grid, self.world
         base = grid.base if grid.base is not None else grid
         key = self.active_obstacle.tobytes()
@@ -953,10 +953,7 @@ class _Checker:
             if len(base.derived) > 9:  # the tables and up to 8 sets of active obstacles
                 base.derived.pop(next(k for k in base.derived if k != "tables"))
         boxes, chunks = cached
-        if base is grid:
-            return boxes, chunks, 0
-        first, n_intervals = grid.offset, grid.part_boxes.shape[1]
-        return boxes[:, first:first + n_intervals], chunks, first
+        return boxes, chunks, 0 if base is grid else grid.offset
 
     def _confirm_collisions(self, near_int: np.ndarray, near_float: np.ndarray, first_hit: np.ndarray,
                             owner: np.ndarray) -> None:

@@ -47,7 +47,7 @@ def kernel_outputs(world: CollisionWorld, poses: np.ndarray, horizon: float, all
     """check_batch on the world's grid arrays; with ``all_pairs`` every (trajectory, interval, part) is a
     candidate within contact reach (boxes covering the plane), so the broad phase drops nothing."""
     checker = collision._Checker(world, T, T, poses, *SIZE, frozenset(), horizon, 0.0)
-    obs_tables, obs_kink_tables, obs_first = checker._obstacle_tables()
+    obs_tables, obs_kink_tables = checker._obstacle_tables()
     boxes, chunk_boxes, chunk_phase = checker._part_boxes()
     if all_pairs:
         # Only where the obstacle is present (absent obstacles stay empty, as the model requires).
@@ -56,8 +56,8 @@ def kernel_outputs(world: CollisionWorld, poses: np.ndarray, horizon: float, all
         chunk_boxes = np.broadcast_to([-np.inf, -np.inf, np.inf, np.inf], chunk_boxes.shape).copy()
     start_inside = shapely.contains_xy(world.road_geometry, poses[:, 0, 0], poses[:, 0, 1])
     return kernels.check_batch(poses, *SIZE, CONTACT_TOLERANCE, horizon, start_inside, obs_tables, obs_kink_tables,
-                               obs_first, world.part_int, world.part_float, world.part_vertices_padded,
-                               world.part_normals, boxes, chunk_boxes, chunk_phase, collision._CHUNK, 10_000)
+                               world.part_int, world.part_float, world.part_vertices_padded, world.part_normals,
+                               boxes, chunk_boxes, chunk_phase, collision._CHUNK, 10_000)
 
 
 def reference_distance(world: CollisionWorld, poses: np.ndarray, k: int, i: int, part: int) -> float:
