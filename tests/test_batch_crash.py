@@ -66,7 +66,11 @@ def test_local_pool_survives_worker_crashes(crash_folder, tmp_path):
     _check(results, out)
     rows = {Path(row.id).stem: row for row in results.rows}
     assert rows["crash-once"].attempts == 2  # re-run alone after the crash, then fine
-    assert rows["a-ok"].attempts == 1
+    # An item still running on the other worker when one dies is re-run too (it cannot be cleared): at most one
+    # per break of the pool (crash-exit, crash-segv, crash-once: three), whichever the race makes it.
+    rerun = [name for name, row in rows.items() if name.endswith("-ok") and row.attempts == 2]
+    assert len(rerun) <= 3, rerun
+    assert all(row.attempts in (1, 2) for row in rows.values())
 
 
 def test_dask_survives_worker_crashes(crash_folder, tmp_path):
