@@ -580,8 +580,12 @@ class CollisionWorld:
 
     def prepare(self, dt: float, duration: float) -> None:
         """Build the obstacle side of every uniform grid k * dt up to ``duration`` [s] now (the base grid that
-        their checks slice, see :meth:`time_grid`), e.g. before a time budget starts."""
-        self.time_grid(np.arange(int(math.ceil(duration / dt)) + 2) * dt)
+        their checks slice, see :meth:`time_grid`, with the kernel's tables and boxes for all obstacles
+        active), e.g. before a time budget starts."""
+        grid = self.time_grid(np.arange(int(math.ceil(duration / dt)) + 2) * dt)
+        base = grid.base if grid.base is not None else grid
+        _grid_tables(base)
+        _grid_boxes(self, base, self.active_mask(frozenset()))
 
     def time_grid(self, t: np.ndarray) -> _TimeGridCache:
         """Obstacle poses, presence, kink deviations and part AABBs on the grid ``t`` (cached, LRU of 64).
@@ -830,6 +834,45 @@ def check_planned(world: CollisionWorld, t: np.ndarray, poses: np.ndarray, vehic
                     frozenset(), clearance_horizon, t_offset).run()
 
 
+def _grid_tables(grid: _TimeGridCache) -> tuple[np.ndarray, np.ndarray]:
+    """Obstacle poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi) of a grid for the
+    kernel (cached on the grid)."""
+    tables = grid.derived.get("tables")
+    if tables is None:
+        poses = grid.poses
+        tables = grid.derived["tables"] = (
+            np.ascontiguousarray(np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
+                                           np.sin(poses[..., 2])], axis=-1)),
+            np.ascontiguousarray(np.stack([grid.kink_position, grid.kink_heading], axis=-1)))
+    return tables
+
+
+def _grid_boxes(world: CollisionWorld, grid: _TimeGridCache, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World AABBs of the parts (xmin, ymin, xmax, ymax) on a grid, empty (+inf, +inf, -inf, -inf) where the
+    obstacle is absent or not ``active``: per interval (P, T-1, 4) and per time chunk of ``_CHUNK`` intervals
+    (P, C, 4).  Not grown by the clearance horizon (the kernel compares the separation with it).  Cached on the
+    grid per set of active obstacles."""
+    key = active.tobytes()
+    cached = grid.derived.get(key)
+    if cached is None:
+        part_obstacle = world.part_obstacle
+        is_obstacle = part_obstacle >= 0
+        boxes = grid.part_boxes.copy()
+        present = np.ones(boxes.shape[:2], dtype=bool)
+        present[is_obstacle] = (grid.interval_present[part_obstacle[is_obstacle]]
+                                & active[part_obstacle[is_obstacle], None])
+        boxes[~present] = (np.inf, np.inf, -np.inf, -np.inf)
+        n_parts, n_intervals = boxes.shape[:2]
+        n_chunks = -(-n_intervals // _CHUNK)
+        padded = np.concatenate([boxes, np.repeat(boxes[:, -1:], n_chunks * _CHUNK - n_intervals, axis=1)], 1)
+        padded = padded.reshape(n_parts, n_chunks, _CHUNK, 4)
+        chunks = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
+        cached = grid.derived[key] = (np.ascontiguousarray(boxes), np.ascontiguousarray(chunks))
+        if len(grid.derived) > 9:  # the tables and up to 8 sets of active obstacles
+            grid.derived.pop(next(k for k in grid.derived if k != "tables"))
+    return cached
+
+
 class _Checker:
     """One call of :func:`check_trajectories` (holds the per-call arrays; not part of the API)."""
 
@@ -912,48 +955,15 @@ class _Checker:
                                True, self.horizon)
 
     def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray]:
-        """Obstacle poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi) for the kernel,
-        cached on the grid (for a slice: the base grid's whole tables; the kernel slices them)."""
-        grid = self.grid.base if self.grid.base is not None else self.grid
-        tables = grid.derived.get("tables")
-        if tables is None:
-            poses = grid.poses
-            tables = grid.derived["tables"] = (
-                np.ascontiguousarray(np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
-                                               np.sin(poses[..., 2])], axis=-1)),
-                np.ascontiguousarray(np.stack([grid.kink_position, grid.kink_heading], axis=-1)))
-        return tables
+        """The kernel's obstacle tables of this call's grid (for a slice: its base grid's; the kernel slices)."""
+        return _grid_tables(self.grid.base if self.grid.base is not None else self.grid)
 
     def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, int]:
-        """World AABBs of the parts (xmin, ymin, xmax, ymax), empty (+inf, +inf, -inf, -inf) where the obstacle is
-        absent or inactive: per interval (P, T-1, 4) and per time chunk of ``_CHUNK`` intervals (P, C, 4), with
-        the chunk phase (the grid's first interval's index in the chunks' count: chunk c covers intervals
-        c * _CHUNK - phase .. of the grid).  Not grown by the clearance horizon (the kernel compares the
-        separation with it).  Cached per set of active obstacles on the grid, or on the base grid of a slice
-        (then boxes and chunks are the base's, and the phase is the slice's first interval in them: the kernel
-        slices the boxes itself)."""
-        grid, world = self.grid, self.world
-        base = grid.base if grid.base is not None else grid
-        key = self.active_obstacle.tobytes()
-        cached = base.derived.get(key)
-        if cached is None:
-            part_obstacle = world.part_obstacle
-            is_obstacle = part_obstacle >= 0
-            boxes = base.part_boxes.copy()
-            present = np.ones(boxes.shape[:2], dtype=bool)
-            present[is_obstacle] = (base.interval_present[part_obstacle[is_obstacle]]
-                                    & self.active_obstacle[part_obstacle[is_obstacle], None])
-            boxes[~present] = (np.inf, np.inf, -np.inf, -np.inf)
-            n_parts, n_intervals = boxes.shape[:2]
-            n_chunks = -(-n_intervals // _CHUNK)
-            padded = np.concatenate([boxes, np.repeat(boxes[:, -1:], n_chunks * _CHUNK - n_intervals, axis=1)], 1)
-            padded = padded.reshape(n_parts, n_chunks, _CHUNK, 4)
-            chunks = np.concatenate([padded[..., :2].min(axis=2), padded[..., 2:].max(axis=2)], axis=-1)
-            cached = base.derived[key] = (np.ascontiguousarray(boxes), np.ascontiguousarray(chunks))
-            if len(base.derived) > 9:  # the tables and up to 8 sets of active obstacles
-                base.derived.pop(next(k for k in base.derived if k != "tables"))
-        boxes, chunks = cached
-        return boxes, chunks, 0 if base is grid else grid.offset
+        """The kernel's part boxes and chunks of this call's grid and active obstacles (for a slice: its base
+        grid's), with the grid's first interval in them (the kernel slices the boxes itself)."""
+        base = self.grid.base if self.grid.base is not None else self.grid
+        boxes, chunks = _grid_boxes(self.world, base, self.active_obstacle)
+        return boxes, chunks, 0 if base is self.grid else self.grid.offset
 
     def _confirm_collisions(self, near_int: np.ndarray, near_float: np.ndarray, first_hit: np.ndarray,
                             owner: np.ndarray) -> None:

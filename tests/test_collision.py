@@ -297,3 +297,21 @@ def test_uniform_grids_are_slices_of_one_base_grid_equal_to_computing_them() -> 
     length = world._base_grids[0.05].poses.shape[1]
     t = 1e6 * 0.05 + np.arange(10) * 0.05  # 1e6 samples x 5 parts > 2e6
     assert world.time_grid(t).base is None and world._base_grids[0.05].poses.shape[1] == length
+
+
+def test_prepare_builds_the_kernels_tables_before_any_check() -> None:
+    # the planner prepares its base grid before the budget starts: the kernel's obstacle tables and part boxes
+    # (all obstacles active) are part of that, so a check inside the budget only slices them
+    from scenarios import load_library
+
+    scenario = load_library()["cut-in-braking"]
+    world = CollisionWorld.from_scenario(scenario)
+    world.prepare(0.05, 4.0)
+    base = world._base_grids[0.05]
+    prepared = dict(base.derived)
+    assert "tables" in prepared and world.active_mask(frozenset()).tobytes() in prepared
+    poses = np.zeros((1, 30, 3))
+    poses[0, :, 0] = np.arange(30) * 0.5
+    report = check_trajectories(world, np.arange(30) * 0.05, poses, vehicle_size=(4.5, 1.8), t_offset=0.5)
+    assert report.valid.shape == (1,)
+    assert base.derived.keys() == prepared.keys() and all(base.derived[k] is prepared[k] for k in prepared)
