@@ -22,7 +22,8 @@ rejected ones stay fallbacks, reported with their failed validation when nothing
 improvements are validated once the search ends, the best first and then the earlier bests, down to the
 validated first solution (so one validation is kept in the reserve, not one per improvement).  Until the first
 solution the open list is ordered greedily (nodes on the completion whose first contact was slowest first);
-afterwards by lower bound.  Up to four nodes with the same t0 are expanded in one batch.
+afterwards by lower bound.  The first eight expansions take one node each (a greedy dive), later ones up to four
+nodes with the same t0 in one batch.
 
 Collisions while the ego already stands still are not counted by default (``count_after_stop``): the ego is at
 rest.  Vehicles behind the ego are excluded by the follower policy (``scenarios.follower_ids``) unless
@@ -60,6 +61,10 @@ MIN_CHILD_SPEED = 0.5  # [m/s]: below this a further branch cannot change the ou
 MAX_VALIDATION_CANDIDATES = 8  # next-best clear candidates tried when the best one fails ST validation
 EXPANSION_BATCH = 4  # nodes expanded together (same t0): one evaluation and one collision check for all
 EXPANSION_SCAN = 16  # how deep into the open list the batch may reach
+# The first expansions go one node at a time: a greedy dive picks each next node with what the last one
+# showed, and most scenarios have a clear stop within a few (generated set: the 95th percentile of the time
+# to the first solution 4.9 -> 3.1 ms; seed 77: 4.5 -> 3.2 ms).  Batches pay once the search broadens.
+SINGLE_EXPANSIONS = 8
 VALIDATION_MS_PER_S = 1.5  # [ms per s of trajectory]: ST validation, ~2.5x bench/validation.py's median
 RESERVE_FACTOR = 1.25  # iterations vary: keep back a quarter more than the slowest one so far
 RESULT_ASSEMBLY_MS = 1.5  # [ms] building the result after the search (measured: median 0.4, p90 0.7 ms)
@@ -184,7 +189,7 @@ class TreePlanner:
             if expansions > 0 and budget.expired(reserve_ms=reserve_ms):
                 termination = Termination.TIMEOUT
                 break
-            batch = self._pop_batch(open_nodes)
+            batch = self._pop_batch(open_nodes, 1 if expansions < SINGLE_EXPANSIONS else EXPANSION_BATCH)
             expansions += len(batch)
             expansion_started = budget.elapsed_ms()
             solutions, impacts, children = self.expand_batch(batch, best.cost if best else math.inf)
@@ -268,14 +273,14 @@ class TreePlanner:
         """Edge durations of the search from now on [s] (multiples of dt)."""
         self._duration_steps = [int(round(d / self.options.dt)) for d in durations]
 
-    def _pop_batch(self, open_nodes: list) -> list[Node]:
+    def _pop_batch(self, open_nodes: list, size: int) -> list[Node]:
         """The best open node and, expanded with it, the next best ones that share its time offset (among the
-        EXPANSION_SCAN best, at most EXPANSION_BATCH in all).  Deterministic: heap order breaks every tie."""
+        EXPANSION_SCAN best, at most ``size`` in all).  Deterministic: heap order breaks every tie."""
         _, _, first = heapq.heappop(open_nodes)
-        if EXPANSION_BATCH == 1 or not open_nodes:
+        if size == 1 or not open_nodes:
             return [first]
         near = heapq.nsmallest(EXPANSION_SCAN, open_nodes)
-        take = [entry for entry in near if entry[2].steps == first.steps][:EXPANSION_BATCH - 1]
+        take = [entry for entry in near if entry[2].steps == first.steps][:size - 1]
         if take:
             taken = {entry[1] for entry in take}
             open_nodes[:] = [entry for entry in open_nodes if entry[1] not in taken]
