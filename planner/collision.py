@@ -147,8 +147,8 @@ gap) order, stopping at each trajectory's first hit, and the clearance, margin a
 from the kernel's per-interval running values at the final first collision interval.  The obstacle side
 (poses, presence, kinks, part boxes per set of active obstacles) is cached per time grid; a uniform grid
 (m0 + k) * step, as every node of the planner checks (t0 + k dt), is a slice of one base grid per step: the
-kernel gets views of the base's arrays and the base's chunk boxes with the slice's phase, so a new time offset
-costs neither a recomputation nor a copy.
+kernel gets the base's tables and boxes whole with the slice's first sample and slices them itself, so a new
+time offset costs neither a recomputation nor a copy (and one compiled version serves every grid).
 """
 
 from __future__ import annotations
@@ -352,9 +352,9 @@ class _TimeGridCache:
     kink_heading: np.ndarray  # (N, T-1) [rad] deviation of the true heading from the chord
     part_boxes: np.ndarray  # (P, T-1, 4) world AABB of each part over each interval (xmin, ymin, xmax, ymax)
     part_obstacle: np.ndarray  # (P,) the world's part owners (_ROAD for road segments)
-    derived: dict = field(default_factory=dict)  # kernel tables and part boxes per set of active obstacles (of a
-    # base grid; a slice keeps its views of them here)
-    base: _TimeGridCache | None = None  # a slice of this uniform base grid (its derived tables are shared) ...
+    derived: dict = field(default_factory=dict)  # kernel tables and part boxes per set of active obstacles
+    # (unused on a slice: the kernel gets its base grid's)
+    base: _TimeGridCache | None = None  # a slice of this uniform base grid ...
     offset: int = 0  # ... from this sample on
 
     @property
@@ -902,16 +902,9 @@ class _Checker:
             start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
         else:
             start_inside = np.ones(n_traj, dtype=bool)
-        # The obstacle side for this grid and set of active obstacles.  On a slice of a base grid (the planner's,
-        # which checks the same slice many times) its views are kept in the slice's own, otherwise unused, dict.
-        if self.grid.base is None:
-            obstacle_side = (*self._obstacle_tables(), *self._part_boxes())
-        else:
-            key = self.active_obstacle.tobytes()
-            obstacle_side = self.grid.derived.get(key)
-            if obstacle_side is None:
-                obstacle_side = self.grid.derived[key] = (*self._obstacle_tables(), *self._part_boxes())
-        obs_tables, obs_kink_tables, boxes, chunk_boxes, first = obstacle_side
+        # The obstacle side for this grid and set of active obstacles (for a slice: its base grid's, cached there)
+        obs_tables, obs_kink_tables = self._obstacle_tables()
+        boxes, chunk_boxes, first = self._part_boxes()
         capacity = _NEAR_CAPACITY + 4 * n_traj  # near contacts are rare; with more, the kernel runs again
         while True:
             (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
