@@ -440,7 +440,7 @@ class ExtendedActions:
         self.a = self.b * params.a_max  # (A,) [m/s^2] longitudinal acceleration
         friction = params.a_max * np.sqrt(np.maximum(0.0, 1.0 - self.b * self.b))  # (A,) [m/s^2], as is_admissible
         self._straight = friction == 0.0  # b = -1: admissible only without a yaw rate
-        # lateral / inf = 0 keeps the straight columns finite; they are set from lateral == 0 below
+        # lateral / inf = 0 keeps the straight columns finite; _stable decides them by lateral == 0
         self._friction = np.where(self._straight, np.inf, friction)
         self._fractions = np.linspace(0.0, 1.0, self.chords + 1)
         self._kernel_params = (float(params.a_max), float(params.curvature_rate_max), float(params.r_turn))
@@ -460,13 +460,14 @@ class ExtendedActions:
         ``starts`` : (K, 5) x [m], y [m], psi [rad], v [m/s] >= MIN_SPEED, yaw_rate [rad/s].
         """
         rows = self._check_starts(starts)
-        v, yaw_rate = rows[:, 3], np.abs(rows[:, 4])
+        return self._stable(rows[:, 3, None], np.abs(rows[:, 4, None]), self._friction, self._straight)
+
+    def _stable(self, v, yaw_rate, friction, straight) -> np.ndarray:
+        """The test of :func:`is_admissible` on broadcastable arrays: speed v [m/s], |yaw rate| [rad/s], the
+        actions' friction limits [m/s^2] (inf where straight) and whether they are straight (b = -1)."""
         lateral = yaw_rate * v  # [m/s^2]
-        ok = lateral[:, None] / self._friction - 1.0 <= LIMIT_TOLERANCE
-        if self._straight.any():
-            ok[:, self._straight] = (lateral == 0.0)[:, None]
-        ok &= (yaw_rate / v * self.params.r_turn - 1.0 <= LIMIT_TOLERANCE)[:, None]
-        return ok
+        return ((lateral / friction - 1.0 <= LIMIT_TOLERANCE) & (~straight | (lateral == 0.0))
+                & (yaw_rate / v * self.params.r_turn - 1.0 <= LIMIT_TOLERANCE))
 
     def states(self, starts, actions: np.ndarray, t: np.ndarray) -> np.ndarray:
         """States ``(N, M, 5)`` of the primitives of ``actions`` (N,) (indices into b, s) from ``starts``
@@ -476,11 +477,7 @@ class ExtendedActions:
         times = np.asarray(t, dtype=float)
         if times.ndim != 1 or not np.isfinite(times).all():
             raise InvalidParameterError(f"t must be a finite (M,) array, got shape {times.shape}")
-        v, yaw_rate = rows[:, 3], np.abs(rows[:, 4])
-        lateral = yaw_rate * v  # [m/s^2]; the test of admissible() for each row's own action
-        ok = ((lateral / self._friction[actions] - 1.0 <= LIMIT_TOLERANCE)
-              & (~self._straight[actions] | (lateral == 0.0))
-              & (yaw_rate / v * self.params.r_turn - 1.0 <= LIMIT_TOLERANCE))
+        ok = self._stable(rows[:, 3], np.abs(rows[:, 4]), self._friction[actions], self._straight[actions])
         if not ok.all():
             _check_admissible(rows, self.params, self.b[actions])  # raises, naming the limit and the excess
         s = self.s[actions]
