@@ -28,7 +28,7 @@ def main() -> None:
     args = parser.parse_args()
 
     scenarios = list(load_library().values()) + generate_scenarios(seed=2026, count=args.generated)
-    sim_ms, interpreted_ms, total_ms, durations, passed, failures = [], [], [], [], [], []
+    sim_ms, interpreted_ms, total_ms, durations, curved, passed, failures = [], [], [], [], [], [], []
     for scenario in scenarios:
         result = plan(scenario, budget_ms=args.budget_ms, validate=False)
         if result.status is not PlanStatus.COLLISION_FREE or len(result.trajectory) < 2:
@@ -48,6 +48,7 @@ def main() -> None:
         report = validate_trajectory(scenario, result, world=world)
         total_ms.append((time.perf_counter() - start) * 1000.0)
         durations.append(float(result.trajectory[-1, 0]))
+        curved.append(bool(np.any(result.trajectory[:, 5])))  # straight plans skip the integration
         passed.append(report.passed)
         if not report.passed:
             failures.append((scenario.name, report.reason))
@@ -55,7 +56,7 @@ def main() -> None:
     durations_a = np.array(durations)
     per_3s_sim = np.array(sim_ms) / durations_a * 3.0
     per_3s_interpreted = np.array(interpreted_ms) / durations_a * 3.0
-    curved = np.array(interpreted_ms) > 10 * np.array(sim_ms).min()  # straight plans skip the integration
+    curved = np.array(curved)
     per_3s_total = np.array(total_ms) / durations_a * 3.0
     print(f"validated {len(passed)} collision-free plans ({len(scenarios)} scenarios, budget {args.budget_ms} ms)")
     print(f"trajectory duration: median {statistics.median(durations):.2f} s, max {max(durations):.2f} s")

@@ -118,7 +118,6 @@ class TreePlanner:
         pairs = [(b, s) for b in actions.b_values for s in actions.steering if b > -1.0 or s == actions.steering[0]]
         self.action_b = np.array([b for b, _ in pairs])
         self.action_s = np.array([s for _, s in pairs], dtype=float)
-        self.action_a = self.action_b * self.params.a_max  # [m/s^2] each action's deceleration (negative)
         self.model = ExtendedActions(self.params, self.action_b, self.action_s, chords=actions.chords)
         self._grids: dict[int, np.ndarray] = {}  # n -> the sample times k * dt, k < n [s] (the same every batch)
         self._use_durations(actions.durations)
@@ -336,7 +335,7 @@ class TreePlanner:
             return [], [], []
         b, s = self.action_b[action], self.action_s[action]
         starts = node_states[owner]
-        t_stop = -starts[:, 3] / self.action_a[action]
+        t_stop = -starts[:, 3] / self.model.a[action]
         n_samples = int(math.ceil(float(t_stop.max()) / dt - 1e-9)) + 1
         grid = self._grid(n_samples)
         completion = self.model.states(starts, action, grid)
