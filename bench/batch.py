@@ -46,9 +46,18 @@ def bench_inline(scenarios, base: BatchConfig) -> dict:
         row = run_item(item, options)
         statuses[row["status"]] = statuses.get(row["status"], 0) + 1
     wall = time.perf_counter() - started
-    return {"run": "inline", "backend": "in-process", "workers": 1, "wall_s": wall, "rate": len(items) / wall,
-            "plan_ms_median": None,
-            "first_row_s": None, "steady_rate": len(items) / wall, "statuses": statuses, "idle_ms_per_scenario": None}
+    return {
+        "run": "inline",
+        "backend": "in-process",
+        "workers": 1,
+        "wall_s": wall,
+        "rate": len(items) / wall,
+        "plan_ms_median": None,
+        "first_row_s": None,
+        "steady_rate": len(items) / wall,
+        "statuses": statuses,
+        "idle_ms_per_scenario": None,
+    }
 
 
 def bench_batch(name: str, scenarios, out_root: Path, base: BatchConfig) -> dict:
@@ -56,8 +65,9 @@ def bench_batch(name: str, scenarios, out_root: Path, base: BatchConfig) -> dict
     stamps: list[float] = []
     started = time.perf_counter()
     config = BatchConfig(backend=backend, workers=workers, budget_ms=base.budget_ms, plan_options=base.plan_options)
-    results = evaluate(scenarios, config, out_dir=out_root / name,
-                       progress=lambda row, done, total: stamps.append(time.perf_counter()))
+    results = evaluate(
+        scenarios, config, out_dir=out_root / name, progress=lambda row, done, total: stamps.append(time.perf_counter())
+    )
     wall = time.perf_counter() - started
     count = len(results.rows)
     steady = (count - 1) / (stamps[-1] - stamps[0]) if count > 1 and stamps[-1] > stamps[0] else None
@@ -65,21 +75,35 @@ def bench_batch(name: str, scenarios, out_root: Path, base: BatchConfig) -> dict
     for row in results.rows:
         statuses[row.status] = statuses.get(row.status, 0) + 1
     busy_s = sum(row.timing_ms.get("total") or 0.0 for row in results.rows) / 1e3
-    return {"run": name, "backend": backend, "workers": workers, "wall_s": wall, "rate": count / wall,
-            "first_row_s": stamps[0] - started, "steady_rate": steady, "statuses": statuses,
-            "idle_ms_per_scenario": 1e3 * (wall * workers - busy_s) / count,
-            "plan_ms_median": results.summary.plan_ms_median, "plan_ms_p95": results.summary.plan_ms_p95}
+    return {
+        "run": name,
+        "backend": backend,
+        "workers": workers,
+        "wall_s": wall,
+        "rate": count / wall,
+        "first_row_s": stamps[0] - started,
+        "steady_rate": steady,
+        "statuses": statuses,
+        "idle_ms_per_scenario": 1e3 * (wall * workers - busy_s) / count,
+        "plan_ms_median": results.summary.plan_ms_median,
+        "plan_ms_p95": results.summary.plan_ms_p95,
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=1000, help="number of generated scenarios")
     parser.add_argument("--seed", type=int, default=0, help="generator seed")
-    parser.add_argument("--runs", default="inline,local1,local2,dask2",
-                        help="comma-separated subset of inline, local1, local2, dask2")
+    parser.add_argument(
+        "--runs", default="inline,local1,local2,dask2", help="comma-separated subset of inline, local1, local2, dask2"
+    )
     parser.add_argument("--budget-ms", type=float, default=100.0, help="planner budget [ms] (default: the default)")
-    parser.add_argument("--max-expansions", type=int, default=None,
-                        help="a node limit, for a workload that does not depend on timing (with a large budget)")
+    parser.add_argument(
+        "--max-expansions",
+        type=int,
+        default=None,
+        help="a node limit, for a workload that does not depend on timing (with a large budget)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
     args = parser.parse_args()
     runs = [r.strip() for r in args.runs.split(",") if r.strip()]
@@ -90,45 +114,66 @@ def main() -> None:
         parser.error("--count must be >= 2")
 
     scenarios = generate_scenarios(seed=args.seed, count=args.count)
-    base = BatchConfig(budget_ms=args.budget_ms, plan_options={} if args.max_expansions is None else
-                       {"max_expansions": args.max_expansions})
-    print(f"{args.count} generated scenarios (seed {args.seed}), budget {args.budget_ms:g} ms, "
-          f"max_expansions {args.max_expansions or 'default'}, "
-          f"{os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} at start")
+    base = BatchConfig(
+        budget_ms=args.budget_ms,
+        plan_options={} if args.max_expansions is None else {"max_expansions": args.max_expansions},
+    )
+    print(
+        f"{args.count} generated scenarios (seed {args.seed}), budget {args.budget_ms:g} ms, "
+        f"max_expansions {args.max_expansions or 'default'}, "
+        f"{os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} at start"
+    )
     figures = []
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         for i, name in enumerate(runs):
-            figure = (bench_inline(scenarios, base) if name == "inline"
-                      else bench_batch(name, scenarios, Path(tmp) / str(i), base))
+            figure = (
+                bench_inline(scenarios, base)
+                if name == "inline"
+                else bench_batch(name, scenarios, Path(tmp) / str(i), base)
+            )
             figures.append(figure)
             first = "" if figure["first_row_s"] is None else f"{figure['first_row_s']:6.2f}"
             steady = "" if figure["steady_rate"] is None else f"{figure['steady_rate']:7.2f}"
             idle = "" if figure["idle_ms_per_scenario"] is None else f"{figure['idle_ms_per_scenario']:6.2f}"
-            print(f"{name:7s} wall {figure['wall_s']:7.1f} s  {figure['rate']:6.2f} scen/s  first row {first:>6} s  "
-                  f"steady {steady:>7} scen/s  idle {idle:>6} worker-ms/scen  {figure['statuses']}  "
-                  f"load {os.getloadavg()[0]:.2f}", flush=True)
+            print(
+                f"{name:7s} wall {figure['wall_s']:7.1f} s  {figure['rate']:6.2f} scen/s  first row {first:>6} s  "
+                f"steady {steady:>7} scen/s  idle {idle:>6} worker-ms/scen  {figure['statuses']}  "
+                f"load {os.getloadavg()[0]:.2f}",
+                flush=True,
+            )
     by = {f["run"]: f for f in figures}
     summary: dict[str, float] = {}
     if "local1" in by and "local2" in by:
         summary["scaling_2_over_1"] = by["local2"]["rate"] / by["local1"]["rate"]
         summary["scaling_2_over_1_steady"] = by["local2"]["steady_rate"] / by["local1"]["steady_rate"]
-        print(f"scaling local 2 workers / 1 worker: {summary['scaling_2_over_1']:.2f}x wall, "
-              f"{summary['scaling_2_over_1_steady']:.2f}x steady state")
+        print(
+            f"scaling local 2 workers / 1 worker: {summary['scaling_2_over_1']:.2f}x wall, "
+            f"{summary['scaling_2_over_1_steady']:.2f}x steady state"
+        )
     if "inline" in by and "local1" in by:
         summary["pool_overhead_ms"] = 1e3 * (by["local1"]["wall_s"] - by["inline"]["wall_s"]) / args.count
-        print(f"local pool (1 worker) vs inline: {summary['pool_overhead_ms']:+.2f} ms per scenario "
-              "(start-up, pickling, results.jsonl)")
+        print(
+            f"local pool (1 worker) vs inline: {summary['pool_overhead_ms']:+.2f} ms per scenario "
+            "(start-up, pickling, results.jsonl)"
+        )
     if "local2" in by and "dask2" in by:
         summary["dask_overhead_ms"] = 1e3 * (by["dask2"]["wall_s"] - by["local2"]["wall_s"]) / args.count
         steady_dask, steady_local = by["dask2"]["steady_rate"], by["local2"]["steady_rate"]
         summary["dask_overhead_ms_steady"] = 1e3 * 2 * (1 / steady_dask - 1 / steady_local)
         summary["dask_idle_minus_local_ms"] = by["dask2"]["idle_ms_per_scenario"] - by["local2"]["idle_ms_per_scenario"]
-        print(f"Dask (2 workers) vs local pool (2 workers): {summary['dask_overhead_ms']:+.2f} ms per scenario of wall "
-              f"time, {summary['dask_overhead_ms_steady']:+.2f} worker-ms per scenario in steady state, "
-              f"{summary['dask_idle_minus_local_ms']:+.2f} idle worker-ms per scenario")
+        print(
+            f"Dask (2 workers) vs local pool (2 workers): {summary['dask_overhead_ms']:+.2f} ms per scenario of wall "
+            f"time, {summary['dask_overhead_ms_steady']:+.2f} worker-ms per scenario in steady state, "
+            f"{summary['dask_idle_minus_local_ms']:+.2f} idle worker-ms per scenario"
+        )
     if args.json is not None:
-        args.json.write_text(json.dumps({"count": args.count, "seed": args.seed, "cpus": os.cpu_count(),
-                                         "runs": figures, "summary": summary}, indent=2) + "\n")
+        args.json.write_text(
+            json.dumps(
+                {"count": args.count, "seed": args.seed, "cpus": os.cpu_count(), "runs": figures, "summary": summary},
+                indent=2,
+            )
+            + "\n"
+        )
         print(f"wrote {args.json}")
 
 

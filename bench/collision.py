@@ -127,14 +127,17 @@ def highway_obstacles(rng: np.random.Generator) -> list[Obstacle]:
         speed = rng.uniform(18.0, 30.0)
         lateral = (lane - 1) * 3.5 + (rng.uniform(-3.5, 3.5) * np.clip(times - 1.0, 0, 2) / 2 if n % 5 == 0 else 0)
         psi = np.gradient(np.broadcast_to(lateral, times.shape), speed * 0.1)
-        states = tuple(ObstacleState(float(t), float(x0 + speed * t), float(yy), float(np.arctan(p)))
-                       for t, yy, p in zip(times, np.broadcast_to(lateral, times.shape), psi, strict=True))
+        states = tuple(
+            ObstacleState(float(t), float(x0 + speed * t), float(yy), float(np.arctan(p)))
+            for t, yy, p in zip(times, np.broadcast_to(lateral, times.shape), psi, strict=True)
+        )
         obstacles.append(Obstacle(f"car{n}", Rectangle(4.5, 1.8), states))
     return obstacles
 
 
-def time_ours(world: Any, t: np.ndarray, poses: np.ndarray, repeats: int, module: Any = planner.collision,
-              **options) -> tuple:
+def time_ours(
+    world: Any, t: np.ndarray, poses: np.ndarray, repeats: int, module: Any = planner.collision, **options
+) -> tuple:
     module.check_trajectories(world, t, poses, **options)  # warm the per-grid cache (built once per time grid)
     times = []
     for _ in range(repeats):
@@ -149,8 +152,9 @@ def baseline_module(revision: str) -> Any:
     if not revision:
         return None
     root = Path(__file__).resolve().parents[1]
-    out = subprocess.run(["git", "show", f"{revision}:planner/collision.py"], cwd=root, capture_output=True,
-                         text=True, check=False)
+    out = subprocess.run(
+        ["git", "show", f"{revision}:planner/collision.py"], cwd=root, capture_output=True, text=True, check=False
+    )
     if out.returncode != 0:
         print(f"no baseline: git show {revision} failed: {out.stderr.strip()}", file=sys.stderr)
         return None
@@ -190,8 +194,9 @@ def planner_pattern(name: str, samples: int | None) -> tuple[Any, np.ndarray, np
     return scenario, times[:samples], poses
 
 
-def time_drivability_checker(dc_python: str, world: CollisionWorld, t: np.ndarray, poses: np.ndarray,
-                             repeats: int) -> dict | None:
+def time_drivability_checker(
+    dc_python: str, world: CollisionWorld, t: np.ndarray, poses: np.ndarray, repeats: int
+) -> dict | None:
     """Run the CommonRoad drivability checker on the same trajectories and obstacles in its own venv."""
     if not dc_python or not os.path.exists(dc_python):
         return None
@@ -204,11 +209,13 @@ def time_drivability_checker(dc_python: str, world: CollisionWorld, t: np.ndarra
         halves.append((shape.length / 2, shape.width / 2) if hasattr(shape, "length") else (shape.radius,) * 2)
     with tempfile.TemporaryDirectory() as folder:
         data, script = Path(folder) / "case.npz", Path(folder) / "dc.py"
-        np.savez(data, ego=poses, obs=grid.poses, present=present, obs_half=np.array(halves),
-                 ego_half=np.array(EGO_SIZE) / 2)
+        np.savez(
+            data, ego=poses, obs=grid.poses, present=present, obs_half=np.array(halves), ego_half=np.array(EGO_SIZE) / 2
+        )
         script.write_text(DC_SCRIPT)
-        out = subprocess.run([dc_python, str(script), str(data), str(repeats)], capture_output=True, text=True,
-                             check=False)
+        out = subprocess.run(
+            [dc_python, str(script), str(data), str(repeats)], capture_output=True, text=True, check=False
+        )
     if out.returncode != 0:
         # nanobind prints leak warnings at exit; show the first real error line.
         lines = [x for x in out.stderr.splitlines() if "leaked" not in x and "nanobind" not in x]
@@ -225,29 +232,38 @@ def main() -> None:
     args = parser.parse_args()
     rng = np.random.default_rng(7)
     t = np.arange(SAMPLES) * DT
-    scenes = [("highway, 50 moving cars", CollisionWorld(highway_obstacles(rng), vehicle_size=EGO_SIZE),
-               fan_trajectories(0.0, 0.0, 0.0, 25.0, rng))]
+    scenes = [
+        (
+            "highway, 50 moving cars",
+            CollisionWorld(highway_obstacles(rng), vehicle_size=EGO_SIZE),
+            fan_trajectories(0.0, 0.0, 0.0, 25.0, rng),
+        )
+    ]
     try:
         from scenarios import load_scenario
 
         scenario = load_scenario(US101)
         world = CollisionWorld.from_scenario(scenario)  # all 57 obstacles (followers counted, like the DC)
         s = scenario.initial_state
-        scenes.append((f"{US101.stem} ({len(world.obstacles)} obstacles)", world,
-                       fan_trajectories(s.x, s.y, s.psi, s.v, rng)))
+        scenes.append(
+            (f"{US101.stem} ({len(world.obstacles)} obstacles)", world, fan_trajectories(s.x, s.y, s.psi, s.v, rng))
+        )
     except Exception as error:  # noqa: BLE001  (the loader may be missing: skip the row, say why)
         print(f"skipping {US101.name}: {type(error).__name__}: {error}")
 
     before = baseline_module(args.baseline)
     modules = [("after", planner.collision)] + ([("before", before)] if before is not None else [])
 
-    header = (f"{'scene':44} {'code':>6} {'ours ms':>8} {'ours+clr':>9} {'ours+road':>9} {'DC query':>9}"
-              f" {'DC total':>9} {'ratio':>6} {'hits':>5} {'DC hits':>7}")
+    header = (
+        f"{'scene':44} {'code':>6} {'ours ms':>8} {'ours+clr':>9} {'ours+road':>9} {'DC query':>9}"
+        f" {'DC total':>9} {'ratio':>6} {'hits':>5} {'DC hits':>7}"
+    )
     print(f"per {TRAJECTORIES} trajectories x {SAMPLES} samples, median of {args.repeats} runs")
     print(header)
     for name, world, poses in scenes:
-        dc = time_drivability_checker(args.dc_python, CollisionWorld(world.obstacles, vehicle_size=EGO_SIZE), t,
-                                      poses, args.repeats)
+        dc = time_drivability_checker(
+            args.dc_python, CollisionWorld(world.obstacles, vehicle_size=EGO_SIZE), t, poses, args.repeats
+        )
         dc_query = dc["query"] if dc else float("nan")
         dc_total = dc["total"] if dc else float("nan")
         for code, module in modules:
@@ -255,18 +271,25 @@ def main() -> None:
             plain_world = module.CollisionWorld(world.obstacles, vehicle_size=EGO_SIZE)  # the same, no road
             collision_only, report = time_ours(plain_world, t, poses, args.repeats, module, clearance_horizon=0.0)
             with_clearance, _ = time_ours(plain_world, t, poses, args.repeats, module, clearance_horizon=2.0)
-            with_road, _ = (time_ours(road_world, t, poses, args.repeats, module, clearance_horizon=0.0)
-                            if world.road_geometry is not None else (float("nan"), None))
+            with_road, _ = (
+                time_ours(road_world, t, poses, args.repeats, module, clearance_horizon=0.0)
+                if world.road_geometry is not None
+                else (float("nan"), None)
+            )
             ratio = collision_only / dc_query if dc else float("nan")
-            print(f"{name:44} {code:>6} {1e3 * collision_only:8.2f} {1e3 * with_clearance:9.2f}"
-                  f" {1e3 * with_road:9.2f} {1e3 * dc_query:9.2f} {1e3 * dc_total:9.2f} {ratio:6.2f}"
-                  f" {int(report.collides.sum()):5d} {dc['colliding'] if dc else '-':>7}")
+            print(
+                f"{name:44} {code:>6} {1e3 * collision_only:8.2f} {1e3 * with_clearance:9.2f}"
+                f" {1e3 * with_road:9.2f} {1e3 * dc_query:9.2f} {1e3 * dc_total:9.2f} {ratio:6.2f}"
+                f" {int(report.collides.sum()):5d} {dc['colliding'] if dc else '-':>7}"
+            )
     print("ours ms: collision only (clearance_horizon=0); ours+clr: with clearance up to 2 m; ours+road: plus the")
     print("drivable area; DC query: drivability checker collision query only; DC total: plus building its objects")
     print("and the OBB-sum preprocessing; ratio = ours ms / DC query.")
     print()
-    print(f"planner pattern: one call per tree node, road, clearance_horizon=1.0, ms per call, median of"
-          f" {args.repeats} runs")
+    print(
+        f"planner pattern: one call per tree node, road, clearance_horizon=1.0, ms per call, median of"
+        f" {args.repeats} runs"
+    )
     print(f"{'scenario':30} {'K x T':>9} {'code':>6} {'ms/call':>8} {'horizon 0':>9} {'hits':>5} {'off road':>8}")
     for name, samples in PLANNER_ROWS:
         scenario, times, poses = planner_pattern(name, samples)
@@ -275,8 +298,10 @@ def main() -> None:
             per_call, report = time_ours(world, times, poses, max(args.repeats, 30), module, clearance_horizon=1.0)
             plain, _ = time_ours(world, times, poses, max(args.repeats, 30), module, clearance_horizon=0.0)
             shape = f"{poses.shape[0]} x {poses.shape[1]}"
-            print(f"{name:30} {shape:>9} {code:>6} {1e3 * per_call:8.2f} {1e3 * plain:9.2f}"
-                  f" {int(report.collides.sum()):5d} {int(report.off_road.sum()):8d}")
+            print(
+                f"{name:30} {shape:>9} {code:>6} {1e3 * per_call:8.2f} {1e3 * plain:9.2f}"
+                f" {int(report.collides.sum()):5d} {int(report.off_road.sum()):8d}"
+            )
 
 
 if __name__ == "__main__":

@@ -34,8 +34,10 @@ import numpy as np
 
 SHARED_COMMONROAD = Path(__file__).resolve().parents[1].parent / "shared" / "scenarios" / "commonroad"
 BUDGET_MS = 100.0
-FINE_ACTIONS = {"b_values": (-1.0, -0.975, -0.95, -0.9, -0.85, -0.8, -0.7, -0.6, -0.5, -0.4, -0.3, -0.2),
-                "durations": (0.2, 0.4, 0.6, 0.8, 1.2, 1.6)}
+FINE_ACTIONS = {
+    "b_values": (-1.0, -0.975, -0.95, -0.9, -0.85, -0.8, -0.7, -0.6, -0.5, -0.4, -0.3, -0.2),
+    "durations": (0.2, 0.4, 0.6, 0.8, 1.2, 1.6),
+}
 
 
 def _planners(reference_budget_ms: float, skip_ompl: bool) -> dict[str, dict]:
@@ -48,8 +50,7 @@ def _planners(reference_budget_ms: float, skip_ompl: bool) -> dict[str, dict]:
         "ompl": {"budget_ms": BUDGET_MS, "planner": "ompl"},
         "tree-noval": {"budget_ms": BUDGET_MS, "validate": False},
         "ompl-noval": {"budget_ms": BUDGET_MS, "planner": "ompl", "validate": False},
-        "reference": {"budget_ms": reference_budget_ms, "max_depth": 4, "max_expansions": 20_000,
-                      **FINE_ACTIONS},
+        "reference": {"budget_ms": reference_budget_ms, "max_depth": 4, "max_expansions": 20_000, **FINE_ACTIONS},
     }
     if skip_ompl:
         planners.pop("ompl")
@@ -75,8 +76,18 @@ def _run_one(job):
     try:
         result = plan(scenario, **options)
     except Exception as error:  # a benchmark records failures instead of stopping
-        return (set_name, index, planner_name, "error", float("nan"), float("nan"), None, repr(error), float("nan"),
-                float("nan"))
+        return (
+            set_name,
+            index,
+            planner_name,
+            "error",
+            float("nan"),
+            float("nan"),
+            None,
+            repr(error),
+            float("nan"),
+            float("nan"),
+        )
     wall_ms = (time.perf_counter() - start) * 1000.0
     t_stop = float(result.trajectory[-1, 0]) if result.trajectory.size else float("nan")
     passed = (result.validation or {}).get("passed")
@@ -133,15 +144,20 @@ def _print_time_curves(set_name: str, n: int, exists: list[bool], by_key: dict, 
         if tree in curves and ompl in curves:
             rate = sum(math.isfinite(x) for x in curves[ompl]) / existing
             t_ompl, t_tree = _time_to_rate(curves[ompl], existing, rate), _time_to_rate(curves[tree], existing, rate)
-            print(f"{ompl}'s final rate {100 * rate:.1f}%: {ompl} reaches it at {t_ompl:.1f} ms, {tree} at "
-                  f"{t_tree:.1f} ms (x{t_ompl / t_tree if t_tree > 0 else math.inf:.1f} sooner)")
+            print(
+                f"{ompl}'s final rate {100 * rate:.1f}%: {ompl} reaches it at {t_ompl:.1f} ms, {tree} at "
+                f"{t_tree:.1f} ms (x{t_ompl / t_tree if t_tree > 0 else math.inf:.1f} sooner)"
+            )
     print()
 
 
 def _found_by(by_key: dict, set_name: str, index: int, planners: dict) -> str:
     """The planners that found a clear stop for one scenario, marked where their plan fails ST validation."""
-    found = [(name, by_key[(set_name, index, name)][6]) for name in planners
-             if by_key[(set_name, index, name)][3] == "collision_free"]
+    found = [
+        (name, by_key[(set_name, index, name)][6])
+        for name in planners
+        if by_key[(set_name, index, name)][3] == "collision_free"
+    ]
     return ", ".join(name + ("" if passed or passed is None else " (fails ST)") for name, passed in found)
 
 
@@ -155,14 +171,22 @@ def main() -> None:
 
     sets = _load_sets(args.generated)
     planners = _planners(args.reference_budget_ms, args.skip_ompl)
-    jobs = [(set_name, i, scenario, name, options) for set_name, scenarios in sets.items()
-            for i, scenario in enumerate(scenarios) for name, options in planners.items()]
+    jobs = [
+        (set_name, i, scenario, name, options)
+        for set_name, scenarios in sets.items()
+        for i, scenario in enumerate(scenarios)
+        for name, options in planners.items()
+    ]
     started = time.perf_counter()
     if args.jobs > 1:
         import multiprocessing
 
-        with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_warm_up,
-                                 initargs=("ompl" in planners,)) as pool:
+        with ProcessPoolExecutor(
+            args.jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_warm_up,
+            initargs=("ompl" in planners,),
+        ) as pool:
             records = list(pool.map(_run_one, jobs, chunksize=4))
     else:
         _warm_up("ompl" in planners)
@@ -170,23 +194,33 @@ def main() -> None:
     elapsed = time.perf_counter() - started
 
     by_key = {(r[0], r[1], r[2]): r for r in records}
-    print(f"planner benchmark: budget {BUDGET_MS:.0f} ms, reference budget {args.reference_budget_ms:.0f} ms, "
-          f"{args.jobs} processes, {os.cpu_count()} cores, wall {elapsed:.0f} s")
-    print("success = clear stops found / clear stops known to exist (reference or any planner found one); "
-          "trackable = the same for clear stops that pass ST validation (the reference validates too, and "
-          "searches on when a clear stop fails)\n")
-    print("plan ms = the budgeted planning time (search + validation); wall ms = plan() including the setup "
-          "(building the collision world)\n")
-    header = (f"{'set':<11} {'planner':<10} {'n':>4} {'clear':>6} {'exist':>6} {'success':>8} {'impact':>7} "
-              f"{'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'wall med':>9} {'t_stop s':>9} {'ST pass':>8} "
-              f"{'trackable':>9}")
+    print(
+        f"planner benchmark: budget {BUDGET_MS:.0f} ms, reference budget {args.reference_budget_ms:.0f} ms, "
+        f"{args.jobs} processes, {os.cpu_count()} cores, wall {elapsed:.0f} s"
+    )
+    print(
+        "success = clear stops found / clear stops known to exist (reference or any planner found one); "
+        "trackable = the same for clear stops that pass ST validation (the reference validates too, and "
+        "searches on when a clear stop fails)\n"
+    )
+    print(
+        "plan ms = the budgeted planning time (search + validation); wall ms = plan() including the setup "
+        "(building the collision world)\n"
+    )
+    header = (
+        f"{'set':<11} {'planner':<10} {'n':>4} {'clear':>6} {'exist':>6} {'success':>8} {'impact':>7} "
+        f"{'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'wall med':>9} {'t_stop s':>9} {'ST pass':>8} "
+        f"{'trackable':>9}"
+    )
     print(header)
     print("-" * len(header))
     for set_name, scenarios in sets.items():
         n = len(scenarios)
         exists = [any(by_key[(set_name, i, p)][3] == "collision_free" for p in planners) for i in range(n)]
-        trackable_exists = [any(by_key[(set_name, i, p)][3] == "collision_free" and by_key[(set_name, i, p)][6]
-                                for p in planners) for i in range(n)]
+        trackable_exists = [
+            any(by_key[(set_name, i, p)][3] == "collision_free" and by_key[(set_name, i, p)][6] for p in planners)
+            for i in range(n)
+        ]
         for name in planners:
             rows = [by_key[(set_name, i, name)] for i in range(n)]
             clear = [r[3] == "collision_free" for r in rows]
@@ -200,15 +234,19 @@ def main() -> None:
             st = f"{100 * sum(validated) / len(validated):.1f}%" if validated else "-"
             tracked = sum(c and bool(r[6]) and e for c, r, e in zip(clear, rows, trackable_exists, strict=True))
             trackable = f"{100 * tracked / max(1, sum(trackable_exists)):.1f}%" if validated else "-"
-            print(f"{set_name:<11} {name:<10} {n:>4} {sum(clear):>6} {sum(exists):>6} {100 * success:>7.1f}% "
-                  f"{impact:>7} {statistics.median(times) if times else float('nan'):>10.1f} "
-                  f"{_pctl(times, 95):>8.1f} {max(times) if times else float('nan'):>8.1f} "
-                  f"{statistics.median(walls) if walls else float('nan'):>9.1f} "
-                  f"{statistics.fmean(t_stop) if t_stop else float('nan'):>9.2f} {st:>8} {trackable:>9}")
+            print(
+                f"{set_name:<11} {name:<10} {n:>4} {sum(clear):>6} {sum(exists):>6} {100 * success:>7.1f}% "
+                f"{impact:>7} {statistics.median(times) if times else float('nan'):>10.1f} "
+                f"{_pctl(times, 95):>8.1f} {max(times) if times else float('nan'):>8.1f} "
+                f"{statistics.median(walls) if walls else float('nan'):>9.1f} "
+                f"{statistics.fmean(t_stop) if t_stop else float('nan'):>9.2f} {st:>8} {trackable:>9}"
+            )
         missed = [i for i in range(n) if exists[i] and by_key[(set_name, i, "tree")][3] != "collision_free"]
         if missed:
-            print(f"tree missed {len(missed)}: " + "; ".join(
-                f"{scenarios[i].name} by {_found_by(by_key, set_name, i, planners)}" for i in missed))
+            print(
+                f"tree missed {len(missed)}: "
+                + "; ".join(f"{scenarios[i].name} by {_found_by(by_key, set_name, i, planners)}" for i in missed)
+            )
         print()
         _print_time_curves(set_name, n, exists, by_key, planners)
     errors = [r for r in records if r[3] == "error"]

@@ -59,13 +59,21 @@ def load_baseline(directory: str):
     """The ``primitives`` package of BASELINE_COMMIT as ``primitives_baseline``, or None without git."""
     root = Path(__file__).resolve().parents[1]
     try:
-        names = subprocess.run(["git", "-C", str(root), "ls-tree", "--name-only", BASELINE_COMMIT, "primitives/"],
-                               check=True, capture_output=True, text=True).stdout.split()
+        names = subprocess.run(
+            ["git", "-C", str(root), "ls-tree", "--name-only", BASELINE_COMMIT, "primitives/"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.split()
         package = Path(directory) / "primitives_baseline"
         package.mkdir()
         for name in names:
-            text = subprocess.run(["git", "-C", str(root), "show", f"{BASELINE_COMMIT}:{name}"], check=True,
-                                  capture_output=True, text=True).stdout
+            text = subprocess.run(
+                ["git", "-C", str(root), "show", f"{BASELINE_COMMIT}:{name}"],
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout
             (package / Path(name).name).write_text(text)
     except (OSError, subprocess.CalledProcessError) as error:
         print(f"baseline {BASELINE_COMMIT[:10]} unavailable ({error}); no ratios against it")
@@ -78,8 +86,15 @@ def planner_pattern(params):
     """31 admissible starts (seeded) with the planner's actions, and its sample times (the planner's call)."""
     rng = np.random.default_rng(1)
     n = 44
-    starts = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-1, 1, n),
-                              rng.uniform(10, 30, n), rng.uniform(-0.05, 0.05, n)])
+    starts = np.column_stack(
+        [
+            rng.uniform(-5, 5, n),
+            rng.uniform(-5, 5, n),
+            rng.uniform(-1, 1, n),
+            rng.uniform(10, 30, n),
+            rng.uniform(-0.05, 0.05, n),
+        ]
+    )
     b = rng.choice([-1.0, -0.95, -0.8, -0.6], n)
     s = rng.choice([-1.0, 1.0], n)
     ok = is_admissible(starts, params, b, s)
@@ -91,24 +106,35 @@ def baseline_table(args, params, b) -> None:
         old = load_baseline(directory)
         if old is None:
             return
-        old_params = old.VehicleParams(a_max=params.a_max, r_turn=params.r_turn, wheelbase=params.wheelbase,
-                                       steer_rate_max=params.steer_rate_max)
+        old_params = old.VehicleParams(
+            a_max=params.a_max, r_turn=params.r_turn, wheelbase=params.wheelbase, steer_rate_max=params.steer_rate_max
+        )
         start = State(0.0, 0.0, 0.0, 20.0, 0.0)
         old_start = old.State(0.0, 0.0, 0.0, 20.0, 0.0)
         bmw = VehicleParams.preset("bmw_320i")
         old_bmw = old.VehicleParams.preset("bmw_320i")
         starts, pb, ps, t = planner_pattern(bmw)
         cases = (
-            ("1000 stop states, v0 = 20 m/s", lambda: old.extended_stop_states(old_start, old_params, b, 1),
-             lambda: extended_stop_states(start, params, b, 1)),
-            ("1000 trajectories x 250, v0 = 20", lambda: old.extended_trajectories(old_start, old_params, b, 1, 250),
-             lambda: extended_trajectories(start, params, b, 1, 250)),
-            (f"planner: {len(pb)} x {t.size} samples, dt {PLANNER_DT}",
-             lambda: old.extended_states(starts, old_bmw, pb, ps, t, chords=1),
-             lambda: extended_states(starts, bmw, pb, ps, t, chords=1)),
+            (
+                "1000 stop states, v0 = 20 m/s",
+                lambda: old.extended_stop_states(old_start, old_params, b, 1),
+                lambda: extended_stop_states(start, params, b, 1),
+            ),
+            (
+                "1000 trajectories x 250, v0 = 20",
+                lambda: old.extended_trajectories(old_start, old_params, b, 1, 250),
+                lambda: extended_trajectories(start, params, b, 1, 250),
+            ),
+            (
+                f"planner: {len(pb)} x {t.size} samples, dt {PLANNER_DT}",
+                lambda: old.extended_states(starts, old_bmw, pb, ps, t, chords=1),
+                lambda: extended_states(starts, bmw, pb, ps, t, chords=1),
+            ),
         )
-        print(f"\nExtended Model against the numpy baseline (git {BASELINE_COMMIT[:10]}): median [ms], ratio = "
-              f"baseline / now")
+        print(
+            f"\nExtended Model against the numpy baseline (git {BASELINE_COMMIT[:10]}): median [ms], ratio = "
+            f"baseline / now"
+        )
         header = f"{'':<36} {'baseline':>9} {'now':>9} {'ratio':>7}"
         print(header)
         print("-" * len(header))
@@ -129,32 +155,42 @@ def main() -> None:
     rows = []
     for v0 in SPEEDS:
         start = State(0.0, 0.0, 0.0, v0, 0.0)
-        rows.append((
-            v0,
-            median_seconds(lambda start=start: ctra_stop_states(start, params, b, DT_CTRA), args.ctra_repeats),
-            median_seconds(lambda start=start: basic_stop_states(start, params, b, 1), args.repeats),
-            median_seconds(lambda start=start: extended_stop_states(start, params, b, 1), args.repeats),
-            median_seconds(lambda start=start: ctra_trajectories(start, params, b, DT_CTRA), args.ctra_repeats),
-            median_seconds(lambda start=start: basic_trajectories(start, params, b, 1, 250), args.repeats),
-            median_seconds(lambda start=start: extended_trajectories(start, params, b, 1, 250), args.repeats),
-        ))
+        rows.append(
+            (
+                v0,
+                median_seconds(lambda start=start: ctra_stop_states(start, params, b, DT_CTRA), args.ctra_repeats),
+                median_seconds(lambda start=start: basic_stop_states(start, params, b, 1), args.repeats),
+                median_seconds(lambda start=start: extended_stop_states(start, params, b, 1), args.repeats),
+                median_seconds(lambda start=start: ctra_trajectories(start, params, b, DT_CTRA), args.ctra_repeats),
+                median_seconds(lambda start=start: basic_trajectories(start, params, b, 1, 250), args.repeats),
+                median_seconds(lambda start=start: extended_trajectories(start, params, b, 1, 250), args.repeats),
+            )
+        )
 
     print("Table II on this machine: median wall time [ms] of 1000 primitives, ratio = CTRA / closed form")
     print(f"CTRA dt = {DT_CTRA} s; closed form: Basic Model (the paper's) and Extended Model (chords = 1)\n")
-    header = (f"{'v0 [m/s]':>8} | {'CTRA':>9} {'Basic':>8} {'Extended':>9} {'ratio B':>8} {'ratio E':>8}"
-              f" || {'CTRA':>9} {'Basic':>8} {'Extended':>9} {'ratio B':>8} {'ratio E':>8}")
+    header = (
+        f"{'v0 [m/s]':>8} | {'CTRA':>9} {'Basic':>8} {'Extended':>9} {'ratio B':>8} {'ratio E':>8}"
+        f" || {'CTRA':>9} {'Basic':>8} {'Extended':>9} {'ratio B':>8} {'ratio E':>8}"
+    )
     print(f"{'':>8} | {'1000 stop states':^46} || {'1000 trajectories x 250 samples':^46}")
     print(header)
     print("-" * len(header))
     for v0, c_stop, b_stop, e_stop, c_traj, b_traj, e_traj in rows:
-        print(f"{v0:8.0f} | {c_stop * 1e3:9.2f} {b_stop * 1e3:8.3f} {e_stop * 1e3:9.3f} {c_stop / b_stop:8.0f}"
-              f" {c_stop / e_stop:8.0f} || {c_traj * 1e3:9.2f} {b_traj * 1e3:8.3f} {e_traj * 1e3:9.3f}"
-              f" {c_traj / b_traj:8.0f} {c_traj / e_traj:8.0f}")
+        print(
+            f"{v0:8.0f} | {c_stop * 1e3:9.2f} {b_stop * 1e3:8.3f} {e_stop * 1e3:9.3f} {c_stop / b_stop:8.0f}"
+            f" {c_stop / e_stop:8.0f} || {c_traj * 1e3:9.2f} {b_traj * 1e3:8.3f} {e_traj * 1e3:9.3f}"
+            f" {c_traj / b_traj:8.0f} {c_traj / e_traj:8.0f}"
+        )
     basic_stop = [row[2] for row in rows]
-    print(f"\nclosed-form stop states, v0 = 20 vs 5 m/s: Basic x{basic_stop[2] / basic_stop[0]:.2f}, "
-          f"Extended x{rows[2][3] / rows[0][3]:.2f} (flat = independent of v0)")
-    print(f"targets: ratio at v0 = 20 m/s >= 50 (Basic: {rows[2][1] / rows[2][2]:.0f}); "
-          f"1000 stop states < 2 ms (Basic: {rows[2][2] * 1e3:.3f} ms, Extended: {rows[2][3] * 1e3:.3f} ms)")
+    print(
+        f"\nclosed-form stop states, v0 = 20 vs 5 m/s: Basic x{basic_stop[2] / basic_stop[0]:.2f}, "
+        f"Extended x{rows[2][3] / rows[0][3]:.2f} (flat = independent of v0)"
+    )
+    print(
+        f"targets: ratio at v0 = 20 m/s >= 50 (Basic: {rows[2][1] / rows[2][2]:.0f}); "
+        f"1000 stop states < 2 ms (Basic: {rows[2][2] * 1e3:.3f} ms, Extended: {rows[2][3] * 1e3:.3f} ms)"
+    )
     baseline_table(args, params, b)
 
 

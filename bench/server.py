@@ -32,8 +32,12 @@ import numpy as np
 from server.testing import running_server
 
 REPO = Path(__file__).resolve().parents[1]
-PRIMITIVE = {"vehicle": {"preset": "bmw_320i"}, "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 16.0, "yaw_rate": 0.0},
-             "b": -0.8, "s": 1}
+PRIMITIVE = {
+    "vehicle": {"preset": "bmw_320i"},
+    "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 16.0, "yaw_rate": 0.0},
+    "b": -0.8,
+    "s": 1,
+}
 
 
 class _RawConnection:
@@ -42,8 +46,10 @@ class _RawConnection:
     def __init__(self, base: str, path: str, payload: bytes) -> None:
         host, port = base.removeprefix("http://").split(":")
         self.host, self.port = host, int(port)
-        self.request = (f"POST {path} HTTP/1.1\r\nhost: {host}:{port}\r\ncontent-type: application/json\r\n"
-                        f"content-length: {len(payload)}\r\n\r\n").encode() + payload
+        self.request = (
+            f"POST {path} HTTP/1.1\r\nhost: {host}:{port}\r\ncontent-type: application/json\r\n"
+            f"content-length: {len(payload)}\r\n\r\n"
+        ).encode() + payload
         self.reader: asyncio.StreamReader | None = None
         self.writer: asyncio.StreamWriter | None = None
 
@@ -95,10 +101,19 @@ class _Tally:
 
     def summary(self, clients: int, elapsed: float) -> dict:
         lat = np.array(self.latencies) if self.latencies else np.array([math.nan])
-        return {"path": self.path, "clients": clients, "seconds": round(elapsed, 2), "requests": len(self.latencies),
-                "rps": round(len(self.latencies) / elapsed, 1), "p50_ms": round(float(np.percentile(lat, 50)), 1),
-                "p99_ms": round(float(np.percentile(lat, 99)), 1), "max_ms": round(float(lat.max()), 1),
-                "statuses": self.statuses, "transport_errors": self.errors, "terminations": self.terminations}
+        return {
+            "path": self.path,
+            "clients": clients,
+            "seconds": round(elapsed, 2),
+            "requests": len(self.latencies),
+            "rps": round(len(self.latencies) / elapsed, 1),
+            "p50_ms": round(float(np.percentile(lat, 50)), 1),
+            "p99_ms": round(float(np.percentile(lat, 99)), 1),
+            "max_ms": round(float(lat.max()), 1),
+            "statuses": self.statuses,
+            "transport_errors": self.errors,
+            "terminations": self.terminations,
+        }
 
 
 async def load_raw(base: str, path: str, body: dict, clients: int, seconds: float) -> dict:
@@ -134,6 +149,7 @@ async def load(base: str, path: str, body: dict, clients: int, seconds: float) -
     stop_at = time.monotonic() + seconds
     limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
     async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=limits) as client:
+
         async def one_client() -> None:
             while time.monotonic() < stop_at:
                 started = time.perf_counter()
@@ -168,12 +184,17 @@ def _line(label: str, result: dict, args: argparse.Namespace) -> str:
     if result["path"] == "/v1/primitives":
         target = f"target >= 500 req/s: {'met' if result['rps'] >= 500 else 'MISSED'}"
     else:
-        ok = (result["p99_ms"] <= args.budget_ms + 50 and set(result["statuses"]) == {200}
-              and not result["transport_errors"])
+        ok = (
+            result["p99_ms"] <= args.budget_ms + 50
+            and set(result["statuses"]) == {200}
+            and not result["transport_errors"]
+        )
         target = f"target p99 <= {args.budget_ms + 50:g} ms, no errors: {'met' if ok else 'MISSED'}"
-    return (f"{label:36s} {result['rps']:7.1f} req/s  p50 {result['p50_ms']:6.1f} ms  p99 {result['p99_ms']:6.1f} ms"
-            f"  max {result['max_ms']:6.1f} ms  client cpu {100 * result['client_cpu']:3.0f}%  statuses "
-            f"{result['statuses']}  errors {result['transport_errors']}  {result['terminations'] or ''}  [{target}]")
+    return (
+        f"{label:36s} {result['rps']:7.1f} req/s  p50 {result['p50_ms']:6.1f} ms  p99 {result['p99_ms']:6.1f} ms"
+        f"  max {result['max_ms']:6.1f} ms  client cpu {100 * result['client_cpu']:3.0f}%  statuses "
+        f"{result['statuses']}  errors {result['transport_errors']}  {result['terminations'] or ''}  [{target}]"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -185,10 +206,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenario", default="stopped-car-ahead", help="library scenario for /v1/fail-safe")
     parser.add_argument("--client", choices=["raw", "httpx"], default="raw", help="load generator (see above)")
     parser.add_argument("--repeat", type=int, default=1, help="runs of every case; medians are reported")
-    parser.add_argument("--cases", default="primitives,validate,novalidate",
-                        help="comma-separated subset of primitives, validate, novalidate")
-    parser.add_argument("--baseline", type=Path, default=None,
-                        help="another checkout to serve and measure alternately in the same run")
+    parser.add_argument(
+        "--cases",
+        default="primitives,validate,novalidate",
+        help="comma-separated subset of primitives, validate, novalidate",
+    )
+    parser.add_argument(
+        "--baseline", type=Path, default=None, help="another checkout to serve and measure alternately in the same run"
+    )
     args = parser.parse_args(argv)
     scenario = json.loads((REPO / "scenarios" / "library" / f"{args.scenario}.json").read_text())
     all_cases = {
@@ -198,9 +223,11 @@ def main(argv: list[str] | None = None) -> None:
     }
     cases = {name: all_cases[name] for name in args.cases.split(",")}
     servers = {"this": REPO} if args.baseline is None else {"baseline": args.baseline.resolve(), "this": REPO}
-    print(f"{args.workers} workers, {os.cpu_count()} CPUs, {args.clients} clients ({args.client}), "
-          f"{args.seconds:g} s per case, {args.repeat} run(s), scenario {args.scenario}, budget {args.budget_ms:g} ms, "
-          f"load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"{args.workers} workers, {os.cpu_count()} CPUs, {args.clients} clients ({args.client}), "
+        f"{args.seconds:g} s per case, {args.repeat} run(s), scenario {args.scenario}, budget {args.budget_ms:g} ms, "
+        f"load average {os.getloadavg()[0]:.1f}"
+    )
     results: dict[tuple[str, str], list[dict]] = {}
     for run in range(args.repeat):
         for server, repo in servers.items():
@@ -212,8 +239,9 @@ def main(argv: list[str] | None = None) -> None:
                         print(f"  run {run + 1} {server:8s} " + _line(name, result, args), flush=True)
     print(f"medians of {args.repeat} run(s):" if args.repeat > 1 else "results:")
     for (server, name), runs in results.items():
-        merged = {key: statistics.median(r[key] for r in runs)
-                  for key in ("rps", "p50_ms", "p99_ms", "max_ms", "client_cpu")}
+        merged = {
+            key: statistics.median(r[key] for r in runs) for key in ("rps", "p50_ms", "p99_ms", "max_ms", "client_cpu")
+        }
         statuses: dict[int, int] = {}
         terminations: dict[str, int] = {}
         for r in runs:
@@ -221,8 +249,12 @@ def main(argv: list[str] | None = None) -> None:
                 statuses[code] = statuses.get(code, 0) + n
             for key, n in r["terminations"].items():
                 terminations[key] = terminations.get(key, 0) + n
-        merged.update(path=runs[0]["path"], statuses=statuses, terminations=terminations,
-                      transport_errors=sum(r["transport_errors"] for r in runs))
+        merged.update(
+            path=runs[0]["path"],
+            statuses=statuses,
+            terminations=terminations,
+            transport_errors=sum(r["transport_errors"] for r in runs),
+        )
         label = f"{server}: {name}" if len(servers) > 1 else name
         print(_line(label, merged, args), flush=True)
 

@@ -60,16 +60,24 @@ def main() -> None:
     per_3s_total = np.array(total_ms) / durations_a * 3.0
     print(f"validated {len(passed)} collision-free plans ({len(scenarios)} scenarios, budget {args.budget_ms} ms)")
     print(f"trajectory duration: median {statistics.median(durations):.2f} s, max {max(durations):.2f} s")
-    print(f"ST simulation:    median {statistics.median(sim_ms):.2f} ms per trajectory, "
-          f"{np.median(per_3s_sim):.2f} ms per 3 s of trajectory")
-    print(f"  interpreted:    median {statistics.median(interpreted_ms):.2f} ms per trajectory, "
-          f"{np.median(per_3s_interpreted):.2f} ms per 3 s; compiled x{np.median(per_3s_interpreted / per_3s_sim):.1f} "
-          f"faster (median ratio per plan; curved plans only: "
-          f"x{np.median(per_3s_interpreted[curved] / per_3s_sim[curved]):.1f})")
-    print(f"whole validation: median {statistics.median(total_ms):.2f} ms per trajectory, "
-          f"{np.median(per_3s_total):.2f} ms per 3 s (incl. the collision check of the ST path)")
-    print(f"pass rate of plans made without validation: {100.0 * sum(passed) / max(1, len(passed)):.1f} % "
-          f"({len(passed) - sum(passed)} failed)")
+    print(
+        f"ST simulation:    median {statistics.median(sim_ms):.2f} ms per trajectory, "
+        f"{np.median(per_3s_sim):.2f} ms per 3 s of trajectory"
+    )
+    print(
+        f"  interpreted:    median {statistics.median(interpreted_ms):.2f} ms per trajectory, "
+        f"{np.median(per_3s_interpreted):.2f} ms per 3 s; compiled x{np.median(per_3s_interpreted / per_3s_sim):.1f} "
+        f"faster (median ratio per plan; curved plans only: "
+        f"x{np.median(per_3s_interpreted[curved] / per_3s_sim[curved]):.1f})"
+    )
+    print(
+        f"whole validation: median {statistics.median(total_ms):.2f} ms per trajectory, "
+        f"{np.median(per_3s_total):.2f} ms per 3 s (incl. the collision check of the ST path)"
+    )
+    print(
+        f"pass rate of plans made without validation: {100.0 * sum(passed) / max(1, len(passed)):.1f} % "
+        f"({len(passed) - sum(passed)} failed)"
+    )
     for name, reason in failures[:10]:
         print(f"  failed: {name}: {reason}")
 

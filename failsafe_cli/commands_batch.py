@@ -40,8 +40,12 @@ from planner.batch_work import TRAJECTORY_COLUMNS
 
 from .app import app, fail
 
-STATUS_COLORS = {"collision_free": "tab:green", "impact_minimized": "tab:orange", "no_solution": "tab:purple",
-                 "error": "tab:red"}
+STATUS_COLORS = {
+    "collision_free": "tab:green",
+    "impact_minimized": "tab:orange",
+    "no_solution": "tab:purple",
+    "error": "tab:red",
+}
 
 
 def _parse_options(values: list[str]) -> dict:
@@ -61,8 +65,9 @@ def _parse_options(values: list[str]) -> dict:
 @app.command("batch")
 def batch_command(
     paths: Annotated[list[Path], typer.Argument(help="scenario files (.json, CommonRoad .xml) or folders of them")],
-    backend: Annotated[str | None, typer.Option(help="local (process pool) or dask (default: local; dask "
-                                                     "when --scheduler is given)")] = None,
+    backend: Annotated[
+        str | None, typer.Option(help="local (process pool) or dask (default: local; dask when --scheduler is given)")
+    ] = None,
     workers: Annotated[int | None, typer.Option(help="worker processes (default: the CPU count)")] = None,
     scheduler: Annotated[str | None, typer.Option(help="existing Dask scheduler, tcp://HOST:PORT")] = None,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("batch-out"),
@@ -71,8 +76,9 @@ def batch_command(
     planner: Annotated[str, typer.Option(help="search backend: tree or ompl")] = "tree",
     seed: Annotated[int, typer.Option(help="planner seed")] = 0,
     max_expansions: Annotated[int | None, typer.Option(help="deterministic node limit of the tree search")] = None,
-    option: Annotated[list[str] | None, typer.Option(help="further planner option KEY=VALUE (JSON value); "
-                                                          "repeatable")] = None,
+    option: Annotated[
+        list[str] | None, typer.Option(help="further planner option KEY=VALUE (JSON value); repeatable")
+    ] = None,
     plots: Annotated[bool, typer.Option(help="draw plots/ (matplotlib)")] = True,
     max_failure_plots: Annotated[int, typer.Option(help="at most this many per-scenario failure plots")] = 20,
     progress: Annotated[bool, typer.Option(help="show a progress bar on stderr")] = True,
@@ -98,8 +104,16 @@ def batch_command(
     if out.exists() and not out.is_dir():
         fail(f"--out {out} exists and is not a directory")
     try:
-        config = BatchConfig(backend=backend, workers=workers, scheduler=scheduler, budget_ms=budget_ms,
-                             planner=planner, seed=seed, resume=resume, plan_options=plan_options)
+        config = BatchConfig(
+            backend=backend,
+            workers=workers,
+            scheduler=scheduler,
+            budget_ms=budget_ms,
+            planner=planner,
+            seed=seed,
+            resume=resume,
+            plan_options=plan_options,
+        )
     except (BatchConfigError, PlanOptionsError) as error:
         fail(_cli_names(str(error)))
     try:
@@ -114,20 +128,26 @@ def batch_command(
     written: list[str] = []
     if plots:
         written = write_plots(results, out, max_failure_plots=max_failure_plots)
-        write_report(results.summary, [r.to_dict() for r in results.rows], out, settings=results.settings,
-                     plots=written)
+        write_report(
+            results.summary, [r.to_dict() for r in results.rows], out, settings=results.settings, plots=written
+        )
     print_summary(results)
     if resume:
-        typer.echo(f"resumed: {results.settings['resumed_rows']} row(s) from the earlier run, "
-                   f"{results.summary.scenarios_run} planned now", err=True)
-    typer.echo(f"wrote {out}/results.jsonl, results.csv, summary.md" + (f" and {len(written)} plot(s)" if written
-                                                                          else ""), err=True)
+        typer.echo(
+            f"resumed: {results.settings['resumed_rows']} row(s) from the earlier run, "
+            f"{results.summary.scenarios_run} planned now",
+            err=True,
+        )
+    typer.echo(
+        f"wrote {out}/results.jsonl, results.csv, summary.md" + (f" and {len(written)} plot(s)" if written else ""),
+        err=True,
+    )
 
 
 def _cli_names(message: str) -> str:
     for name in ("budget_ms", "max_expansions", "workers", "scheduler", "planner", "seed", "backend"):
         if message.startswith(name):
-            return "--" + name.replace("_", "-") + message[len(name):]
+            return "--" + name.replace("_", "-") + message[len(name) :]
     return message
 
 
@@ -148,8 +168,14 @@ def print_summary(results: BatchResults) -> None:
         for column in ("class", "scenarios", "success rate", "impact_minimized", "no_solution", "errors"):
             by_class.add_column(column, justify="left" if column == "class" else "right")
         for name, c in results.summary.by_class.items():
-            by_class.add_row(name, str(c.count), f"{100 * c.success_rate:.1f} %", str(c.impact_minimized),
-                             str(c.no_solution), str(c.errors))
+            by_class.add_row(
+                name,
+                str(c.count),
+                f"{100 * c.success_rate:.1f} %",
+                str(c.impact_minimized),
+                str(c.no_solution),
+                str(c.errors),
+            )
         console.print(by_class)
 
 
@@ -185,8 +211,10 @@ def write_plots(results: BatchResults, out_dir: Path, *, max_failure_plots: int 
 
     plots_dir = Path(out_dir) / "plots"
     plots_dir.mkdir(parents=True, exist_ok=True)
-    written = [_time_histogram(results, plots_dir / "planning_time_hist.png", plt),
-               _class_bars(results, plots_dir / "success_by_class.png", plt)]
+    written = [
+        _time_histogram(results, plots_dir / "planning_time_hist.png", plt),
+        _class_bars(results, plots_dir / "success_by_class.png", plt),
+    ]
     written += _failure_plots(results, plots_dir / "failures", max_failure_plots)
     return [str(Path(p).relative_to(out_dir)) for p in written if p is not None]
 
@@ -197,11 +225,18 @@ def _time_histogram(results: BatchResults, path: Path, plt) -> Path:
     times = np.array([r.plan_ms for r in planned], float)
     if times.size:
         bins = np.linspace(0.0, max(float(times.max()) * 1.02, 1.0), 40)
-        groups = [(s, np.array([r.plan_ms for r in planned if r.status == s], float))
-                  for s in ("collision_free", "impact_minimized", "no_solution")]
+        groups = [
+            (s, np.array([r.plan_ms for r in planned if r.status == s], float))
+            for s in ("collision_free", "impact_minimized", "no_solution")
+        ]
         groups = [(s, t) for s, t in groups if t.size]
-        ax.hist([t for _, t in groups], bins=bins, stacked=True, label=[s for s, _ in groups],
-                color=[STATUS_COLORS[s] for s, _ in groups])
+        ax.hist(
+            [t for _, t in groups],
+            bins=bins,
+            stacked=True,
+            label=[s for s, _ in groups],
+            color=[STATUS_COLORS[s] for s, _ in groups],
+        )
         summary = results.summary
         for value, label, style in ((summary.plan_ms_median, "median", "--"), (summary.plan_ms_p95, "p95", ":")):
             ax.axvline(value, color="k", ls=style, lw=1, label=f"{label} {value:.1f} ms")
@@ -226,8 +261,12 @@ def _class_bars(results: BatchResults, path: Path, plt) -> Path:
     names = list(classes)
     fig, ax = plt.subplots(figsize=(8, 1.6 + 0.45 * max(1, len(names))), dpi=110)
     left = np.zeros(len(names))
-    for status, attribute in (("collision_free", "collision_free"), ("impact_minimized", "impact_minimized"),
-                              ("no_solution", "no_solution"), ("error", "errors")):
+    for status, attribute in (
+        ("collision_free", "collision_free"),
+        ("impact_minimized", "impact_minimized"),
+        ("no_solution", "no_solution"),
+        ("error", "errors"),
+    ):
         share = np.array([getattr(classes[n], attribute) / classes[n].count for n in names], float)
         ax.barh(names, share, left=left, color=STATUS_COLORS[status], label=status)
         left += share
@@ -237,8 +276,15 @@ def _class_bars(results: BatchResults, path: Path, plt) -> Path:
     ax.set_xlim(0, 1.18)
     ax.set_xlabel("share of scenarios (success rate = collision_free share)")
     ax.invert_yaxis()
-    ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncols=4, frameon=False,
-              title="outcome by scenario class", title_fontsize=9)
+    ax.legend(
+        fontsize=7,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 1.0),
+        ncols=4,
+        frameon=False,
+        title="outcome by scenario class",
+        title_fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

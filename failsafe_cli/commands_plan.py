@@ -29,8 +29,9 @@ def _parse_options(text: str | None) -> dict:
     return options
 
 
-def run_plan(scenario_path: Path, *, planner: str, budget_ms: float, out: str, plot: Path | None,
-             options: dict | None = None) -> None:
+def run_plan(
+    scenario_path: Path, *, planner: str, budget_ms: float, out: str, plot: Path | None, options: dict | None = None
+) -> None:
     """Load, plan, write the JSON to ``out`` ("-" = stdout) and optionally a picture; one-line errors."""
     try:
         scenario = load_scenario(scenario_path)
@@ -66,7 +67,7 @@ def plan_command(
     out: str = typer.Option("-", help="where to write the result JSON ('-' = stdout)"),
     plot: Path | None = typer.Option(None, help="write a picture (PNG/SVG) of the scene and the plan"),
     max_expansions: int | None = typer.Option(None, help="deterministic limit on expanded nodes"),
-    options: str | None = typer.Option(None, help='more planner options as JSON, e.g. \'{"b_values": [-1, -0.8]}\''),
+    options: str | None = typer.Option(None, help="more planner options as JSON, e.g. '{\"b_values\": [-1, -0.8]}'"),
 ) -> None:
     """Plan a fail-safe trajectory to standstill for SCENARIO and print the plan result (JSON)."""
     if planner not in ("tree", "ompl"):

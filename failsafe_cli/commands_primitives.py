@@ -26,7 +26,7 @@ def _fan(start: State, params: VehicleParams, b_values: list[float], chords: int
     """Primitives for every (b, s) that is admissible from ``start``; skipped ones are reported, not hidden."""
     fan, skipped = [], []
     for b in b_values:
-        for s in ((1,) if b == -1.0 else (1, -1)):
+        for s in (1,) if b == -1.0 else (1, -1):
             try:
                 fan.append(extended_primitive(start, params, b, s, chords=chords))
             except InadmissibleStartError as error:
@@ -54,8 +54,11 @@ def _plot(path: Path, start: State, params: VehicleParams, fan) -> None:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"Extended-Model primitives, v0 = {start.v:g} m/s, yaw rate {start.yaw_rate:g} rad/s "
-                 "(colour: b from -1 dark to -0.2 light)", fontsize=9)
+    ax.set_title(
+        f"Extended-Model primitives, v0 = {start.v:g} m/s, yaw rate {start.yaw_rate:g} rad/s "
+        "(colour: b from -1 dark to -0.2 light)",
+        fontsize=9,
+    )
     handles, labels = ax.get_legend_handles_labels()
     unique = dict(zip(labels, handles, strict=False))
     ax.legend(unique.values(), unique.keys(), loc="best", fontsize=8)
@@ -65,8 +68,9 @@ def _plot(path: Path, start: State, params: VehicleParams, fan) -> None:
     plt.close(fig)
 
 
-def _run(vehicle: str, v0: float, yaw_rate: float, b_values: list[float], chords: int, plot: Path | None,
-         as_json: bool) -> None:
+def _run(
+    vehicle: str, v0: float, yaw_rate: float, b_values: list[float], chords: int, plot: Path | None, as_json: bool
+) -> None:
     if vehicle not in PRESET_NAMES:
         fail(f"--vehicle must be one of {', '.join(PRESET_NAMES)}, got {vehicle!r}")
     if not v0 > 0.0:
@@ -78,20 +82,37 @@ def _run(vehicle: str, v0: float, yaw_rate: float, b_values: list[float], chords
     except PrimitiveError as error:
         fail(str(error))
     if as_json:
-        json.dump([{"b": p.b, "s": p.s, "kind": p.kind, "t_stop": p.t_stop,
+        json.dump(
+            [
+                {
+                    "b": p.b,
+                    "s": p.s,
+                    "kind": p.kind,
+                    "t_stop": p.t_stop,
                     "segments": [list(seg) for seg in p.segments],
-                    "stop_state": dict(zip(("x", "y", "psi", "v", "yaw_rate"), p.stop_state.as_array().tolist(),
-                                           strict=True))} for p in fan], sys.stdout, indent=2)
+                    "stop_state": dict(
+                        zip(("x", "y", "psi", "v", "yaw_rate"), p.stop_state.as_array().tolist(), strict=True)
+                    ),
+                }
+                for p in fan
+            ],
+            sys.stdout,
+            indent=2,
+        )
         sys.stdout.write("\n")
     else:
         typer.echo(f"{vehicle}: v0 = {v0:g} m/s, yaw rate = {yaw_rate:g} rad/s, chords = {chords}")
-        typer.echo(f"{'b':>6} {'s':>3} {'type':>8} {'segments':>9} {'t_stop [s]':>10} {'x_stop [m]':>10} "
-                   f"{'y_stop [m]':>10} {'psi_stop [rad]':>14}")
+        typer.echo(
+            f"{'b':>6} {'s':>3} {'type':>8} {'segments':>9} {'t_stop [s]':>10} {'x_stop [m]':>10} "
+            f"{'y_stop [m]':>10} {'psi_stop [rad]':>14}"
+        )
         for p in fan:
             stop = p.stop_state
             names = "".join(name for name, _, _ in p.segments)
-            typer.echo(f"{p.b:6.2f} {p.s:+3d} {p.kind:>8} {names:>9} {p.t_stop:10.3f} {stop.x:10.3f} "
-                       f"{stop.y:10.3f} {stop.psi:14.4f}")
+            typer.echo(
+                f"{p.b:6.2f} {p.s:+3d} {p.kind:>8} {names:>9} {p.t_stop:10.3f} {stop.x:10.3f} "
+                f"{stop.y:10.3f} {stop.psi:14.4f}"
+            )
     for line in skipped:
         typer.echo(f"skipped (inadmissible start): {line}", err=True)
     if plot is not None:

@@ -11,8 +11,9 @@ from .app import app, fail
 def serve_command(
     host: str = typer.Option("127.0.0.1", help="address to bind (loopback by default)"),
     port: int = typer.Option(8000, min=0, max=65535, help="TCP port (0 = pick a free one)"),
-    workers: int | None = typer.Option(None, min=1, max=64,
-                                       help="planner worker processes (default: FAILSAFE_WORKERS or the CPU count)"),
+    workers: int | None = typer.Option(
+        None, min=1, max=64, help="planner worker processes (default: FAILSAFE_WORKERS or the CPU count)"
+    ),
     log_level: str = typer.Option("info", help="uvicorn log level"),
 ) -> None:
     """Serve the REST API: POST /v1/fail-safe, /v1/primitives, /v1/braking-area, /v1/batch; GET /healthz, /docs.
@@ -28,5 +29,6 @@ def serve_command(
         settings = Settings() if workers is None else Settings(workers=workers)
     except ValidationError as error:
         fail(f"bad FAILSAFE_* settings: {error}")
-    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level, access_log=False,
-                timeout_graceful_shutdown=10)
+    uvicorn.run(
+        create_app(settings), host=host, port=port, log_level=log_level, access_log=False, timeout_graceful_shutdown=10
+    )

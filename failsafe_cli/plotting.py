@@ -50,8 +50,9 @@ def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None
                 label_at = moved.centroid
                 ax.annotate(obstacle.id, (label_at.x, label_at.y), fontsize=6, zorder=5)
             color = "0.35" if obstacle.is_static else cmap(i / max(1, snapshots - 1))
-            ax.fill(*moved.exterior.xy, color=color, alpha=0.35 if obstacle.is_static else 0.5, lw=0.5,
-                    ec="k", zorder=2)
+            ax.fill(
+                *moved.exterior.xy, color=color, alpha=0.35 if obstacle.is_static else 0.5, lw=0.5, ec="k", zorder=2
+            )
     for edge in result.tree_edges:
         ax.plot(edge[:, 0], edge[:, 1], color="tab:blue", lw=0.4, alpha=0.35, zorder=3)
     start = scenario.initial_state
@@ -65,12 +66,22 @@ def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None
         ax.plot(trajectory[:, 1], trajectory[:, 2], color=color, lw=2, zorder=4, label=f"plan: {result.status.value}")
         for t in times:
             row = trajectory[min(np.searchsorted(trajectory[:, 0], t), len(trajectory) - 1)]
-            ax.plot(*_rectangle(row[1], row[2], row[3], scenario.vehicle.length, scenario.vehicle.width).T,
-                    color=color, lw=0.8, zorder=4)
+            ax.plot(
+                *_rectangle(row[1], row[2], row[3], scenario.vehicle.length, scenario.vehicle.width).T,
+                color=color,
+                lw=0.8,
+                zorder=4,
+            )
         if result.contact is not None:
             row = trajectory[min(np.searchsorted(trajectory[:, 0], result.contact.time), len(trajectory) - 1)]
-            ax.plot(row[1], row[2], "kx", ms=10, zorder=6,
-                    label=f"first contact: {result.contact.obstacle_id} at {result.contact.speed:.1f} m/s")
+            ax.plot(
+                row[1],
+                row[2],
+                "kx",
+                ms=10,
+                zorder=6,
+                label=f"first contact: {result.contact.obstacle_id} at {result.contact.speed:.1f} m/s",
+            )
     if trajectory.size:  # frame the plan, not the whole road
         span = max(10.0, 0.6 * float(np.ptp(trajectory[:, 1]) + np.ptp(trajectory[:, 2])))
         ax.set_xlim(trajectory[:, 1].min() - span, trajectory[:, 1].max() + span)
@@ -81,8 +92,9 @@ def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{scenario.name}: obstacles at t = {', '.join(f'{t:.1f}' for t in times)} s (yellow = later)",
-                 fontsize=9)
+    ax.set_title(
+        f"{scenario.name}: obstacles at t = {', '.join(f'{t:.1f}' for t in times)} s (yellow = later)", fontsize=9
+    )
     ax.legend(loc="best", fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -102,8 +102,18 @@ def ego_axes(q: np.ndarray, all_bridges: bool, ax: np.ndarray, ay: np.ndarray) -
 
 
 @_jit
-def sat_gap(q: np.ndarray, p: int, lower: float, all_bridges: bool, part_int: np.ndarray, part_float: np.ndarray,
-            part_vertices: np.ndarray, part_normals: np.ndarray, ax: np.ndarray, ay: np.ndarray) -> float:
+def sat_gap(
+    q: np.ndarray,
+    p: int,
+    lower: float,
+    all_bridges: bool,
+    part_int: np.ndarray,
+    part_float: np.ndarray,
+    part_vertices: np.ndarray,
+    part_normals: np.ndarray,
+    ax: np.ndarray,
+    ay: np.ndarray,
+) -> float:
     """SAT gap [m] of the relative sweep conv(q) (8, 2) and part p: a lower bound of their distance, <= 0
     exactly when they intersect or touch.
 
@@ -177,8 +187,9 @@ def prefilter(q: np.ndarray, p: int, part_int: np.ndarray, part_float: np.ndarra
 
 
 @_inline
-def road_prefilter(samples: np.ndarray, i: int, p: int, half_length: float, half_width: float,
-                   part_float: np.ndarray) -> tuple[float, bool]:
+def road_prefilter(
+    samples: np.ndarray, i: int, p: int, half_length: float, half_width: float, part_float: np.ndarray
+) -> tuple[float, bool]:
     """Pre-filter separation [m] of the ego sweep between the samples i and i + 1 (rows x, y, cos psi, sin psi
     of ``samples``) and road segment p, in closed form (a footprint's projection on a unit axis a is
     centre . a +- (length |a . u| + width |a . v|) / 2), and whether an overlap is certain: the sweep
@@ -213,8 +224,9 @@ def road_prefilter(samples: np.ndarray, i: int, p: int, half_length: float, half
 
 
 @_inline
-def _footprint(x: float, y: float, c: float, s: float, half_length: float, half_width: float, q: np.ndarray,
-               row: int) -> None:
+def _footprint(
+    x: float, y: float, c: float, s: float, half_length: float, half_width: float, q: np.ndarray, row: int
+) -> None:
     """Counter-clockwise corners (front-left first) of the footprint at (x, y) with heading (c, s) into
     q[row:row + 4] (the formula of planner.collision.footprint_corners)."""
     a, b, e, f = half_length * c, half_width * s, half_length * s, half_width * c
@@ -225,9 +237,18 @@ def _footprint(x: float, y: float, c: float, s: float, half_length: float, half_
 
 
 @_inline
-def relative_sweep(samples: np.ndarray, intervals: np.ndarray, i: int, obs_grid: np.ndarray, obs_kink: np.ndarray,
-                   j: int, half_length: float, half_width: float, half_diagonal: float, q: np.ndarray
-                   ) -> tuple[float, float]:
+def relative_sweep(
+    samples: np.ndarray,
+    intervals: np.ndarray,
+    i: int,
+    obs_grid: np.ndarray,
+    obs_kink: np.ndarray,
+    j: int,
+    half_length: float,
+    half_width: float,
+    half_diagonal: float,
+    q: np.ndarray,
+) -> tuple[float, float]:
     """Relative corners q (8, 2) of the ego footprint in the frame of obstacle j at both ends of interval i
     (``samples`` rows x, y, cos, sin; ``intervals`` rows arc, |dpsi|, A, signed dpsi), and the sweep margin [m]
     and |dpsi_rel| [rad] (see the planner.collision docstring)."""
@@ -236,8 +257,16 @@ def relative_sweep(samples: np.ndarray, intervals: np.ndarray, i: int, obs_grid:
         dx, dy = samples[s, 0] - obs_grid[j, s, 0], samples[s, 1] - obs_grid[j, s, 1]
         oc, os_ = obs_grid[j, s, 3], obs_grid[j, s, 4]
         c, sn = samples[s, 2], samples[s, 3]
-        _footprint(oc * dx + os_ * dy, oc * dy - os_ * dx, c * oc + sn * os_, sn * oc - c * os_,
-                   half_length, half_width, q, 4 * end)
+        _footprint(
+            oc * dx + os_ * dy,
+            oc * dy - os_ * dx,
+            c * oc + sn * os_,
+            sn * oc - c * os_,
+            half_length,
+            half_width,
+            q,
+            4 * end,
+        )
     signed_dphi = obs_grid[j, i + 1, 2] - obs_grid[j, i, 2]
     dphi = abs(signed_dphi)
     arc, dpsi, accel, signed_dpsi = intervals[i, 0], intervals[i, 1], intervals[i, 2], intervals[i, 3]
@@ -247,8 +276,11 @@ def relative_sweep(samples: np.ndarray, intervals: np.ndarray, i: int, obs_grid:
     w1 = arc + half_diagonal * dpsi + travel
     radius = 0.0
     for v in range(4):
-        radius = max(radius, math.sqrt(q[v, 0] * q[v, 0] + q[v, 1] * q[v, 1])
-                     + math.sqrt(q[v + 4, 0] * q[v + 4, 0] + q[v + 4, 1] * q[v + 4, 1]))
+        radius = max(
+            radius,
+            math.sqrt(q[v, 0] * q[v, 0] + q[v, 1] * q[v, 1])
+            + math.sqrt(q[v + 4, 0] * q[v + 4, 0] + q[v + 4, 1] * q[v + 4, 1]),
+        )
     w0 = 0.5 * radius + 0.5 * w1
     margin = (accel + 2.0 * dphi * w1 + dphi * dphi * w0) / 8.0 + obs_kink[j, i, 0] + obs_kink[j, i, 1] * w0
     return margin, relative_turn
@@ -284,8 +316,9 @@ def _separation(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float
 
 
 @_inline
-def _within(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1: float, v1: float,
-            reach: float) -> bool:
+def _within(
+    x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1: float, v1: float, reach: float
+) -> bool:
     """Whether ``_separation(...) <= reach``, without branches (the broad phase's tests are unpredictable)."""
     return (u0 - x1 <= reach) & (x0 - u1 <= reach) & (v0 - y1 <= reach) & (y0 - v1 <= reach)
 
@@ -294,10 +327,25 @@ def _within(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1
 
 
 @_jit
-def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float, horizon: float,
-                start_inside: np.ndarray, obs_tables: np.ndarray, obs_kink_tables: np.ndarray, part_int: np.ndarray,
-                part_float: np.ndarray, part_vertices: np.ndarray, part_normals: np.ndarray, part_boxes: np.ndarray,
-                chunk_boxes: np.ndarray, first: int, chunk: int, capacity: int):
+def check_batch(
+    poses: np.ndarray,
+    length: float,
+    width: float,
+    tolerance: float,
+    horizon: float,
+    start_inside: np.ndarray,
+    obs_tables: np.ndarray,
+    obs_kink_tables: np.ndarray,
+    part_int: np.ndarray,
+    part_float: np.ndarray,
+    part_vertices: np.ndarray,
+    part_normals: np.ndarray,
+    part_boxes: np.ndarray,
+    chunk_boxes: np.ndarray,
+    first: int,
+    chunk: int,
+    capacity: int,
+):
     """Everything of planner.collision's check but the FCL near-contact decisions, one trajectory at a time.
 
     For each trajectory k (poses (K, T, 3)), in time order: the hierarchical AABB broad phase (whole trajectory,
@@ -331,9 +379,9 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
     """
     n_traj, n_samples = poses.shape[0], poses.shape[1]
     n_intervals = n_samples - 1
-    obs_grid = obs_tables[:, first:first + n_samples]
-    obs_kink = obs_kink_tables[:, first:first + n_intervals]
-    boxes = part_boxes[:, first:first + n_intervals]
+    obs_grid = obs_tables[:, first : first + n_samples]
+    obs_kink = obs_kink_tables[:, first : first + n_intervals]
+    boxes = part_boxes[:, first : first + n_intervals]
     chunk_phase = first
     n_parts = part_int.shape[0]
     # The chunks covering the grid's intervals: chunk c spans intervals c * chunk - chunk_phase .. (a slice of a
@@ -412,8 +460,9 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
         n_candidates = 0
         for p in range(n_parts):  # branch-free append: the tests are unpredictable
             candidates[n_candidates] = p
-            n_candidates += _within(tx0, ty0, tx1, ty1, total_boxes[p, 0], total_boxes[p, 1], total_boxes[p, 2],
-                                    total_boxes[p, 3], grow[p])
+            n_candidates += _within(
+                tx0, ty0, tx1, ty1, total_boxes[p, 0], total_boxes[p, 1], total_boxes[p, 2], total_boxes[p, 3], grow[p]
+            )
         road_done = not start_inside[k]
         if road_done:
             sat_off[k] = 0
@@ -431,8 +480,17 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
             for a in range(n_candidates):
                 p = candidates[a]
                 chunk_candidates[n_chunk] = p
-                n_chunk += _within(cx0, cy0, cx1, cy1, chunk_boxes[p, c, 0], chunk_boxes[p, c, 1],
-                                   chunk_boxes[p, c, 2], chunk_boxes[p, c, 3], grow[p])
+                n_chunk += _within(
+                    cx0,
+                    cy0,
+                    cx1,
+                    cy1,
+                    chunk_boxes[p, c, 0],
+                    chunk_boxes[p, c, 1],
+                    chunk_boxes[p, c, 2],
+                    chunk_boxes[p, c, 3],
+                    grow[p],
+                )
             for i in range(first, stop):
                 if obstacles_done and road_done:
                     break
@@ -458,11 +516,29 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                         elif lower <= threshold_road:
                             if not have_world_q:
                                 for s in range(i, i + 2):
-                                    _footprint(samples[s, 0], samples[s, 1], samples[s, 2], samples[s, 3],
-                                               half_length, half_width, world_q, 4 * (s - i))
+                                    _footprint(
+                                        samples[s, 0],
+                                        samples[s, 1],
+                                        samples[s, 2],
+                                        samples[s, 3],
+                                        half_length,
+                                        half_width,
+                                        world_q,
+                                        4 * (s - i),
+                                    )
                                 have_world_q = True
-                            gap = sat_gap(world_q, p, lower, hull_bridges_only, part_int, part_float, part_vertices,
-                                          part_normals, ax, ay)
+                            gap = sat_gap(
+                                world_q,
+                                p,
+                                lower,
+                                hull_bridges_only,
+                                part_int,
+                                part_float,
+                                part_vertices,
+                                part_normals,
+                                ax,
+                                ay,
+                            )
                             if gap <= 0.0:
                                 off_here = True
                             elif gap <= threshold_road:
@@ -473,8 +549,9 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                         continue
                     if separation > 0.0 and separation >= clearance:
                         continue  # a clearance-only pair that cannot lower the minimum
-                    margin, relative_turn = relative_sweep(samples, intervals, i, obs_grid, obs_kink, j,
-                                                           half_length, half_width, half_diagonal, q)
+                    margin, relative_turn = relative_sweep(
+                        samples, intervals, i, obs_grid, obs_kink, j, half_length, half_width, half_diagonal, q
+                    )
                     lower, certain = prefilter(q, p, part_int, part_float)
                     bound = max(lower - margin, separation)  # a lower bound of the pair's clearance value
                     overlap = False
@@ -485,8 +562,18 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                         if certain:
                             overlap = True
                         elif lower <= threshold:
-                            gap = sat_gap(q, p, lower, hull_bridges_only, part_int, part_float, part_vertices,
-                                          part_normals, ax, ay)
+                            gap = sat_gap(
+                                q,
+                                p,
+                                lower,
+                                hull_bridges_only,
+                                part_int,
+                                part_float,
+                                part_vertices,
+                                part_normals,
+                                ax,
+                                ay,
+                            )
                             bound = max(bound, gap - margin)
                             if gap <= 0.0:
                                 overlap = True
@@ -499,8 +586,9 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                                         near_float[n_near, 3 + 2 * v] = q[v, 1]
                                 n_near += 1
                     if overlap or bound < clearance:
-                        full = sat_gap(q, p, lower, all_bridges, part_int, part_float, part_vertices, part_normals,
-                                       ax, ay)
+                        full = sat_gap(
+                            q, p, lower, all_bridges, part_int, part_float, part_vertices, part_normals, ax, ay
+                        )
                         clearance = min(clearance, max(full - margin, bound))
                         if overlap:
                             hit_here = True
@@ -515,16 +603,28 @@ def check_batch(poses: np.ndarray, length: float, width: float, tolerance: float
                 if off_here and not road_done:
                     sat_off[k] = i
                     road_done = True
-    return (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
-            n_road)
+    return (
+        sat_hit,
+        owner_part,
+        sat_off,
+        running,
+        ego_bounds,
+        near_int,
+        near_float,
+        n_near,
+        road_int,
+        road_float,
+        n_road,
+    )
 
 
 # ------------------------------------------------------------------------------- vectorised entry points
 
 
 @_jit
-def prefilter_gaps(q: np.ndarray, p: np.ndarray, part_int: np.ndarray, part_float: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def prefilter_gaps(
+    q: np.ndarray, p: np.ndarray, part_int: np.ndarray, part_float: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`prefilter` of the relative sweeps q (n, 8, 2) and obstacle parts p (n,)."""
     lower = np.empty(len(p))
     certain = np.empty(len(p), dtype=np.bool_)
@@ -534,8 +634,9 @@ def prefilter_gaps(q: np.ndarray, p: np.ndarray, part_int: np.ndarray, part_floa
 
 
 @_jit
-def road_prefilters(poses: np.ndarray, p: np.ndarray, length: float, width: float, part_float: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def road_prefilters(
+    poses: np.ndarray, p: np.ndarray, length: float, width: float, part_float: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`road_prefilter` of the sweeps between the poses (n, 2, 3) and road segments p (n,)."""
     lower = np.empty(len(p))
     certain = np.empty(len(p), dtype=np.bool_)
@@ -549,12 +650,19 @@ def road_prefilters(poses: np.ndarray, p: np.ndarray, length: float, width: floa
 
 
 @_jit
-def sat_gaps(q: np.ndarray, p: np.ndarray, lower: np.ndarray, all_bridges: bool, part_int: np.ndarray,
-             part_float: np.ndarray, part_vertices: np.ndarray, part_normals: np.ndarray) -> np.ndarray:
+def sat_gaps(
+    q: np.ndarray,
+    p: np.ndarray,
+    lower: np.ndarray,
+    all_bridges: bool,
+    part_int: np.ndarray,
+    part_float: np.ndarray,
+    part_vertices: np.ndarray,
+    part_normals: np.ndarray,
+) -> np.ndarray:
     """:func:`sat_gap` of the relative sweeps q (n, 8, 2) and parts p (n,) given their pre-filter ``lower``."""
     gap = np.empty(len(p))
     ax, ay = np.empty(32), np.empty(32)
     for c in range(len(p)):
-        gap[c] = sat_gap(q[c], p[c], lower[c], all_bridges, part_int, part_float, part_vertices, part_normals,
-                         ax, ay)
+        gap[c] = sat_gap(q[c], p[c], lower[c], all_bridges, part_int, part_float, part_vertices, part_normals, ax, ay)
     return gap

@@ -104,8 +104,9 @@ class BatchConfig:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise BatchConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        if self.workers is not None and (isinstance(self.workers, bool) or not isinstance(self.workers, int)
-                                         or not 1 <= self.workers <= 1024):
+        if self.workers is not None and (
+            isinstance(self.workers, bool) or not isinstance(self.workers, int) or not 1 <= self.workers <= 1024
+        ):
             raise BatchConfigError(f"workers must be an integer in [1, 1024], got {self.workers!r}")
         if self.scheduler is not None:
             if self.backend != "dask":
@@ -114,8 +115,10 @@ class BatchConfig:
             if match is None or not 1 <= int(match.group(3)) <= 65535:
                 raise BatchConfigError(f"scheduler must look like tcp://HOST:PORT, got {self.scheduler!r}")
             if self.workers is not None:
-                raise BatchConfigError("workers applies to the local pool or a LocalCluster started for the run, "
-                                       "not to an existing cluster (scheduler)")
+                raise BatchConfigError(
+                    "workers applies to the local pool or a LocalCluster started for the run, "
+                    "not to an existing cluster (scheduler)"
+                )
         if not isinstance(self.plan_options, Mapping):
             raise BatchConfigError(f"plan_options must be a mapping, got {type(self.plan_options).__name__}")
         for name in _RESERVED_OPTIONS:
@@ -127,8 +130,9 @@ class BatchConfig:
 
     def plan(self) -> PlanOptions:
         """The :class:`PlanOptions` every scenario is planned with (raises PlanOptionsError)."""
-        return PlanOptions.from_kwargs(planner=self.planner, budget_ms=self.budget_ms, seed=self.seed,
-                                       **dict(self.plan_options))
+        return PlanOptions.from_kwargs(
+            planner=self.planner, budget_ms=self.budget_ms, seed=self.seed, **dict(self.plan_options)
+        )
 
 
 @dataclass(frozen=True)
@@ -230,8 +234,9 @@ def discover_paths(paths: Iterable[str | Path]) -> list[tuple[Path, str]]:
             if not files:
                 raise BatchInputError(f"{raw}: no scenario files ({', '.join(SCENARIO_SUFFIXES)}) in this folder")
             root_name = path.resolve().name
-            entries = [(f, f.relative_to(path).parts[0] if len(f.relative_to(path).parts) > 1 else root_name)
-                       for f in files]
+            entries = [
+                (f, f.relative_to(path).parts[0] if len(f.relative_to(path).parts) > 1 else root_name) for f in files
+            ]
         else:
             entries = [(path, path.resolve().parent.name)]
         for file, scenario_class in entries:
@@ -245,8 +250,11 @@ def discover_paths(paths: Iterable[str | Path]) -> list[tuple[Path, str]]:
 def _scenario_files(root: Path) -> list[Path]:
     out = []
     for folder, dirs, files in os.walk(root):
-        dirs[:] = sorted(d for d in dirs if not d.startswith(".") and d != "__pycache__"
-                         and not (Path(folder) / d / RESULTS_NAME).exists())
+        dirs[:] = sorted(
+            d
+            for d in dirs
+            if not d.startswith(".") and d != "__pycache__" and not (Path(folder) / d / RESULTS_NAME).exists()
+        )
         if RESULTS_NAME in files and Path(folder) != root:
             continue
         out += [Path(folder) / f for f in files if f.lower().endswith(SCENARIO_SUFFIXES) and f != CONFIG_NAME]
@@ -353,11 +361,13 @@ def evaluate(
         with reporter:
             if remaining:
                 if config.backend == "local":
-                    run_local(remaining, options, workers=workers, on_row=on_row, work=work,
-                              start_method=config.start_method)
+                    run_local(
+                        remaining, options, workers=workers, on_row=on_row, work=work, start_method=config.start_method
+                    )
                 else:
-                    threads = run_dask(remaining, options, workers=workers, scheduler=config.scheduler,
-                                       on_row=on_row, work=work)
+                    threads = run_dask(
+                        remaining, options, workers=workers, scheduler=config.scheduler, on_row=on_row, work=work
+                    )
     finally:
         if store is not None:
             store.close()
@@ -427,10 +437,18 @@ class _RichProgress(_NoProgress):
                 speed = task.finished_speed or task.speed
                 return Text("  -.- scen/s" if speed is None else f"{speed:5.1f} scen/s", style="progress.data.speed")
 
-        self.progress = Progress(TextColumn("[bold]batch"), BarColumn(), MofNCompleteColumn(), Throughput(),
-                                 TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                                 TextColumn("{task.fields[counts]}"), console=Console(stderr=True),
-                                 transient=False)
+        self.progress = Progress(
+            TextColumn("[bold]batch"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            Throughput(),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[counts]}"),
+            console=Console(stderr=True),
+            transient=False,
+        )
         self.total, self.already = total, already
         self.counts: dict[str, int] = {}
         self.task = None

@@ -95,8 +95,9 @@ def _init_worker(started=None) -> None:
     # parent killed with SIGKILL.  The parent's sentinel becomes ready when the parent dies.
     parent = multiprocessing.parent_process()
     if parent is not None:
-        threading.Thread(target=_exit_with_parent, args=(parent.sentinel,), daemon=True,
-                         name="failsafe-parent-watch").start()
+        threading.Thread(
+            target=_exit_with_parent, args=(parent.sentinel,), daemon=True, name="failsafe-parent-watch"
+        ).start()
 
 
 def _exit_with_parent(sentinel) -> None:
@@ -111,16 +112,24 @@ def _call(work: Work, item: WorkItem, options: Any) -> dict[str, Any]:
     return work(item, options)
 
 
-def run_local(items: Sequence[WorkItem], options: Any, *, workers: int, on_row: OnRow, work: Work = run_item,
-              start_method: str | None = None) -> None:
+def run_local(
+    items: Sequence[WorkItem],
+    options: Any,
+    *,
+    workers: int,
+    on_row: OnRow,
+    work: Work = run_item,
+    start_method: str | None = None,
+) -> None:
     """Run ``work(item, options)`` for every item on a pool of ``workers`` processes; see the module doc."""
     context = pool_context(start_method)
     started = context.Array("b", max(item.index for item in items) + 1, lock=False)
     pending = deque(items)
     idle_breaks = 0
     while pending:
-        suspects = _run_pool(pending, options, workers=workers, on_row=on_row, work=work, context=context,
-                             started=started)
+        suspects = _run_pool(
+            pending, options, workers=workers, on_row=on_row, work=work, context=context, started=started
+        )
         if suspects is None:
             continue
         blamed = [item for item in suspects if started[item.index]]
@@ -128,8 +137,10 @@ def run_local(items: Sequence[WorkItem], options: Any, *, workers: int, on_row: 
         pending.extendleft(reversed(unstarted))
         idle_breaks = 0 if blamed else idle_breaks + 1
         if idle_breaks >= 2:
-            raise WorkerStartupError("the worker processes die before running any scenario (check that a script "
-                                     "using the batch API has an `if __name__ == '__main__':` guard)")
+            raise WorkerStartupError(
+                "the worker processes die before running any scenario (check that a script "
+                "using the batch API has an `if __name__ == '__main__':` guard)"
+            )
         if blamed:
             _run_isolated(blamed, options, on_row=on_row, work=work, context=context, started=started)
 
@@ -137,8 +148,7 @@ def run_local(items: Sequence[WorkItem], options: Any, *, workers: int, on_row: 
 def _run_pool(pending: deque, options, *, workers, on_row, work, context, started) -> list[WorkItem] | None:
     """Run items from ``pending`` until it is empty (return None) or the pool breaks (return the in-flight)."""
     window = 2 * workers  # in flight: enough to keep every worker busy
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
-                               initargs=(started,))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker, initargs=(started,))
     in_flight: dict[Future, WorkItem] = {}
     try:
         while pending or in_flight:
@@ -178,8 +188,9 @@ def _run_isolated(suspects: list[WorkItem], options, *, on_row, work, context, s
     try:
         for item in suspects:
             if pool is None:
-                pool = ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=_init_worker,
-                                           initargs=(started,))
+                pool = ProcessPoolExecutor(
+                    max_workers=1, mp_context=context, initializer=_init_worker, initargs=(started,)
+                )
             future = pool.submit(_call, work, item, options)
             error = future.exception()
             if isinstance(error, BrokenProcessPool):
@@ -197,8 +208,15 @@ def _run_isolated(suspects: list[WorkItem], options, *, on_row, work, context, s
             pool.shutdown(wait=True)
 
 
-def run_dask(items: Sequence[WorkItem], options: Any, *, workers: int, scheduler: str | None, on_row: OnRow,
-             work: Work = run_item) -> int:
+def run_dask(
+    items: Sequence[WorkItem],
+    options: Any,
+    *,
+    workers: int,
+    scheduler: str | None,
+    on_row: OnRow,
+    work: Work = run_item,
+) -> int:
     """Run ``work(item, options)`` for every item on Dask; return the number of worker threads used.
 
     ``scheduler`` None starts a LocalCluster of ``workers`` processes with one thread each for the run; an
@@ -213,8 +231,13 @@ def run_dask(items: Sequence[WorkItem], options: Any, *, workers: int, scheduler
     settings = {"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0}
     with dask.config.set(settings):
         if scheduler is None:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            )
             client = Client(cluster)
         else:
             try:

@@ -21,10 +21,33 @@ import numpy as np
 SUMMARY_NAME = "summary.md"
 CSV_NAME = "results.csv"
 CSV_COLUMNS = (
-    "id", "name", "class", "source", "status", "termination", "planner", "n_primitives", "primitives",
-    "min_clearance", "cost", "stop_x", "stop_y", "stop_psi", "contact_obstacle", "contact_time", "contact_speed",
-    "validation_passed", "validation_max_lateral_error", "validation_collision_free", "validation_reason",
-    "load_ms", "plan_ms", "total_ms", "attempts", "error_type", "error_message",
+    "id",
+    "name",
+    "class",
+    "source",
+    "status",
+    "termination",
+    "planner",
+    "n_primitives",
+    "primitives",
+    "min_clearance",
+    "cost",
+    "stop_x",
+    "stop_y",
+    "stop_psi",
+    "contact_obstacle",
+    "contact_time",
+    "contact_speed",
+    "validation_passed",
+    "validation_max_lateral_error",
+    "validation_collision_free",
+    "validation_reason",
+    "load_ms",
+    "plan_ms",
+    "total_ms",
+    "attempts",
+    "error_type",
+    "error_message",
 )
 
 
@@ -90,13 +113,18 @@ class BatchSummary:
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
-        out.update(success_rate=self.success_rate, impact_minimized_rate=self.impact_minimized_rate,
-                   validation_pass_rate=self.validation_pass_rate,
-                   validation_pass_rate_free=self.validation_pass_rate_free, throughput=self.throughput)
+        out.update(
+            success_rate=self.success_rate,
+            impact_minimized_rate=self.impact_minimized_rate,
+            validation_pass_rate=self.validation_pass_rate,
+            validation_pass_rate_free=self.validation_pass_rate_free,
+            throughput=self.throughput,
+        )
         return out
 
     def table(self) -> list[tuple[str, str]]:
         """(metric, value) pairs, in the order of the printed and written table."""
+
         def pct(x: float | None) -> str:
             return "n/a" if x is None or x != x else f"{100.0 * x:.1f} %"
 
@@ -109,11 +137,19 @@ class BatchSummary:
             ("impact-minimized rate", f"{pct(self.impact_minimized_rate)} ({self.impact_minimized})"),
             ("no_solution", str(self.no_solution)),
             ("errors", str(self.errors)),
-            ("validation pass rate", f"{pct(self.validation_pass_rate)} ({self.validation_passed} of "
-             f"{self.validation_checked})" if self.validation_checked else "n/a (no validation)"),
-            ("validation pass rate of collision_free plans",
-             f"{pct(self.validation_pass_rate_free)} ({self.validation_passed_free} of "
-             f"{self.validation_checked_free})" if self.validation_checked_free else "n/a"),
+            (
+                "validation pass rate",
+                f"{pct(self.validation_pass_rate)} ({self.validation_passed} of {self.validation_checked})"
+                if self.validation_checked
+                else "n/a (no validation)",
+            ),
+            (
+                "validation pass rate of collision_free plans",
+                f"{pct(self.validation_pass_rate_free)} ({self.validation_passed_free} of "
+                f"{self.validation_checked_free})"
+                if self.validation_checked_free
+                else "n/a",
+            ),
             ("planning time median", ms(self.plan_ms_median)),
             ("planning time p95", ms(self.plan_ms_p95)),
             ("planning time max", ms(self.plan_ms_max)),
@@ -135,16 +171,27 @@ def summarize(rows: Sequence[dict[str, Any]], *, wall_s: float = 0.0, scenarios_
     """The :class:`BatchSummary` of row dicts."""
     statuses = [r["status"] for r in rows]
     validations = [r.get("validation") for r in rows if isinstance(r.get("validation"), dict)]
-    validations_free = [r["validation"] for r in rows
-                        if r["status"] == "collision_free" and isinstance(r.get("validation"), dict)]
-    times = np.array([r["timing_ms"]["plan"] for r in rows
-                      if r["status"] != "error" and (r.get("timing_ms") or {}).get("plan") is not None], float)
+    validations_free = [
+        r["validation"] for r in rows if r["status"] == "collision_free" and isinstance(r.get("validation"), dict)
+    ]
+    times = np.array(
+        [
+            r["timing_ms"]["plan"]
+            for r in rows
+            if r["status"] != "error" and (r.get("timing_ms") or {}).get("plan") is not None
+        ],
+        float,
+    )
     by_class: dict[str, ClassSummary] = {}
     for name in sorted({r.get("class") or "" for r in rows}):
         members = [r["status"] for r in rows if (r.get("class") or "") == name]
-        by_class[name] = ClassSummary(len(members), members.count("collision_free"),
-                                      members.count("impact_minimized"), members.count("no_solution"),
-                                      members.count("error"))
+        by_class[name] = ClassSummary(
+            len(members),
+            members.count("collision_free"),
+            members.count("impact_minimized"),
+            members.count("no_solution"),
+            members.count("error"),
+        )
 
     def stat(fn) -> float | None:
         return float(fn(times)) if times.size else None
@@ -178,20 +225,33 @@ def csv_record(row: dict[str, Any]) -> dict[str, Any]:
     error = row.get("error") or {}
     primitives = row.get("primitives") or []
     return {
-        "id": row["id"], "name": row.get("name"), "class": row.get("class"), "source": row.get("source"),
-        "status": row["status"], "termination": row.get("termination"), "planner": row.get("planner"),
+        "id": row["id"],
+        "name": row.get("name"),
+        "class": row.get("class"),
+        "source": row.get("source"),
+        "status": row["status"],
+        "termination": row.get("termination"),
+        "planner": row.get("planner"),
         "n_primitives": len(primitives),
         "primitives": " ".join(f"{p['kind']}(b={p['b']:g},s={p['s']:+d},{p['duration']:g}s)" for p in primitives),
-        "min_clearance": row.get("min_clearance"), "cost": row.get("cost"),
-        "stop_x": stop.get("x"), "stop_y": stop.get("y"), "stop_psi": stop.get("psi"),
-        "contact_obstacle": contact.get("obstacle_id"), "contact_time": contact.get("time"),
+        "min_clearance": row.get("min_clearance"),
+        "cost": row.get("cost"),
+        "stop_x": stop.get("x"),
+        "stop_y": stop.get("y"),
+        "stop_psi": stop.get("psi"),
+        "contact_obstacle": contact.get("obstacle_id"),
+        "contact_time": contact.get("time"),
         "contact_speed": contact.get("speed"),
         "validation_passed": validation.get("passed"),
         "validation_max_lateral_error": validation.get("max_lateral_error"),
         "validation_collision_free": validation.get("collision_free"),
         "validation_reason": validation.get("reason"),
-        "load_ms": timing.get("load"), "plan_ms": timing.get("plan"), "total_ms": timing.get("total"),
-        "attempts": row.get("attempts"), "error_type": error.get("type"), "error_message": error.get("message"),
+        "load_ms": timing.get("load"),
+        "plan_ms": timing.get("plan"),
+        "total_ms": timing.get("total"),
+        "attempts": row.get("attempts"),
+        "error_type": error.get("type"),
+        "error_message": error.get("message"),
     }
 
 
@@ -214,37 +274,72 @@ def _md_table(header: Sequence[str], body: Sequence[Sequence[Any]]) -> list[str]
     return lines
 
 
-def summary_markdown(summary: BatchSummary, rows: Sequence[dict[str, Any]], *, settings: dict[str, Any],
-                     plots: Sequence[str] = (), max_listed: int = 50) -> str:
+def summary_markdown(
+    summary: BatchSummary,
+    rows: Sequence[dict[str, Any]],
+    *,
+    settings: dict[str, Any],
+    plots: Sequence[str] = (),
+    max_listed: int = 50,
+) -> str:
     """The text of ``summary.md``: settings, the summary table, success by class, failures and errors, plots."""
     lines = ["# Batch evaluation", ""]
     lines += [f"- {key}: `{value}`" for key, value in settings.items()]
     lines += ["", "## Summary", ""]
     lines += _md_table(("metric", "value"), summary.table())
-    lines += ["", "## By scenario class", "",
-              "Class = the sub-folder of a PATH argument a file was found in (the folder's own name for files "
-              "directly in it, the parent folder for a file argument); for in-memory scenarios the "
-              "`source` tag before ':' (`library`, `commonroad`, `generator`), else the name up to the first "
-              "'-' or '_'.", ""]
-    lines += _md_table(("class", "scenarios", "collision_free", "success rate", "impact_minimized", "no_solution",
-                        "errors"),
-                       [(name, c.count, c.collision_free, f"{100 * c.success_rate:.1f} %", c.impact_minimized,
-                         c.no_solution, c.errors) for name, c in summary.by_class.items()])
+    lines += [
+        "",
+        "## By scenario class",
+        "",
+        "Class = the sub-folder of a PATH argument a file was found in (the folder's own name for files "
+        "directly in it, the parent folder for a file argument); for in-memory scenarios the "
+        "`source` tag before ':' (`library`, `commonroad`, `generator`), else the name up to the first "
+        "'-' or '_'.",
+        "",
+    ]
+    lines += _md_table(
+        ("class", "scenarios", "collision_free", "success rate", "impact_minimized", "no_solution", "errors"),
+        [
+            (
+                name,
+                c.count,
+                c.collision_free,
+                f"{100 * c.success_rate:.1f} %",
+                c.impact_minimized,
+                c.no_solution,
+                c.errors,
+            )
+            for name, c in summary.by_class.items()
+        ],
+    )
     failures = [r for r in rows if is_failure(r)]
     errors = [r for r in rows if r["status"] == "error"]
     if failures:
         lines += ["", f"## Failures ({len(failures)})", ""]
-        lines += _md_table(("scenario", "status", "termination", "contact", "validation"),
-                           [(r.get("name") or r["id"], r["status"], r.get("termination"),
-                             _contact_text(r.get("contact")), _validation_text(r.get("validation")))
-                            for r in failures[:max_listed]])
+        lines += _md_table(
+            ("scenario", "status", "termination", "contact", "validation"),
+            [
+                (
+                    r.get("name") or r["id"],
+                    r["status"],
+                    r.get("termination"),
+                    _contact_text(r.get("contact")),
+                    _validation_text(r.get("validation")),
+                )
+                for r in failures[:max_listed]
+            ],
+        )
         if len(failures) > max_listed:
             lines.append(f"\n... and {len(failures) - max_listed} more (see results.csv)")
     if errors:
         lines += ["", f"## Errors ({len(errors)})", ""]
-        lines += _md_table(("scenario", "stage", "type", "message"),
-                           [(r.get("name") or r["id"], r["error"].get("stage"), r["error"]["type"],
-                             r["error"]["message"][:200]) for r in errors[:max_listed]])
+        lines += _md_table(
+            ("scenario", "stage", "type", "message"),
+            [
+                (r.get("name") or r["id"], r["error"].get("stage"), r["error"]["type"], r["error"]["message"][:200])
+                for r in errors[:max_listed]
+            ],
+        )
         if len(errors) > max_listed:
             lines.append(f"\n... and {len(errors) - max_listed} more (see results.csv)")
     if plots:
@@ -265,8 +360,14 @@ def _validation_text(validation: dict | None) -> str:
     return f"{text}: {validation['reason']}" if validation.get("reason") else text
 
 
-def write_report(summary: BatchSummary, rows: Sequence[dict[str, Any]], out_dir: Path, *,
-                 settings: dict[str, Any], plots: Sequence[str] = ()) -> None:
+def write_report(
+    summary: BatchSummary,
+    rows: Sequence[dict[str, Any]],
+    out_dir: Path,
+    *,
+    settings: dict[str, Any],
+    plots: Sequence[str] = (),
+) -> None:
     """Write ``summary.md`` and ``results.csv`` into ``out_dir``."""
     out_dir = Path(out_dir)
     write_csv(rows, out_dir / CSV_NAME)

@@ -41,8 +41,10 @@ def read_rows(path: Path) -> tuple[list[dict[str, Any]], int]:
                 row = json.loads(line)
             except json.JSONDecodeError as error:
                 if data[end + 1 :].strip():
-                    raise ResultsFileError(f"{path}:{line_number}: not a JSON row ({error.msg}); "
-                                           "the file is damaged in the middle, not just cut short") from None
+                    raise ResultsFileError(
+                        f"{path}:{line_number}: not a JSON row ({error.msg}); "
+                        "the file is damaged in the middle, not just cut short"
+                    ) from None
                 break  # a garbled last line: treat like a cut-off one
             if not isinstance(row, dict) or not isinstance(row.get("id"), str):
                 raise ResultsFileError(f"{path}:{line_number}: a row must be a JSON object with a string 'id'")
@@ -97,8 +99,10 @@ class ResultsStore:
         if old is not None and old != new:
             changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
             details = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
-            raise ResultsFileError(f"cannot resume {self.path} with different planner options ({details}); "
-                                   "use the original options or another output directory")
+            raise ResultsFileError(
+                f"cannot resume {self.path} with different planner options ({details}); "
+                "use the original options or another output directory"
+            )
 
     def append(self, row: dict[str, Any]) -> None:
         """Write one row as one line, flushed and fsynced before returning."""

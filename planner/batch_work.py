@@ -122,16 +122,17 @@ def summarize_result(result: PlanResult) -> dict[str, Any]:
     failed_validation = validation is not None and validation.get("passed") is False
     if result.status.value in FAILURE_STATUSES or failed_validation:
         # Kept for the per-scenario failure plots; successful rows stay small.
-        out["trajectory"] = {name: jsonable(result.trajectory[:, i].tolist()) if result.trajectory.size else []
-                             for i, name in enumerate(TRAJECTORY_COLUMNS)}
+        out["trajectory"] = {
+            name: jsonable(result.trajectory[:, i].tolist()) if result.trajectory.size else []
+            for i, name in enumerate(TRAJECTORY_COLUMNS)
+        }
     return out
 
 
 def error_dict(error: BaseException, stage: str) -> dict[str, str]:
     """``{"type", "message", "stage", "traceback"}`` of an exception (the traceback's last 2000 characters)."""
     text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
-    return {"type": type(error).__name__, "message": str(error), "stage": stage,
-            "traceback": text[-_TRACEBACK_CHARS:]}
+    return {"type": type(error).__name__, "message": str(error), "stage": stage, "traceback": text[-_TRACEBACK_CHARS:]}
 
 
 def _validation_dict(validation: Any) -> dict[str, Any] | None:
@@ -144,8 +145,11 @@ def _validation_dict(validation: Any) -> dict[str, Any] | None:
         return dict(validation.to_dict())
     if is_dataclass(validation):
         return asdict(validation)
-    return {name: getattr(validation, name) for name in ("model", "passed", "max_lateral_error", "collision_free",
-                                                          "reason") if hasattr(validation, name)}
+    return {
+        name: getattr(validation, name)
+        for name in ("model", "passed", "max_lateral_error", "collision_free", "reason")
+        if hasattr(validation, name)
+    }
 
 
 def _finite_or_none(value: Any) -> float | None:

@@ -272,10 +272,14 @@ def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
     def half_chain(sequence: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:
         chain: list[tuple[float, float]] = []
         for p in sequence:
-            while len(chain) >= 2 and (
-                (chain[-1][0] - chain[-2][0]) * (p[1] - chain[-2][1])
-                - (chain[-1][1] - chain[-2][1]) * (p[0] - chain[-2][0])
-            ) <= 0.0:
+            while (
+                len(chain) >= 2
+                and (
+                    (chain[-1][0] - chain[-2][0]) * (p[1] - chain[-2][1])
+                    - (chain[-1][1] - chain[-2][1]) * (p[0] - chain[-2][0])
+                )
+                <= 0.0
+            ):
                 chain.pop()
             chain.append(p)
         return chain
@@ -330,9 +334,7 @@ def _convex_parts(polygon: shapely.Polygon) -> list[np.ndarray]:
     """Convex pieces (each (n, 2), counter-clockwise, [m]) whose union is ``polygon``."""
     polygon = shapely.normalize(shapely.simplify(polygon, 0.0))
     ring = np.asarray(polygon.exterior.coords)[:-1]
-    is_convex = not polygon.interiors and abs(polygon.convex_hull.area - polygon.area) <= 1e-12 * max(
-        polygon.area, 1.0
-    )
+    is_convex = not polygon.interiors and abs(polygon.convex_hull.area - polygon.area) <= 1e-12 * max(polygon.area, 1.0)
     if is_convex and len(ring) <= MAX_CONVEX_PART_VERTICES:
         return [_convex_hull_ccw(ring)]
     triangles = shapely.get_parts(shapely.constrained_delaunay_triangles(polygon))
@@ -384,8 +386,9 @@ class CollisionWorld:
         The ego footprint used when a call does not give one.
     """
 
-    def __init__(self, obstacles: Sequence[Any] = (), road_geometry: Any = None,
-                 vehicle_size: tuple[float, float] | None = None) -> None:
+    def __init__(
+        self, obstacles: Sequence[Any] = (), road_geometry: Any = None, vehicle_size: tuple[float, float] | None = None
+    ) -> None:
         self.vehicle_size = None if vehicle_size is None else (float(vehicle_size[0]), float(vehicle_size[1]))
         self.obstacles = tuple(obstacles)
         self.ids: tuple[str, ...] = tuple(o.id for o in self.obstacles)
@@ -438,9 +441,11 @@ class CollisionWorld:
         self.part_obstacle = np.array(part_obstacle, dtype=np.int64)
         self.part_count = np.array([len(v) for v in part_vertices], dtype=np.int64)
         # Bounding radius of each part about its obstacle's local origin (for moving obstacles' AABBs), [m].
-        self.part_reach = np.array(
-            [float(np.max(np.hypot(*v.T))) + r for v, r in zip(part_vertices, part_radius, strict=True)]
-        ) if part_vertices else np.zeros(0)
+        self.part_reach = (
+            np.array([float(np.max(np.hypot(*v.T))) + r for v, r in zip(part_vertices, part_radius, strict=True)])
+            if part_vertices
+            else np.zeros(0)
+        )
         # Vertices (P, V, 2) and unit edge normals (P, V, 2), zero-padded to the largest count V, for the kernels.
         # Antiparallel normal duplicates are dropped (a rectangle keeps 2, a road segment 1: the SAT separation
         # along -n equals that along n); ``part_axes`` is the number kept.
@@ -449,7 +454,7 @@ class CollisionWorld:
         self.part_normals = np.zeros((n_parts, widest, 2))
         self.part_axes = np.zeros(n_parts, dtype=np.int64)
         for p, vertices in enumerate(part_vertices):
-            self.part_vertices_padded[p, :len(vertices)] = vertices
+            self.part_vertices_padded[p, : len(vertices)] = vertices
             if len(vertices) < 2:
                 continue
             edges = np.roll(vertices, -1, axis=0) - vertices
@@ -459,7 +464,7 @@ class CollisionWorld:
             for normal in np.stack([-edges[:, 1], edges[:, 0]], axis=-1) / length[:, None]:
                 if not any(abs(normal[0] * m[1] - normal[1] * m[0]) <= 1e-15 and normal @ m < 0.0 for m in kept):
                     kept.append(normal)
-            self.part_normals[p, :len(kept)] = kept
+            self.part_normals[p, : len(kept)] = kept
             self.part_axes[p] = len(kept)
         # Two pre-filter axes per part (unit, in the obstacle's local frame) and the part's extent along each:
         # the local x and y axes, or for road segments their normal and direction.
@@ -501,11 +506,21 @@ class CollisionWorld:
                 if len(box) == 4 and {(float(x), float(y)) for x, y in v} == box:
                     self.prefilter_kind[p] = 1
         # The part arrays packed for the kernels (layout: planner._collision_kernels).
-        self.part_int = np.column_stack([self.part_obstacle, self.prefilter_kind, self.part_count,
-                                         self.part_axes]).astype(np.int64).reshape(n_parts, 4)
-        self.part_float = np.column_stack([
-            self.prefilter_axes.reshape(n_parts, 4), self.prefilter_extent.reshape(n_parts, 4), self.part_centre,
-            self.part_half, self.segment_ends, self.part_radius]).reshape(n_parts, kernels.PART_FLOATS)
+        self.part_int = (
+            np.column_stack([self.part_obstacle, self.prefilter_kind, self.part_count, self.part_axes])
+            .astype(np.int64)
+            .reshape(n_parts, 4)
+        )
+        self.part_float = np.column_stack(
+            [
+                self.prefilter_axes.reshape(n_parts, 4),
+                self.prefilter_extent.reshape(n_parts, 4),
+                self.part_centre,
+                self.part_half,
+                self.segment_ends,
+                self.part_radius,
+            ]
+        ).reshape(n_parts, kernels.PART_FLOATS)
         self._grid_cache: OrderedDict[bytes, _TimeGridCache] = OrderedDict()
         self._base_grids: dict[float, _TimeGridCache] = {}  # per step: the uniform grid from t = 0 (see time_grid)
         self._active_masks: dict[frozenset[str], np.ndarray] = {}
@@ -662,8 +677,13 @@ class CollisionWorld:
             xmin, xmax, ymin, ymax = wx.min(axis=1), wx.max(axis=1), wy.min(axis=1), wy.max(axis=1)
             dphi = np.abs(poses[j, 1:, 2] - poses[j, :-1, 2])
             reach_p = self.part_reach[p]
-            grow = (self.part_radius[p] + reach_p * dphi**2 / 8.0 + kink_position[j]
-                    + reach_p * np.minimum(kink_heading[j], 2.0) + 1e-9 * (1.0 + np.abs(poses[j, 1:, :2]).max(1)))
+            grow = (
+                self.part_radius[p]
+                + reach_p * dphi**2 / 8.0
+                + kink_position[j]
+                + reach_p * np.minimum(kink_heading[j], 2.0)
+                + 1e-9 * (1.0 + np.abs(poses[j, 1:, :2]).max(1))
+            )
             part_boxes[p, :, 0] = np.minimum(xmin[:-1], xmin[1:]) - grow
             part_boxes[p, :, 1] = np.minimum(ymin[:-1], ymin[1:]) - grow
             part_boxes[p, :, 2] = np.maximum(xmax[:-1], xmax[1:]) + grow
@@ -695,9 +715,16 @@ def _uniform_grid(t: np.ndarray, max_samples: int) -> tuple[float, int] | None:
 def _slice_grid(base: _TimeGridCache, first: int, n_times: int) -> _TimeGridCache:
     """The samples first .. first + n_times - 1 of a base grid and the intervals between them (views)."""
     samples, intervals = slice(first, first + n_times), slice(first, first + n_times - 1)
-    return _TimeGridCache(base.poses[:, samples], base.interval_present[:, intervals],
-                          base.kink_position[:, intervals], base.kink_heading[:, intervals],
-                          base.part_boxes[:, intervals], base.part_obstacle, base=base, offset=first)
+    return _TimeGridCache(
+        base.poses[:, samples],
+        base.interval_present[:, intervals],
+        base.kink_position[:, intervals],
+        base.kink_heading[:, intervals],
+        base.part_boxes[:, intervals],
+        base.part_obstacle,
+        base=base,
+        offset=first,
+    )
 
 
 # ---------------------------------------------------------------------------------------- input checking
@@ -815,8 +842,14 @@ def check_trajectories(
     return _Checker(world, t, grid_t, poses, length, width, excluded, clearance_horizon, t_offset).run()
 
 
-def check_planned(world: CollisionWorld, t: np.ndarray, poses: np.ndarray, vehicle_size: tuple[float, float],
-                  clearance_horizon: float, t_offset: float = 0.0) -> CollisionReport:
+def check_planned(
+    world: CollisionWorld,
+    t: np.ndarray,
+    poses: np.ndarray,
+    vehicle_size: tuple[float, float],
+    clearance_horizon: float,
+    t_offset: float = 0.0,
+) -> CollisionReport:
     """:func:`check_trajectories` on a world for arrays that are valid by construction, without the input checks
     (for the planner's own calls, which check thousands of batches of its model's states).
 
@@ -826,12 +859,22 @@ def check_planned(world: CollisionWorld, t: np.ndarray, poses: np.ndarray, vehic
     report is that of ``check_trajectories(world, t, poses, vehicle_size=..., clearance_horizon=...,
     t_offset=...)``, bit for bit."""
     if len(t) < 2:  # the single-sample special case lives in check_trajectories
-        return check_trajectories(world, t, poses, vehicle_size=vehicle_size, clearance_horizon=clearance_horizon,
-                                  t_offset=t_offset)
+        return check_trajectories(
+            world, t, poses, vehicle_size=vehicle_size, clearance_horizon=clearance_horizon, t_offset=t_offset
+        )
     t_offset = float(t_offset)
     grid_t = t + t_offset if t_offset else t
-    return _Checker(world, t, grid_t, np.ascontiguousarray(poses), float(vehicle_size[0]), float(vehicle_size[1]),
-                    frozenset(), clearance_horizon, t_offset).run()
+    return _Checker(
+        world,
+        t,
+        grid_t,
+        np.ascontiguousarray(poses),
+        float(vehicle_size[0]),
+        float(vehicle_size[1]),
+        frozenset(),
+        clearance_horizon,
+        t_offset,
+    ).run()
 
 
 def _grid_tables(grid: _TimeGridCache) -> tuple[np.ndarray, np.ndarray]:
@@ -841,9 +884,13 @@ def _grid_tables(grid: _TimeGridCache) -> tuple[np.ndarray, np.ndarray]:
     if tables is None:
         poses = grid.poses
         tables = grid.derived["tables"] = (
-            np.ascontiguousarray(np.stack([poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]),
-                                           np.sin(poses[..., 2])], axis=-1)),
-            np.ascontiguousarray(np.stack([grid.kink_position, grid.kink_heading], axis=-1)))
+            np.ascontiguousarray(
+                np.stack(
+                    [poses[..., 0], poses[..., 1], poses[..., 2], np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1
+                )
+            ),
+            np.ascontiguousarray(np.stack([grid.kink_position, grid.kink_heading], axis=-1)),
+        )
     return tables
 
 
@@ -859,8 +906,9 @@ def _grid_boxes(world: CollisionWorld, grid: _TimeGridCache, active: np.ndarray)
         is_obstacle = part_obstacle >= 0
         boxes = grid.part_boxes.copy()
         present = np.ones(boxes.shape[:2], dtype=bool)
-        present[is_obstacle] = (grid.interval_present[part_obstacle[is_obstacle]]
-                                & active[part_obstacle[is_obstacle], None])
+        present[is_obstacle] = (
+            grid.interval_present[part_obstacle[is_obstacle]] & active[part_obstacle[is_obstacle], None]
+        )
         boxes[~present] = (np.inf, np.inf, -np.inf, -np.inf)
         n_parts, n_intervals = boxes.shape[:2]
         n_chunks = -(-n_intervals // _CHUNK)
@@ -876,17 +924,30 @@ def _grid_boxes(world: CollisionWorld, grid: _TimeGridCache, active: np.ndarray)
 class _Checker:
     """One call of :func:`check_trajectories` (holds the per-call arrays; not part of the API)."""
 
-    def __init__(self, world: CollisionWorld, t: np.ndarray, grid_t: np.ndarray, poses: np.ndarray,
-                 length: float, width: float, excluded: frozenset[str], horizon: float, t_offset: float) -> None:
+    def __init__(
+        self,
+        world: CollisionWorld,
+        t: np.ndarray,
+        grid_t: np.ndarray,
+        poses: np.ndarray,
+        length: float,
+        width: float,
+        excluded: frozenset[str],
+        horizon: float,
+        t_offset: float,
+    ) -> None:
         self.world, self.t, self.poses = world, t, poses
         self.times = t + t_offset  # absolute sample times, [s] (what the report gives)
         self.length, self.width, self.horizon = length, width, horizon
         self.grid = world.time_grid(grid_t)
         if len(grid_t) != len(t):  # single-sample call: use only the first grid pose
             self.grid = _TimeGridCache(
-                self.grid.poses[:, :1].repeat(2, axis=1), self.grid.interval_present[:, :1],
-                np.zeros_like(self.grid.kink_position[:, :1]), np.zeros_like(self.grid.kink_heading[:, :1]),
-                self.grid.part_boxes[:, :1], world.part_obstacle,
+                self.grid.poses[:, :1].repeat(2, axis=1),
+                self.grid.interval_present[:, :1],
+                np.zeros_like(self.grid.kink_position[:, :1]),
+                np.zeros_like(self.grid.kink_heading[:, :1]),
+                self.grid.part_boxes[:, :1],
+                world.part_obstacle,
             )
         self.active_obstacle = world.active_mask(excluded)
 
@@ -895,8 +956,18 @@ class _Checker:
         world = self.world
         if n_traj == 0:
             empty = np.zeros(0)
-            return CollisionReport(np.zeros(0, dtype=bool), empty, [], empty, np.zeros(0, dtype=bool), empty,
-                                   empty, empty, True, self.horizon)
+            return CollisionReport(
+                np.zeros(0, dtype=bool),
+                empty,
+                [],
+                empty,
+                np.zeros(0, dtype=bool),
+                empty,
+                empty,
+                empty,
+                True,
+                self.horizon,
+            )
         has_road = world.road_geometry is not None
         if has_road:  # a start outside the road is off road at t[0]; the kernel examines no road pairs then
             start_inside = shapely.contains_xy(world.road_geometry, self.poses[:, 0, 0], self.poses[:, 0, 1])
@@ -907,11 +978,37 @@ class _Checker:
         boxes, chunk_boxes, first = self._part_boxes()
         capacity = _NEAR_CAPACITY + 4 * n_traj  # near contacts are rare; with more, the kernel runs again
         while True:
-            (sat_hit, owner_part, sat_off, running, ego_bounds, near_int, near_float, n_near, road_int, road_float,
-             n_road) = kernels.check_batch(
-                self.poses, self.length, self.width, CONTACT_TOLERANCE, self.horizon, start_inside, obs_tables,
-                obs_kink_tables, world.part_int, world.part_float, world.part_vertices_padded, world.part_normals,
-                boxes, chunk_boxes, first, _CHUNK, capacity)
+            (
+                sat_hit,
+                owner_part,
+                sat_off,
+                running,
+                ego_bounds,
+                near_int,
+                near_float,
+                n_near,
+                road_int,
+                road_float,
+                n_road,
+            ) = kernels.check_batch(
+                self.poses,
+                self.length,
+                self.width,
+                CONTACT_TOLERANCE,
+                self.horizon,
+                start_inside,
+                obs_tables,
+                obs_kink_tables,
+                world.part_int,
+                world.part_float,
+                world.part_vertices_padded,
+                world.part_normals,
+                boxes,
+                chunk_boxes,
+                first,
+                _CHUNK,
+                capacity,
+            )
             if max(n_near, n_road) <= capacity:
                 break
             capacity = max(n_near, n_road)
@@ -944,8 +1041,9 @@ class _Checker:
         clearance = np.where(collides, np.minimum(clearance, 0.0), clearance)
         margin_out = np.fmax(ego_bounds[:, 0], at_last[:, 1])
         bound_out = np.fmax(ego_bounds[:, 1], at_last[:, 2])
-        return CollisionReport(collides, first_time, ids, clearance, off_road, first_off, margin_out, bound_out,
-                               True, self.horizon)
+        return CollisionReport(
+            collides, first_time, ids, clearance, off_road, first_off, margin_out, bound_out, True, self.horizon
+        )
 
     def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's obstacle tables of this call's grid (for a slice: its base grid's; the kernel slices)."""
@@ -958,8 +1056,9 @@ class _Checker:
         boxes, chunks = _grid_boxes(self.world, base, self.active_obstacle)
         return boxes, chunks, 0 if base is self.grid else self.grid.offset
 
-    def _confirm_collisions(self, near_int: np.ndarray, near_float: np.ndarray, first_hit: np.ndarray,
-                            owner: np.ndarray) -> None:
+    def _confirm_collisions(
+        self, near_int: np.ndarray, near_float: np.ndarray, first_hit: np.ndarray, owner: np.ndarray
+    ) -> None:
         """FCL on the near pairs (0 < SAT gap <= threshold; rows k, i, p / gap, margin, q) before each
         trajectory's first SAT-decided collision, in (trajectory, time, gap) order; stop at each trajectory's
         first hit (``first_hit`` and ``owner`` updated in place)."""
@@ -981,7 +1080,7 @@ class _Checker:
                 if (k, i) in tested_static:
                     continue
                 tested_static.add((k, i))
-                corners = footprint_corners(self.poses[k, i:i + 2], self.length, self.width).reshape(8, 2)
+                corners = footprint_corners(self.poses[k, i : i + 2], self.length, self.width).reshape(8, 2)
                 hit_obstacle = self._static_query(corners, threshold)
             else:
                 # Per-time-step placement: the obstacle at its pose at t_i; the ego sweep is the relative sweep
@@ -1040,7 +1139,7 @@ class _Checker:
             if (k, i) in tested or i >= first_off[k]:
                 continue
             tested.add((k, i))
-            corners = footprint_corners(self.poses[k, i:i + 2], self.length, self.width).reshape(8, 2)
+            corners = footprint_corners(self.poses[k, i : i + 2], self.length, self.width).reshape(8, 2)
             ego = _ego_sweep_object(corners)
             if fcl.distance(ego, walls, request, fcl.DistanceResult()) <= road_float[c, 1] + CONTACT_TOLERANCE:
                 first_off[k] = i

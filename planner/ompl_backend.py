@@ -129,9 +129,14 @@ def solve_with_ompl(scenario, options: PlanOptions, budget: Budget) -> PlanResul
             reply = worker.request((scenario, options, deadline), budget.remaining_s() + HARD_TIMEOUT_MARGIN_S)
         except _WorkerTimeout:
             _discard(worker)
-            return _fallback(scenario, options, budget, start_ms,
-                             f"the OMPL worker did not answer within {budget.milliseconds:.0f} ms + "
-                             f"{HARD_TIMEOUT_MARGIN_S * 1000:.0f} ms and was stopped")
+            return _fallback(
+                scenario,
+                options,
+                budget,
+                start_ms,
+                f"the OMPL worker did not answer within {budget.milliseconds:.0f} ms + "
+                f"{HARD_TIMEOUT_MARGIN_S * 1000:.0f} ms and was stopped",
+            )
         except _WorkerDied as error:
             _discard(worker)
             return _fallback(scenario, options, budget, start_ms, f"the OMPL worker died: {error}")
@@ -193,8 +198,11 @@ class _Worker:
         try:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "planner.ompl_backend", str(request_read), str(reply_write), str(seed)],
-                pass_fds=(request_read, reply_write), stdin=subprocess.DEVNULL, env=env,
-                stdout=2)  # OMPL's and nanobind's messages must not mix into the caller's stdout (``--out -``)
+                pass_fds=(request_read, reply_write),
+                stdin=subprocess.DEVNULL,
+                env=env,
+                stdout=2,
+            )  # OMPL's and nanobind's messages must not mix into the caller's stdout (``--out -``)
         finally:
             os.close(request_read)
             os.close(reply_write)
@@ -264,9 +272,15 @@ def _fallback(scenario, options: PlanOptions, budget: Budget, start_ms: float, r
     if start_ms:
         timing["worker_start"] = start_ms
     termination = Termination.INVALID_START if root_only.status == PlanStatus.NO_SOLUTION else Termination.TIMEOUT
-    return replace(root_only, planner="ompl", termination=termination, timing_ms=timing,
-                   reason=root_only.reason or reason, stats={"ompl_states": 0, "worker_failed": 1},
-                   tree_edges=())
+    return replace(
+        root_only,
+        planner="ompl",
+        termination=termination,
+        timing_ms=timing,
+        reason=root_only.reason or reason,
+        stats={"ompl_states": 0, "worker_failed": 1},
+        tree_edges=(),
+    )
 
 
 atexit.register(shutdown_workers)
@@ -333,7 +347,7 @@ class _RecentMax:
         self.keep = keep
 
     def add(self, value: float) -> None:
-        self.values = [*self.values[-(self.keep - 1):], value]
+        self.values = [*self.values[-(self.keep - 1) :], value]
 
     def estimate(self) -> float:
         return max(self.values)
@@ -478,8 +492,7 @@ class _OmplSearch:
             return None
         from .tree import Node
 
-        return Node(0, start.as_array()[None, :], (), 0.0,
-                     self.options.weights.time * start.v / self.params.a_max)
+        return Node(0, start.as_array()[None, :], (), 0.0, self.options.weights.time * start.v / self.params.a_max)
 
     def _run_ompl(self, root, deadline: float) -> tuple[str, int]:
         from ompl import base as ob
@@ -523,8 +536,11 @@ class _OmplSearch:
         max_expansions = self.options.max_expansions
 
         def stop() -> bool:
-            return (time.monotonic() >= deadline - self._reserve() or self.counters.expansions >= max_expansions
-                    or self._exhausted())
+            return (
+                time.monotonic() >= deadline - self._reserve()
+                or self.counters.expansions >= max_expansions
+                or self._exhausted()
+            )
 
         status = planner.solve(ob.PlannerTerminationCondition(stop))
         return str(status), len(self.in_tree)
@@ -546,8 +562,14 @@ class _OmplSearch:
         t_max = start.v / (weakest * params.a_max)
         yaw_max = max(abs(start.yaw_rate), start.v / params.r_turn) * 1.01 + 1e-3
         turn = min(yaw_max * t_max, 2.0 * math.pi) + 0.1
-        return [(start.x - reach, start.x + reach), (start.y - reach, start.y + reach),
-                (start.psi - turn, start.psi + turn), (0.0, start.v), (-yaw_max, yaw_max), (0.0, t_max + self.dt)]
+        return [
+            (start.x - reach, start.x + reach),
+            (start.y - reach, start.y + reach),
+            (start.psi - turn, start.psi + turn),
+            (0.0, start.v),
+            (-yaw_max, yaw_max),
+            (0.0, t_max + self.dt),
+        ]
 
     def _result(self, budget: Budget, ompl_status: str, ompl_states: int) -> PlanResult:
         """The tree's result construction (ST validation of the best candidates included), planner = "ompl"."""
@@ -583,5 +605,6 @@ class _OmplSearch:
 
 
 if __name__ == "__main__":  # the worker process: python -m planner.ompl_backend REQUEST_FD REPLY_FD SEED
-    _worker_main(Connection(int(sys.argv[1]), writable=False), Connection(int(sys.argv[2]), readable=False),
-                 int(sys.argv[3]))
+    _worker_main(
+        Connection(int(sys.argv[1]), writable=False), Connection(int(sys.argv[2]), readable=False), int(sys.argv[3])
+    )

@@ -125,14 +125,20 @@ class PlanResult:
         if self.trajectory.size == 0:
             return None
         last = self.trajectory[-1]
-        return {"x": float(last[1]), "y": float(last[2]), "psi": float(last[3]), "v": float(last[4]),
-                "yaw_rate": float(last[5])}
+        return {
+            "x": float(last[1]),
+            "y": float(last[2]),
+            "psi": float(last[3]),
+            "v": float(last[4]),
+            "yaw_rate": float(last[5]),
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """The plan-result JSON of CONTRACTS.md."""
         columns = ("t", "x", "y", "psi", "v", "yaw_rate")
-        trajectory = {name: self.trajectory[:, i].tolist() if self.trajectory.size else []
-                      for i, name in enumerate(columns)}
+        trajectory = {
+            name: self.trajectory[:, i].tolist() if self.trajectory.size else [] for i, name in enumerate(columns)
+        }
         out: dict[str, Any] = {
             "status": self.status.value,
             "trajectory": trajectory,

@@ -167,8 +167,12 @@ class TreePlanner:
         stats_refined = False  # the second, finer search ran
         termination = Termination.EXHAUSTED
         refined = opts.actions.refined(opts.dt) if opts.refine else None
-        while open_nodes or (refined is not None and best is None and not solutions_seen
-                             and not budget.expired(reserve_ms=self._reserve_ms(slowest_expansion_ms, best))):
+        while open_nodes or (
+            refined is not None
+            and best is None
+            and not solutions_seen
+            and not budget.expired(reserve_ms=self._reserve_ms(slowest_expansion_ms, best))
+        ):
             if not open_nodes:
                 # Coarse-to-fine: the action set is exhausted without a clear stop and budget is left; search again
                 # from the start with shorter edges (the best impact so far stays).
@@ -217,8 +221,9 @@ class TreePlanner:
             # an iteration = the expansion and the validation of its new solutions: the reserve keeps one back
             slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
             if first_solution:  # switch to best-first by bound, dropping what cannot improve
-                open_nodes = [((n.lower_bound, 0.0), c, n) for _, c, n in open_nodes
-                              if n.lower_bound < best.cost - COST_TIE]
+                open_nodes = [
+                    ((n.lower_bound, 0.0), c, n) for _, c, n in open_nodes if n.lower_bound < best.cost - COST_TIE
+                ]
                 heapq.heapify(open_nodes)
             for candidate in impacts:
                 if best_impact is None or impact_key(candidate) < impact_key(best_impact):
@@ -233,12 +238,17 @@ class TreePlanner:
         if termination is Termination.EXHAUSTED and best is not None:
             termination = Termination.OPTIMAL  # nothing left to expand: the best is optimal for the action set
         self._use_durations(opts.actions.durations)
-        stats = {"expansions": expansions, "open": len(open_nodes), "edges": len(edges),
-                 "solutions": len(solutions_seen), "first_solution_expansions": first_solution_expansions,
-                 "refined": int(stats_refined)}
+        stats = {
+            "expansions": expansions,
+            "open": len(open_nodes),
+            "edges": len(edges),
+            "solutions": len(solutions_seen),
+            "first_solution_expansions": first_solution_expansions,
+            "refined": int(stats_refined),
+        }
         if best is not None:
             # the best first, then the earlier bests (cheapest first), ending with the validated first solution
-            ranked = [best] + improvements[::-1][:MAX_VALIDATION_CANDIDATES - 2]
+            ranked = [best] + improvements[::-1][: MAX_VALIDATION_CANDIDATES - 2]
             if trackable is not None and trackable not in ranked:
                 ranked.append(trackable)
         elif solutions_seen:  # clear plans, none of them trackable: the cheapest, reported with its validation
@@ -246,14 +256,14 @@ class TreePlanner:
             if termination is Termination.OPTIMAL:
                 termination = Termination.EXHAUSTED
         if best is not None or solutions_seen:
-            result = self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats,
-                                           tuple(edges))
+            result = self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, tuple(edges))
             if first_solution_ms is not None:
                 result = replace(result, timing_ms={**result.timing_ms, "first_solution": first_solution_ms})
             return result
         if best_impact is not None:
-            return self.validated_result([best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats,
-                                          tuple(edges))
+            return self.validated_result(
+                [best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats, tuple(edges)
+            )
         return self.no_solution("no admissible primitive from any node", budget)
 
     def _validate(self, candidate: Candidate):
@@ -263,9 +273,16 @@ class TreePlanner:
             from .validation import validate_trajectory
 
             trajectory, _ = self._trajectory(candidate)
-            self._reports[key] = (candidate, validate_trajectory(self.scenario, trajectory, world=self.world,
-                                                                 count_after_stop=self.options.count_after_stop,
-                                                                 stop_at_failure=True))
+            self._reports[key] = (
+                candidate,
+                validate_trajectory(
+                    self.scenario,
+                    trajectory,
+                    world=self.world,
+                    count_after_stop=self.options.count_after_stop,
+                    stop_at_failure=True,
+                ),
+            )
         return self._reports[key][1]
 
     def _use_durations(self, durations: tuple[float, ...]) -> None:
@@ -279,7 +296,7 @@ class TreePlanner:
         if size == 1 or not open_nodes:
             return [first]
         near = heapq.nsmallest(EXPANSION_SCAN, open_nodes)
-        take = [entry for entry in near if entry[2].steps == first.steps][:size - 1]
+        take = [entry for entry in near if entry[2].steps == first.steps][: size - 1]
         if take:
             taken = {entry[1] for entry in take}
             open_nodes[:] = [entry for entry in open_nodes if entry[1] not in taken]
@@ -289,8 +306,9 @@ class TreePlanner:
     def _path_clearance(self, node: Node, completion: np.ndarray) -> float:
         """Signed clearance lower bound [m] of the node's path followed by ``completion``, checked from t = 0."""
         poses = np.concatenate([node.path[:, :3], completion[1:, :3]])[None]
-        report = check_planned(self.world, self._grid(poses.shape[1]), poses, self.vehicle_size,
-                               self.options.weights.clearance_target)
+        report = check_planned(
+            self.world, self._grid(poses.shape[1]), poses, self.vehicle_size, self.options.weights.clearance_target
+        )
         return float(report.min_clearance[0])
 
     def _grid(self, n: int) -> np.ndarray:
@@ -343,8 +361,9 @@ class TreePlanner:
         # Only the completions are checked (from t0 on): the nodes' paths were clear when their parents were
         # expanded.  Clearance beyond the cost's target earns nothing: measuring it further would only cost time.
         weights = opts.weights
-        report = check_planned(self.world, grid, completion[:, :, :3], self.vehicle_size, weights.clearance_target,
-                               t_offset=t0)
+        report = check_planned(
+            self.world, grid, completion[:, :, :3], self.vehicle_size, weights.clearance_target, t_offset=t0
+        )
         collision_time = np.where(report.collides, report.first_collision_time, np.inf)
         off_road_time = np.where(report.off_road, report.first_off_road_time, np.inf)
         contact_time = np.minimum(collision_time, off_road_time)
@@ -353,9 +372,11 @@ class TreePlanner:
         yaw = np.abs(completion[:, :, 4])
         node_effort = np.array([n.effort for n in nodes])[owner]
         effort = node_effort + dt * (yaw.sum(axis=1) - 0.5 * (yaw[:, 0] + yaw[:, -1]))
-        cost = (weights.time * (t0 + t_stop)
-                + weights.clearance * np.maximum(0.0, weights.clearance_target - report.min_clearance)
-                + weights.steering * effort)
+        cost = (
+            weights.time * (t0 + t_stop)
+            + weights.clearance * np.maximum(0.0, weights.clearance_target - report.min_clearance)
+            + weights.steering * effort
+        )
 
         clear = np.isinf(contact_time)
         solutions = []
@@ -364,11 +385,23 @@ class TreePlanner:
             # a candidate that may improve is re-measured along its whole path for its exact cost
             node = nodes[owner[k]]
             clearance = self._path_clearance(node, completion[k]) if node.steps else report.min_clearance[k]
-            exact = cost[k] + weights.clearance * (max(0.0, weights.clearance_target - clearance)
-                                                   - max(0.0, weights.clearance_target - report.min_clearance[k]))
+            exact = cost[k] + weights.clearance * (
+                max(0.0, weights.clearance_target - clearance)
+                - max(0.0, weights.clearance_target - report.min_clearance[k])
+            )
             if exact < best_cost:
-                solutions.append(Candidate(node, float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
-                                           float(exact), float(clearance), None))
+                solutions.append(
+                    Candidate(
+                        node,
+                        float(b[k]),
+                        int(s[k]),
+                        completion[k],
+                        float(t_stop[k]),
+                        float(exact),
+                        float(clearance),
+                        None,
+                    )
+                )
 
         # first-contact speed of each completion (0 = clear), at the sample nearest to the contact
         promise = np.zeros(b.size)
@@ -381,8 +414,18 @@ class TreePlanner:
             k = hit[np.lexsort((cost[hit], -contact_time[hit], promise[hit]))[0]]
             obstacle = ROAD_ID if off_road_time[k] <= collision_time[k] else (report.obstacle_ids[k] or "unknown")
             contact = Contact(float(contact_time[k]), obstacle, float(promise[k]))
-            impacts.append(Candidate(nodes[owner[k]], float(b[k]), int(s[k]), completion[k], float(t_stop[k]),
-                                     float(cost[k]), float(report.min_clearance[k]), contact))
+            impacts.append(
+                Candidate(
+                    nodes[owner[k]],
+                    float(b[k]),
+                    int(s[k]),
+                    completion[k],
+                    float(t_stop[k]),
+                    float(cost[k]),
+                    float(report.min_clearance[k]),
+                    contact,
+                )
+            )
 
         children = []
         deep = np.array([len(node.actions) < opts.max_depth for node in nodes])[owner]
@@ -398,21 +441,33 @@ class TreePlanner:
                     continue
                 duration = steps * dt
                 speed = completion[:, steps, 3]
-                yaw_edge = yaw[:, :steps + 1]  # row sums as in a per-row yaw_edge.sum(): the same rounding
+                yaw_edge = yaw[:, : steps + 1]  # row sums as in a per-row yaw_edge.sum(): the same rounding
                 efforts[:, j] = node_effort + dt * (yaw_edge.sum(axis=1) - 0.5 * (yaw_edge[:, 0] + yaw_edge[:, -1]))
-                bounds[:, j] = (weights.time * (t0 + duration + speed / self.params.a_max)
-                                + weights.steering * efforts[:, j])
-                keep[:, j] = (deep & ~(duration >= t_stop - dt) & ~(contact_time < t0 + duration)
-                              & ~(speed < MIN_CHILD_SPEED) & ~(bounds[:, j] >= best_cost - COST_TIE))
+                bounds[:, j] = (
+                    weights.time * (t0 + duration + speed / self.params.a_max) + weights.steering * efforts[:, j]
+                )
+                keep[:, j] = (
+                    deep
+                    & ~(duration >= t_stop - dt)
+                    & ~(contact_time < t0 + duration)
+                    & ~(speed < MIN_CHILD_SPEED)
+                    & ~(bounds[:, j] >= best_cost - COST_TIE)
+                )
             ks, js = np.nonzero(keep)
             b_list, s_list, promise_list = b.tolist(), s.tolist(), promise.tolist()
-            for k, j, effort_kj, bound_kj in zip(ks.tolist(), js.tolist(), efforts[ks, js].tolist(),
-                                                 bounds[ks, js].tolist(), strict=True):
+            for k, j, effort_kj, bound_kj in zip(
+                ks.tolist(), js.tolist(), efforts[ks, js].tolist(), bounds[ks, js].tolist(), strict=True
+            ):
                 node, steps = nodes[owner[k]], durations[j]
-                child = Node(node.steps + steps, np.concatenate([node.path, completion[k, 1:steps + 1]]),
-                             node.actions + ((b_list[k], int(s_list[k]), steps * dt),), effort_kj, bound_kj,
-                             promise_list[k])
-                children.append((child, completion[k, :steps + 1, :2].copy()))
+                child = Node(
+                    node.steps + steps,
+                    np.concatenate([node.path, completion[k, 1 : steps + 1]]),
+                    node.actions + ((b_list[k], int(s_list[k]), steps * dt),),
+                    effort_kj,
+                    bound_kj,
+                    promise_list[k],
+                )
+                children.append((child, completion[k, : steps + 1, :2].copy()))
         return solutions, impacts, children
 
     # ------------------------------------------------------------------------------------------------ results
@@ -423,7 +478,7 @@ class TreePlanner:
         node = chosen.node
         t0 = node.steps * dt
         tail_steps = int(math.ceil(chosen.t_stop / dt - 1e-9))
-        tail = chosen.completion[1:tail_steps + 1]
+        tail = chosen.completion[1 : tail_steps + 1]
         tail_t = np.minimum(np.arange(1, tail_steps + 1) * dt, chosen.t_stop) + t0
         head_t = np.arange(node.path.shape[0]) * dt
         trajectory = np.column_stack([np.concatenate([head_t, tail_t]), np.concatenate([node.path, tail])])
@@ -431,12 +486,20 @@ class TreePlanner:
         actions = node.actions + ((chosen.b, chosen.s, chosen.t_stop),)
         step_starts = np.round(np.cumsum([0.0] + [a[2] for a in node.actions]) / dt).astype(int)
         kinds = self._kinds(trajectory[step_starts, 1:], [a[0] for a in actions], [a[1] for a in actions])
-        steps = tuple(PrimitiveStep(b, s, duration, kind) for (b, s, duration), kind in zip(actions, kinds,
-                                                                                             strict=True))
+        steps = tuple(
+            PrimitiveStep(b, s, duration, kind) for (b, s, duration), kind in zip(actions, kinds, strict=True)
+        )
         return trajectory, steps
 
-    def validated_result(self, ranked: list[Candidate], status: PlanStatus, termination: Termination,
-                          budget: Budget, stats: dict[str, int], edges: tuple[np.ndarray, ...]) -> PlanResult:
+    def validated_result(
+        self,
+        ranked: list[Candidate],
+        status: PlanStatus,
+        termination: Termination,
+        budget: Budget,
+        stats: dict[str, int],
+        edges: tuple[np.ndarray, ...],
+    ) -> PlanResult:
         """The first candidate (by cost) whose ST validation passes, trying the next ones while the budget
         lasts; without validation, or when none passes, the best one (its validation says so)."""
         search_ms = budget.elapsed_ms()
@@ -469,16 +532,25 @@ class TreePlanner:
                 validation = {"model": "ST", "passed": None, "reason": "not validated: budget"}
             if validation is None and first_report is not None:
                 validation = first_report.to_dict()
-                validation["reason"] = (f"no candidate passed ({tried} tried); best: {first_report.reason}")
+                validation["reason"] = f"no candidate passed ({tried} tried); best: {first_report.reason}"
             if validation is not None:
                 validation["candidates_tried"] = len(self._reports)  # during the search and after it
         trajectory, steps = self._trajectory(chosen)
         total = budget.elapsed_ms()
-        return PlanResult(status=status, trajectory=trajectory, primitives=steps,
-                          min_clearance=chosen.min_clearance, cost=chosen.cost, contact=chosen.contact,
-                          termination=termination, planner="tree",
-                          timing_ms={"search": search_ms, "validation": total - search_ms, "total": total},
-                          stats=stats, validation=validation, tree_edges=edges)
+        return PlanResult(
+            status=status,
+            trajectory=trajectory,
+            primitives=steps,
+            min_clearance=chosen.min_clearance,
+            cost=chosen.cost,
+            contact=chosen.contact,
+            termination=termination,
+            planner="tree",
+            timing_ms={"search": search_ms, "validation": total - search_ms, "total": total},
+            stats=stats,
+            validation=validation,
+            tree_edges=edges,
+        )
 
     def _kinds(self, start_rows: np.ndarray, b: list[float], s: list[int]) -> list[str]:
         """Paper types of the primitives started at ``start_rows`` (one batched evaluation; "?" for a start
@@ -504,8 +576,13 @@ class TreePlanner:
 
     def no_solution(self, reason: str, budget: Budget) -> PlanResult:
         total = budget.elapsed_ms()
-        return PlanResult(status=PlanStatus.NO_SOLUTION, trajectory=np.zeros((0, 6)), reason=reason,
-                          termination=Termination.INVALID_START, timing_ms={"search": total, "total": total})
+        return PlanResult(
+            status=PlanStatus.NO_SOLUTION,
+            trajectory=np.zeros((0, 6)),
+            reason=reason,
+            termination=Termination.INVALID_START,
+            timing_ms={"search": total, "total": total},
+        )
 
     def standing_result(self, path: np.ndarray, budget: Budget) -> PlanResult:
         report = check_trajectories(self.world, np.array([0.0]), path[None, :, :3], vehicle_size=self.vehicle_size)
@@ -516,9 +593,15 @@ class TreePlanner:
         total = budget.elapsed_ms()
         trajectory = np.column_stack([[0.0], path])
         trajectory[:, 5] = 0.0
-        return PlanResult(status=PlanStatus.COLLISION_FREE if clear else PlanStatus.IMPACT_MINIMIZED,
-                          trajectory=trajectory, min_clearance=float(report.min_clearance[0]), contact=contact,
-                          cost=0.0, termination=Termination.OPTIMAL, timing_ms={"search": total, "total": total})
+        return PlanResult(
+            status=PlanStatus.COLLISION_FREE if clear else PlanStatus.IMPACT_MINIMIZED,
+            trajectory=trajectory,
+            min_clearance=float(report.min_clearance[0]),
+            contact=contact,
+            cost=0.0,
+            termination=Termination.OPTIMAL,
+            timing_ms={"search": total, "total": total},
+        )
 
 
 _KERNELS_LOADED = False
@@ -530,8 +613,9 @@ def _load_kernels(world: CollisionWorld, params, dt: float) -> None:
     global _KERNELS_LOADED
     if _KERNELS_LOADED:
         return
-    states = extended_states(State(0.0, 0.0, 0.0, 5.0, 0.0), params, np.array([-1.0]), np.array([1.0]),
-                             np.array([0.0, dt]))
+    states = extended_states(
+        State(0.0, 0.0, 0.0, 5.0, 0.0), params, np.array([-1.0]), np.array([1.0]), np.array([0.0, dt])
+    )
     # a slice of the planner's base grid, as every check of the search and of the validation
     check_trajectories(world, np.array([0.0, dt]), states[:, :, :3] + 1e6, vehicle_size=(params.length, params.width))
     _KERNELS_LOADED = True

@@ -56,8 +56,11 @@ from primitives import VehicleParams
 
 GRAVITY = 9.81  # [m/s^2], as in vehiclemodels
 ACCELERATION_WINDOW = 0.2  # [s] sliding mean over which the combined acceleration is compared with mu g
-_COMMONROAD_VEHICLES = {"ford_escort": parameters_vehicle1, "bmw_320i": parameters_vehicle2,
-                        "vw_vanagon": parameters_vehicle3}
+_COMMONROAD_VEHICLES = {
+    "ford_escort": parameters_vehicle1,
+    "bmw_320i": parameters_vehicle2,
+    "vw_vanagon": parameters_vehicle3,
+}
 
 
 class ValidationError(ValueError):
@@ -144,12 +147,15 @@ def st_parameters_for(vehicle: VehicleParams, preset: str | None = None):
         return _commonroad_vehicle(preset)
     for name in _COMMONROAD_VEHICLES:
         reference = VehicleParams.preset(name)
-        if all(math.isclose(getattr(vehicle, f), getattr(reference, f), rel_tol=1e-9)
-               for f in ("wheelbase", "length", "width")):
+        if all(
+            math.isclose(getattr(vehicle, f), getattr(reference, f), rel_tol=1e-9)
+            for f in ("wheelbase", "length", "width")
+        ):
             return _commonroad_vehicle(name)
     raise ValidationError(
         "no ST parameters for a custom vehicle (wheelbase, length and width match none of the CommonRoad "
-        "vehicles ford_escort, bmw_320i, vw_vanagon); pass st_parameters=<vehiclemodels parameter object>")
+        "vehicles ford_escort, bmw_320i, vw_vanagon); pass st_parameters=<vehiclemodels parameter object>"
+    )
 
 
 def _stiffness_rate(p) -> float:
@@ -211,7 +217,7 @@ def _reference(trajectory: np.ndarray, wheelbase: float):
     kappa[moving] = yaw[moving] / v[moving]
     if moving.any() and not moving.all():  # hold the last curvature through the stop
         last = np.flatnonzero(moving)[-1]
-        kappa[last + 1:] = kappa[last]
+        kappa[last + 1 :] = kappa[last]
     return t, x, y, psi, v, wheelbase * kappa
 
 
@@ -278,13 +284,28 @@ def _ref_at(t: float, ref: np.ndarray, dt_ref: float):
     j = i + 1
     f = min(max((t - ref[0, i]) / (ref[0, j] - ref[0, i]), 0.0), 1.0)
     dpsi = _wrap_angle(ref[3, j] - ref[3, i])
-    return (ref[1, i] + f * (ref[1, j] - ref[1, i]), ref[2, i] + f * (ref[2, j] - ref[2, i]), ref[3, i] + f * dpsi,
-            ref[4, i] + f * (ref[4, j] - ref[4, i]), ref[5, i] + f * (ref[5, j] - ref[5, i]), ref[6, i],
-            ref[7, i] + f * (ref[7, j] - ref[7, i]))
+    return (
+        ref[1, i] + f * (ref[1, j] - ref[1, i]),
+        ref[2, i] + f * (ref[2, j] - ref[2, i]),
+        ref[3, i] + f * dpsi,
+        ref[4, i] + f * (ref[4, j] - ref[4, i]),
+        ref[5, i] + f * (ref[5, j] - ref[5, i]),
+        ref[6, i],
+        ref[7, i] + f * (ref[7, j] - ref[7, i]),
+    )
 
 
-def _track(ref: np.ndarray, x0: np.ndarray, p, control_dt: float, gains: np.ndarray, wheelbase: float,
-           v_delta_max: float, rate: float, abort_lateral: float) -> np.ndarray:
+def _track(
+    ref: np.ndarray,
+    x0: np.ndarray,
+    p,
+    control_dt: float,
+    gains: np.ndarray,
+    wheelbase: float,
+    v_delta_max: float,
+    rate: float,
+    abort_lateral: float,
+) -> np.ndarray:
     """The tracking loop of :func:`simulate_tracking` (rows as there); ``gains`` = preview, min_look_ahead,
     steering, speed, yaw_damping of :class:`ControllerGains`."""
     preview, min_look_ahead, k_steering, k_speed, k_yaw = gains[0], gains[1], gains[2], gains[3], gains[4]
@@ -340,9 +361,16 @@ def _track(ref: np.ndarray, x0: np.ndarray, p, control_dt: float, gains: np.ndar
     return rows[:count]
 
 
-def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params, *, control_dt: float = 0.02,
-                      gains: ControllerGains = ControllerGains(), abort_lateral: float = math.inf,
-                      compiled: bool = True) -> np.ndarray:
+def simulate_tracking(
+    trajectory: np.ndarray,
+    vehicle: VehicleParams,
+    st_params,
+    *,
+    control_dt: float = 0.02,
+    gains: ControllerGains = ControllerGains(),
+    abort_lateral: float = math.inf,
+    compiled: bool = True,
+) -> np.ndarray:
     """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model; returns (M, 9) rows of
     t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still
     (or at the first step whose lateral error exceeds ``abort_lateral`` [m]: a plan that fails needs no more).
@@ -361,11 +389,20 @@ def simulate_tracking(trajectory: np.ndarray, vehicle: VehicleParams, st_params,
     start = trajectory[0]
     steering0 = _initial_steering(start[4], start[5], accel[0], st_params, vehicle.wheelbase)
     x0 = np.array([start[1], start[2], steering0, start[4], start[3], start[5], 0.0])
-    gain_values = np.array([gains.preview, gains.min_look_ahead, gains.steering, gains.speed, gains.yaw_damping],
-                           dtype=float)
-    return kernels.track(ref, x0, kernels.parameters(st_params), float(control_dt), gain_values,
-                         float(vehicle.wheelbase), float(st_params.steering.v_max), _stiffness_rate(st_params),
-                         float(abort_lateral))
+    gain_values = np.array(
+        [gains.preview, gains.min_look_ahead, gains.steering, gains.speed, gains.yaw_damping], dtype=float
+    )
+    return kernels.track(
+        ref,
+        x0,
+        kernels.parameters(st_params),
+        float(control_dt),
+        gain_values,
+        float(vehicle.wheelbase),
+        float(st_params.steering.v_max),
+        _stiffness_rate(st_params),
+        float(abort_lateral),
+    )
 
 
 # ------------------------------------------------------------------------------------------- compiled kernels
@@ -382,10 +419,16 @@ _STRecord = namedtuple("_STRecord", "a b h_s m I_z tire steering longitudinal")
 
 def _st_record(p) -> _STRecord:
     """The fields of a vehiclemodels parameter object that the ST model reads, as a record numba can pass."""
-    return _STRecord(float(p.a), float(p.b), float(p.h_s), float(p.m), float(p.I_z),
-                     _Tire(float(p.tire.p_dy1), float(p.tire.p_ky1)),
-                     _Steering(*(float(getattr(p.steering, f)) for f in _Steering._fields)),
-                     _Longitudinal(*(float(getattr(p.longitudinal, f)) for f in _Longitudinal._fields)))
+    return _STRecord(
+        float(p.a),
+        float(p.b),
+        float(p.h_s),
+        float(p.m),
+        float(p.I_z),
+        _Tire(float(p.tire.p_dy1), float(p.tire.p_ky1)),
+        _Steering(*(float(getattr(p.steering, f)) for f in _Steering._fields)),
+        _Longitudinal(*(float(getattr(p.longitudinal, f)) for f in _Longitudinal._fields)),
+    )
 
 
 def _rebind(func, **names):
@@ -416,10 +459,17 @@ def _compiled_kernels() -> _Kernels:
     try:
         steering = njit()(steering_constraints)
         acceleration = njit()(acceleration_constraints)
-        kinematic = njit()(_rebind(vehicle_dynamics_ks_cog, steering_constraints=steering,
-                                   acceleration_constraints=acceleration))
-        rhs = njit()(_rebind(vehicle_dynamics_st, steering_constraints=steering,
-                             acceleration_constraints=acceleration, vehicle_dynamics_ks_cog=kinematic))
+        kinematic = njit()(
+            _rebind(vehicle_dynamics_ks_cog, steering_constraints=steering, acceleration_constraints=acceleration)
+        )
+        rhs = njit()(
+            _rebind(
+                vehicle_dynamics_st,
+                steering_constraints=steering,
+                acceleration_constraints=acceleration,
+                vehicle_dynamics_ks_cog=kinematic,
+            )
+        )
         wrap = njit()(_wrap_angle)
         rk4 = njit()(_rebind(_rk4, _st_rhs=rhs))
         ref_at = njit()(_rebind(_ref_at, _wrap_angle=wrap))
@@ -427,14 +477,19 @@ def _compiled_kernels() -> _Kernels:
         kernels = _Kernels(track, rk4, rhs, _st_record)
         # compile (or load) now, on a tiny curved plan, so that an incompatible vehiclemodels shows here
         p = _st_record(_commonroad_vehicle("bmw_320i"))
-        ref = np.array([[0.0, 0.1], [0.0, 1.0], [0.0, 0.0], [0.0, 0.01], [10.0, 9.0], [0.0, 0.0], [-10.0, -10.0],
-                        [0.1, 0.1]])
+        ref = np.array(
+            [[0.0, 0.1], [0.0, 1.0], [0.0, 0.0], [0.0, 0.01], [10.0, 9.0], [0.0, 0.0], [-10.0, -10.0], [0.1, 0.1]]
+        )
         track(ref, np.array([0.0, 0.0, 0.0, 10.0, 0.0, 0.1, 0.0]), p, 0.02, np.ones(5), 2.5, 0.4, 100.0, math.inf)
         return kernels
     except Exception as error:  # numba's errors have no common base; any of them means: run interpreted
-        warnings.warn(f"failsafe: numba cannot compile the ST model of vehiclemodels ({type(error).__name__}: "
-                      f"{str(error).splitlines()[0] if str(error) else ''}); validating with the interpreted "
-                      f"model (about 20x slower)", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"failsafe: numba cannot compile the ST model of vehiclemodels ({type(error).__name__}: "
+            f"{str(error).splitlines()[0] if str(error) else ''}); validating with the interpreted "
+            f"model (about 20x slower)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
         return _INTERPRETED
 
 
@@ -457,10 +512,18 @@ def _planned_peak_acceleration(trajectory: np.ndarray) -> float:
     return float(max(np.max(np.hypot(a_lon, lateral[:-1])), np.max(np.hypot(a_lon, lateral[1:]))))
 
 
-def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
-                        thresholds: ValidationThresholds = ValidationThresholds(),
-                        gains: ControllerGains = ControllerGains(), world=None, count_after_stop: bool = False,
-                        exclude_ids=None, stop_at_failure: bool = False) -> ValidationReport:
+def validate_trajectory(
+    scenario,
+    result_or_trajectory,
+    *,
+    st_parameters=None,
+    thresholds: ValidationThresholds = ValidationThresholds(),
+    gains: ControllerGains = ControllerGains(),
+    world=None,
+    count_after_stop: bool = False,
+    exclude_ids=None,
+    stop_at_failure: bool = False,
+) -> ValidationReport:
     """Validate a plan (a PlanResult or an (N, 6) array t, x, y, psi, v, yaw_rate) against the ST model.
 
     ``stop_at_failure`` ends the simulation as soon as the lateral error exceeds its threshold (the planner's
@@ -478,15 +541,19 @@ def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
     trajectory = getattr(result_or_trajectory, "trajectory", result_or_trajectory)
     trajectory = np.asarray(trajectory, dtype=float)
     if trajectory.ndim != 2 or trajectory.shape[1] != 6 or len(trajectory) < 2:
-        raise ValidationError(f"trajectory must be an (N >= 2, 6) array of t, x, y, psi, v, yaw_rate, "
-                              f"got shape {trajectory.shape}")
+        raise ValidationError(
+            f"trajectory must be an (N >= 2, 6) array of t, x, y, psi, v, yaw_rate, got shape {trajectory.shape}"
+        )
     if not np.all(np.isfinite(trajectory)):
         raise ValidationError("trajectory must be finite")
     if np.any(np.diff(trajectory[:, 0]) <= 0):
         raise ValidationError("trajectory times must be strictly increasing")
     vehicle = scenario.vehicle
-    st_params = st_parameters if st_parameters is not None else st_parameters_for(
-        vehicle, getattr(scenario, "vehicle_preset", None))
+    st_params = (
+        st_parameters
+        if st_parameters is not None
+        else st_parameters_for(vehicle, getattr(scenario, "vehicle_preset", None))
+    )
 
     abort = thresholds.max_lateral_error if stop_at_failure else math.inf
     sim = simulate_tracking(trajectory, vehicle, st_params, gains=gains, abort_lateral=abort)
@@ -501,8 +568,11 @@ def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
     combined = np.hypot(a_lon, speed * course_rate)
     # tyres carry force through a relaxation length, not instantaneously: judge the peak of a sliding mean
     window = max(1, int(round(ACCELERATION_WINDOW / max(float(np.median(np.diff(sim[:, 0]))), 1e-6))))
-    peak = float(np.max(np.convolve(combined, np.ones(window) / window, mode="valid"))
-                 if len(combined) >= window else combined.mean())
+    peak = float(
+        np.max(np.convolve(combined, np.ones(window) / window, mode="valid"))
+        if len(combined) >= window
+        else combined.mean()
+    )
     friction = vehicle.a_max
 
     # The ST vehicle's footprint over time, on the checker's grid (t from 0, the plan's step; a uniform grid, so
@@ -510,16 +580,18 @@ def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
     dt = float(trajectory[1, 0] - trajectory[0, 0])
     stop_time = float(sim[-1, 0])
     grid = np.arange(int(math.ceil(stop_time / dt - 1e-9)) + 1) * dt
-    poses = np.column_stack([np.interp(grid, sim[:, 0], sim[:, i]) for i in (1, 2)]
-                            + [np.interp(grid, sim[:, 0], np.unwrap(sim[:, 3]))])
+    poses = np.column_stack(
+        [np.interp(grid, sim[:, 0], sim[:, i]) for i in (1, 2)] + [np.interp(grid, sim[:, 0], np.unwrap(sim[:, 3]))]
+    )
     if world is None:
         if exclude_ids is None:
             from scenarios import follower_ids
 
             exclude_ids = follower_ids(scenario)
         world = CollisionWorld.from_scenario(scenario, exclude_ids=exclude_ids)
-    report = check_trajectories(world, grid, poses[None], vehicle_size=(vehicle.length, vehicle.width),
-                                clearance_horizon=0.0)
+    report = check_trajectories(
+        world, grid, poses[None], vehicle_size=(vehicle.length, vehicle.width), clearance_horizon=0.0
+    )
     collided = bool(report.collides[0])
     off_road = bool(report.off_road[0])
     if not count_after_stop:  # the checker reports the start of the first touching interval
@@ -528,18 +600,30 @@ def validate_trajectory(scenario, result_or_trajectory, *, st_parameters=None,
     planned_peak = _planned_peak_acceleration(trajectory)
     reasons = []
     if max_lateral > thresholds.max_lateral_error:
-        reasons.append(f"lateral error {max_lateral:.3f} m exceeds {thresholds.max_lateral_error} m"
-                       + (f" (simulation stopped there, at t = {sim[-1, 0]:.2f} s)" if aborted else ""))
+        reasons.append(
+            f"lateral error {max_lateral:.3f} m exceeds {thresholds.max_lateral_error} m"
+            + (f" (simulation stopped there, at t = {sim[-1, 0]:.2f} s)" if aborted else "")
+        )
     if planned_peak > thresholds.max_acceleration_ratio * friction:
-        reasons.append(f"the plan's combined acceleration {planned_peak:.2f} m/s^2 exceeds mu g = "
-                       f"{friction:.2f} m/s^2 (x {thresholds.max_acceleration_ratio:g} allowed)")
+        reasons.append(
+            f"the plan's combined acceleration {planned_peak:.2f} m/s^2 exceeds mu g = "
+            f"{friction:.2f} m/s^2 (x {thresholds.max_acceleration_ratio:g} allowed)"
+        )
     if thresholds.require_collision_free and collided:
         reasons.append(f"the ST path hits {report.obstacle_ids[0]} at t = {report.first_collision_time[0]:.2f} s")
     if thresholds.require_collision_free and off_road:
         reasons.append(f"the ST path leaves the road at t = {report.first_off_road_time[0]:.2f} s")
     return ValidationReport(
-        passed=not reasons, max_lateral_error=max_lateral, max_heading_error=max_heading,
-        stop_position_error=stop_error, peak_acceleration=peak, planned_peak_acceleration=planned_peak,
+        passed=not reasons,
+        max_lateral_error=max_lateral,
+        max_heading_error=max_heading,
+        stop_position_error=stop_error,
+        peak_acceleration=peak,
+        planned_peak_acceleration=planned_peak,
         friction_limit=friction,
-        collision_free=not collided, on_road=not off_road, reason="; ".join(reasons),
-        duration_ms=(time.perf_counter() - started) * 1000.0, st_path=sim[:, :4])
+        collision_free=not collided,
+        on_road=not off_road,
+        reason="; ".join(reasons),
+        duration_ms=(time.perf_counter() - started) * 1000.0,
+        st_path=sim[:, :4],
+    )

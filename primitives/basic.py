@@ -34,9 +34,17 @@ def basic_table(starts: np.ndarray, a_max, r_turn, b: np.ndarray, s: np.ndarray)
     start = np.stack([np.zeros(n), t_fr], axis=1)
     duration = np.stack([t_fr, t_stop - t_fr], axis=1)
     kind = np.tile(np.array([KIND_F, KIND_R], dtype=np.int8), (n, 1))
-    rows = RowParams(x0=starts[:, 0].copy(), y0=starts[:, 1].copy(), psi0=starts[:, 2].copy(), v0=v0.copy(), a=a,
-                     friction=friction, z=np.sqrt(np.maximum(0.0, 1.0 - b * b)) / b, r_turn=r_turn.copy(),
-                     s=s.astype(float))
+    rows = RowParams(
+        x0=starts[:, 0].copy(),
+        y0=starts[:, 1].copy(),
+        psi0=starts[:, 2].copy(),
+        v0=v0.copy(),
+        a=a,
+        friction=friction,
+        z=np.sqrt(np.maximum(0.0, 1.0 - b * b)) / b,
+        r_turn=r_turn.copy(),
+        s=s.astype(float),
+    )
     zeros = np.zeros((n, 2))
     code = np.where(straight, 0, (t_fr > 0) * 2 + (t_stop > t_fr) * 8)
     return PieceTable(rows, kind, start, duration, zeros, zeros.copy()), code
@@ -48,7 +56,8 @@ def _validate_basic(state, params, b, s):
     if bad.any():
         raise InadmissibleStartError(
             f"state.yaw_rate must be 0 rad/s for the Basic Model (a start without yaw rate), got "
-            f"{float(starts[int(np.argmax(bad)), 4])!r}; use extended_primitive for a start with yaw rate")
+            f"{float(starts[int(np.argmax(bad)), 4])!r}; use extended_primitive for a start with yaw rate"
+        )
     return starts, b, s
 
 
@@ -74,8 +83,17 @@ def basic_primitive(state: State, params: VehicleParams, b: float, s: int = 1) -
         kind, segments = "F", (("R", 0.0, t_stop),)
     else:
         kind, segments = "E", (("F", 0.0, t_fr), ("R", t_fr, t_stop))
-    return Primitive(kind=kind, t_stop=t_stop, segments=segments, start=state, params=params, b=float(b),
-                     s=int(s), chords=1, _table=table)
+    return Primitive(
+        kind=kind,
+        t_stop=t_stop,
+        segments=segments,
+        start=state,
+        params=params,
+        b=float(b),
+        s=int(s),
+        chords=1,
+        _table=table,
+    )
 
 
 def basic_stop_states(state, params: VehicleParams, b, s=1) -> np.ndarray:

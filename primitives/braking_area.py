@@ -59,8 +59,20 @@ def _interval(name: str, value, default: float, positive: bool = False) -> tuple
     return lo, hi
 
 
-def braking_area(params: VehicleParams, state: State, *, a_max=None, r_turn=None, v0=None, psi0=None, x0=None,
-                 y0=None, samples: int = 3, b_max: float = -0.1, n_b: int = 60) -> BrakingArea:
+def braking_area(
+    params: VehicleParams,
+    state: State,
+    *,
+    a_max=None,
+    r_turn=None,
+    v0=None,
+    psi0=None,
+    x0=None,
+    y0=None,
+    samples: int = 3,
+    b_max: float = -0.1,
+    n_b: int = 60,
+) -> BrakingArea:
     """Sampled braking area of the Basic Model under interval uncertainty.
 
     Parameters
@@ -106,8 +118,7 @@ def braking_area(params: VehicleParams, state: State, *, a_max=None, r_turn=None
     k = b_outline.size
     rows = np.repeat(combos, k, axis=0)
     starts = np.column_stack([rows[:, 4], rows[:, 5], rows[:, 3], rows[:, 2], np.zeros(rows.shape[0])])
-    table, _ = basic_table(starts, rows[:, 0], rows[:, 1], np.tile(b_outline, n_combos),
-                           np.tile(s_outline, n_combos))
+    table, _ = basic_table(starts, rows[:, 0], rows[:, 1], np.tile(b_outline, n_combos), np.tile(s_outline, n_combos))
     points = table.stop_states()[:, :2]
     outlines = points.reshape(n_combos, k, 2)
     shapes = shapely.make_valid(shapely.polygons(outlines))

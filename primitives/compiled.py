@@ -15,15 +15,20 @@ _warned = False
 
 def njit(**options):
     """``numba.njit(cache=True, **options)``, falling back to an uncached compile (with one warning)."""
+
     def decorate(func):
         global _warned
         try:
             return numba.njit(cache=True, **options)(func)
         except RuntimeError as error:  # "cannot cache function ...: no locator available"
             if not _warned:
-                warnings.warn(f"failsafe: numba cannot cache its compiled kernels ({error}); compiling them in "
-                              f"this process (set NUMBA_CACHE_DIR to a writable directory)", RuntimeWarning,
-                              stacklevel=2)
+                warnings.warn(
+                    f"failsafe: numba cannot cache its compiled kernels ({error}); compiling them in "
+                    f"this process (set NUMBA_CACHE_DIR to a writable directory)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
                 _warned = True
             return numba.njit(**options)(func)
+
     return decorate

@@ -30,8 +30,15 @@ MAX_CHORDS = 4096
 MIN_SPEED = 1e-6  # [m/s]: slower starts are at rest for every purpose (and 1/v^2 would overflow)
 
 _TYPE_BY_STRETCHES = {  # bits: T0 = 1, F = 2, T1 = 4, R = 8
-    1 | 2 | 8: "A", 1 | 2 | 4 | 8: "B", 1 | 8: "C", 2 | 4 | 8: "D", 2 | 8: "E",
-    8: "F", 1 | 2 | 4: "G", 2 | 4: "H", 1: "I",
+    1 | 2 | 8: "A",
+    1 | 2 | 4 | 8: "B",
+    1 | 8: "C",
+    2 | 4 | 8: "D",
+    2 | 8: "E",
+    8: "F",
+    1 | 2 | 4: "G",
+    2 | 4: "H",
+    1: "I",
 }
 
 
@@ -72,12 +79,14 @@ def _checked_actions(b, s) -> tuple[np.ndarray, np.ndarray]:
         i = _first_bad(np.atleast_1d(bad))
         raise InvalidParameterError(
             f"b must be in [-1, 0) (a braking factor; 0 never stops), got {float(np.atleast_1d(b)[i])!r}"
-            f"{_where(i, b.size)}")
+            f"{_where(i, b.size)}"
+        )
     bad = (s != 1.0) & (s != -1.0)
     if bad.any():
         i = _first_bad(np.atleast_1d(bad))
-        raise InvalidParameterError(f"s must be +1 (left) or -1 (right), got {float(np.atleast_1d(s)[i])!r}"
-                                    f"{_where(i, s.size)}")
+        raise InvalidParameterError(
+            f"s must be +1 (left) or -1 (right), got {float(np.atleast_1d(s)[i])!r}{_where(i, s.size)}"
+        )
     return b, s
 
 
@@ -96,13 +105,16 @@ def validate_inputs(state, params: VehicleParams, b, s, *, check_admissible: boo
         bad = ~np.isfinite(starts[:, column])
         if bad.any():
             i = int(np.argmax(bad))
-            raise InvalidStateError(f"state.{name} must be finite, got {float(starts[i, column])!r}"
-                                    f"{_where((i,), starts.shape[0])}")
+            raise InvalidStateError(
+                f"state.{name} must be finite, got {float(starts[i, column])!r}{_where((i,), starts.shape[0])}"
+            )
     bad = starts[:, 3] < MIN_SPEED
     if bad.any():
         i = int(np.argmax(bad))
-        raise InvalidStateError(f"state.v must be >= {MIN_SPEED:g} m/s (> 0) for a braking primitive, got "
-                                f"{float(starts[i, 3])!r}{_where((i,), starts.shape[0])}")
+        raise InvalidStateError(
+            f"state.v must be >= {MIN_SPEED:g} m/s (> 0) for a braking primitive, got "
+            f"{float(starts[i, 3])!r}{_where((i,), starts.shape[0])}"
+        )
 
     starts = np.broadcast_to(starts, shape + (5,)).reshape(size, 5) if shape else starts
     b = np.broadcast_to(b, shape).reshape(size)
@@ -132,14 +144,16 @@ def _check_admissible(starts: np.ndarray, params: VehicleParams, b: np.ndarray) 
         raise InadmissibleStartError(
             f"state.yaw_rate = {float(starts[i, 4])!r} rad/s is inadmissible for b = {float(b[i])!r}: |yaw_rate| * v = "
             f"{lateral[i]:.6g} m/s^2 exceeds the friction limit a_max * sqrt(1 - b^2) = {friction[i]:.6g} m/s^2 "
-            f"by {lateral[i] - friction[i]:.3g} m/s^2{_where((i,), b.size)}")
+            f"by {lateral[i] - friction[i]:.3g} m/s^2{_where((i,), b.size)}"
+        )
     bad = radius_excess > LIMIT_TOLERANCE
     if bad.any():
         i = int(np.argmax(bad))
         raise InadmissibleStartError(
             f"state.yaw_rate = {float(starts[i, 4])!r} rad/s is inadmissible: |yaw_rate| / v = {curvature[i]:.6g} 1/m "
             f"exceeds the turning radius limit 1 / r_turn = {1.0 / params.r_turn:.6g} 1/m by "
-            f"{curvature[i] - 1.0 / params.r_turn:.3g} 1/m{_where((i,), b.size)}")
+            f"{curvature[i] - 1.0 / params.r_turn:.3g} 1/m{_where((i,), b.size)}"
+        )
 
 
 def is_admissible(state, params: VehicleParams, b, s=1) -> np.ndarray:
@@ -233,8 +247,9 @@ def stretch_boundaries(v0, k0, a, friction, rho, r_turn):
 
 
 @njit(error_model="numpy")
-def _chord_columns(row, column, t_begin, t_end, k_begin, t_line, v0, a, rho, fractions, start, duration,
-                   yaw_start, yaw_slope):
+def _chord_columns(
+    row, column, t_begin, t_end, k_begin, t_line, v0, a, rho, fractions, start, duration, yaw_start, yaw_slope
+):
     """Fill the ``2 (len(fractions) - 1)`` T chords of a stretch [t_begin, t_end] [s] from ``column`` on.
 
     The stretch's curvature is the line k_begin + rho (t - t_line); the chords of its yaw rate v k are split at
@@ -282,18 +297,23 @@ def _table_kernel(starts, b, s, a_max, rho, r_turn, fractions):
         friction[i] = a_max * root
         z[i] = root / b[i]
         t_stop = -v0 / a[i]
-        t0_end, f_end, t1_end, k0, k_t1 = stretch_boundaries(v0, s[i] * starts[i, 4] / v0, a[i], friction[i], rho,
-                                                             r_turn)
+        t0_end, f_end, t1_end, k0, k_t1 = stretch_boundaries(
+            v0, s[i] * starts[i, 4] / v0, a[i], friction[i], rho, r_turn
+        )
         _chord_columns(i, 0, 0.0, t0_end, k0, 0.0, v0, a[i], rho, fractions, start, duration, yaw_start, yaw_slope)
-        _chord_columns(i, f_col + 1, f_end, t1_end, k_t1, f_end, v0, a[i], rho, fractions, start, duration,
-                       yaw_start, yaw_slope)
+        _chord_columns(
+            i, f_col + 1, f_end, t1_end, k_t1, f_end, v0, a[i], rho, fractions, start, duration, yaw_start, yaw_slope
+        )
         kind[i, :] = KIND_T
         kind[i, f_col] = KIND_F
         kind[i, r_col] = KIND_R
         start[i, f_col], duration[i, f_col] = t0_end, f_end - t0_end
         start[i, r_col], duration[i, r_col] = t1_end, t_stop - t1_end
-        code[i] = 0 if friction[i] == 0.0 else ((t0_end > 0.0) * 1 + (f_end > t0_end) * 2 + (t1_end > f_end) * 4
-                                                 + (t_stop > t1_end) * 8)
+        code[i] = (
+            0
+            if friction[i] == 0.0
+            else ((t0_end > 0.0) * 1 + (f_end > t0_end) * 2 + (t1_end > f_end) * 4 + (t_stop > t1_end) * 8)
+        )
     return a, friction, z, kind, start, duration, yaw_start, yaw_slope, code
 
 
@@ -303,11 +323,25 @@ def build_table(starts, params: VehicleParams, b, s, chords: int) -> tuple[Piece
     starts = np.ascontiguousarray(starts, dtype=float)
     s = np.ascontiguousarray(s, dtype=float)
     a, friction, z, kind, start, duration, yaw_start, yaw_slope, code = _table_kernel(
-        starts, np.ascontiguousarray(b, dtype=float), s, float(params.a_max), float(params.curvature_rate_max),
-        float(params.r_turn), np.linspace(0.0, 1.0, chords + 1))
-    rows = RowParams(x0=starts[:, 0].copy(), y0=starts[:, 1].copy(), psi0=starts[:, 2].copy(),
-                     v0=starts[:, 3].copy(), a=a, friction=friction, z=z, r_turn=np.full(n, float(params.r_turn)),
-                     s=s.copy())
+        starts,
+        np.ascontiguousarray(b, dtype=float),
+        s,
+        float(params.a_max),
+        float(params.curvature_rate_max),
+        float(params.r_turn),
+        np.linspace(0.0, 1.0, chords + 1),
+    )
+    rows = RowParams(
+        x0=starts[:, 0].copy(),
+        y0=starts[:, 1].copy(),
+        psi0=starts[:, 2].copy(),
+        v0=starts[:, 3].copy(),
+        a=a,
+        friction=friction,
+        z=z,
+        r_turn=np.full(n, float(params.r_turn)),
+        s=s.copy(),
+    )
     return PieceTable(rows, kind, start, duration, yaw_start, yaw_slope), code
 
 
@@ -351,8 +385,10 @@ def extended_primitive(state: State, params: VehicleParams, b: float, s: int, ch
     """
     chords = _check_chords(chords)
     if np.ndim(b) or np.ndim(s):
-        raise InvalidParameterError("b and s must be scalars for extended_primitive; "
-                                    "use extended_stop_states or extended_trajectories for arrays")
+        raise InvalidParameterError(
+            "b and s must be scalars for extended_primitive; "
+            "use extended_stop_states or extended_trajectories for arrays"
+        )
     if not isinstance(state, State):
         raise InvalidStateError(f"state must be a State, got {type(state).__name__}")
     starts, b_arr, s_arr = validate_inputs(state, params, b, s)
@@ -365,8 +401,17 @@ def _primitive_from_row(table: PieceTable, code: int, state, params, b, s, chord
     p = table.shape[1]
     half = (p - 2) // 2
     bounds = (table.start[0, half], table.start[0, half + 1], table.start[0, p - 1], t_stop)
-    return Primitive(kind=type_name(code), t_stop=t_stop, segments=_segments(code, bounds), start=state,
-                     params=params, b=b, s=s, chords=chords, _table=table)
+    return Primitive(
+        kind=type_name(code),
+        t_stop=t_stop,
+        segments=_segments(code, bounds),
+        start=state,
+        params=params,
+        b=b,
+        s=s,
+        chords=chords,
+        _table=table,
+    )
 
 
 def extended_stop_states(state, params: VehicleParams, b, s, chords: int = 1) -> np.ndarray:
@@ -431,8 +476,9 @@ class ExtendedActions:
         _check_params(params)
         b, s = _checked_actions(b, s)
         if b.ndim != 1 or b.shape != s.shape:
-            raise InvalidParameterError(f"b and s must be two (A,) arrays of one length, got shapes {b.shape} and "
-                                        f"{s.shape}")
+            raise InvalidParameterError(
+                f"b and s must be two (A,) arrays of one length, got shapes {b.shape} and {s.shape}"
+            )
         self.params = params
         self.b = np.ascontiguousarray(b)  # (A,) [-]
         self.s = np.ascontiguousarray(s)  # (A,) [-]
@@ -448,8 +494,12 @@ class ExtendedActions:
     def _check_starts(self, starts) -> np.ndarray:
         """(K, 5) float starts, checked in one pass; validate_inputs words the error when that pass fails."""
         rows = np.asarray(starts, dtype=float)
-        if not (rows.ndim == 2 and rows.shape[1] == 5 and np.isfinite(rows).all()
-                and (rows.shape[0] == 0 or rows[:, 3].min() >= MIN_SPEED)):
+        if not (
+            rows.ndim == 2
+            and rows.shape[1] == 5
+            and np.isfinite(rows).all()
+            and (rows.shape[0] == 0 or rows[:, 3].min() >= MIN_SPEED)
+        ):
             validate_inputs(rows, self.params, self.b[:1], self.s[:1], check_admissible=False)
             raise InvalidStateError(f"starts must be a (K, 5) array, got shape {rows.shape}")
         return rows
@@ -466,8 +516,11 @@ class ExtendedActions:
         """The test of :func:`is_admissible` on broadcastable arrays: speed v [m/s], |yaw rate| [rad/s], the
         actions' friction limits [m/s^2] (inf where straight) and whether they are straight (b = -1)."""
         lateral = yaw_rate * v  # [m/s^2]
-        return ((lateral / friction - 1.0 <= LIMIT_TOLERANCE) & (~straight | (lateral == 0.0))
-                & (yaw_rate / v * self.params.r_turn - 1.0 <= LIMIT_TOLERANCE))
+        return (
+            (lateral / friction - 1.0 <= LIMIT_TOLERANCE)
+            & (~straight | (lateral == 0.0))
+            & (yaw_rate / v * self.params.r_turn - 1.0 <= LIMIT_TOLERANCE)
+        )
 
     def states(self, starts, actions: np.ndarray, t: np.ndarray) -> np.ndarray:
         """States ``(N, M, 5)`` of the primitives of ``actions`` (N,) (indices into b, s) from ``starts``
@@ -484,10 +537,12 @@ class ExtendedActions:
         # read-only views: the argument types extended_states passes (its inputs are broadcast views), so that
         # the kernels' compiled versions are the ones it loads (numba compiles one per array mutability)
         a, friction, z, kind, start, duration, yaw_start, yaw_slope, _ = _table_kernel(
-            _read_only(rows), _read_only(self.b[actions]), _read_only(s), *self._kernel_params, self._fractions)
+            _read_only(rows), _read_only(self.b[actions]), _read_only(s), *self._kernel_params, self._fractions
+        )
         # the layout of PieceTable's kernel arguments (contiguous columns: the rows of the transposed copy),
         # without building the table
         x0, y0, psi0, v0 = rows[:, :4].T.copy()
         columns = (x0, y0, psi0, v0, a, friction, z, np.full(rows.shape[0], self._kernel_params[2]), s)
-        return columns_states(columns, kind, (start, duration, yaw_start, yaw_slope),
-                              np.ascontiguousarray(times.reshape(1, -1)))
+        return columns_states(
+            columns, kind, (start, duration, yaw_start, yaw_slope), np.ascontiguousarray(times.reshape(1, -1))
+        )

@@ -56,8 +56,12 @@ PRESET_NAMES: tuple[str, ...] = tuple(_PRESETS)
 # Accepted ranges: generous bounds around road vehicles (a kart to a truck on any surface).
 # steer_rate_max may be huge: it approximates the Basic Model's unlimited steering rate.
 _PHYSICAL_RANGES: dict[str, tuple[float, float]] = {
-    "a_max": (0.1, 50.0), "r_turn": (0.5, 100.0), "wheelbase": (0.3, 20.0), "steer_rate_max": (1e-3, 1e9),
-    "length": (0.3, 30.0), "width": (0.2, 5.0),
+    "a_max": (0.1, 50.0),
+    "r_turn": (0.5, 100.0),
+    "wheelbase": (0.3, 20.0),
+    "steer_rate_max": (1e-3, 1e9),
+    "length": (0.3, 30.0),
+    "width": (0.2, 5.0),
 }
 
 
@@ -91,8 +95,14 @@ class VehicleParams:
     width: float = 1.8
 
     def __post_init__(self) -> None:
-        units = {"a_max": "m/s^2", "r_turn": "m", "wheelbase": "m", "steer_rate_max": "rad/s",
-                 "length": "m", "width": "m"}
+        units = {
+            "a_max": "m/s^2",
+            "r_turn": "m",
+            "wheelbase": "m",
+            "steer_rate_max": "rad/s",
+            "length": "m",
+            "width": "m",
+        }
         for name, unit in units.items():
             value = require_positive(name, getattr(self, name), unit)
             lo, hi = _PHYSICAL_RANGES[name]

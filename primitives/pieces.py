@@ -80,8 +80,11 @@ class PieceTable:
         rows = self.rows
         columns = (rows.x0, rows.y0, rows.psi0, rows.v0, rows.a, rows.friction, rows.z, rows.r_turn, rows.s)
         table = (self.start, self.duration, self.yaw_start, self.yaw_slope)
-        return (tuple(np.ascontiguousarray(c, dtype=float) for c in columns), np.ascontiguousarray(self.kind),
-                tuple(np.ascontiguousarray(c, dtype=float) for c in table))
+        return (
+            tuple(np.ascontiguousarray(c, dtype=float) for c in columns),
+            np.ascontiguousarray(self.kind),
+            tuple(np.ascontiguousarray(c, dtype=float) for c in table),
+        )
 
     def stop_states(self) -> np.ndarray:
         """``(N, 5)`` states x, y, psi, v, yaw_rate at the stop (v = 0, yaw_rate = 0)."""
@@ -105,8 +108,9 @@ class PieceTable:
         return _states_kernel(*self._kernel_args(), heading, position, times)
 
 
-def columns_states(rows: tuple[np.ndarray, ...], kind: np.ndarray, table: tuple[np.ndarray, ...],
-                   times: np.ndarray) -> np.ndarray:
+def columns_states(
+    rows: tuple[np.ndarray, ...], kind: np.ndarray, table: tuple[np.ndarray, ...], times: np.ndarray
+) -> np.ndarray:
     """:meth:`PieceTable.states` on arrays already in the kernels' layout (``rows`` and ``table`` as below,
     each C-contiguous float64, ``kind`` C-contiguous int8, ``times`` C-contiguous (1, M) or (N, M) [s]),
     without building a table: for callers that made them so (``ExtendedActions``)."""
@@ -223,8 +227,16 @@ def _states_kernel(rows, kind, table, heading, position, times):
             v_start = v0[i] + a[i] * piece_start
             k, w1, slope = kind[i, col], yaw_start[i, col], yaw_slope[i, col]
             if tau > previous_tau:
-                step = _piece_displacement(k, v_start + a[i] * previous_tau, a[i], z[i], r_turn[i],
-                                           w1 + slope * previous_tau, slope, tau - previous_tau)
+                step = _piece_displacement(
+                    k,
+                    v_start + a[i] * previous_tau,
+                    a[i],
+                    z[i],
+                    r_turn[i],
+                    w1 + slope * previous_tau,
+                    slope,
+                    tau - previous_tau,
+                )
                 run += _world(step, previous_psi, s[i])
             psi = heading[i, col] + s[i] * _piece_heading(k, v_start, a[i], z[i], r_turn[i], w1, slope, tau)
             out[i, j, 0] = position[i, col, 0] + run.real

@@ -76,8 +76,18 @@ class Primitive:
         t_end = require_finite("t_end", t_end)
         if not 0.0 < t_end <= self.t_stop:
             raise InvalidParameterError(f"t_end must be in (0, t_stop = {self.t_stop!r}] s, got {t_end!r}")
-        return Primitive(self.kind, self.t_stop, self.segments, self.start, self.params, self.b, self.s,
-                         self.chords, self._table, t_end)
+        return Primitive(
+            self.kind,
+            self.t_stop,
+            self.segments,
+            self.start,
+            self.params,
+            self.b,
+            self.s,
+            self.chords,
+            self._table,
+            t_end,
+        )
 
     def sample(self, dt: float) -> np.ndarray:
         """States every ``dt`` [s] from 0, always including ``t_end``: ``(K, 5)`` ndarray."""
@@ -89,5 +99,7 @@ class Primitive:
 
     def __repr__(self) -> str:
         names = "".join(name for name, _, _ in self.segments)
-        return (f"Primitive(kind={self.kind!r}, segments={names!r}, b={self.b}, s={self.s}, "
-                f"t_stop={self.t_stop:.4g}, t_end={self.t_end:.4g})")
+        return (
+            f"Primitive(kind={self.kind!r}, segments={names!r}, b={self.b}, s={self.s}, "
+            f"t_stop={self.t_stop:.4g}, t_end={self.t_end:.4g})"
+        )

@@ -60,8 +60,13 @@ def _version() -> str:
 
 
 def _error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
-    texts = {401: "Missing or wrong API key", 413: "Request body too large", 422: "Bad input: field, limit, value",
-             503: "Worker pool unavailable", 504: "No answer within budget + margin"}
+    texts = {
+        401: "Missing or wrong API key",
+        413: "Request body too large",
+        422: "Bad input: field, limit, value",
+        503: "Worker pool unavailable",
+        504: "No answer within budget + margin",
+    }
     return {code: {"model": ErrorResponse, "description": texts[code]} for code in codes}
 
 
@@ -76,8 +81,9 @@ async def _run(request: Request, fn: Any, *args: Any, timeout_s: float, **kwargs
     try:
         result: tasks.TaskResult = await _pool(request).run(fn, *args, timeout_s=timeout_s, **kwargs)
     except WorkerTimeout as error:
-        raise ApiError(Failure(504, f"the worker did not answer in time: {error} (budget + hard_timeout_margin_ms)"))\
-            from None
+        raise ApiError(
+            Failure(504, f"the worker did not answer in time: {error} (budget + hard_timeout_margin_ms)")
+        ) from None
     except WorkerUnavailable as error:
         raise ApiError(Failure(503, str(error))) from None
     return _record(request, result)
@@ -128,8 +134,12 @@ async def _require_api_key(request: Request, settings: SettingsDep) -> None:
         scheme, _, token = authorization.partition(" ")
         given = token.strip() if scheme.lower() == "bearer" else None
     if given is None or not secrets.compare_digest(given.encode(), key.get_secret_value().encode()):
-        item = FieldError(("header", "x-api-key"), "X-API-Key", "a valid API key is required: send it as "
-                          "'X-API-Key: <key>' or 'Authorization: Bearer <key>'", "unauthorized")
+        item = FieldError(
+            ("header", "x-api-key"),
+            "X-API-Key",
+            "a valid API key is required: send it as 'X-API-Key: <key>' or 'Authorization: Bearer <key>'",
+            "unauthorized",
+        )
         raise ApiError(Failure(401, item.msg, (item,)))
 
 
@@ -152,18 +162,26 @@ def _build_router(settings: Settings) -> APIRouter:
             f"of the scene and the plan. Limits: budget_ms <= {settings.max_budget_ms:g} (default "
             f"{settings.default_budget_ms:g}), {settings.max_obstacles} obstacles, {settings.max_states} states "
             f"per obstacle, {settings.max_points} points per polygon. An inadmissible start (yaw rate beyond the "
-            "friction or turning limit for every action) is a 422 naming initial_state.yaw_rate."),
-        responses={200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}},
-                                     "image/svg+xml": {"schema": {"type": "string"}}},
-                         "description": "The plan result (JSON), or a picture"},
-                   **_error_responses(413, 422, 503, 504)},
+            "friction or turning limit for every action) is a 422 naming initial_state.yaw_rate."
+        ),
+        responses={
+            200: {
+                "content": {
+                    "image/png": {"schema": {"type": "string", "format": "binary"}},
+                    "image/svg+xml": {"schema": {"type": "string"}},
+                },
+                "description": "The plan result (JSON), or a picture",
+            },
+            **_error_responses(413, 422, 503, 504),
+        },
     )
     async def fail_safe(
         request: Request,
         settings: SettingsDep,
         body: Annotated[ScenarioIn, Body(openapi_examples={"stopped car": {"value": convert_example()}})],
-        format: Annotated[Literal["json", "png", "svg"] | None,
-                          Query(description="Answer with JSON (default) or a picture")] = None,
+        format: Annotated[
+            Literal["json", "png", "svg"] | None, Query(description="Answer with JSON (default) or a picture")
+        ] = None,
     ) -> Any:
         picture = _wanted_picture(format, request.headers.get("accept", ""))
         try:
@@ -176,8 +194,17 @@ def _build_router(settings: Settings) -> APIRouter:
         deadline = arrived + options["budget_ms"] / 1000.0
         margin = settings.hard_timeout_margin_ms + (settings.plot_margin_ms if picture else 0.0)
         timeout_s = deadline + margin / 1000.0 - time.monotonic()
-        result = await _run(request, tasks.plan_task, document, options, settings, deadline=deadline,
-                            submitted=time.monotonic(), picture=picture, timeout_s=timeout_s)
+        result = await _run(
+            request,
+            tasks.plan_task,
+            document,
+            options,
+            settings,
+            deadline=deadline,
+            submitted=time.monotonic(),
+            picture=picture,
+            timeout_s=timeout_s,
+        )
         media = PICTURE_MEDIA[picture] if picture is not None else "application/json"
         return Response(content=result.value, media_type=media)
 
@@ -185,10 +212,12 @@ def _build_router(settings: Settings) -> APIRouter:
         "/primitives",
         response_model=PrimitiveOut | PrimitiveBatchOut,
         summary="Sample Extended-Model braking primitives",
-        description=("`{vehicle, state, b, s, chords?, dt?}` -> one primitive; "
-                     "`{vehicle, state, actions: [{b, s}, ...]}`"
-                     f" -> `{{primitives: [...]}}` in the order of the actions (at most {settings.max_actions}). "
-                     f"Each trajectory has at most {settings.max_samples} samples (t_stop / dt)."),
+        description=(
+            "`{vehicle, state, b, s, chords?, dt?}` -> one primitive; "
+            "`{vehicle, state, actions: [{b, s}, ...]}`"
+            f" -> `{{primitives: [...]}}` in the order of the actions (at most {settings.max_actions}). "
+            f"Each trajectory has at most {settings.max_samples} samples (t_stop / dt)."
+        ),
         responses=_error_responses(413, 422, 503, 504),
     )
     async def primitives(request: Request, settings: SettingsDep, body: Annotated[PrimitivesBody, Body()]) -> Any:
@@ -202,25 +231,34 @@ def _build_router(settings: Settings) -> APIRouter:
         "/braking-area",
         response_model=BrakingAreaOut,
         summary="Braking area under interval uncertainty (GeoJSON)",
-        description=("The Basic Model's stop positions over b in [-1, b_max] and both steering directions, for every "
-                     "combination of the sampled intervals: the union of the areas and the convex hull, as GeoJSON "
-                     f"geometries in planar metres. At most {settings.max_area_combinations} combinations."),
+        description=(
+            "The Basic Model's stop positions over b in [-1, b_max] and both steering directions, for every "
+            "combination of the sampled intervals: the union of the areas and the convex hull, as GeoJSON "
+            f"geometries in planar metres. At most {settings.max_area_combinations} combinations."
+        ),
         responses=_error_responses(413, 422, 503, 504),
     )
     async def braking_area(request: Request, settings: SettingsDep, body: BrakingAreaRequest) -> Any:
-        result = await _run(request, tasks.braking_area_task, body, settings,
-                            timeout_s=SAMPLE_MARGIN_S + settings.hard_timeout_margin_ms / 1000.0)
+        result = await _run(
+            request,
+            tasks.braking_area_task,
+            body,
+            settings,
+            timeout_s=SAMPLE_MARGIN_S + settings.hard_timeout_margin_ms / 1000.0,
+        )
         return Response(content=result.value, media_type="application/json")
 
     @router.post(
         "/batch",
         response_model=BatchResponse,
         summary="Plan several scenarios",
-        description=("Results in the order of `scenarios`; a scenario that cannot be planned (bad geometry, "
-                     "non-monotone times, inadmissible start, no answer in time) is an error item with the status "
-                     "code it would have had alone, and does not affect the others. Each item's budget counts from "
-                     f"when a worker starts it. At most {settings.max_batch_items} items; a body that does not match "
-                     "the schema is rejected as a whole (422)."),
+        description=(
+            "Results in the order of `scenarios`; a scenario that cannot be planned (bad geometry, "
+            "non-monotone times, inadmissible start, no answer in time) is an error item with the status "
+            "code it would have had alone, and does not affect the others. Each item's budget counts from "
+            f"when a worker starts it. At most {settings.max_batch_items} items; a body that does not match "
+            "the schema is rejected as a whole (422)."
+        ),
         responses=_error_responses(413, 422, 503),
     )
     async def batch(request: Request, settings: SettingsDep, body: BatchRequest) -> Any:
@@ -248,8 +286,16 @@ def _build_router(settings: Settings) -> APIRouter:
                 return _batch_error(i, item)
             document, options, options_prefix = item
             try:
-                result = await _run(request, tasks.plan_task, document, options, settings, timeout_s=timeout_s,
-                                    prefix=f"scenarios[{i}]", options_prefix=options_prefix)
+                result = await _run(
+                    request,
+                    tasks.plan_task,
+                    document,
+                    options,
+                    settings,
+                    timeout_s=timeout_s,
+                    prefix=f"scenarios[{i}]",
+                    options_prefix=options_prefix,
+                )
             except ApiError as error:
                 return _batch_error(i, error.failure)
             return b'{"index":%d,"ok":true,"status_code":200,"result":%b}' % (i, result.value)
@@ -263,8 +309,9 @@ def _build_router(settings: Settings) -> APIRouter:
 
 
 def _batch_error(index: int, failure: Failure) -> bytes:
-    return tasks.json_bytes({"index": index, "ok": False, "status_code": failure.status_code,
-                             "error": failure.to_dict()})
+    return tasks.json_bytes(
+        {"index": index, "ok": False, "status_code": failure.status_code, "error": failure.to_dict()}
+    )
 
 
 def convert_example() -> dict[str, Any]:
@@ -288,10 +335,14 @@ def _array_branch(schema: dict[str, Any]) -> dict[str, Any] | None:
 def _publish_limits(document: dict[str, Any], settings: Settings) -> None:
     """Put the settings' count limits and the budget cap into the OpenAPI schemas (maxItems, maximum)."""
     components = document.get("components", {}).get("schemas", {})
-    limits = [("ScenarioIn", "obstacles", settings.max_obstacles), ("ObstacleIn", "states", settings.max_states),
-              ("PolygonIn", "points", settings.max_points), ("RoadIn", "drivable_area", settings.max_polygons),
-              ("BatchRequest", "scenarios", settings.max_batch_items),
-              ("PrimitiveBatchRequest", "actions", settings.max_actions)]
+    limits = [
+        ("ScenarioIn", "obstacles", settings.max_obstacles),
+        ("ObstacleIn", "states", settings.max_states),
+        ("PolygonIn", "points", settings.max_points),
+        ("RoadIn", "drivable_area", settings.max_polygons),
+        ("BatchRequest", "scenarios", settings.max_batch_items),
+        ("PrimitiveBatchRequest", "actions", settings.max_actions),
+    ]
     for model, prop, limit in limits:
         schema = components.get(model, {}).get("properties", {}).get(prop)
         branch = _array_branch(schema) if schema else None
@@ -314,8 +365,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        pool = await WorkerPool(settings.workers, retire_grace_s=(settings.max_budget_ms
-                                                                  + settings.hard_timeout_margin_ms) / 1000.0).start()
+        pool = await WorkerPool(
+            settings.workers, retire_grace_s=(settings.max_budget_ms + settings.hard_timeout_margin_ms) / 1000.0
+        ).start()
         app.state.pool = pool
         log.info("worker pool started", extra={"fields": {"workers": settings.workers}})
         try:
@@ -328,10 +380,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="failsafe",
         version=_version(),
         summary="Fail-safe trajectories for road vehicles: plans to standstill, braking primitives, braking areas.",
-        description=("Units: m, s, rad, m/s, m/s^2, rad/s (each number's unit is in its description and in "
-                     "`x-unit`). Errors: `{message, detail: [{loc, field, msg, type, limit, value}]}`."
-                     + (" Every endpoint except /healthz requires the API key (X-API-Key or Bearer)."
-                        if settings.api_key else "")),
+        description=(
+            "Units: m, s, rad, m/s, m/s^2, rad/s (each number's unit is in its description and in "
+            "`x-unit`). Errors: `{message, detail: [{loc, field, msg, type, limit, value}]}`."
+            + (
+                " Every endpoint except /healthz requires the API key (X-API-Key or Bearer)."
+                if settings.api_key
+                else ""
+            )
+        ),
         lifespan=lifespan,
         docs_url=None,
         redoc_url=None,
@@ -350,8 +407,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            document = get_openapi(title=app.title, version=app.version, summary=app.summary,
-                                   description=app.description, routes=app.routes)
+            document = get_openapi(
+                title=app.title,
+                version=app.version,
+                summary=app.summary,
+                description=app.description,
+                routes=app.routes,
+            )
             _publish_limits(document, settings)
             app.openapi_schema = document
         return app.openapi_schema
@@ -369,9 +431,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _install_error_handlers(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     if settings.cors_origins:
-        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST"],
-                           allow_headers=["content-type", "x-api-key", "authorization", "x-request-id"],
-                           expose_headers=["x-request-id"])
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["content-type", "x-api-key", "authorization", "x-request-id"],
+            expose_headers=["x-request-id"],
+        )
     app.add_middleware(RequestContextMiddleware)
     return app
 
@@ -389,8 +455,11 @@ def _install_error_handlers(app: FastAPI) -> None:
             msg = f"body: cannot be parsed as JSON text ({exc.detail}); send UTF-8 encoded JSON"
             item = FieldError(("body",), "body", msg, "body_invalid")
             return JSONResponse(Failure(422, msg, (item,)).to_dict(), status_code=422)
-        return JSONResponse({"message": str(exc.detail), "detail": []}, status_code=exc.status_code,
-                            headers=getattr(exc, "headers", None))
+        return JSONResponse(
+            {"message": str(exc.detail), "detail": []},
+            status_code=exc.status_code,
+            headers=getattr(exc, "headers", None),
+        )
 
     async def unexpected(request: Request, exc: Exception) -> JSONResponse:
         # A bug, never the answer to bad input (those are mapped above); logged with the traceback.

@@ -55,48 +55,85 @@ def scenario_document(body: ScenarioIn) -> dict[str, Any]:
 
 def check_scenario_limits(document: dict[str, Any], settings: Settings, prefix: str = "") -> None:
     """Raise :class:`Rejected` (422) when the scenario exceeds the service's count limits."""
+
     def where(path: str) -> str:
         return f"{prefix}.{path}" if prefix else path
 
     obstacles = document.get("obstacles", [])
     if len(obstacles) > settings.max_obstacles:
-        raise Rejected(limit_error(where("obstacles"), settings.max_obstacles, len(obstacles),
-                                   f"has {len(obstacles)} obstacles; the limit is {settings.max_obstacles} "
-                                   "(max_obstacles)"))
+        raise Rejected(
+            limit_error(
+                where("obstacles"),
+                settings.max_obstacles,
+                len(obstacles),
+                f"has {len(obstacles)} obstacles; the limit is {settings.max_obstacles} (max_obstacles)",
+            )
+        )
     for i, obstacle in enumerate(obstacles):
         states = obstacle.get("states", [])
         if len(states) > settings.max_states:
-            raise Rejected(limit_error(where(f"obstacles[{i}].states"), settings.max_states, len(states),
-                                       f"has {len(states)} states; the limit is {settings.max_states} per obstacle "
-                                       "(max_states)"))
+            raise Rejected(
+                limit_error(
+                    where(f"obstacles[{i}].states"),
+                    settings.max_states,
+                    len(states),
+                    f"has {len(states)} states; the limit is {settings.max_states} per obstacle (max_states)",
+                )
+            )
         points = obstacle["shape"].get("points", [])
         if len(points) > settings.max_points:
-            raise Rejected(limit_error(where(f"obstacles[{i}].shape.points"), settings.max_points, len(points),
-                                       f"has {len(points)} points; the limit is {settings.max_points} "
-                                       "(max_points)"))
+            raise Rejected(
+                limit_error(
+                    where(f"obstacles[{i}].shape.points"),
+                    settings.max_points,
+                    len(points),
+                    f"has {len(points)} points; the limit is {settings.max_points} (max_points)",
+                )
+            )
     area = document.get("road", {}).get("drivable_area", [])
     if len(area) > settings.max_polygons:
-        raise Rejected(limit_error(where("road.drivable_area"), settings.max_polygons, len(area),
-                                   f"has {len(area)} polygons; the limit is {settings.max_polygons} (max_polygons)"))
+        raise Rejected(
+            limit_error(
+                where("road.drivable_area"),
+                settings.max_polygons,
+                len(area),
+                f"has {len(area)} polygons; the limit is {settings.max_polygons} (max_polygons)",
+            )
+        )
     for i, polygon in enumerate(area):
         rings = polygon if polygon and isinstance(polygon[0][0], list) else [polygon]
         if len(rings) > settings.max_polygons:
-            raise Rejected(limit_error(where(f"road.drivable_area[{i}]"), settings.max_polygons, len(rings),
-                                       f"has {len(rings)} rings; the limit is {settings.max_polygons} "
-                                       "(max_polygons)"))
+            raise Rejected(
+                limit_error(
+                    where(f"road.drivable_area[{i}]"),
+                    settings.max_polygons,
+                    len(rings),
+                    f"has {len(rings)} rings; the limit is {settings.max_polygons} (max_polygons)",
+                )
+            )
         for j, ring in enumerate(rings):
             if len(ring) > settings.max_points:
                 path = f"road.drivable_area[{i}]" + (f"[{j}]" if rings is polygon else "")
-                raise Rejected(limit_error(where(path), settings.max_points, len(ring),
-                                           f"has {len(ring)} points; the limit is {settings.max_points} "
-                                           "(max_points)"))
+                raise Rejected(
+                    limit_error(
+                        where(path),
+                        settings.max_points,
+                        len(ring),
+                        f"has {len(ring)} points; the limit is {settings.max_points} (max_points)",
+                    )
+                )
 
 
 def check_batch_limits(body: BatchRequest, settings: Settings) -> None:
     if len(body.scenarios) > settings.max_batch_items:
-        raise Rejected(limit_error("scenarios", settings.max_batch_items, len(body.scenarios),
-                                   f"has {len(body.scenarios)} items; the limit is {settings.max_batch_items} "
-                                   "(max_batch_items)"))
+        raise Rejected(
+            limit_error(
+                "scenarios",
+                settings.max_batch_items,
+                len(body.scenarios),
+                f"has {len(body.scenarios)} items; the limit is {settings.max_batch_items} (max_batch_items)",
+            )
+        )
 
 
 def plan_options(options: PlanOptionsIn | None, settings: Settings, prefix: str = "options") -> dict[str, Any]:
@@ -104,9 +141,14 @@ def plan_options(options: PlanOptionsIn | None, settings: Settings, prefix: str 
     values = options.model_dump(exclude_none=True, by_alias=True) if options is not None else {}
     budget = values.get("budget_ms", settings.default_budget_ms)
     if budget > settings.max_budget_ms:
-        raise Rejected(limit_error(f"{prefix}.budget_ms", settings.max_budget_ms, budget,
-                                   f"must be <= {settings.max_budget_ms:g} ms (max_budget_ms of this service), "
-                                   f"got {budget:g}"))
+        raise Rejected(
+            limit_error(
+                f"{prefix}.budget_ms",
+                settings.max_budget_ms,
+                budget,
+                f"must be <= {settings.max_budget_ms:g} ms (max_budget_ms of this service), got {budget:g}",
+            )
+        )
     values["budget_ms"] = float(budget)
     try:
         PlanOptions.from_kwargs(**dict(values))
@@ -133,11 +175,16 @@ def check_samples(scenario: Scenario, options: dict[str, Any], settings: Setting
     horizon = t_stop + plan_opts.max_depth * max(actions.durations)
     samples = horizon / plan_opts.dt
     if samples > settings.max_samples:
-        raise Rejected(limit_error(
-            f"{prefix}.dt", settings.max_samples, count(samples),
-            f"the plan could need {samples:.0f} samples of dt = {plan_opts.dt:g} s (stop after up to "
-            f"{horizon:.4g} s with the weakest braking b = {-weakest:g}); the limit is {settings.max_samples} "
-            "(max_samples): raise dt, use stronger b_values or a lower speed"))
+        raise Rejected(
+            limit_error(
+                f"{prefix}.dt",
+                settings.max_samples,
+                count(samples),
+                f"the plan could need {samples:.0f} samples of dt = {plan_opts.dt:g} s (stop after up to "
+                f"{horizon:.4g} s with the weakest braking b = {-weakest:g}); the limit is {settings.max_samples} "
+                "(max_samples): raise dt, use stronger b_values or a lower speed",
+            )
+        )
 
 
 def scenario_from_document(document: dict[str, Any], prefix: str = "") -> Scenario:
@@ -162,8 +209,9 @@ def vehicle_params(vehicle: Any, prefix: str = "vehicle") -> VehicleParams:
         raise Rejected(message_error(error, field_path=f"{prefix}.preset", kind=error_kind(error))) from None
     except PrimitiveError as error:
         name = field_of_message(str(error))
-        raise Rejected(message_error(error, field_path=f"{prefix}.{name}" if name else prefix,
-                                     kind=error_kind(error))) from None
+        raise Rejected(
+            message_error(error, field_path=f"{prefix}.{name}" if name else prefix, kind=error_kind(error))
+        ) from None
 
 
 def state(value: Any, prefix: str = "state") -> State:
@@ -203,8 +251,12 @@ def primitive_requests(body: PrimitiveRequest | PrimitiveBatchRequest) -> list[t
 
 def braking_area_arguments(body: BrakingAreaRequest) -> dict[str, Any]:
     intervals = body.intervals.model_dump(exclude_none=True) if body.intervals is not None else {}
-    return {**{k: tuple(v) for k, v in intervals.items()}, "samples": body.samples, "b_max": body.b_max,
-            "n_b": body.n_b}
+    return {
+        **{k: tuple(v) for k, v in intervals.items()},
+        "samples": body.samples,
+        "b_max": body.b_max,
+        "n_b": body.n_b,
+    }
 
 
 # ----------------------------------------------------------------------------------------------- responses
@@ -216,8 +268,14 @@ def count(value: float) -> int | str:
 
 
 def _degenerate(path: str, what: str) -> Rejected:
-    return Rejected(limit_error(path, "finite results", None, f"{what}: the input is numerically degenerate "
-                                "(the computed trajectory is not finite)"))
+    return Rejected(
+        limit_error(
+            path,
+            "finite results",
+            None,
+            f"{what}: the input is numerically degenerate (the computed trajectory is not finite)",
+        )
+    )
 
 
 def _finite_or_none(value: Any) -> float | None:
@@ -263,8 +321,11 @@ def plan_response(result: PlanResult, extra_timing: dict[str, float] | None = No
     out["stats"] = {k: float(v) for k, v in out.get("stats", {}).items() if math.isfinite(float(v))}
     if "contact" in out:
         contact = out["contact"]
-        out["contact"] = {"time": float(contact["time"]), "obstacle_id": str(contact["obstacle_id"]),
-                          "speed": float(contact["speed"])}
+        out["contact"] = {
+            "time": float(contact["time"]),
+            "obstacle_id": str(contact["obstacle_id"]),
+            "speed": float(contact["speed"]),
+        }
     return out
 
 

@@ -129,8 +129,9 @@ def limit_error(path: str, limit: Any, value: Any, what: str, *, status_code: in
     return Failure(status_code, msg, (item,))
 
 
-def message_error(exc: Exception, *, field_path: str, kind: str, value: Any = None,
-                  prefix: tuple[str | int, ...] = ("body",)) -> Failure:
+def message_error(
+    exc: Exception, *, field_path: str, kind: str, value: Any = None, prefix: tuple[str | int, ...] = ("body",)
+) -> Failure:
     """A domain error whose message names the field: message kept, limit and value (when not given) parsed out of
     it."""
     text = str(exc)
@@ -200,8 +201,11 @@ def from_validation_errors(errors: list[dict[str, Any]], body: Any) -> Failure:
         limit = None
         for key in _CTX_LIMITS:
             if key in ctx:
-                limit = f"{_SYMBOLS[key]} {ctx[key]}" if key in _SYMBOLS else (
-                    f"{key} {ctx[key]}" if key in ("min_length", "max_length") else ctx[key])
+                limit = (
+                    f"{_SYMBOLS[key]} {ctx[key]}"
+                    if key in _SYMBOLS
+                    else (f"{key} {ctx[key]}" if key in ("min_length", "max_length") else ctx[key])
+                )
                 break
         kind = error.get("type", "value_error")
         value = error.get("input")
@@ -230,8 +234,10 @@ def _prefer_specific(items: list[FieldError]) -> list[FieldError]:
     """Drop generic errors about a container when a more specific one points inside it."""
     out = []
     for item in items:
-        deeper = any(other is not item and len(other.loc) > len(item.loc) and other.loc[:len(item.loc)] == item.loc
-                     for other in items)
+        deeper = any(
+            other is not item and len(other.loc) > len(item.loc) and other.loc[: len(item.loc)] == item.loc
+            for other in items
+        )
         if not deeper or item.type not in ("union_tag_invalid", "model_type", "dict_type"):
             out.append(item)
     return out or items

@@ -102,13 +102,33 @@ class BodyLimitMiddleware:
         self.max_bytes = max_bytes
 
     async def _reject(self, send: Send, size: str) -> None:
-        text = (f"request body: {size} bytes exceeds the limit of {self.max_bytes} bytes (max_body_bytes)")
-        body = json.dumps({"message": text, "detail": [
-            {"loc": ["body"], "field": "body", "msg": text, "type": "body_too_large", "limit": self.max_bytes,
-             "value": size}]}).encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-                                (b"connection", b"close")]})
+        text = f"request body: {size} bytes exceeds the limit of {self.max_bytes} bytes (max_body_bytes)"
+        body = json.dumps(
+            {
+                "message": text,
+                "detail": [
+                    {
+                        "loc": ["body"],
+                        "field": "body",
+                        "msg": text,
+                        "type": "body_too_large",
+                        "limit": self.max_bytes,
+                        "value": size,
+                    }
+                ],
+            }
+        ).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                    (b"connection", b"close"),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:

@@ -42,8 +42,13 @@ def _coordinate(description: str, examples: list[float] | None = None):
 
 Point = Annotated[
     list[Annotated[float, Field(ge=-COORDINATE_MAX, le=COORDINATE_MAX)]],
-    Field(min_length=2, max_length=2, description="A point [x, y] [m].", examples=[[10.0, 4.0]],
-          json_schema_extra={"x-unit": "m"}),
+    Field(
+        min_length=2,
+        max_length=2,
+        description="A point [x, y] [m].",
+        examples=[[10.0, 4.0]],
+        json_schema_extra={"x-unit": "m"},
+    ),
 ]
 Ring = Annotated[list[Point], Field(min_length=3, description="A ring of >= 3 points; closing it is optional.")]
 
@@ -52,13 +57,19 @@ Ring = Annotated[list[Point], Field(min_length=3, description="A ring of >= 3 po
 
 
 class _VehicleFields(_Model):
-    a_max: float = _number("Friction circle radius: the largest admissible acceleration magnitude", "m/s^2",
-                           ge=0.1, le=30.0, examples=[10.29])
+    a_max: float = _number(
+        "Friction circle radius: the largest admissible acceleration magnitude",
+        "m/s^2",
+        ge=0.1,
+        le=30.0,
+        examples=[10.29],
+    )
     r_turn: float = _number("Minimum turning radius of the reference point", "m", ge=0.5, le=1000.0, examples=[5.0])
     wheelbase: float = _number("Wheelbase L (curvature = steering angle / L)", "m", ge=0.1, le=20.0, examples=[2.58])
     steer_rate_max: float = _number("Largest steering-angle rate", "rad/s", ge=0.01, le=10.0, examples=[0.4])
-    length: float = _number("Body length (rectangle centred on the reference point)", "m", gt=0.0, le=50.0,
-                            examples=[4.5])
+    length: float = _number(
+        "Body length (rectangle centred on the reference point)", "m", gt=0.0, le=50.0, examples=[4.5]
+    )
     width: float = _number("Body width", "m", gt=0.0, le=20.0, examples=[1.8])
 
 
@@ -66,12 +77,14 @@ class PresetVehicle(_Model):
     """A CommonRoad vehicle preset, optionally with field overrides."""
 
     preset: Literal["ford_escort", "bmw_320i", "vw_vanagon"] = Field(
-        description="CommonRoad vehicle 1, 2 or 3 (see primitives/params.py for the values).", examples=["bmw_320i"])
+        description="CommonRoad vehicle 1, 2 or 3 (see primitives/params.py for the values).", examples=["bmw_320i"]
+    )
     a_max: float | None = _number("Override: friction circle radius", "m/s^2", default=None, ge=0.1, le=30.0)
     r_turn: float | None = _number("Override: minimum turning radius", "m", default=None, ge=0.5, le=1000.0)
     wheelbase: float | None = _number("Override: wheelbase", "m", default=None, ge=0.1, le=20.0)
-    steer_rate_max: float | None = _number("Override: steering-angle rate limit", "rad/s", default=None,
-                                           ge=0.01, le=10.0)
+    steer_rate_max: float | None = _number(
+        "Override: steering-angle rate limit", "rad/s", default=None, ge=0.01, le=10.0
+    )
     length: float | None = _number("Override: body length", "m", default=None, gt=0.0, le=50.0)
     width: float | None = _number("Override: body width", "m", default=None, gt=0.0, le=20.0)
 
@@ -88,10 +101,15 @@ def _vehicle_kind(value: Any) -> str:
 
 Vehicle = Annotated[
     Annotated[PresetVehicle, Tag("preset")] | Annotated[CustomVehicle, Tag("custom")],
-    Discriminator(_vehicle_kind, custom_error_type="vehicle_type",
-                  custom_error_message="vehicle must be an object: a preset or all VehicleParams fields"),
-    Field(description="A preset name (plus optional overrides) or the full VehicleParams fields.",
-          examples=[{"preset": "bmw_320i"}]),
+    Discriminator(
+        _vehicle_kind,
+        custom_error_type="vehicle_type",
+        custom_error_message="vehicle must be an object: a preset or all VehicleParams fields",
+    ),
+    Field(
+        description="A preset name (plus optional overrides) or the full VehicleParams fields.",
+        examples=[{"preset": "bmw_320i"}],
+    ),
 ]
 
 
@@ -103,18 +121,19 @@ class StateIn(_Model):
 
     x: float = _coordinate("Position x", [0.0])
     y: float = _coordinate("Position y", [0.0])
-    psi: float = _number("Heading, counter-clockwise from the x axis", "rad", ge=-ANGLE_MAX, le=ANGLE_MAX,
-                         examples=[0.0])
+    psi: float = _number(
+        "Heading, counter-clockwise from the x axis", "rad", ge=-ANGLE_MAX, le=ANGLE_MAX, examples=[0.0]
+    )
     v: float = _number("Speed", "m/s", ge=0.0, le=SPEED_MAX, examples=[16.0])
-    yaw_rate: float = _number("Yaw rate, positive to the left", "rad/s", ge=-YAW_RATE_MAX, le=YAW_RATE_MAX,
-                              examples=[0.0])
+    yaw_rate: float = _number(
+        "Yaw rate, positive to the left", "rad/s", ge=-YAW_RATE_MAX, le=YAW_RATE_MAX, examples=[0.0]
+    )
 
 
 class MovingStateIn(StateIn):
     """A start state of a braking primitive: the speed must be > 0."""
 
-    v: float = _number("Speed (> 0: a primitive brakes to the stop)", "m/s", ge=0.001, le=SPEED_MAX,
-                       examples=[16.0])
+    v: float = _number("Speed (> 0: a primitive brakes to the stop)", "m/s", ge=0.001, le=SPEED_MAX, examples=[16.0])
 
 
 class ObstacleStateIn(_Model):
@@ -140,8 +159,10 @@ class CircleIn(_Model):
 
 class PolygonIn(_Model):
     type: Literal["polygon"]
-    points: Ring = Field(description="Simple polygon, local frame with states, world frame without [m].",
-                         examples=[[[10.0, 4.0], [40.0, 4.0], [40.0, 5.0], [10.0, 5.0]]])
+    points: Ring = Field(
+        description="Simple polygon, local frame with states, world frame without [m].",
+        examples=[[[10.0, 4.0], [40.0, 4.0], [40.0, 5.0], [10.0, 5.0]]],
+    )
 
 
 Shape = Annotated[RectangleIn | CircleIn | PolygonIn, Field(discriminator="type")]
@@ -161,8 +182,9 @@ class RoadIn(_Model):
     drivable_area: list[Ring | list[Ring]] = Field(
         min_length=1,
         description="Polygons whose union is drivable; each a ring of points or a list of rings (exterior first, "
-                    "then holes).",
-        examples=[[[[-10.0, -5.0], [100.0, -5.0], [100.0, 5.0], [-10.0, 5.0]]]])
+        "then holes).",
+        examples=[[[[-10.0, -5.0], [100.0, -5.0], [100.0, 5.0], [-10.0, 5.0]]]],
+    )
 
 
 class ExpectedIn(_Model):
@@ -178,12 +200,19 @@ class ActionsIn(_Model):
     """The discrete actions of the tree search (planner.ActionSet)."""
 
     b_values: list[Annotated[float, Field(ge=-1.0, lt=0.0)]] | None = Field(
-        None, min_length=1, max_length=32, description="Braking factors in [-1, 0) [-].", examples=[[-1.0, -0.7]])
-    steering: list[Literal[1, -1]] | None = Field(None, min_length=1, max_length=2,
-                                                  description="Steering directions: +1 left, -1 right.")
+        None, min_length=1, max_length=32, description="Braking factors in [-1, 0) [-].", examples=[[-1.0, -0.7]]
+    )
+    steering: list[Literal[1, -1]] | None = Field(
+        None, min_length=1, max_length=2, description="Steering directions: +1 left, -1 right."
+    )
     durations: list[Annotated[float, Field(gt=0.0, le=10.0)]] | None = Field(
-        None, min_length=1, max_length=16, description="Edge durations, multiples of dt [s].",
-        json_schema_extra={"x-unit": "s"}, examples=[[0.3, 0.6]])
+        None,
+        min_length=1,
+        max_length=16,
+        description="Edge durations, multiples of dt [s].",
+        json_schema_extra={"x-unit": "s"},
+        examples=[[0.3, 0.6]],
+    )
     chords: int | None = Field(None, ge=1, le=64, description="Chords per T stretch (1 = the paper's).")
 
 
@@ -192,8 +221,7 @@ class WeightsIn(_Model):
 
     time: float | None = _number("Weight of t_stop", "1/s", default=None, gt=0.0, le=1e6)
     clearance: float | None = _number("Weight of the clearance shortfall", "1/m", default=None, ge=0.0, le=1e6)
-    clearance_target: float | None = _number("Clearance beyond this earns nothing", "m", default=None,
-                                             ge=0.0, le=1e3)
+    clearance_target: float | None = _number("Clearance beyond this earns nothing", "m", default=None, ge=0.0, le=1e3)
     steering: float | None = _number("Weight of the steering effort", "1/rad", default=None, ge=0.0, le=1e6)
 
 
@@ -204,17 +232,26 @@ class PlanOptionsIn(_Model):
     budget_ms: float | None = _number(
         "Time budget, counted from the arrival of the request (queueing included); when it runs out the best "
         "result so far is returned with termination 'timeout'. Default and maximum: service settings",
-        "ms", default=None, ge=1.0, le=60_000.0, examples=[100.0])
-    dt: float | None = _number("Sample step of the trajectory and the collision check", "s", default=None,
-                               ge=0.005, le=0.5, examples=[0.05])
+        "ms",
+        default=None,
+        ge=1.0,
+        le=60_000.0,
+        examples=[100.0],
+    )
+    dt: float | None = _number(
+        "Sample step of the trajectory and the collision check", "s", default=None, ge=0.005, le=0.5, examples=[0.05]
+    )
     max_depth: int | None = Field(None, ge=0, le=8, description="Primitives before the final to-stop completion.")
     max_expansions: int | None = Field(None, ge=1, le=100_000, description="Deterministic limit on expansions.")
     seed: int | None = Field(None, ge=0, le=2**31 - 1, description="Seed of the randomized (OMPL) backend.")
     validate_: bool | None = Field(None, alias="validate", description="Run the ST-model validation.")
     count_followers: bool | None = Field(None, description="Count collisions with vehicles behind the ego.")
     count_after_stop: bool | None = Field(None, description="Count collisions while the ego stands still.")
-    refine: bool | None = Field(None, description="When the action set is exhausted without a clear stop, search "
-                                                  "again with shorter edges while the budget lasts.")
+    refine: bool | None = Field(
+        None,
+        description="When the action set is exhausted without a clear stop, search "
+        "again with shorter edges while the budget lasts.",
+    )
     actions: ActionsIn | None = None
     weights: WeightsIn | None = None
     ompl_planner: Literal["KPIECE1", "RRT", "EST"] | None = None
@@ -230,8 +267,13 @@ SCENARIO_EXAMPLE: dict[str, Any] = {
     "name": "stopped-car-ahead",
     "vehicle": {"preset": "bmw_320i"},
     "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 16.0, "yaw_rate": 0.0},
-    "obstacles": [{"id": "car-1", "shape": {"type": "rectangle", "length": 4.5, "width": 1.8},
-                   "states": [{"t": 0.0, "x": 30.0, "y": 0.0, "psi": 0.0}]}],
+    "obstacles": [
+        {
+            "id": "car-1",
+            "shape": {"type": "rectangle", "length": 4.5, "width": 1.8},
+            "states": [{"t": 0.0, "x": 30.0, "y": 0.0, "psi": 0.0}],
+        }
+    ],
     "road": {"drivable_area": [[[-10.0, -5.0], [100.0, -5.0], [100.0, 5.0], [-10.0, 5.0]]]},
     "options": {"budget_ms": 100.0},
 }
@@ -240,8 +282,9 @@ SCENARIO_EXAMPLE: dict[str, Any] = {
 class ScenarioIn(_Model):
     """A scenario file (format_version 1, CONTRACTS.md) as it is, plus optional planner options."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False,
-                              json_schema_extra={"examples": [SCENARIO_EXAMPLE]})
+    model_config = ConfigDict(
+        extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"examples": [SCENARIO_EXAMPLE]}
+    )
 
     format_version: Literal[1] | None = Field(None, description="File format version; 1 when absent.")
     name: str = Field(min_length=1, max_length=200, examples=["stopped-car-ahead"])
@@ -270,8 +313,9 @@ class PrimitiveRequest(_Model):
 
     vehicle: Vehicle
     state: MovingStateIn
-    b: float = _number("Braking factor: longitudinal acceleration b * a_max; -1 brakes straight", "",
-                       ge=-1.0, lt=0.0, examples=[-0.8])
+    b: float = _number(
+        "Braking factor: longitudinal acceleration b * a_max; -1 brakes straight", "", ge=-1.0, lt=0.0, examples=[-0.8]
+    )
     s: Literal[1, -1] = Field(description="Steering direction: +1 left, -1 right.", examples=[1])
     chords: int = Field(1, ge=1, le=64, description="Chords per T stretch (1 = the paper's linearization).")
     dt: float = _number("Sample step of the trajectory", "s", default=0.05, ge=0.001, le=10.0)
@@ -300,29 +344,43 @@ def _primitive_kind(value: Any) -> str:
 
 PrimitivesBody = Annotated[
     Annotated[PrimitiveRequest, Tag("single")] | Annotated[PrimitiveBatchRequest, Tag("batch")],
-    Discriminator(_primitive_kind, custom_error_type="primitive_request",
-                  custom_error_message="the body must be an object: {vehicle, state, b, s} or "
-                                       "{vehicle, state, actions}"),
+    Discriminator(
+        _primitive_kind,
+        custom_error_type="primitive_request",
+        custom_error_message="the body must be an object: {vehicle, state, b, s} or {vehicle, state, actions}",
+    ),
 ]
 
 
 # --------------------------------------------------------------------------------------------- braking area
 
-Interval = Annotated[list[Annotated[float, Field(ge=-COORDINATE_MAX, le=COORDINATE_MAX)]],
-                     Field(min_length=2, max_length=2, description="[lo, hi], lo <= hi")]
+Interval = Annotated[
+    list[Annotated[float, Field(ge=-COORDINATE_MAX, le=COORDINATE_MAX)]],
+    Field(min_length=2, max_length=2, description="[lo, hi], lo <= hi"),
+]
 
 
 class IntervalsIn(_Model):
     """Uncertain parameters and start values; each absent one takes the nominal value."""
 
-    a_max: Interval | None = Field(None, description="[lo, hi] of a_max [m/s^2], lo > 0",
-                                   json_schema_extra={"x-unit": "m/s^2"}, examples=[[8.0, 10.0]])
-    r_turn: Interval | None = Field(None, description="[lo, hi] of r_turn [m], lo > 0",
-                                    json_schema_extra={"x-unit": "m"})
-    v0: Interval | None = Field(None, description="[lo, hi] of the start speed [m/s], lo > 0",
-                                json_schema_extra={"x-unit": "m/s"}, examples=[[14.0, 16.0]])
-    psi0: Interval | None = Field(None, description="[lo, hi] of the start heading [rad]",
-                                  json_schema_extra={"x-unit": "rad"})
+    a_max: Interval | None = Field(
+        None,
+        description="[lo, hi] of a_max [m/s^2], lo > 0",
+        json_schema_extra={"x-unit": "m/s^2"},
+        examples=[[8.0, 10.0]],
+    )
+    r_turn: Interval | None = Field(
+        None, description="[lo, hi] of r_turn [m], lo > 0", json_schema_extra={"x-unit": "m"}
+    )
+    v0: Interval | None = Field(
+        None,
+        description="[lo, hi] of the start speed [m/s], lo > 0",
+        json_schema_extra={"x-unit": "m/s"},
+        examples=[[14.0, 16.0]],
+    )
+    psi0: Interval | None = Field(
+        None, description="[lo, hi] of the start heading [rad]", json_schema_extra={"x-unit": "rad"}
+    )
     x0: Interval | None = Field(None, description="[lo, hi] of the start x [m]", json_schema_extra={"x-unit": "m"})
     y0: Interval | None = Field(None, description="[lo, hi] of the start y [m]", json_schema_extra={"x-unit": "m"})
 
@@ -334,8 +392,9 @@ class BrakingAreaRequest(_Model):
     state: MovingStateIn
     intervals: IntervalsIn | None = None
     samples: int = Field(3, ge=1, le=10, description="Values sampled per interval.")
-    b_max: float = _number("Weakest braking considered, b in [-1, b_max] (b -> 0 never stops)", "", default=-0.1,
-                           gt=-1.0, le=-0.01)
+    b_max: float = _number(
+        "Weakest braking considered, b in [-1, b_max] (b -> 0 never stops)", "", default=-0.1, gt=-1.0, le=-0.01
+    )
     n_b: int = Field(60, ge=2, le=500, description="b values per steering direction.")
 
 
@@ -384,22 +443,26 @@ class PlanResponse(BaseModel):
     min_clearance: float | None = Field(description="Smallest signed clearance [m] (negative = penetration)")
     cost: float | None
     termination: Literal[tuple(t.value for t in Termination)] = Field(  # type: ignore[valid-type]
-        description="Why the search stopped (planner.Termination); 'timeout': the budget ran out, best so far")
+        description="Why the search stopped (planner.Termination); 'timeout': the budget ran out, best so far"
+    )
     planner: str
     validation: dict[str, Any] | None = Field(
         description="The ST-model check (when validate is on). A request that waited for a worker until too little "
-                    "of its budget was left for the check is answered without it: `passed: null`, "
-                    "`skipped: \"budget\"` and a `reason`.")
+        "of its budget was left for the check is answered without it: `passed: null`, "
+        '`skipped: "budget"` and a `reason`.'
+    )
     timing_ms: dict[str, float] = Field(
-        description="[ms] planner timings; 'queue' = waiting for a worker, 'budget' = the budget planning got")
+        description="[ms] planner timings; 'queue' = waiting for a worker, 'budget' = the budget planning got"
+    )
     stats: dict[str, float]
     contact: ContactOut | None = None
     reason: str | None = None
 
 
 class SegmentOut(BaseModel):
-    name: Literal["T", "F", "R"] = Field(description="T: steering at the rate limit, F: friction circle, "
-                                                     "R: turning radius")
+    name: Literal["T", "F", "R"] = Field(
+        description="T: steering at the rate limit, F: friction circle, R: turning radius"
+    )
     t_start: float = Field(description="[s]")
     t_end: float = Field(description="[s]")
 

@@ -22,11 +22,15 @@ class Settings(BaseSettings):
     default_budget_ms: float = Field(100.0, ge=1.0, le=60_000.0, description="[ms] budget when a request gives none")
     max_budget_ms: float = Field(2_000.0, ge=1.0, le=60_000.0, description="[ms] largest budget a request may ask for")
     hard_timeout_margin_ms: float = Field(
-        2_000.0, ge=0.0, le=600_000.0,
-        description="[ms] a request whose worker has not answered by budget + this margin gets 504")
+        2_000.0,
+        ge=0.0,
+        le=600_000.0,
+        description="[ms] a request whose worker has not answered by budget + this margin gets 504",
+    )
     plot_margin_ms: float = Field(5_000.0, ge=0.0, le=600_000.0, description="[ms] extra margin for pictures")
-    workers: int = Field(default_factory=lambda: max(1, min(os.cpu_count() or 1, 8)), ge=1, le=64,
-                         description="planner worker processes")
+    workers: int = Field(
+        default_factory=lambda: max(1, min(os.cpu_count() or 1, 8)), ge=1, le=64, description="planner worker processes"
+    )
     max_body_bytes: int = Field(1_000_000, ge=1_024, le=100_000_000, description="[bytes] largest request body")
     max_obstacles: int = Field(200, ge=0, le=100_000, description="obstacles per scenario")
     max_states: int = Field(1_000, ge=1, le=1_000_000, description="states per obstacle")
@@ -34,10 +38,12 @@ class Settings(BaseSettings):
     max_polygons: int = Field(100, ge=1, le=100_000, description="polygons in a road's drivable area")
     max_batch_items: int = Field(32, ge=1, le=10_000, description="scenarios per /v1/batch request")
     max_actions: int = Field(256, ge=1, le=100_000, description="actions per /v1/primitives batch request")
-    max_samples: int = Field(20_000, ge=10, le=10_000_000,
-                             description="trajectory samples per primitive or plan (t_stop / dt)")
-    max_area_combinations: int = Field(729, ge=1, le=1_000_000,
-                                       description="sampled combinations of one /v1/braking-area request")
+    max_samples: int = Field(
+        20_000, ge=10, le=10_000_000, description="trajectory samples per primitive or plan (t_stop / dt)"
+    )
+    max_area_combinations: int = Field(
+        729, ge=1, le=1_000_000, description="sampled combinations of one /v1/braking-area request"
+    )
     cors_origins: list[str] = Field(default_factory=list, description="allowed CORS origins; empty = CORS off")
     api_key: SecretStr | None = Field(None, description="when set, required as X-API-Key or Bearer token")
     log_level: str = Field("INFO", description="level of the JSON request log")
@@ -50,8 +56,9 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _budgets(self) -> Settings:
         if self.default_budget_ms > self.max_budget_ms:
-            raise ValueError(f"default_budget_ms ({self.default_budget_ms}) must be <= max_budget_ms "
-                             f"({self.max_budget_ms})")
+            raise ValueError(
+                f"default_budget_ms ({self.default_budget_ms}) must be <= max_budget_ms ({self.max_budget_ms})"
+            )
         return self
 
 

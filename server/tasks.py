@@ -96,10 +96,18 @@ def init_worker() -> None:
 def warm_up(sleep_s: float = 0.0) -> int:
     """A tiny plan, validated (the ST model's parameters are loaded once per process), and one primitive, so that
     the first request does not pay for lazy imports and caches; returns the worker's pid."""
-    document = {"name": "warm-up", "vehicle": {"preset": "bmw_320i"},
-                "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 5.0, "yaw_rate": 0.0},
-                "obstacles": [{"id": "o", "shape": {"type": "circle", "radius": 0.5},
-                               "states": [{"t": 0.0, "x": 20.0, "y": 0.0, "psi": 0.0}]}]}
+    document = {
+        "name": "warm-up",
+        "vehicle": {"preset": "bmw_320i"},
+        "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 5.0, "yaw_rate": 0.0},
+        "obstacles": [
+            {
+                "id": "o",
+                "shape": {"type": "circle", "radius": 0.5},
+                "states": [{"t": 0.0, "x": 20.0, "y": 0.0, "psi": 0.0}],
+            }
+        ],
+    }
     plan(convert.scenario_from_document(document), budget_ms=50.0, validate=True)
     from planner.validation import ValidationError, st_parameters_for
 
@@ -122,9 +130,18 @@ def sleep_task(seconds: float) -> int:
     return os.getpid()
 
 
-def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Settings, *,
-              deadline: float | None = None, submitted: float | None = None, picture: str | None = None,
-              prefix: str = "", options_prefix: str = "options", encode: bool = True) -> TaskResult:
+def plan_task(
+    document: dict[str, Any],
+    options: dict[str, Any],
+    settings: Settings,
+    *,
+    deadline: float | None = None,
+    submitted: float | None = None,
+    picture: str | None = None,
+    prefix: str = "",
+    options_prefix: str = "options",
+    encode: bool = True,
+) -> TaskResult:
     """Plan ``document`` (a scenario file dict) with ``options``.
 
     deadline : float, optional
@@ -152,10 +169,15 @@ def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Setti
         response = convert.plan_response(result, {"queue": queue_ms, "budget": budget}, prefix)
         if wants_validation and not validate and response.get("validation") is None:
             response["validation"] = {
-                "model": "ST", "passed": None, "skipped": "budget",
-                "reason": (f"not validated: {budget:.1f} ms of the budget were left after {queue_ms:.1f} ms in the "
-                           f"queue, less than the validation needs here (about "
-                           f"{COSTS.search_ms + COSTS.validation_ms:.1f} ms with the search)")}
+                "model": "ST",
+                "passed": None,
+                "skipped": "budget",
+                "reason": (
+                    f"not validated: {budget:.1f} ms of the budget were left after {queue_ms:.1f} ms in the "
+                    f"queue, less than the validation needs here (about "
+                    f"{COSTS.search_ms + COSTS.validation_ms:.1f} ms with the search)"
+                ),
+            }
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     except PlanOptionsError as error:
@@ -165,17 +187,26 @@ def plan_task(document: dict[str, Any], options: dict[str, Any], settings: Setti
         return TaskResult(failure=message_error(error, field_path=name, kind=error_kind(error)))
     except ImportError as error:  # the OMPL backend is optional
         path = f"{options_prefix}.planner"
-        return TaskResult(failure=message_error(
-            ValueError(f"{path} must be 'tree' on this server: the ompl backend is not available ({error})"),
-            field_path=path, kind="backend_unavailable", value=options.get("planner")))
+        return TaskResult(
+            failure=message_error(
+                ValueError(f"{path} must be 'tree' on this server: the ompl backend is not available ({error})"),
+                field_path=path,
+                kind="backend_unavailable",
+                value=options.get("planner"),
+            )
+        )
     planning_ms = (time.monotonic() - started) * 1000.0
     timing = {"budget": budget, "planning": planning_ms, "queue": queue_ms}
     if result.termination.value == "invalid_start":
         path = f"{prefix}.initial_state.yaw_rate" if prefix else "initial_state.yaw_rate"
         reason = result.reason or "the start state is inadmissible for every action"
         value = document["initial_state"]["yaw_rate"]
-        return TaskResult(failure=message_error(ValueError(f"{path}: {reason}"), field_path=path,
-                                                kind="inadmissible_start", value=value), timing_ms=timing)
+        return TaskResult(
+            failure=message_error(
+                ValueError(f"{path}: {reason}"), field_path=path, kind="inadmissible_start", value=value
+            ),
+            timing_ms=timing,
+        )
     if picture is not None:
         from failsafe_cli.plotting import plot_plan
 
@@ -196,9 +227,14 @@ def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Se
         start = convert.state(body.state)
         actions = convert.primitive_requests(body)
         if len(actions) > settings.max_actions:
-            raise Rejected(convert.limit_error("actions", settings.max_actions, len(actions),
-                                               f"has {len(actions)} actions; the limit is {settings.max_actions} "
-                                               "(max_actions)"))
+            raise Rejected(
+                convert.limit_error(
+                    "actions",
+                    settings.max_actions,
+                    len(actions),
+                    f"has {len(actions)} actions; the limit is {settings.max_actions} (max_actions)",
+                )
+            )
         out = []
         for b, s, prefix in actions:
             try:
@@ -207,11 +243,16 @@ def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Se
                 raise Rejected(convert.primitive_failure(error, prefix, body.model_dump())) from None
             samples = primitive.t_stop / body.dt
             if samples > settings.max_samples:
-                raise Rejected(convert.limit_error(
-                    "dt", settings.max_samples, convert.count(samples),
-                    f"t_stop = {primitive.t_stop:.4g} s sampled every dt = {body.dt:g} s gives {samples:.0f} "
-                    f"samples{' (' + prefix.rstrip('.') + ')' if prefix else ''}; the limit is "
-                    f"{settings.max_samples} (max_samples)"))
+                raise Rejected(
+                    convert.limit_error(
+                        "dt",
+                        settings.max_samples,
+                        convert.count(samples),
+                        f"t_stop = {primitive.t_stop:.4g} s sampled every dt = {body.dt:g} s gives {samples:.0f} "
+                        f"samples{' (' + prefix.rstrip('.') + ')' if prefix else ''}; the limit is "
+                        f"{settings.max_samples} (max_samples)",
+                    )
+                )
             out.append(convert.primitive_response(primitive, body.dt, prefix))
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
@@ -226,25 +267,44 @@ def braking_area_task(body: BrakingAreaRequest, settings: Settings) -> TaskResul
         start = convert.state(body.state)
         arguments = convert.braking_area_arguments(body)
         uncertain = sum(1 for name in ("a_max", "r_turn", "v0", "psi0", "x0", "y0") if name in arguments)
-        combinations = body.samples ** uncertain
+        combinations = body.samples**uncertain
         if combinations > settings.max_area_combinations:
-            raise Rejected(convert.limit_error(
-                "samples", settings.max_area_combinations, combinations,
-                f"samples ** (number of intervals) = {body.samples} ** {uncertain} = {combinations} combinations; "
-                f"the limit is {settings.max_area_combinations} (max_area_combinations)"))
+            raise Rejected(
+                convert.limit_error(
+                    "samples",
+                    settings.max_area_combinations,
+                    combinations,
+                    f"samples ** (number of intervals) = {body.samples} ** {uncertain} = {combinations} combinations; "
+                    f"the limit is {settings.max_area_combinations} (max_area_combinations)",
+                )
+            )
         try:
             area = braking_area(params, start, **arguments)
             if not np.all(np.isfinite(area.points)):
-                raise Rejected(convert.limit_error("state", "finite results", None, "the braking area is not finite: "
-                                                   "the input is numerically degenerate"))
+                raise Rejected(
+                    convert.limit_error(
+                        "state",
+                        "finite results",
+                        None,
+                        "the braking area is not finite: the input is numerically degenerate",
+                    )
+                )
         except shapely.errors.GEOSException as error:
-            raise Rejected(convert.limit_error("state", "a valid area", None, "the braking area cannot be built "
-                                               f"from this input (degenerate geometry: {error})")) from None
+            raise Rejected(
+                convert.limit_error(
+                    "state",
+                    "a valid area",
+                    None,
+                    f"the braking area cannot be built from this input (degenerate geometry: {error})",
+                )
+            ) from None
         except PrimitiveError as error:
             name = convert.field_of_message(str(error)).split("[")[0]
             path = f"intervals.{name}" if name in ("a_max", "r_turn", "v0", "psi0", "x0", "y0") else (name or "body")
             raise Rejected(message_error(error, field_path=path, kind=error_kind(error))) from None
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
-    return TaskResult(value=json_bytes(convert.braking_area_response(area)),
-                      timing_ms={"planning": (time.monotonic() - started) * 1000.0})
+    return TaskResult(
+        value=json_bytes(convert.braking_area_response(area)),
+        timing_ms={"planning": (time.monotonic() - started) * 1000.0},
+    )

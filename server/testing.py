@@ -42,8 +42,9 @@ def _healthy(base: str) -> bool:
 
 
 @contextlib.contextmanager
-def running_server(env: dict[str, str] | None = None, workers: int = 2, log_path: Path | None = None,
-                   cwd: Path | None = None) -> Iterator[str]:
+def running_server(
+    env: dict[str, str] | None = None, workers: int = 2, log_path: Path | None = None, cwd: Path | None = None
+) -> Iterator[str]:
     """Run ``failsafe serve`` on 127.0.0.1 in a subprocess; yield its base URL; stop it (bounded waits).
 
     ``env`` is added to this process's environment (e.g. ``FAILSAFE_*`` settings); ``log_path`` receives the
@@ -51,8 +52,20 @@ def running_server(env: dict[str, str] | None = None, workers: int = 2, log_path
     checkout's code is served when it is given (the benchmark's baseline)."""
     port = free_port()
     environment = {**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"}
-    command = [sys.executable, "-m", "failsafe_cli.main", "serve", "--host", "127.0.0.1", "--port", str(port),
-               "--workers", str(workers), "--log-level", "warning"]
+    command = [
+        sys.executable,
+        "-m",
+        "failsafe_cli.main",
+        "serve",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--workers",
+        str(workers),
+        "--log-level",
+        "warning",
+    ]
     log = open(log_path, "wb") if log_path else subprocess.DEVNULL  # noqa: SIM115
     process = subprocess.Popen(command, cwd=cwd, env=environment, stdout=log, stderr=log, start_new_session=True)
     base = f"http://127.0.0.1:{port}"

@@ -231,8 +231,9 @@ class WorkerPool:
         except (EOFError, OSError, pickle.UnpicklingError) as error:
             future = worker.future
             if future is not None and not future.done():
-                future.set_exception(WorkerUnavailable(
-                    f"a worker process died ({type(error).__name__}); it was restarted"))
+                future.set_exception(
+                    WorkerUnavailable(f"a worker process died ({type(error).__name__}); it was restarted")
+                )
             if worker.ready:
                 self._replace(worker, f"a worker died (exit code {worker.process.exitcode})")
             else:  # died while warming up: _spawn reports it (no endless restarts of a worker that cannot start)

@@ -41,9 +41,7 @@ def load_golden():
 def golden_case(entry) -> Case:
     params = VehicleParams(steer_rate_max=entry["steer_rate_max"], **GOLDEN_PARAMS)
     state = State(0.0, 0.0, GOLDEN_PSI0, entry["v0"], entry["yaw_rate0"])
-    return Case(
-        f"golden-{entry['type']}{'+' if entry['s'] > 0 else '-'}", state, params, entry["b"], entry["s"]
-    )
+    return Case(f"golden-{entry['type']}{'+' if entry['s'] > 0 else '-'}", state, params, entry["b"], entry["s"])
 
 
 def _type_cases() -> list[Case]:
@@ -67,9 +65,7 @@ def _type_cases() -> list[Case]:
     for name, params, v0, frac, b in extra:
         for s in (1, -1):
             yaw = rm.yaw_limit(params, b, v0, frac, s)
-            cases.append(
-                Case(f"{name}{'+' if s > 0 else '-'}", State(3.0, -2.0, -1.1, v0, yaw), params, b, s)
-            )
+            cases.append(Case(f"{name}{'+' if s > 0 else '-'}", State(3.0, -2.0, -1.1, v0, yaw), params, b, s))
     for s in (1, -1):
         cases.append(Case(f"straight{'+' if s > 0 else '-'}", State(1.0, 2.0, 0.7, 15.0, 0.0), bmw, -1.0, s))
     return cases

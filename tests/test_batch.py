@@ -41,8 +41,16 @@ def big_batch(tmp_path_factory):
     """The library, the shared CommonRoad files (when present) and a folder with a broken file, in one run."""
     broken = tmp_path_factory.mktemp("broken")
     (broken / "broken.json").write_text('{"format_version": 1, "name": "broken", "vehicle": ')
-    (broken / "bad-field.json").write_text(json.dumps({"format_version": 1, "name": "bad", "vehicle": {
-        "preset": "bmw_320i"}, "initial_state": {"x": 0, "y": 0, "psi": 0, "v": -3, "yaw_rate": 0}}))
+    (broken / "bad-field.json").write_text(
+        json.dumps(
+            {
+                "format_version": 1,
+                "name": "bad",
+                "vehicle": {"preset": "bmw_320i"},
+                "initial_state": {"x": 0, "y": 0, "psi": 0, "v": -3, "yaw_rate": 0},
+            }
+        )
+    )
     inputs = [LIBRARY_DIR, broken] + ([SHARED] if SHARED.is_dir() else [])
     out = tmp_path_factory.mktemp("big") / "out"
     return evaluate(inputs, FAST_CONFIG, out_dir=out), broken, out
@@ -112,9 +120,11 @@ def test_summary_matches_rows(big_batch):
 
 
 def test_summary_without_validation():
-    rows = [{"id": "a", "status": "collision_free", "validation": None, "timing_ms": {"plan": 10.0}},
-            {"id": "b", "status": "impact_minimized", "validation": None, "timing_ms": {"plan": 30.0}},
-            {"id": "c", "status": "error", "validation": None, "timing_ms": {"plan": None}}]
+    rows = [
+        {"id": "a", "status": "collision_free", "validation": None, "timing_ms": {"plan": 10.0}},
+        {"id": "b", "status": "impact_minimized", "validation": None, "timing_ms": {"plan": 30.0}},
+        {"id": "c", "status": "error", "validation": None, "timing_ms": {"plan": None}},
+    ]
     summary = summarize(rows)
     assert summary.validation_pass_rate is None and summary.validation_checked == 0
     assert summary.plan_ms_median == 20.0 and summary.errors == 1 and summary.success_rate == pytest.approx(1 / 3)
@@ -129,12 +139,31 @@ def test_cli_writes_summary_csv_and_plots(tmp_path):
         shutil.copy(LIBRARY_DIR / f"{name}.json", scenarios)
     (scenarios / "zz-broken.xml").write_text("<commonRoad><not-closed>")
     out = tmp_path / "out"
-    result = CliRunner().invoke(app, ["batch", str(scenarios), "--out", str(out), "--workers", "2",
-                                      "--budget-ms", "50", "--max-expansions", "50", "--no-progress"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "batch",
+            str(scenarios),
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--budget-ms",
+            "50",
+            "--max-expansions",
+            "50",
+            "--no-progress",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert "batch summary" in result.stdout and "success rate" in result.stdout
-    for name in ("results.jsonl", "results.csv", "summary.md", "plots/planning_time_hist.png",
-                 "plots/success_by_class.png"):
+    for name in (
+        "results.jsonl",
+        "results.csv",
+        "summary.md",
+        "plots/planning_time_hist.png",
+        "plots/success_by_class.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     rows = load_rows(out)
     assert len(rows) == 5 and sum(row.is_error for row in rows) == 1
@@ -148,9 +177,24 @@ def test_cli_writes_summary_csv_and_plots(tmp_path):
 def test_failure_plots_are_capped(tmp_path):
     out = tmp_path / "out"
     names = ("stopped-car-too-close", "cut-in-close", "boxed-in-no-escape")
-    result = CliRunner().invoke(app, ["batch", *[str(LIBRARY_DIR / f"{n}.json") for n in names], "--out", str(out),
-                                      "--workers", "1", "--budget-ms", "50", "--max-expansions", "50",
-                                      "--max-failure-plots", "1", "--no-progress"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "batch",
+            *[str(LIBRARY_DIR / f"{n}.json") for n in names],
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "--budget-ms",
+            "50",
+            "--max-expansions",
+            "50",
+            "--max-failure-plots",
+            "1",
+            "--no-progress",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert sum(row.is_failure for row in load_rows(out)) >= 2
     assert len(list((out / "plots" / "failures").glob("*.png"))) == 1
@@ -201,7 +245,11 @@ def test_discovery_is_sorted_recursive_and_classed(tmp_path):
     (root / "notes.txt").write_text("not a scenario")
     found = discover_paths([root, root / "urban" / "a.json"])
     assert [p.relative_to(root.resolve()).as_posix() for p, _ in found] == [
-        "highway/deep/c.json", "top.json", "urban/a.json", "urban/b.json"]
+        "highway/deep/c.json",
+        "top.json",
+        "urban/a.json",
+        "urban/b.json",
+    ]
     assert [c for _, c in found] == ["highway", "suite", "urban", "urban"]
     assert [p.name for p, c in discover_paths([root / "urban" / "b.json"])] == ["b.json"]
     assert discover_paths([root / "urban" / "b.json"])[0][1] == "urban"
@@ -223,32 +271,38 @@ def test_in_memory_scenarios_and_input_errors(tmp_path):
     assert all(r.source is None and r.timing_ms["plan"] > 0 for r in results.rows)
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [
-    ({"backend": "ray"}, "backend must be one of local, dask"),
-    ({"workers": 0}, r"workers must be an integer in \[1, 1024\]"),
-    ({"scheduler": "tcp://h:1"}, "scheduler needs backend 'dask'"),
-    ({"backend": "dask", "scheduler": "h:8786"}, "tcp://HOST:PORT"),
-    ({"backend": "dask", "scheduler": "tcp://h:8786", "workers": 2}, "not to an existing cluster"),
-    ({"plan_options": {"budget_ms": 5}}, "set budget_ms on BatchConfig"),
-    ({"budget_ms": 0}, r"budget_ms must be in \[1, 60000\]"),
-    ({"plan_options": {"max_expansion": 5}}, "unknown option"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"backend": "ray"}, "backend must be one of local, dask"),
+        ({"workers": 0}, r"workers must be an integer in \[1, 1024\]"),
+        ({"scheduler": "tcp://h:1"}, "scheduler needs backend 'dask'"),
+        ({"backend": "dask", "scheduler": "h:8786"}, "tcp://HOST:PORT"),
+        ({"backend": "dask", "scheduler": "tcp://h:8786", "workers": 2}, "not to an existing cluster"),
+        ({"plan_options": {"budget_ms": 5}}, "set budget_ms on BatchConfig"),
+        ({"budget_ms": 0}, r"budget_ms must be in \[1, 60000\]"),
+        ({"plan_options": {"max_expansion": 5}}, "unknown option"),
+    ],
+)
 def test_config_errors(kwargs, message):
     with pytest.raises(ValueError, match=message):
         BatchConfig(**kwargs)
     assert issubclass(BatchConfigError, ValueError)
 
 
-@pytest.mark.parametrize(("args", "message"), [
-    (["--backend", "ray"], "--backend must be 'local' or 'dask'"),
-    (["--workers", "0"], "--workers must be >= 1"),
-    (["--scheduler", "localhost:8786"], "--scheduler must look like tcp://HOST:PORT"),
-    (["--backend", "local", "--scheduler", "tcp://localhost:8786"], "--scheduler needs --backend dask"),
-    (["--planner", "rrt"], "--planner must be 'tree' or 'ompl'"),
-    (["--budget-ms", "-1"], "--budget-ms must be in [1, 60000] ms"),
-    (["--option", "oops"], "--option must look like KEY=VALUE"),
-    (["--option", "colour=1"], "unknown option(s) ['colour']"),
-])
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--backend", "ray"], "--backend must be 'local' or 'dask'"),
+        (["--workers", "0"], "--workers must be >= 1"),
+        (["--scheduler", "localhost:8786"], "--scheduler must look like tcp://HOST:PORT"),
+        (["--backend", "local", "--scheduler", "tcp://localhost:8786"], "--scheduler needs --backend dask"),
+        (["--planner", "rrt"], "--planner must be 'tree' or 'ompl'"),
+        (["--budget-ms", "-1"], "--budget-ms must be in [1, 60000] ms"),
+        (["--option", "oops"], "--option must look like KEY=VALUE"),
+        (["--option", "colour=1"], "unknown option(s) ['colour']"),
+    ],
+)
 def test_cli_bad_options_are_one_line_errors(tmp_path, args, message):
     result = CliRunner().invoke(app, ["batch", str(LIBRARY_DIR), "--out", str(tmp_path / "o"), *args])
     assert result.exit_code == 2
@@ -279,10 +333,16 @@ def test_dask_localcluster_gives_the_local_results(tmp_path):
     scenarios = generate_scenarios(seed=11, count=4)
     # A node limit and a generous budget: the outcome depends on the seed and the limit, not on timing.
     options = {"max_expansions": 40}
-    local = evaluate([*paths, *scenarios], BatchConfig(workers=2, budget_ms=20_000.0, seed=3, plan_options=options),
-                     out_dir=tmp_path / "local")
-    dask = evaluate([*paths, *scenarios], BatchConfig(backend="dask", workers=2, budget_ms=20_000.0, seed=3,
-                                                      plan_options=options), out_dir=tmp_path / "dask")
+    local = evaluate(
+        [*paths, *scenarios],
+        BatchConfig(workers=2, budget_ms=20_000.0, seed=3, plan_options=options),
+        out_dir=tmp_path / "local",
+    )
+    dask = evaluate(
+        [*paths, *scenarios],
+        BatchConfig(backend="dask", workers=2, budget_ms=20_000.0, seed=3, plan_options=options),
+        out_dir=tmp_path / "dask",
+    )
     assert dask.settings["workers"] == 2 and dask.settings["backend"] == "dask"
     assert sorted(_jsonl_ids(tmp_path / "dask")) == sorted(row.id for row in local.rows)
 
@@ -299,9 +359,23 @@ def test_cli_on_an_existing_dask_cluster(tmp_path):
     paths = [str(p) for p in library_paths()[:4]]
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         out = tmp_path / "out"
-        result = CliRunner().invoke(app, ["batch", *paths, "--scheduler", cluster.scheduler_address, "--out", str(out),
-                                          "--budget-ms", "20000", "--max-expansions", "40", "--no-progress",
-                                          "--no-plots"])
+        result = CliRunner().invoke(
+            app,
+            [
+                "batch",
+                *paths,
+                "--scheduler",
+                cluster.scheduler_address,
+                "--out",
+                str(out),
+                "--budget-ms",
+                "20000",
+                "--max-expansions",
+                "40",
+                "--no-progress",
+                "--no-plots",
+            ],
+        )
         assert result.exit_code == 0, result.output
     rows = load_rows(out)
     assert sorted(row.id for row in rows) == sorted(str(Path(p).resolve()) for p in paths)

@@ -61,8 +61,9 @@ def _check(results, out: Path) -> None:
 
 def test_local_pool_survives_worker_crashes(crash_folder, tmp_path):
     out = tmp_path / "out"
-    results = evaluate([crash_folder], BatchConfig(workers=2, budget_ms=50.0, plan_options=FAST), out_dir=out,
-                       work=crashing_work)
+    results = evaluate(
+        [crash_folder], BatchConfig(workers=2, budget_ms=50.0, plan_options=FAST), out_dir=out, work=crashing_work
+    )
     _check(results, out)
     rows = {Path(row.id).stem: row for row in results.rows}
     assert rows["crash-once"].attempts == 2  # re-run alone after the crash, then fine
@@ -76,6 +77,10 @@ def test_local_pool_survives_worker_crashes(crash_folder, tmp_path):
 def test_dask_survives_worker_crashes(crash_folder, tmp_path):
     pytest.importorskip("distributed")
     out = tmp_path / "out"
-    results = evaluate([crash_folder], BatchConfig(backend="dask", workers=2, budget_ms=50.0, plan_options=FAST),
-                       out_dir=out, work=crashing_work)
+    results = evaluate(
+        [crash_folder],
+        BatchConfig(backend="dask", workers=2, budget_ms=50.0, plan_options=FAST),
+        out_dir=out,
+        work=crashing_work,
+    )
     _check(results, out)

@@ -34,8 +34,23 @@ def test_kill_then_resume_gives_every_scenario_once(tmp_path):
         save_scenario(scenario, scenarios / f"s{i:02d}.json")
     out = tmp_path / "out"
     # One worker and a 250 ms budget with no node limit: a few seconds of work, time to kill in the middle.
-    command = [sys.executable, "-m", "failsafe_cli.main", "batch", str(scenarios), "--out", str(out),
-               "--workers", "1", "--budget-ms", "250", "--max-expansions", "100000", "--no-plots", "--no-progress"]
+    command = [
+        sys.executable,
+        "-m",
+        "failsafe_cli.main",
+        "batch",
+        str(scenarios),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--budget-ms",
+        "250",
+        "--max-expansions",
+        "100000",
+        "--no-plots",
+        "--no-progress",
+    ]
     results = out / "results.jsonl"
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
@@ -66,8 +81,10 @@ def test_kill_then_resume_gives_every_scenario_once(tmp_path):
     assert results.read_bytes().startswith(intact)  # rows finished before the kill were not redone
     assert all(row["status"] != "error" for row in rows)
     assert f"| scenarios | {COUNT} |" in (out / "summary.md").read_text()
-    assert f"resumed: {len(done_before)} row(s) from the earlier run, {COUNT - len(done_before)} planned now" \
+    assert (
+        f"resumed: {len(done_before)} row(s) from the earlier run, {COUNT - len(done_before)} planned now"
         in resumed.stderr
+    )
 
 
 def _descendants(pid: int) -> set[int]:
@@ -102,8 +119,23 @@ def test_workers_do_not_outlive_a_killed_parent(tmp_path):
     for i, scenario in enumerate(generate_scenarios(seed=22, count=8, density=6.0)):
         save_scenario(scenario, scenarios / f"s{i:02d}.json")
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "failsafe_cli.main", "batch", str(scenarios), "--out", str(out),
-               "--workers", "2", "--budget-ms", "400", "--max-expansions", "100000", "--no-plots", "--no-progress"]
+    command = [
+        sys.executable,
+        "-m",
+        "failsafe_cli.main",
+        "batch",
+        str(scenarios),
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "--budget-ms",
+        "400",
+        "--max-expansions",
+        "100000",
+        "--no-plots",
+        "--no-progress",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     children: set[int] = set()
     try:

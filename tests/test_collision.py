@@ -29,9 +29,14 @@ def straight(x0: float, y0: float, psi: float, speed: float, t: np.ndarray = T) 
 def crossing_car(delay: float) -> Obstacle:
     """A car driving north through x = 20 that reaches y = 0 at t = 1.5 + delay s (10 m/s)."""
     t_cross = 1.5 + delay
-    return Obstacle("crosser", Rectangle(4.5, 1.8), (
-        ObstacleState(-1.0, 20.0, -10.0 * (t_cross + 1.0), np.pi / 2),
-        ObstacleState(5.0, 20.0, 10.0 * (5.0 - t_cross), np.pi / 2)))
+    return Obstacle(
+        "crosser",
+        Rectangle(4.5, 1.8),
+        (
+            ObstacleState(-1.0, 20.0, -10.0 * (t_cross + 1.0), np.pi / 2),
+            ObstacleState(5.0, 20.0, 10.0 * (5.0 - t_cross), np.pi / 2),
+        ),
+    )
 
 
 # --------------------------------------------------------------------------------------- moving obstacles
@@ -79,8 +84,9 @@ def test_a_time_offset_checks_the_suffix_like_the_whole_motion(delay: float) -> 
     ego = straight(5.0, 0.0, 0.0, 10.0)[None]
     whole = check_trajectories(world, T, ego, clearance_horizon=1.0)
     start = 10  # t = 1.0 s, the ego front at 17.25 m
-    suffix = check_trajectories(world, T[start:] - T[start], ego[:, start:], clearance_horizon=1.0,
-                                t_offset=float(T[start]))
+    suffix = check_trajectories(
+        world, T[start:] - T[start], ego[:, start:], clearance_horizon=1.0, t_offset=float(T[start])
+    )
     assert suffix.collides.tolist() == whole.collides.tolist()
     assert suffix.obstacle_ids == whole.obstacle_ids
     np.testing.assert_array_equal(suffix.first_collision_time, whole.first_collision_time)  # absolute times
@@ -142,12 +148,14 @@ def road_world() -> CollisionWorld:
 
 
 def test_leaving_the_road_and_entering_a_hole_are_off_road() -> None:
-    ego = np.stack([
-        straight(0.0, -3.0, 0.0, 10.0),  # stays in the lower lane: 3 m, hole from y = -1
-        straight(0.0, 0.0, 0.0, 15.0),  # runs into the hole at x = 40
-        straight(0.0, 0.0, 0.4, 10.0),  # drifts off the upper edge
-        straight(-20.0, 0.0, 0.0, 1.0),  # starts outside
-    ])
+    ego = np.stack(
+        [
+            straight(0.0, -3.0, 0.0, 10.0),  # stays in the lower lane: 3 m, hole from y = -1
+            straight(0.0, 0.0, 0.0, 15.0),  # runs into the hole at x = 40
+            straight(0.0, 0.0, 0.4, 10.0),  # drifts off the upper edge
+            straight(-20.0, 0.0, 0.0, 1.0),  # starts outside
+        ]
+    )
     report = check_trajectories(road_world(), T, ego)
     assert report.off_road.tolist() == [False, True, True, True]
     assert np.isnan(report.first_off_road_time[0])
@@ -166,14 +174,17 @@ def test_touching_the_edge_counts_as_off_road() -> None:
 # ----------------------------------------------------------------------------------------------- inputs
 
 
-@pytest.mark.parametrize(("t", "poses", "message"), [
-    (np.array([0.1, 0.2]), np.zeros((1, 2, 3)), r"t\[0\] must be 0 s, got 0.1"),
-    (np.array([0.0, 0.2, 0.2]), np.zeros((1, 3, 3)), r"t must be strictly increasing, got t\[2\] = 0.2 <= t\[1\]"),
-    (np.array([0.0, np.nan]), np.zeros((1, 2, 3)), r"t must be finite, got t\[1\] = nan"),
-    (np.zeros((2, 2)), np.zeros((1, 2, 3)), r"t must be a 1-D array .* got shape \(2, 2\)"),
-    (np.array([0.0, 0.1]), np.zeros((1, 3, 3)), r"poses must have shape \(K, 2, 3\) .* got \(1, 3, 3\)"),
-    (np.array([0.0, 0.1]), np.array([[[0, 0, 0], [1, np.nan, 0]]]), r"poses\[0, 1, 1\] = nan"),
-])
+@pytest.mark.parametrize(
+    ("t", "poses", "message"),
+    [
+        (np.array([0.1, 0.2]), np.zeros((1, 2, 3)), r"t\[0\] must be 0 s, got 0.1"),
+        (np.array([0.0, 0.2, 0.2]), np.zeros((1, 3, 3)), r"t must be strictly increasing, got t\[2\] = 0.2 <= t\[1\]"),
+        (np.array([0.0, np.nan]), np.zeros((1, 2, 3)), r"t must be finite, got t\[1\] = nan"),
+        (np.zeros((2, 2)), np.zeros((1, 2, 3)), r"t must be a 1-D array .* got shape \(2, 2\)"),
+        (np.array([0.0, 0.1]), np.zeros((1, 3, 3)), r"poses must have shape \(K, 2, 3\) .* got \(1, 3, 3\)"),
+        (np.array([0.0, 0.1]), np.array([[[0, 0, 0], [1, np.nan, 0]]]), r"poses\[0, 1, 1\] = nan"),
+    ],
+)
 def test_bad_inputs_raise_value_errors_naming_the_argument(t, poses, message) -> None:
     world = CollisionWorld([], vehicle_size=SIZE)
     with pytest.raises(CollisionInputError, match=message):
@@ -201,8 +212,9 @@ def test_degenerate_batches() -> None:
 
 def test_scenario_followers_are_excluded_by_default_and_counted_on_request() -> None:
     vehicle = VehicleParams.preset("bmw_320i")
-    follower = Obstacle("follower", Rectangle(4.5, 1.8), (
-        ObstacleState(0.0, -10.0, 0.0, 0.0), ObstacleState(3.0, 20.0, 0.0, 0.0)))  # rear-ends a stopped ego
+    follower = Obstacle(
+        "follower", Rectangle(4.5, 1.8), (ObstacleState(0.0, -10.0, 0.0, 0.0), ObstacleState(3.0, 20.0, 0.0, 0.0))
+    )  # rear-ends a stopped ego
     wall = Obstacle("wall", Polygon(((10, -3), (12, -3), (12, 3), (10, 3))))
     scenario = Scenario("followers", vehicle, State(0.0, 0.0, 0.0, 10.0, 0.0), (follower, wall))
     stopped = np.zeros((1, 31, 3))
@@ -226,9 +238,11 @@ def test_deciding_sat_and_overlap_proofs_agree_with_shapely() -> None:
     from planner import _collision_kernels as kernels
 
     rng = np.random.default_rng(11)
-    obstacles = [Obstacle("r", Rectangle(4.0, 2.0), (ObstacleState(0.0, 0.0, 0.0, 0.3),)),
-                 Obstacle("c", Circle(1.0), (ObstacleState(0.0, 0.0, 0.0, 0.0),)),
-                 Obstacle("p", Polygon(((0, 0), (3, 0), (3, 1), (1, 2), (0, 1))), ())]
+    obstacles = [
+        Obstacle("r", Rectangle(4.0, 2.0), (ObstacleState(0.0, 0.0, 0.0, 0.3),)),
+        Obstacle("c", Circle(1.0), (ObstacleState(0.0, 0.0, 0.0, 0.0),)),
+        Obstacle("p", Polygon(((0, 0), (3, 0), (3, 1), (1, 2), (0, 1))), ()),
+    ]
     road = shapely.Polygon([(-3, -3), (3, -2.5), (2, 3), (-2.5, 2)])
     world = CollisionWorld(obstacles, road, vehicle_size=SIZE)
     parts = (world.part_int, world.part_float, world.part_vertices_padded, world.part_normals)
@@ -285,10 +299,8 @@ def test_uniform_grids_are_slices_of_one_base_grid_equal_to_computing_them() -> 
         first, n = int(rng.integers(0, 120)), int(rng.integers(2, 90))
         t = first * 0.05 + np.arange(n) * 0.05
         sliced, computed = world.time_grid(t), world._compute_grid(t)
-        for name in ("poses", "interval_present", "kink_position", "kink_heading", "part_boxes",
-                     "part_total_boxes"):
-            np.testing.assert_allclose(getattr(sliced, name), getattr(computed, name), rtol=0, atol=1e-9,
-                                       err_msg=name)
+        for name in ("poses", "interval_present", "kink_position", "kink_heading", "part_boxes", "part_total_boxes"):
+            np.testing.assert_allclose(getattr(sliced, name), getattr(computed, name), rtol=0, atol=1e-9, err_msg=name)
     assert list(world._base_grids) == [0.05]
     # a grid off the multiples of its step is computed, not sliced
     t = 0.013 + np.arange(10) * 0.05

@@ -26,9 +26,11 @@ def random_scene(seed: int) -> tuple[CollisionWorld, np.ndarray]:
         x, y = rng.uniform(0.0, 40.0), rng.uniform(-6.0, 6.0)
         if n % 2:  # moving, with a kink inside an interval and a late appearance for some
             start = 0.55 if n % 4 == 1 else -1.0
-            states = (ObstacleState(start, x, y, rng.uniform(-3, 3)),
-                      ObstacleState(1.03, x - 5.0, y + rng.uniform(-2, 2), rng.uniform(-3, 3)),
-                      ObstacleState(3.0, x - 12.0, y, rng.uniform(-3, 3)))
+            states = (
+                ObstacleState(start, x, y, rng.uniform(-3, 3)),
+                ObstacleState(1.03, x - 5.0, y + rng.uniform(-2, 2), rng.uniform(-3, 3)),
+                ObstacleState(3.0, x - 12.0, y, rng.uniform(-3, 3)),
+            )
         else:
             states = (ObstacleState(0.0, x, y, rng.uniform(-3, 3)),)
         obstacles.append(Obstacle(f"o{n}", shape, states))
@@ -39,7 +41,8 @@ def random_scene(seed: int) -> tuple[CollisionWorld, np.ndarray]:
     psi = rng.uniform(-0.3, 0.3, (k, 1)) + yaw_rate * T
     x = np.cumsum(np.concatenate([np.zeros((k, 1)), speed * 0.1 * np.cos(psi[:, :-1])], axis=1), axis=1)
     y = rng.uniform(-5.0, 5.0, (k, 1)) + np.cumsum(
-        np.concatenate([np.zeros((k, 1)), speed * 0.1 * np.sin(psi[:, :-1])], axis=1), axis=1)
+        np.concatenate([np.zeros((k, 1)), speed * 0.1 * np.sin(psi[:, :-1])], axis=1), axis=1
+    )
     return CollisionWorld(obstacles, road.geometry, vehicle_size=SIZE), np.stack([x, y, psi], axis=-1)
 
 
@@ -55,9 +58,24 @@ def kernel_outputs(world: CollisionWorld, poses: np.ndarray, horizon: float, all
         boxes = np.where(present[..., None], [-np.inf, -np.inf, np.inf, np.inf], boxes)
         chunk_boxes = np.broadcast_to([-np.inf, -np.inf, np.inf, np.inf], chunk_boxes.shape).copy()
     start_inside = shapely.contains_xy(world.road_geometry, poses[:, 0, 0], poses[:, 0, 1])
-    return kernels.check_batch(poses, *SIZE, CONTACT_TOLERANCE, horizon, start_inside, obs_tables, obs_kink_tables,
-                               world.part_int, world.part_float, world.part_vertices_padded, world.part_normals,
-                               boxes, chunk_boxes, chunk_phase, collision._CHUNK, 10_000)
+    return kernels.check_batch(
+        poses,
+        *SIZE,
+        CONTACT_TOLERANCE,
+        horizon,
+        start_inside,
+        obs_tables,
+        obs_kink_tables,
+        world.part_int,
+        world.part_float,
+        world.part_vertices_padded,
+        world.part_normals,
+        boxes,
+        chunk_boxes,
+        chunk_phase,
+        collision._CHUNK,
+        10_000,
+    )
 
 
 def reference_distance(world: CollisionWorld, poses: np.ndarray, k: int, i: int, part: int) -> float:
@@ -98,13 +116,13 @@ def test_the_broad_phase_drops_only_separated_pairs(seed: int, horizon: float) -
     same = sat_hit == brute_hit
     assert np.array_equal(owner[same], brute_owner[same])
     limit = np.minimum(sat_hit, brute_hit)
-    near = {tuple(row) for row in fast[5][:fast[7]] if row[1] < limit[row[0]]}
-    brute_near = {tuple(row) for row in brute[5][:brute[7]] if row[1] < limit[row[0]]}
+    near = {tuple(row) for row in fast[5][: fast[7]] if row[1] < limit[row[0]]}
+    brute_near = {tuple(row) for row in brute[5][: brute[7]] if row[1] < limit[row[0]]}
     assert near <= brute_near
     dropped += sorted(brute_near - near)
     for k, i, part in dropped:
         assert reference_distance(world, poses, k, i, part) > CONTACT_TOLERANCE, (k, i, part)
-    assert {tuple(r) for r in fast[8][:fast[10]]} == {tuple(r) for r in brute[8][:brute[10]]}
+    assert {tuple(r) for r in fast[8][: fast[10]]} == {tuple(r) for r in brute[8][: brute[10]]}
     rows = np.flatnonzero(same)
     last = np.minimum(sat_hit[rows], n_intervals - 1)
     clearance = np.minimum(running[rows, last, 0], horizon)
@@ -118,8 +136,13 @@ def test_near_contacts_beyond_the_buffer_capacity_run_again(monkeypatch) -> None
     wall = Obstacle("wall", Rectangle(40.0, 1.0), (ObstacleState(0.0, 20.0, 0.9 + 0.5 + 2e-6, 0.0),))
     edge = Road(([[(-10, -5), (100, -5), (100, 0.9 + 3e-6), (-10, 0.9 + 3e-6)]],))
     world = CollisionWorld([wall], edge.geometry, vehicle_size=SIZE)
-    poses = np.stack([np.column_stack([np.full(len(T), 2.0 * k), np.zeros(len(T)), np.zeros(len(T))])
-                      + [[10.0, 0.0, 0.0]] * np.arange(len(T))[:, None] * [1, 0, 0] for k in range(5)])
+    poses = np.stack(
+        [
+            np.column_stack([np.full(len(T), 2.0 * k), np.zeros(len(T)), np.zeros(len(T))])
+            + [[10.0, 0.0, 0.0]] * np.arange(len(T))[:, None] * [1, 0, 0]
+            for k in range(5)
+        ]
+    )
     normal = check_trajectories(world, T, poses)
     monkeypatch.setattr(collision, "_NEAR_CAPACITY", -4 * len(poses))  # no room at all: the kernel runs twice
     rerun = check_trajectories(world, T, poses)
@@ -164,8 +187,7 @@ def test_single_samples_absent_obstacles_and_offsets() -> None:
     """An obstacle present from t = 1 s to 2 s: a single-sample check finds it at absolute times in it and not
     after it vanishes.  (Before it appears, a single-sample check still counts it when it appears within the
     next 1 s: the zero-length interval takes its presence from the grid [t_offset, t_offset + 1 s].)"""
-    box = Obstacle("box", Rectangle(1.0, 1.0), (ObstacleState(1.0, 0.0, 0.0, 0.0),
-                                                ObstacleState(2.0, 0.0, 0.0, 0.0)))
+    box = Obstacle("box", Rectangle(1.0, 1.0), (ObstacleState(1.0, 0.0, 0.0, 0.0), ObstacleState(2.0, 0.0, 0.0, 0.0)))
     world = CollisionWorld([box], vehicle_size=SIZE)
     at = np.zeros((1, 1, 3))
     for offset, expected in ((1.0, True), (1.5, True), (2.0, True), (2.01, False), (3.5, False)):

@@ -61,8 +61,11 @@ def rectangle_polygons(poses: np.ndarray, length: np.ndarray, width: np.ndarray)
     u = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=-1)
     v = np.stack([-u[:, 1], u[:, 0]], axis=-1)
     signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float)
-    corners = (poses[:, None, :2] + signs[None, :, 0:1] * (0.5 * length)[:, None, None] * u[:, None]
-               + signs[None, :, 1:2] * (0.5 * width)[:, None, None] * v[:, None])
+    corners = (
+        poses[:, None, :2]
+        + signs[None, :, 0:1] * (0.5 * length)[:, None, None] * u[:, None]
+        + signs[None, :, 1:2] * (0.5 * width)[:, None, None] * v[:, None]
+    )
     return shapely.polygons(corners)
 
 
@@ -83,8 +86,13 @@ def obstacle_polygons(obstacle: Obstacle, times: np.ndarray) -> tuple[np.ndarray
         world = np.broadcast_to(local, (len(times), *local.shape))
     else:
         c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-        world = np.stack([poses[:, None, 0] + c * local[:, 0] - s * local[:, 1],
-                          poses[:, None, 1] + s * local[:, 0] + c * local[:, 1]], axis=-1)
+        world = np.stack(
+            [
+                poses[:, None, 0] + c * local[:, 0] - s * local[:, 1],
+                poses[:, None, 1] + s * local[:, 0] + c * local[:, 1],
+            ],
+            axis=-1,
+        )
     return shapely.polygons(world), world
 
 
@@ -118,8 +126,10 @@ def random_states(rng: np.random.Generator, centre: np.ndarray, t_end: float, mo
     wobble = rng.normal(0.0, 0.3, (len(times), 2))  # kinks in the path
     positions = centre + (times - t_end / 2)[:, None] * velocity + wobble
     headings = psi + yaw_rate * times + rng.normal(0.0, 0.1, len(times))
-    return tuple(ObstacleState(float(t), float(x), float(y), float(h))
-                 for t, (x, y), h in zip(times, positions, headings, strict=True))
+    return tuple(
+        ObstacleState(float(t), float(x), float(y), float(h))
+        for t, (x, y), h in zip(times, positions, headings, strict=True)
+    )
 
 
 def shifted(obstacle: Obstacle, shift: np.ndarray) -> Obstacle:
@@ -161,8 +171,9 @@ def make_group(seed: int):
         if kind == 2 and not moving and rng.random() < 0.5:  # a world polygon without states
             obstacles.append(Obstacle(f"o{c}", Polygon(tuple(map(tuple, np.asarray(shape.points) + centre)))))
         else:
-            obstacles.append(Obstacle(f"o{c}", shape, random_states(rng, centre, t[-1], moving),
-                                      hold_last=bool(rng.random() < 0.5)))
+            obstacles.append(
+                Obstacle(f"o{c}", shape, random_states(rng, centre, t[-1], moving), hold_last=bool(rng.random() < 0.5))
+            )
     return rng, t, poses, arc, obstacles, (length, width)
 
 
@@ -171,8 +182,9 @@ def reference(t, poses, arc, obstacles, size, sub_steps=SUB_STEPS):
     k = len(obstacles)
     ego = reference_ego_poses(poses, arc, sub_steps)  # (K, M, 3)
     m = ego.shape[1]
-    times = np.concatenate([np.linspace(t[i], t[i + 1], sub_steps, endpoint=False) for i in range(len(t) - 1)]
-                           + [t[-1:]])
+    times = np.concatenate(
+        [np.linspace(t[i], t[i + 1], sub_steps, endpoint=False) for i in range(len(t) - 1)] + [t[-1:]]
+    )
     ego_polys = rectangle_polygons(ego.reshape(-1, 3), np.full(k * m, size[0]), np.full(k * m, size[1]))
     ego_polys = ego_polys.reshape(k, m)
     obstacle_polys = np.empty((k, m), dtype=object)
@@ -184,8 +196,11 @@ def reference(t, poses, arc, obstacles, size, sub_steps=SUB_STEPS):
     distance = shapely.distance(ego_polys, obstacle_polys)
     half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * (size[0] / 2, size[1] / 2)
     u = np.stack([np.cos(ego[..., 2]), np.sin(ego[..., 2])], axis=-1)
-    corners = ego[..., None, :2] + half[:, 0:1] * u[..., None, :] + half[:, 1:2] * np.stack(
-        [-u[..., 1], u[..., 0]], axis=-1)[..., None, :]
+    corners = (
+        ego[..., None, :2]
+        + half[:, 0:1] * u[..., None, :]
+        + half[:, 1:2] * np.stack([-u[..., 1], u[..., 0]], axis=-1)[..., None, :]
+    )
     ego_step = np.hypot(*np.moveaxis(np.diff(corners, axis=1), -1, 0)).max(axis=-1)  # (K, M-1)
     # Between two sub-steps the distance can dip by at most half the largest point displacement of both.
     slack = 0.5 * (ego_step + obstacle_vertex_step)
@@ -193,7 +208,7 @@ def reference(t, poses, arc, obstacles, size, sub_steps=SUB_STEPS):
     per_slack = []
     for i in range(len(t) - 1):
         lo, hi = i * sub_steps, (i + 1) * sub_steps
-        per_interval.append(distance[:, lo:hi + 1])
+        per_interval.append(distance[:, lo : hi + 1])
         per_slack.append(slack[:, lo:hi].max(axis=1))
     return np.stack(per_interval, axis=1), np.stack(per_slack, axis=1), (ego_polys, obstacle_polys)
 
@@ -253,14 +268,18 @@ def test_agrees_with_substepped_shapely_reference(group: int) -> None:
     # False alarms (or earlier-than-reference collisions) only within the documented bound.
     early = np.flatnonzero(report.collides)
     early = early[checker_interval < first_reference_interval[early]]
-    radius_error = np.array([
-        o.shape.radius * (1 - math.cos(math.pi / CIRCLE_VERTICES)) if isinstance(o.shape, Circle) else 0.0
-        for o in obstacles])
+    radius_error = np.array(
+        [
+            o.shape.radius * (1 - math.cos(math.pi / CIRCLE_VERTICES)) if isinstance(o.shape, Circle) else 0.0
+            for o in obstacles
+        ]
+    )
     for c in early:
         i = int(np.searchsorted(t, report.first_collision_time[c]))
         allowed = report.false_alarm_bound[c] + slack[c, i] + radius_error[c] + 1e-9
         assert distance[c, i].min() <= allowed, (
-            f"case {c}: false alarm at distance {distance[c, i].min():.3g} m > bound {allowed:.3g} m")
+            f"case {c}: false alarm at distance {distance[c, i].min():.3g} m > bound {allowed:.3g} m"
+        )
 
     # Clearance is a lower bound of the (sampled, hence over-estimated) reference distance.
     reference_min = distance.min(axis=(1, 2))

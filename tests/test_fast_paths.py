@@ -50,8 +50,9 @@ def test_admissible_is_is_admissible():
     starts = random_starts(1, 400)
     got = actions.admissible(starts)
     assert got.shape == (len(starts), B.size) and got.dtype == bool
-    expected = is_admissible(np.repeat(starts, B.size, axis=0), PARAMS, np.tile(B, len(starts)),
-                             np.tile(S, len(starts))).reshape(len(starts), B.size)
+    expected = is_admissible(
+        np.repeat(starts, B.size, axis=0), PARAMS, np.tile(B, len(starts)), np.tile(S, len(starts))
+    ).reshape(len(starts), B.size)
     np.testing.assert_array_equal(got, expected)
     assert 0 < got.sum() < got.size  # both answers occur
 
@@ -68,8 +69,9 @@ def test_states_are_extended_states_bit_for_bit(chords):
     assert got.tobytes() == expected.tobytes()
 
 
-@pytest.mark.parametrize(("column", "value", "field"), [(0, math.nan, "state.x"), (4, math.inf, "state.yaw_rate"),
-                                                        (3, 0.0, "state.v")])
+@pytest.mark.parametrize(
+    ("column", "value", "field"), [(0, math.nan, "state.x"), (4, math.inf, "state.yaw_rate"), (3, 0.0, "state.v")]
+)
 def test_bad_starts_are_named(column, value, field):
     actions = ExtendedActions(PARAMS, B, S)
     starts = random_starts(3, 5)
@@ -124,10 +126,16 @@ def test_check_planned_is_check_trajectories():
         poses = actions.states(np.repeat(row, action.size, axis=0), action, t)[:, :, :3]
         poses = poses + np.linspace(0.0, 3.0, action.size)[:, None, None]  # some clear, some hitting
         got = check_planned(world, t, poses, size, 1.0, t_offset=steps0 * dt)
-        expected = check_trajectories(world, t, poses, vehicle_size=size, clearance_horizon=1.0,
-                                      t_offset=steps0 * dt)
-        for name in ("collides", "first_collision_time", "min_clearance", "off_road", "first_off_road_time",
-                     "margin", "false_alarm_bound"):
+        expected = check_trajectories(world, t, poses, vehicle_size=size, clearance_horizon=1.0, t_offset=steps0 * dt)
+        for name in (
+            "collides",
+            "first_collision_time",
+            "min_clearance",
+            "off_road",
+            "first_off_road_time",
+            "margin",
+            "false_alarm_bound",
+        ):
             assert getattr(got, name).tobytes() == getattr(expected, name).tobytes(), name
         assert got.obstacle_ids == expected.obstacle_ids
 
@@ -137,17 +145,23 @@ def _loop_children_and_impact(planner: TreePlanner, node, best_cost: float):
     expand_batch had before it was vectorized, from the public functions."""
     opts, params, dt = planner.options, planner.params, planner.options.dt
     state = node.state
-    ok = is_admissible(np.repeat(state[None], planner.action_b.size, axis=0), params, planner.action_b,
-                       planner.action_s)
+    ok = is_admissible(
+        np.repeat(state[None], planner.action_b.size, axis=0), params, planner.action_b, planner.action_s
+    )
     b, s = planner.action_b[ok], planner.action_s[ok]
     starts = np.repeat(state[None], b.size, axis=0)
     t_stop = -starts[:, 3] / (b * params.a_max)
     n = int(math.ceil(t_stop.max() / dt - 1e-9)) + 1
     completion = extended_states(starts, params, b, s, np.arange(n) * dt, chords=opts.actions.chords)
     t0 = node.steps * dt
-    report = check_trajectories(planner.world, np.arange(n) * dt, completion[:, :, :3],
-                                vehicle_size=planner.vehicle_size,
-                                clearance_horizon=opts.weights.clearance_target, t_offset=t0)
+    report = check_trajectories(
+        planner.world,
+        np.arange(n) * dt,
+        completion[:, :, :3],
+        vehicle_size=planner.vehicle_size,
+        clearance_horizon=opts.weights.clearance_target,
+        t_offset=t0,
+    )
     collision_time = np.where(report.collides, report.first_collision_time, np.inf)
     off_road_time = np.where(report.off_road, report.first_off_road_time, np.inf)
     contact_time = np.minimum(collision_time, off_road_time)
@@ -156,8 +170,11 @@ def _loop_children_and_impact(planner: TreePlanner, node, best_cost: float):
     yaw = np.abs(completion[:, :, 4])
     w = opts.weights
     effort = node.effort + dt * (yaw.sum(axis=1) - 0.5 * (yaw[:, 0] + yaw[:, -1]))
-    cost = (w.time * (t0 + t_stop) + w.clearance * np.maximum(0.0, w.clearance_target - report.min_clearance)
-            + w.steering * effort)
+    cost = (
+        w.time * (t0 + t_stop)
+        + w.clearance * np.maximum(0.0, w.clearance_target - report.min_clearance)
+        + w.steering * effort
+    )
     impacts = []
     for k in range(b.size):
         if not math.isinf(contact_time[k]):
@@ -174,7 +191,7 @@ def _loop_children_and_impact(planner: TreePlanner, node, best_cost: float):
             child_state = completion[k, steps]
             if child_state[3] < MIN_CHILD_SPEED:
                 continue
-            yaw_edge = yaw[k, :steps + 1]
+            yaw_edge = yaw[k, : steps + 1]
             child_effort = node.effort + dt * (yaw_edge.sum() - 0.5 * (yaw_edge[0] + yaw_edge[-1]))
             bound = w.time * (t0 + duration + child_state[3] / params.a_max) + w.steering * child_effort
             if bound < best_cost - COST_TIE:
@@ -193,12 +210,14 @@ def test_expansion_matches_the_per_candidate_loops(name):
         for best_cost in (math.inf, 3.0):
             _, impacts, children = planner.expand(node, best_cost)
             expected_children, expected_impact = _loop_children_and_impact(planner, node, best_cost)
-            got = [(*child.actions[-1], child.steps - node.steps, float(child.effort), float(child.lower_bound))
-                   for child, _ in children]
+            got = [
+                (*child.actions[-1], child.steps - node.steps, float(child.effort), float(child.lower_bound))
+                for child, _ in children
+            ]
             assert got == expected_children
             for child, edge in children:
                 assert edge.shape == (child.steps - node.steps + 1, 2)
-                np.testing.assert_array_equal(child.path[:node.path.shape[0]], node.path)
+                np.testing.assert_array_equal(child.path[: node.path.shape[0]], node.path)
             assert len(impacts) == (expected_impact is not None)
             if impacts:
                 assert impact_key(impacts[0]) == expected_impact

@@ -19,8 +19,13 @@ from planner import PlanOptions, PlanStatus, Termination, check_trajectories, om
 from primitives import State, extended_primitive
 from scenarios import load_library
 
-EASY = ["stopped-car-ahead", "pedestrian-stepping-out", "car-pulling-out", "wet-road-stopped-car",
-        "lead-vehicle-emergency-braking"]
+EASY = [
+    "stopped-car-ahead",
+    "pedestrian-stepping-out",
+    "car-pulling-out",
+    "wet-road-stopped-car",
+    "lead-vehicle-emergency-braking",
+]
 # No completion from the start is clear: OMPL itself has to find the manoeuvre (the tree's 100 ms search does
 # not; KPIECE1 needs 2-18 expansions, 30-160 ms, over seeds 0-3).
 NEEDS_A_MANOEUVRE = "cut-in-close"
@@ -226,8 +231,14 @@ def test_the_first_run_of_a_fresh_worker_with_a_seed_is_reproducible(library):
     for _ in range(2):
         ompl_backend.shutdown_workers()
         # the finer action set keeps the graph larger than six expansions
-        result = _ompl(scenario, budget_ms=20_000, seed=7, max_expansions=6,
-                       b_values=(-1.0, -0.95, -0.85, -0.7, -0.5, -0.3), durations=(0.25, 0.5, 1.0))
+        result = _ompl(
+            scenario,
+            budget_ms=20_000,
+            seed=7,
+            max_expansions=6,
+            b_values=(-1.0, -0.95, -0.85, -0.7, -0.5, -0.3),
+            durations=(0.25, 0.5, 1.0),
+        )
         assert result.termination == Termination.EXPANSION_LIMIT
         runs.append(result)
     assert runs[0].stats == runs[1].stats

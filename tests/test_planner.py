@@ -24,8 +24,10 @@ FINE_STEPS = 10  # sub-steps per trajectory sample in the dense re-check
 
 @pytest.fixture(scope="module")
 def library_results():
-    return {name: plan(scenario, budget_ms=LIBRARY_BUDGET_MS, max_expansions=300)
-            for name, scenario in sorted(LIBRARY.items())}
+    return {
+        name: plan(scenario, budget_ms=LIBRARY_BUDGET_MS, max_expansions=300)
+        for name, scenario in sorted(LIBRARY.items())
+    }
 
 
 def _reconstruct(scenario, result, times):
@@ -63,7 +65,8 @@ def _dense_clear(scenario, trajectory):
         local = obstacle.shape.local_polygon()
         for i in np.flatnonzero(present):
             moved = shapely.affinity.translate(
-                shapely.affinity.rotate(local, poses[i, 2], origin=(0, 0), use_radians=True), poses[i, 0], poses[i, 1])
+                shapely.affinity.rotate(local, poses[i, 2], origin=(0, 0), use_radians=True), poses[i, 0], poses[i, 1]
+            )
             if moved.intersects(footprints[i]):
                 return False, f"hits {obstacle.id} at t = {t[i]:.3f} s"
     if scenario.road is not None:
@@ -165,8 +168,12 @@ def test_budget_is_honoured():
     scenario = LIBRARY["highway-debris-swerve"]
     plan(scenario, budget_ms=10.0)  # loads the compiled kernels (the setup's part, see the test below)
     # a search that does not finish quickly: six b values, three durations, depth 6 (~2,000 expansions in 2 s)
-    slow = {"max_depth": 6, "durations": (0.2, 0.4, 0.6), "b_values": (-1.0, -0.95, -0.9, -0.8, -0.7, -0.6),
-            "max_expansions": 100_000}
+    slow = {
+        "max_depth": 6,
+        "durations": (0.2, 0.4, 0.6),
+        "b_values": (-1.0, -0.95, -0.9, -0.8, -0.7, -0.6),
+        "max_expansions": 100_000,
+    }
     for budget_ms in (30.0, 120.0):
         start = time.perf_counter()
         result = plan(scenario, budget_ms=budget_ms, **slow)
@@ -205,8 +212,10 @@ def test_no_garbage_collection_inside_the_budget(monkeypatch):
 
 def test_the_first_plan_of_a_process_honours_its_budget():
     # the compiled kernels load on first use (~0.3 s): in the setup, not inside the first budget
-    code = ("import json; from planner import plan; from scenarios import load_library; "
-            "r = plan(load_library()['boxed-in-no-escape'], budget_ms=50.0); print(json.dumps(r.timing_ms))")
+    code = (
+        "import json; from planner import plan; from scenarios import load_library; "
+        "r = plan(load_library()['boxed-in-no-escape'], budget_ms=50.0); print(json.dumps(r.timing_ms))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     timing = json.loads(out.stdout.strip().splitlines()[-1])
     assert timing["total"] <= 50.0 + 30.0, timing
@@ -259,8 +268,22 @@ def test_custom_action_set_and_weights_are_used():
 
 def test_plan_cli_prints_the_result_json(tmp_path):
     path = next(p for p in library_paths() if p.stem == "pedestrian-stepping-out")
-    done = subprocess.run([sys.executable, "-m", "failsafe_cli.main", "plan", str(path), "--budget-ms", "500",
-                           "--plot", str(tmp_path / "plan.png")], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "failsafe_cli.main",
+            "plan",
+            str(path),
+            "--budget-ms",
+            "500",
+            "--plot",
+            str(tmp_path / "plan.png"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout)
     assert result["status"] == "collision_free"
@@ -271,10 +294,19 @@ def test_plan_cli_prints_the_result_json(tmp_path):
 
 def test_plan_cli_rejects_a_bad_file_in_one_line(tmp_path):
     bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"format_version": 1, "name": "x", "vehicle": {"preset": "bmw_320i"},
-                               "initial_state": {"x": 0, "y": 0, "psi": 0, "v": -3, "yaw_rate": 0}}))
-    done = subprocess.run([sys.executable, "-m", "failsafe_cli.main", "plan", str(bad)], capture_output=True,
-                          text=True, timeout=60)
+    bad.write_text(
+        json.dumps(
+            {
+                "format_version": 1,
+                "name": "x",
+                "vehicle": {"preset": "bmw_320i"},
+                "initial_state": {"x": 0, "y": 0, "psi": 0, "v": -3, "yaw_rate": 0},
+            }
+        )
+    )
+    done = subprocess.run(
+        [sys.executable, "-m", "failsafe_cli.main", "plan", str(bad)], capture_output=True, text=True, timeout=60
+    )
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and done.stderr.startswith("error: cannot load scenario")
 

@@ -20,8 +20,15 @@ CASES = cp.TYPE_CASES + cp.random_cases(77, 40)
 def _planner_batch(seed: int = 1, n: int = 44):
     params = VehicleParams.preset("bmw_320i")
     rng = np.random.default_rng(seed)
-    starts = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-1, 1, n),
-                              rng.uniform(10, 30, n), rng.uniform(-0.05, 0.05, n)])
+    starts = np.column_stack(
+        [
+            rng.uniform(-5, 5, n),
+            rng.uniform(-5, 5, n),
+            rng.uniform(-1, 1, n),
+            rng.uniform(10, 30, n),
+            rng.uniform(-0.05, 0.05, n),
+        ]
+    )
     b = rng.choice([-1.0, -0.95, -0.8, -0.6], n)
     s = rng.choice([-1.0, 1.0], n)
     ok = is_admissible(starts, params, b, s)

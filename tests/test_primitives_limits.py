@@ -16,8 +16,9 @@ from primitives import (
 BMW = VehicleParams.preset("bmw_320i")
 
 
-@pytest.mark.parametrize(("field", "value"), [("a_max", 1e-310), ("a_max", 1e3), ("r_turn", 1e-3),
-                                              ("wheelbase", 1e4), ("width", 50.0)])
+@pytest.mark.parametrize(
+    ("field", "value"), [("a_max", 1e-310), ("a_max", 1e3), ("r_turn", 1e-3), ("wheelbase", 1e4), ("width", 50.0)]
+)
 def test_vehicle_parameters_outside_physical_ranges_are_rejected(field, value):
     with pytest.raises(InvalidParameterError, match=rf"{field} must be in \[.*\] \S+, got {value!r}"):
         VehicleParams.preset("bmw_320i", **{field: value})

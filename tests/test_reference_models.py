@@ -21,9 +21,7 @@ def test_reference_reproduces_golden_stop_states(entry):
     exact = rm.integrate_exact(case.state, case.params, case.b, case.s, [np.inf])[0]
     assert np.max(np.abs(paper[:3] - entry["stop_paper"])) < 1e-4
     assert np.max(np.abs(exact[:3] - entry["stop_exact"])) < 1e-4
-    assert rm.rule_from(case.state, case.params, case.b, case.s).t_stop == pytest.approx(
-        entry["t_stop"], rel=1e-14
-    )
+    assert rm.rule_from(case.state, case.params, case.b, case.s).t_stop == pytest.approx(entry["t_stop"], rel=1e-14)
     assert rm.reference_kind(case.state, case.params, case.b, case.s) == entry["type"]
     assert paper[3] == 0.0
 
@@ -41,9 +39,7 @@ def _random_rules(seed, n):
 
 def test_structure_equals_bruteforce_running_minimum():
     """Structured k(t) equals the literal formula min(k0 + rho t, min_tau E + rho (t - tau))."""
-    rules = _random_rules(11, 150) + [
-        rm.rule_from(c.state, c.params, c.b, c.s) for c in cp.TYPE_CASES if c.b != -1.0
-    ]
+    rules = _random_rules(11, 150) + [rm.rule_from(c.state, c.params, c.b, c.s) for c in cp.TYPE_CASES if c.b != -1.0]
     for r in rules:
         t = np.linspace(0.0, r.t_stop * (1 - 1e-9), 200_001)
         brute = rm.bruteforce_rule_curvature(t, r.v0, r.k0, r.a, r.c, r.rho, r.R)
@@ -102,9 +98,7 @@ def test_quadrature_long_primitive_against_ivp():
 def test_literal_basic_model_equals_numerical_basic():
     rng = np.random.default_rng(3)
     for _ in range(40):
-        p = VehicleParams(
-            a_max=rng.uniform(3, 12), r_turn=rng.uniform(3, 20), wheelbase=2.5, steer_rate_max=1.0
-        )
+        p = VehicleParams(a_max=rng.uniform(3, 12), r_turn=rng.uniform(3, 20), wheelbase=2.5, steer_rate_max=1.0)
         st = State(rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-3, 3), rng.uniform(0.5, 40), 0.0)
         b = float(rng.uniform(-0.999, -0.01))
         t_stop = -st.v / (b * p.a_max)
@@ -128,16 +122,12 @@ def test_exact_rule_tends_to_basic_model_for_fast_steering():
 
 def test_chords_converge_quadratically_to_exact():
     for c in [
-        c
-        for c in cp.TYPE_CASES
-        if "T" in "".join(s[0] for s in rm.reference_segments(c.state, c.params, c.b, c.s))
+        c for c in cp.TYPE_CASES if "T" in "".join(s[0] for s in rm.reference_segments(c.state, c.params, c.b, c.s))
     ]:
         segs = rm.reference_segments(c.state, c.params, c.b, c.s)
         t = cp.dense_times(segs[-1][2], segs, 100)
         exact = rm.quad_exact(c.state, c.params, c.b, c.s, t)
-        errs = [
-            cp.pos_err(rm.quad_chords(c.state, c.params, c.b, c.s, k, t), exact) for k in (4, 8, 16, 32, 64)
-        ]
+        errs = [cp.pos_err(rm.quad_chords(c.state, c.params, c.b, c.s, k, t), exact) for k in (4, 8, 16, 32, 64)]
         assert errs[-1] < 1e-4
         ratios = [e0 / e1 for e0, e1 in zip(errs[:-1], errs[1:], strict=True)]
         assert all(3.0 < q < 5.0 for q in ratios), (c, errs)

@@ -19,8 +19,12 @@ from server.workers import WorkerPool, WorkerTimeout, WorkerUnavailable
 
 LIBRARY = {path.stem: path for path in library_paths()}
 DETERMINISTIC = {"max_expansions": 20, "budget_ms": 60000.0}
-PRIMITIVE = {"vehicle": {"preset": "bmw_320i"}, "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 10.0, "yaw_rate": 0.0},
-             "b": -0.8, "s": 1}
+PRIMITIVE = {
+    "vehicle": {"preset": "bmw_320i"},
+    "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 10.0, "yaw_rate": 0.0},
+    "b": -0.8,
+    "s": 1,
+}
 
 
 def library_document(name: str = "stopped-car-ahead") -> dict:
@@ -29,8 +33,15 @@ def library_document(name: str = "stopped-car-ahead") -> dict:
 
 @pytest.fixture(scope="module")
 def client():
-    settings = Settings(workers=2, max_budget_ms=60000.0, default_budget_ms=100.0, max_obstacles=50, max_states=100,
-                        max_batch_items=4, max_body_bytes=200_000)
+    settings = Settings(
+        workers=2,
+        max_budget_ms=60000.0,
+        default_budget_ms=100.0,
+        max_obstacles=50,
+        max_states=100,
+        max_batch_items=4,
+        max_body_bytes=200_000,
+    )
     with TestClient(create_app(settings)) as test_client:
         yield test_client
 
@@ -102,8 +113,13 @@ def test_library_scenario_matches_the_plan_command_path(client, name):
 
 def test_budget_runs_out_returns_best_so_far(client):
     # a search that cannot finish in 20 ms (the default one does on this scenario)
-    slow = {"budget_ms": 20.0, "validate": False, "max_depth": 6, "max_expansions": 100_000,
-            "actions": {"b_values": [-1.0, -0.95, -0.9, -0.8, -0.7, -0.6], "durations": [0.2, 0.4, 0.6]}}
+    slow = {
+        "budget_ms": 20.0,
+        "validate": False,
+        "max_depth": 6,
+        "max_expansions": 100_000,
+        "actions": {"b_values": [-1.0, -0.95, -0.9, -0.8, -0.7, -0.6], "durations": [0.2, 0.4, 0.6]},
+    }
     document = {**library_document("narrow-street-parked-cars"), "options": slow}
     response = client.post("/v1/fail-safe", json=document)
     assert response.status_code == 200, response.text
@@ -112,12 +128,15 @@ def test_budget_runs_out_returns_best_so_far(client):
     assert body["status"] in ("collision_free", "impact_minimized") and body["trajectory"]["t"]
 
 
-@pytest.mark.parametrize(("query", "accept", "media"), [
-    ("?format=png", None, "image/png"),
-    ("?format=svg", None, "image/svg+xml"),
-    ("", "image/png", "image/png"),
-    ("", "application/json, image/png;q=0.5", "application/json"),
-])
+@pytest.mark.parametrize(
+    ("query", "accept", "media"),
+    [
+        ("?format=png", None, "image/png"),
+        ("?format=svg", None, "image/svg+xml"),
+        ("", "image/png", "image/png"),
+        ("", "application/json, image/png;q=0.5", "application/json"),
+    ],
+)
 def test_fail_safe_picture(client, query, accept, media):
     headers = {"Accept": accept} if accept else {}
     document = {**library_document(), "options": {"validate": False}}
@@ -147,9 +166,11 @@ def test_primitive_single_and_batch(client):
 
 
 def test_braking_area_geojson(client):
-    request = {"vehicle": {"preset": "bmw_320i"}, "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 15.0,
-                                                            "yaw_rate": 0.0},
-               "intervals": {"v0": [14.0, 16.0], "a_max": [8.0, 10.0]}}
+    request = {
+        "vehicle": {"preset": "bmw_320i"},
+        "state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 15.0, "yaw_rate": 0.0},
+        "intervals": {"v0": [14.0, 16.0], "a_max": [8.0, 10.0]},
+    }
     response = client.post("/v1/braking-area", json=request)
     assert response.status_code == 200, response.text
     body = response.json()
@@ -162,8 +183,10 @@ def test_braking_area_geojson(client):
 def test_batch_isolates_failing_items(client):
     good = library_document()
     bad = library_document()
-    bad["obstacles"][0]["states"] = [{"t": 1.0, "x": 25.0, "y": 0.0, "psi": 0.0},
-                                     {"t": 0.5, "x": 25.0, "y": 0.0, "psi": 0.0}]
+    bad["obstacles"][0]["states"] = [
+        {"t": 1.0, "x": 25.0, "y": 0.0, "psi": 0.0},
+        {"t": 0.5, "x": 25.0, "y": 0.0, "psi": 0.0},
+    ]
     inadmissible = library_document()
     inadmissible["initial_state"]["yaw_rate"] = 3.0
     response = client.post("/v1/batch", json={"scenarios": [good, bad, inadmissible, good]})
@@ -238,11 +261,14 @@ def test_custom_vehicle_needs_all_fields(client):
     assert response.status_code == 422 and "vehicle.r_turn" in fields
 
 
-@pytest.mark.parametrize(("points", "field", "kind"), [
-    ([], "obstacles[0].shape.points", "too_short"),
-    ([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]], "obstacles[0].shape.points", "invalid_geometry_error"),
-    ([[0.0, 0.0], [2.0, 2.0], [2.0, 0.0], [0.0, 2.0]], "obstacles[0].shape.points", "invalid_geometry_error"),
-])
+@pytest.mark.parametrize(
+    ("points", "field", "kind"),
+    [
+        ([], "obstacles[0].shape.points", "too_short"),
+        ([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]], "obstacles[0].shape.points", "invalid_geometry_error"),
+        ([[0.0, 0.0], [2.0, 2.0], [2.0, 0.0], [0.0, 2.0]], "obstacles[0].shape.points", "invalid_geometry_error"),
+    ],
+)
 def test_empty_and_degenerate_polygons(client, points, field, kind):
     document = library_document()
     document["obstacles"] = [{"id": "wall", "shape": {"type": "polygon", "points": points}}]
@@ -259,8 +285,10 @@ def test_empty_drivable_area(client):
 
 def test_non_monotone_obstacle_times(client):
     document = library_document()
-    document["obstacles"][0]["states"] = [{"t": 0.0, "x": 25.0, "y": 0.0, "psi": 0.0},
-                                          {"t": 0.0, "x": 26.0, "y": 0.0, "psi": 0.0}]
+    document["obstacles"][0]["states"] = [
+        {"t": 0.0, "x": 25.0, "y": 0.0, "psi": 0.0},
+        {"t": 0.0, "x": 26.0, "y": 0.0, "psi": 0.0},
+    ]
     item = error_of(client.post("/v1/fail-safe", json=document))
     assert item["field"] == "obstacles[0].states[1].t" and item["type"] == "time_order_error"
     assert "strictly increasing" in item["msg"] and item["value"] == 0.0
@@ -398,7 +426,6 @@ def test_worker_pool_timeout_and_crash_recovery():
     asyncio.run(scenario())
 
 
-
 def test_validation_is_skipped_when_the_budget_left_cannot_cover_it():
     """A request that queued for (almost) all of its budget is planned without the ST validation, and says so;
     with its budget intact it is validated."""
@@ -408,24 +435,28 @@ def test_validation_is_skipped_when_the_budget_left_cannot_cover_it():
 
     document, settings = library_document(), Settings(workers=1)
     options = {"budget_ms": 50.0}
-    late = tasks.plan_task(document, options, settings, deadline=time.monotonic() + 0.001,
-                           submitted=time.monotonic() - 0.049)
+    late = tasks.plan_task(
+        document, options, settings, deadline=time.monotonic() + 0.001, submitted=time.monotonic() - 0.049
+    )
     body = json.loads(late.value)
     assert late.failure is None and body["validation"]["skipped"] == "budget"
     assert body["validation"]["passed"] is None and "not validated" in body["validation"]["reason"]
     assert body["status"] == "collision_free" and body["trajectory"]["t"]
-    in_time = json.loads(tasks.plan_task(document, {"budget_ms": 2000.0}, settings,
-                                         deadline=time.monotonic() + 2.0).value)
+    in_time = json.loads(
+        tasks.plan_task(document, {"budget_ms": 2000.0}, settings, deadline=time.monotonic() + 2.0).value
+    )
     assert in_time["validation"]["passed"] is True and "skipped" not in in_time["validation"]
-    off = json.loads(tasks.plan_task(document, {"budget_ms": 50.0, "validate": False}, settings,
-                                     deadline=time.monotonic()).value)
+    off = json.loads(
+        tasks.plan_task(document, {"budget_ms": 50.0, "validate": False}, settings, deadline=time.monotonic()).value
+    )
     assert off["validation"] is None  # not asked for: nothing to report
 
 
 def test_batch_items_are_spliced_as_valid_json(client):
     good = {**library_document(), "options": {"budget_ms": 60000.0}}
-    response = client.post("/v1/batch", json={"scenarios": [good, {**good, "initial_state": {
-        **good["initial_state"], "yaw_rate": 5.0}}]})
+    response = client.post(
+        "/v1/batch", json={"scenarios": [good, {**good, "initial_state": {**good["initial_state"], "yaw_rate": 5.0}}]}
+    )
     assert response.status_code == 200 and response.headers["content-type"] == "application/json"
     results = response.json()["results"]
     assert [item["index"] for item in results] == [0, 1] and results[0]["ok"] and not results[1]["ok"]

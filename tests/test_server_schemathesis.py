@@ -68,8 +68,14 @@ def test_openapi_contract(server, mode):
     calls = {"n": 0, "statuses": {}}
 
     @seed(SEED)
-    @settings(max_examples=EXAMPLES[mode], deadline=None, database=None, derandomize=False,
-              suppress_health_check=list(HealthCheck), print_blob=True)
+    @settings(
+        max_examples=EXAMPLES[mode],
+        deadline=None,
+        database=None,
+        derandomize=False,
+        suppress_health_check=list(HealthCheck),
+        print_blob=True,
+    )
     @given(case=schema.as_strategy(generation_mode=mode))
     def run(case):
         response = case.call(session=session, timeout=60)

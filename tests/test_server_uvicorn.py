@@ -68,5 +68,10 @@ def test_every_library_scenario_matches_failsafe_plan(server, tmp_path):
             assert answer["status"] == expected["status"], path.stem
             assert answer["primitives"] == expected["primitives"], path.stem
             for column in ("t", "x", "y", "psi", "v", "yaw_rate"):
-                np.testing.assert_allclose(answer["trajectory"][column], expected["trajectory"][column],
-                                           rtol=0, atol=1e-9, err_msg=f"{path.stem} {column}")
+                np.testing.assert_allclose(
+                    answer["trajectory"][column],
+                    expected["trajectory"][column],
+                    rtol=0,
+                    atol=1e-9,
+                    err_msg=f"{path.stem} {column}",
+                )

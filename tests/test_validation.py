@@ -27,8 +27,13 @@ G = 9.81
 
 
 def _open_scenario(start: State, vehicle: VehicleParams = BMW, obstacles=()) -> Scenario:
-    return Scenario(name="open", vehicle=vehicle, initial_state=start, obstacles=tuple(obstacles),
-                    vehicle_preset="bmw_320i" if vehicle == BMW else None)
+    return Scenario(
+        name="open",
+        vehicle=vehicle,
+        initial_state=start,
+        obstacles=tuple(obstacles),
+        vehicle_preset="bmw_320i" if vehicle == BMW else None,
+    )
 
 
 def _trajectory(primitive, dt: float = 0.05) -> np.ndarray:
@@ -43,8 +48,15 @@ def test_st_reproduces_vehiclemodels_example_numbers():
     """vehiclemodels' unit test (test_zeroInitialVelocity): from rest, 1 s of constant inputs, odeint."""
     p = commonroad_vehicle("bmw_320i")
     accelerate = simulate_st([0, 0, 0, 0, 0, 0, 0], [0.15, 0.63 * G], 1.0, p)
-    expected = [3.0731976046859715, 0.2869835398304389, 0.15, 6.1802999999999999, 0.1097747074946325,
-                0.3248268063223301, 0.0697547542798040]
+    expected = [
+        3.0731976046859715,
+        0.2869835398304389,
+        0.15,
+        6.1802999999999999,
+        0.1097747074946325,
+        0.3248268063223301,
+        0.0697547542798040,
+    ]
     assert np.allclose(accelerate, expected, atol=5e-5)
     decelerate = simulate_st([0, 0, 0, 0, 0, 0, 0], [0.0, -0.7 * G], 1.0, p)  # the bare model drives backwards
     assert np.allclose(decelerate, [-3.4335, 0, 0, -6.867, 0, 0, 0], atol=1e-9)
@@ -55,8 +67,9 @@ def test_st_integration_matches_scipy_at_speed():
     p = commonroad_vehicle("bmw_320i")
     x0 = [0.0, 0.0, 0.02, 15.0, 0.1, 0.12, 0.0]
     u = [0.1, -5.0]
-    reference = solve_ivp(lambda t, x: st_dynamics(x, u, p), (0.0, 1.5), x0, method="LSODA",
-                          rtol=1e-11, atol=1e-11).y[:, -1]
+    reference = solve_ivp(lambda t, x: st_dynamics(x, u, p), (0.0, 1.5), x0, method="LSODA", rtol=1e-11, atol=1e-11).y[
+        :, -1
+    ]
     ours = simulate_st(x0, u, 1.5, p, step=0.01)
     assert np.allclose(ours, reference, atol=2e-6)
 
@@ -64,9 +77,17 @@ def test_st_integration_matches_scipy_at_speed():
 def _st_inputs_across_the_space(rng, count: int):
     """States and inputs over the whole ST input space: both branches (|v| < 0.1 m/s kinematic), reversing,
     steering angles and rates beyond the limits, accelerations beyond a_max and at the speed limits."""
-    x = np.column_stack([rng.uniform(-50, 50, count), rng.uniform(-50, 50, count), rng.uniform(-1.2, 1.2, count),
-                         rng.choice([rng.uniform(-14, 52, count), rng.uniform(-0.1, 0.1, count)], axis=0),
-                         rng.uniform(-4, 4, count), rng.uniform(-2, 2, count), rng.uniform(-0.5, 0.5, count)])
+    x = np.column_stack(
+        [
+            rng.uniform(-50, 50, count),
+            rng.uniform(-50, 50, count),
+            rng.uniform(-1.2, 1.2, count),
+            rng.choice([rng.uniform(-14, 52, count), rng.uniform(-0.1, 0.1, count)], axis=0),
+            rng.uniform(-4, 4, count),
+            rng.uniform(-2, 2, count),
+            rng.uniform(-0.5, 0.5, count),
+        ]
+    )
     x[:8, 3] = [0.0, 0.1, -0.1, 0.0999, 7.319, 50.8, -13.9, 60.0]  # the branch switch, v_switch, the limits
     x[:4, 2] = [1.066, -1.066, 1.2, -1.2]
     u = np.column_stack([rng.uniform(-0.6, 0.6, count), rng.uniform(-15, 15, count)])
@@ -128,8 +149,9 @@ def test_straight_braking_is_tracked_exactly():
     assert report.peak_acceleration == pytest.approx(BMW.a_max, rel=1e-6)
     # the shortcut for straight plans is what integrating the ST model gives: no lateral motion at all
     t_end = primitive.t_stop - 1e-3
-    integrated = simulate_st([0.0, 0.0, 0.0, 20.0, 0.3, 0.0, 0.0], [0.0, -BMW.a_max], t_end,
-                             commonroad_vehicle("bmw_320i"))
+    integrated = simulate_st(
+        [0.0, 0.0, 0.0, 20.0, 0.3, 0.0, 0.0], [0.0, -BMW.a_max], t_end, commonroad_vehicle("bmw_320i")
+    )
     planned = primitive.state_at(t_end)
     assert np.allclose(integrated[[0, 1, 3, 4]], [planned.x, planned.y, planned.v, planned.psi], atol=1e-9)
     assert integrated[2] == 0.0 and integrated[5] == 0.0 and integrated[6] == 0.0
@@ -236,8 +258,9 @@ def test_custom_vehicle_needs_st_parameters():
     primitive = extended_primitive(start, custom, -1.0, 1)
     with pytest.raises(ValidationError, match="no ST parameters for a custom vehicle"):
         validate_trajectory(_open_scenario(start, vehicle=custom), _trajectory(primitive))
-    report = validate_trajectory(_open_scenario(start, vehicle=custom), _trajectory(primitive),
-                                 st_parameters=commonroad_vehicle("bmw_320i"))
+    report = validate_trajectory(
+        _open_scenario(start, vehicle=custom), _trajectory(primitive), st_parameters=commonroad_vehicle("bmw_320i")
+    )
     assert report.passed
     result = plan(_open_scenario(start, vehicle=custom), budget_ms=500)
     assert result.validation["passed"] is None and "no ST parameters" in result.validation["reason"]
@@ -265,8 +288,10 @@ def test_planner_reports_validation_and_can_switch_it_off():
     assert plan(scenario, budget_ms=200, validate=False).validation is None
 
 
-@pytest.mark.parametrize(("v", "kappa", "accel"), [(15.0, 0.02, 0.0), (20.0, 0.01, -5.0), (8.0, 0.1, -2.0),
-                                                   (25.0, 0.005, -9.8), (12.0, -0.05, -7.0)])
+@pytest.mark.parametrize(
+    ("v", "kappa", "accel"),
+    [(15.0, 0.02, 0.0), (20.0, 0.01, -5.0), (8.0, 0.1, -2.0), (25.0, 0.005, -9.8), (12.0, -0.05, -7.0)],
+)
 def test_steady_state_steering_makes_the_st_model_drive_the_curve(v, kappa, accel):
     """With the feed-forward steering angle, some slip angle keeps yaw rate v kappa and slip constant."""
     from scipy.optimize import brentq
