@@ -3,6 +3,8 @@
 Imports point one way: ``planner`` uses ``primitives`` and ``scenarios``; ``server`` uses ``planner``.
 """
 
+from primitives import FailsafeError  # the project's one error root, re-exported
+
 from .api import plan
 from .collision import CollisionReport, CollisionWorld, check_trajectories
 from .options import ActionSet, CostWeights, PlanOptions, PlanOptionsError
@@ -10,6 +12,7 @@ from .result import Budget, Contact, PlanResult, PlanStatus, PrimitiveStep, Term
 from .tree import TreePlanner
 
 __all__ = [
+    "FailsafeError",
     "ActionSet",
     "Budget",
     "CollisionReport",

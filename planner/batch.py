@@ -40,6 +40,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from primitives import FailsafeError
 from scenarios import Scenario
 
 from .batch_backends import SchedulerError, WorkerStartupError, run_dask, run_local
@@ -69,11 +70,11 @@ __all__ = [
 ]
 
 
-class BatchConfigError(ValueError):
+class BatchConfigError(FailsafeError):
     """A batch setting is out of range; the message names the setting."""
 
 
-class BatchInputError(ValueError):
+class BatchInputError(FailsafeError):
     """A batch input cannot be used: a missing path, a folder without scenarios, a duplicate name."""
 
 

@@ -16,11 +16,13 @@ import os
 from pathlib import Path
 from typing import Any
 
+from primitives import FailsafeError
+
 RESULTS_NAME = "results.jsonl"
 CONFIG_NAME = "batch-config.json"
 
 
-class ResultsFileError(ValueError):
+class ResultsFileError(FailsafeError):
     """``results.jsonl`` or ``batch-config.json`` cannot be used (damaged, or written with other options)."""
 
 

@@ -163,6 +163,8 @@ import fcl
 import numpy as np
 import shapely
 
+from primitives import FailsafeError
+
 from . import _collision_kernels as kernels
 
 CONTACT_TOLERANCE = 1e-5
@@ -180,7 +182,7 @@ MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into 
 _ROAD = -1  # obstacle index of the road-boundary pseudo obstacle
 
 
-class CollisionInputError(ValueError):
+class CollisionInputError(FailsafeError):
     """Bad input to the collision checker (shapes, NaN, times); the message names the argument and value."""
 
 

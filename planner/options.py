@@ -6,8 +6,10 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from primitives import FailsafeError
 
-class PlanOptionsError(ValueError):
+
+class PlanOptionsError(FailsafeError):
     """A planner option is out of range; the message names the option, the limit and the value."""
 
 

@@ -52,7 +52,7 @@ from vehiclemodels.utils.steering_constraints import steering_constraints
 from vehiclemodels.utils.vehicle_dynamics_ks_cog import vehicle_dynamics_ks_cog
 from vehiclemodels.vehicle_dynamics_st import vehicle_dynamics_st
 
-from primitives import VehicleParams
+from primitives import FailsafeError, VehicleParams
 
 GRAVITY = 9.81  # [m/s^2], as in vehiclemodels
 ACCELERATION_WINDOW = 0.2  # [s] sliding mean over which the combined acceleration is compared with mu g
@@ -63,7 +63,7 @@ _COMMONROAD_VEHICLES = {
 }
 
 
-class ValidationError(ValueError):
+class ValidationError(FailsafeError):
     """Validation cannot run (no ST parameters for a custom vehicle, a malformed trajectory)."""
 
 

@@ -7,7 +7,14 @@ Units: m, s, rad, m/s, m/s^2, rad/s.
 from .basic import basic_primitive, basic_stop_states, basic_trajectories
 from .braking_area import BrakingArea, braking_area
 from .ctra import ctra_stop_states, ctra_trajectories
-from .errors import InadmissibleStartError, InvalidParameterError, InvalidStateError, PrimitiveError
+from .errors import (
+    FailsafeError,
+    InadmissibleStartError,
+    InvalidParameterError,
+    InvalidStateError,
+    MissingExtraError,
+    PrimitiveError,
+)
 from .extended import (
     LIMIT_TOLERANCE,
     MIN_SPEED,
@@ -29,9 +36,11 @@ __all__ = [
     "PRESET_NAMES",
     "BrakingArea",
     "ExtendedActions",
+    "FailsafeError",
     "InadmissibleStartError",
     "InvalidParameterError",
     "InvalidStateError",
+    "MissingExtraError",
     "Primitive",
     "PrimitiveError",
     "State",

@@ -1,15 +1,87 @@
-"""Error types of the primitives package.
+"""The project's one error root, and the error types of the primitives package.
 
-Every error is a ``ValueError`` subclass, so callers that only know ``ValueError`` still catch it.
-Messages name the field, the limit and the value.
+:class:`FailsafeError` is the root of every error the project raises for bad input (primitives, scenarios,
+planner options, collision and validation input, batch settings). It is a ``ValueError`` subclass, so callers
+that only know ``ValueError`` still catch it. It lives here because ``primitives`` is the bottom of the import
+graph (``server``/CLI -> ``planner`` -> {``primitives``, ``scenarios``}); every package re-exports it.
+Messages name the field, the limit and the value; the same three are attributes, so the CLI and the server
+build their messages and 422 bodies from them instead of parsing the text.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 
-class PrimitiveError(ValueError):
+class FailsafeError(ValueError):
+    """Root of every error the project raises for bad input.
+
+    Parameters
+    ----------
+    message : str
+        The whole human-readable message; by convention it starts with the field path.
+    field : str, optional
+        Dotted path of the offending value (``obstacles[2].shape.radius``, ``options.budget_ms``); ``""`` for
+        the whole input.
+    limit : object, optional
+        The limit that was violated (a number, a range text such as ``"> 0"``, a list of allowed names), or
+        None when the error is not about a limit (a missing field, a malformed file).
+    value : object, optional
+        The offending value, or None.
+
+    Attributes
+    ----------
+    field, limit, value
+        As given.
+    """
+
+    def __init__(self, message: str, *, field: str = "", limit: Any = None, value: Any = None) -> None:
+        super().__init__(message)
+        self.field = field
+        self.limit = limit
+        self.value = value
+
+    @property
+    def path(self) -> str:
+        """The field path (an alias of :attr:`field`)."""
+        return self.field
+
+    def under(self, prefix: str) -> FailsafeError:
+        """Return the same kind of error with ``prefix`` prepended to the field path and the message.
+
+        The code that builds a nested value (``obstacles[2].shape``) only knows the inner field names of
+        what it calls; it re-raises with the full path so that the message points into the input.
+        """
+        if not prefix:
+            return self
+        field = f"{prefix}.{self.field}" if self.field else prefix
+        message = str(self)
+        if self.field and message.startswith(self.field):
+            message = field + message[len(self.field) :]
+        else:
+            message = f"{prefix}: {message}"
+        error = type(self).__new__(type(self))
+        FailsafeError.__init__(error, message, field=field, limit=self.limit, value=self.value)
+        return error
+
+
+class MissingExtraError(FailsafeError):
+    """A feature needs an optional extra that is not installed; ``field`` names the feature, ``limit`` the
+    extra (``pip install 'failsafe[<extra>]'``)."""
+
+    def __init__(self, feature: str, extra: str, module: str) -> None:
+        super().__init__(
+            f"{feature} needs the optional extra {extra!r} (module {module!r} is not installed): "
+            f"pip install 'failsafe[{extra}]'",
+            field=feature,
+            limit=extra,
+            value=module,
+        )
+        self.extra = extra
+
+
+class PrimitiveError(FailsafeError):
     """Root of all errors raised for bad input to the braking models."""
 
 

@@ -8,6 +8,8 @@ the policy for vehicles behind the ego (:mod:`scenarios.followers`); a hand-made
 Imports point one way: scenarios may use :mod:`primitives`, never ``planner`` or ``server``.
 """
 
+from primitives import FailsafeError  # the project's one error root, re-exported
+
 from .errors import ScenarioError
 from .followers import FollowerPolicy, excluded_ids, follower_ids
 from .generator import generate_scenarios
@@ -16,6 +18,7 @@ from .library import library_paths, load_library
 from .model import Circle, Obstacle, ObstacleState, Polygon, Rectangle, Road, Scenario
 
 __all__ = [
+    "FailsafeError",
     "Circle",
     "FollowerPolicy",
     "Obstacle",

@@ -1,41 +1,34 @@
 """Error types of the scenarios package.
 
-Every error is a ``ValueError`` subclass rooted at :class:`ScenarioError`, so callers that only know
-``ValueError`` still catch it.  Messages start with the field path (``obstacles[2].shape.radius``), then say
-the limit and the offending value, e.g. ``obstacles[2].shape.radius must be > 0 m, got -1.0``.
+Every error is rooted at :class:`ScenarioError`, a subclass of the project's root
+:class:`~primitives.FailsafeError` (a ``ValueError``).  Messages start with the field path
+(``obstacles[2].shape.radius``), then say the limit and the offending value, e.g.
+``obstacles[2].shape.radius must be > 0 m, got -1.0``.
 """
 
 from __future__ import annotations
 
+from typing import Any
 
-class ScenarioError(ValueError):
+from primitives.errors import FailsafeError
+
+
+class ScenarioError(FailsafeError):
     """Root of all errors raised for bad scenario data (files, dicts or dataclass arguments).
 
-    Attributes
+    Parameters
     ----------
-    path : str
-        Field path of the offending value (``""`` for the whole document), e.g. ``obstacles[2].shape.radius``.
+    message : str
+        The message, starting with the field path.
+    path : str, optional
+        Field path of the offending value (``""`` for the whole document), e.g. ``obstacles[2].shape.radius``;
+        stored as :attr:`~primitives.FailsafeError.field`.
+    limit, value : object, optional
+        The violated limit and the offending value (see :class:`~primitives.FailsafeError`).
     """
 
-    def __init__(self, message: str, path: str = "") -> None:
-        super().__init__(message)
-        self.path = path
-
-    def under(self, prefix: str) -> ScenarioError:
-        """Return the same kind of error with ``prefix`` prepended to the path and the message.
-
-        The dataclasses only know their own field names (``radius``); the code that builds a nested value
-        (``obstacles[2].shape``) re-raises with the full path so the message points into the file.
-        """
-        if not prefix:
-            return self
-        path = f"{prefix}.{self.path}" if self.path else prefix
-        message = str(self)
-        if self.path and message.startswith(self.path):
-            message = path + message[len(self.path) :]
-        else:
-            message = f"{prefix}: {message}"
-        return type(self)(message, path)
+    def __init__(self, message: str, path: str = "", *, limit: Any = None, value: Any = None) -> None:
+        super().__init__(message, field=path, limit=limit, value=value)
 
 
 class MissingFieldError(ScenarioError):
