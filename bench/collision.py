@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.collision [--repeats 15] [--dc-python /tmp/cr_dc_venv/bin/python] [--baseline REV]
 
-Scenes: 50 moving cars on a 4-lane highway (seeded), and the largest shared CommonRoad scenario
+Scenes: 50 moving cars on a 4-lane highway (seeded), and the largest CommonRoad scenario of data/commonroad
 USA_US101-23_1_T-1 (57 obstacles) through ``scenarios.load_scenario``.  Trajectories: 1000 seeded
 constant-acceleration / constant-yaw-rate fans from the ego start, 30 samples at 0.1 s.
 
@@ -49,7 +49,7 @@ from scenarios.model import Obstacle, ObstacleState, Rectangle
 LIBRARY = Path(__file__).resolve().parents[1] / "scenarios/library"
 PLANNER_ROWS = (("narrow-street-parked-cars", None), ("highway-debris-swerve", 150))  # (scenario, samples)
 
-US101 = Path(__file__).resolve().parents[2] / "shared/scenarios/commonroad/USA_US101-23_1_T-1.xml"
+US101 = Path(__file__).resolve().parents[1] / "data" / "commonroad" / "USA_US101-23_1_T-1.xml"
 EGO_SIZE = (4.508, 1.61)  # [m], bmw_320i
 DT, SAMPLES, TRAJECTORIES = 0.1, 30, 1000
 

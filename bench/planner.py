@@ -1,6 +1,6 @@
 """Planner benchmark: the tree search against its baselines on three scenario sets.
 
-Sets: the scenario library, a seeded generated set (default 500) and the shared CommonRoad scenarios.
+Sets: the scenario library, a seeded generated set (default 500) and the CommonRoad scenarios of data/commonroad.
 Planners, all in the same run:
   tree       the tree search, default options, 100 ms budget
   straight   straight full braking only (b = -1, no concatenation)
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-SHARED_COMMONROAD = Path(__file__).resolve().parents[1].parent / "shared" / "scenarios" / "commonroad"
+COMMONROAD_DIR = Path(__file__).resolve().parents[1] / "data" / "commonroad"
 BUDGET_MS = 100.0
 FINE_ACTIONS = {
     "b_values": (-1.0, -0.975, -0.95, -0.9, -0.85, -0.8, -0.7, -0.6, -0.5, -0.4, -0.3, -0.2),
@@ -62,8 +62,7 @@ def _load_sets(generated: int):
     from scenarios import generate_scenarios, load_library, load_scenario
 
     sets = {"library": list(load_library().values()), "generated": generate_scenarios(seed=2026, count=generated)}
-    if SHARED_COMMONROAD.is_dir():
-        sets["commonroad"] = [load_scenario(p) for p in sorted(SHARED_COMMONROAD.glob("*.xml"))]
+    sets["commonroad"] = [load_scenario(p) for p in sorted(COMMONROAD_DIR.glob("*.xml"))]
     return sets
 
 

@@ -12,7 +12,7 @@ import reference_models as rm
 
 from primitives import State, VehicleParams
 
-GOLDEN_PATH = Path(__file__).resolve().parents[2] / "shared" / "design" / "golden-primitives.json"
+GOLDEN_PATH = Path(__file__).resolve().parent / "data" / "golden-primitives.json"
 GOLDEN_PARAMS = {"a_max": 10.0, "r_turn": 12.5, "wheelbase": 2.578}
 GOLDEN_PSI0 = 0.3
 
@@ -34,8 +34,8 @@ class Case:
 
 
 def load_golden():
-    """The shared golden cases; empty (their tests are then skipped as empty) without ../shared beside the repo."""
-    return json.loads(GOLDEN_PATH.read_text())["cases"] if GOLDEN_PATH.is_file() else []
+    """The golden cases of the design card (a copy in tests/data)."""
+    return json.loads(GOLDEN_PATH.read_text())["cases"]
 
 
 def golden_case(entry) -> Case:

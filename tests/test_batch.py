@@ -26,8 +26,7 @@ from planner.batch_report import summarize
 from scenarios import generate_scenarios, library_paths, save_scenario
 
 LIBRARY_DIR = library_paths()[0].parent
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "scenarios" / "commonroad"
-needs_shared = pytest.mark.skipif(not SHARED.is_dir(), reason=f"shared CommonRoad folder {SHARED} is absent")
+COMMONROAD_DIR = Path(__file__).resolve().parents[1] / "data" / "commonroad"
 FAST = {"max_expansions": 50}  # short plans: the tests check the batch machinery, not the planner
 FAST_CONFIG = BatchConfig(workers=2, budget_ms=50.0, plan_options=FAST)
 
@@ -38,7 +37,7 @@ def _jsonl_ids(out_dir: Path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def big_batch(tmp_path_factory):
-    """The library, the shared CommonRoad files (when present) and a folder with a broken file, in one run."""
+    """The library, the CommonRoad files of data/commonroad and a folder with a broken file, in one run."""
     broken = tmp_path_factory.mktemp("broken")
     (broken / "broken.json").write_text('{"format_version": 1, "name": "broken", "vehicle": ')
     (broken / "bad-field.json").write_text(
@@ -51,7 +50,7 @@ def big_batch(tmp_path_factory):
             }
         )
     )
-    inputs = [LIBRARY_DIR, broken] + ([SHARED] if SHARED.is_dir() else [])
+    inputs = [LIBRARY_DIR, broken, COMMONROAD_DIR]
     out = tmp_path_factory.mktemp("big") / "out"
     return evaluate(inputs, FAST_CONFIG, out_dir=out), broken, out
 
@@ -60,8 +59,7 @@ def test_library_and_commonroad_one_row_per_scenario(big_batch):
     results, broken, out = big_batch
     expected = [str(p.resolve()) for p in library_paths()]
     expected += sorted(str(p.resolve()) for p in broken.glob("*.json"))
-    if SHARED.is_dir():
-        expected += [str(p.resolve()) for p in sorted(SHARED.glob("*.xml"))]
+    expected += [str(p.resolve()) for p in sorted(COMMONROAD_DIR.glob("*.xml"))]
     assert [row.id for row in results.rows] == expected  # input order, folders sorted
     assert sorted(_jsonl_ids(out)) == sorted(expected)  # streamed: every scenario exactly once
     good = [row for row in results.rows if Path(row.id).parent != broken.resolve()]
@@ -77,11 +75,10 @@ def test_library_and_commonroad_one_row_per_scenario(big_batch):
     assert results.summary.count == len(expected) and results.summary.errors == 2
 
 
-@needs_shared
 def test_commonroad_rows_are_classed_and_planned(big_batch):
     results, _, _ = big_batch
     commonroad = [row for row in results.rows if row.scenario_class == "commonroad"]
-    assert len(commonroad) == len(list(SHARED.glob("*.xml"))) > 0
+    assert len(commonroad) == len(list(COMMONROAD_DIR.glob("*.xml"))) > 0
     assert all(not row.is_error for row in commonroad)
 
 

@@ -312,9 +312,7 @@ def test_plan_cli_rejects_a_bad_file_in_one_line(tmp_path):
 
 
 def test_commonroad_scenario_plans(tmp_path):
-    folder = Path(__file__).resolve().parents[1].parent / "shared" / "scenarios" / "commonroad"
-    if not folder.is_dir():
-        pytest.skip("shared CommonRoad scenarios not present")
+    folder = Path(__file__).resolve().parents[1] / "data" / "commonroad"
     scenario = load_scenario(folder / "ZAM_Tutorial-1_1_T-1.xml")
     result = plan(scenario, budget_ms=500)
     assert result.status in (PlanStatus.COLLISION_FREE, PlanStatus.IMPACT_MINIMIZED)

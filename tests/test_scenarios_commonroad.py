@@ -1,4 +1,4 @@
-"""CommonRoad XML import: every shared scenario file loads; 2018b files load; the yaw-rate reader quirk is handled."""
+"""CommonRoad XML import: every file of data/commonroad loads; 2018b files load; the yaw-rate quirk is handled."""
 
 from __future__ import annotations
 
@@ -14,11 +14,8 @@ from scenarios import Circle, Rectangle, load_scenario, scenario_from_dict, scen
 from scenarios.commonroad import load_commonroad
 from scenarios.errors import FileFormatError, InvalidValueError
 
-pytest.importorskip("commonroad")
-
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "scenarios" / "commonroad"
-SHARED_FILES = sorted(SHARED.glob("*.xml")) if SHARED.is_dir() else []
-needs_shared = pytest.mark.skipif(not SHARED.is_dir(), reason=f"shared CommonRoad folder {SHARED} is absent")
+COMMONROAD_DIR = Path(__file__).resolve().parents[1] / "data" / "commonroad"
+COMMONROAD_FILES = sorted(COMMONROAD_DIR.glob("*.xml"))
 
 # A hand-written file in the 2018b format (obstacles as <obstacle> with <role>), with a yaw rate but no
 # acceleration in the planning problem's initial state: the case where commonroad-io reports yaw_rate = 0.
@@ -62,14 +59,12 @@ OLD_FORMAT_XML = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
-@needs_shared
-def test_all_22_shared_files_are_there():
-    assert len(SHARED_FILES) == 22
+def test_all_22_commonroad_files_are_there():
+    assert len(COMMONROAD_FILES) == 22
 
 
-@needs_shared
-@pytest.mark.parametrize("path", SHARED_FILES, ids=lambda p: p.stem)
-def test_shared_commonroad_file_loads(path):
+@pytest.mark.parametrize("path", COMMONROAD_FILES, ids=lambda p: p.stem)
+def test_commonroad_file_loads(path):
     started = time.perf_counter()
     scenario = load_scenario(path)
     elapsed = time.perf_counter() - started
@@ -77,11 +72,11 @@ def test_shared_commonroad_file_loads(path):
     assert scenario.source == f"commonroad:{path.name}"
     assert scenario.vehicle == VehicleParams.preset("bmw_320i")
     moving = [o for o in scenario.obstacles if not o.is_static]
-    assert moving, "every shared file has dynamic obstacles with trajectories"
+    assert moving, "every CommonRoad file has dynamic obstacles with trajectories"
     for obstacle in moving:
         times = np.array([s.t for s in obstacle.states])
         assert np.all(np.diff(times) > 0)
-        # dt = 0.1 s in all shared files: times are multiples of 0.1 s relative to the ego's start.
+        # dt = 0.1 s in all these files: times are multiples of 0.1 s relative to the ego's start.
         np.testing.assert_allclose(times * 10, np.round(times * 10), atol=1e-9)
     road = scenario.road.geometry
     assert road.area > 100.0 and road.is_valid
@@ -91,20 +86,18 @@ def test_shared_commonroad_file_loads(path):
     assert scenario_from_dict(scenario_to_dict(scenario)) == scenario
 
 
-@needs_shared
 def test_yaw_rate_is_read_from_the_xml_when_commonroad_io_drops_it():
     # USA_US101-4_1_T-1.xml, planning problem 458: <yawRate><exact>-0.007396</exact></yawRate> and no
     # <acceleration>, so commonroad-io reports 0.0.
-    scenario = load_scenario(SHARED / "USA_US101-4_1_T-1.xml")
+    scenario = load_scenario(COMMONROAD_DIR / "USA_US101-4_1_T-1.xml")
     assert scenario.initial_state.yaw_rate == -0.007396
     assert scenario.initial_state.v == 5.331
     assert scenario.initial_state.psi == -0.76501
-    assert load_scenario(SHARED / "USA_Lanker-1_3_T-1.xml").initial_state.yaw_rate == -0.002466
+    assert load_scenario(COMMONROAD_DIR / "USA_Lanker-1_3_T-1.xml").initial_state.yaw_rate == -0.002466
 
 
-@needs_shared
 def test_obstacle_times_are_relative_to_the_ego_start_and_shapes_kept():
-    scenario = load_scenario(SHARED / "ZAM_Tutorial-1_1_T-1.xml")
+    scenario = load_scenario(COMMONROAD_DIR / "ZAM_Tutorial-1_1_T-1.xml")
     (obstacle,) = scenario.obstacles
     assert isinstance(obstacle.shape, Rectangle)
     assert obstacle.states[0].t == 0.0 and obstacle.states[1].t == pytest.approx(0.1)
@@ -113,16 +106,14 @@ def test_obstacle_times_are_relative_to_the_ego_start_and_shapes_kept():
     assert obstacle.world_polygon_at(obstacle.states[-1].t + 0.05) is None
 
 
-@needs_shared
 def test_static_obstacle_is_static():
-    scenario = load_scenario(SHARED / "DEU_Test-1_1_T-1.xml")
+    scenario = load_scenario(COMMONROAD_DIR / "DEU_Test-1_1_T-1.xml")
     static = [o for o in scenario.obstacles if o.is_static]
     assert len(static) == 1 and len(static[0].states) == 1
 
 
-@needs_shared
 def test_ngsim_road_has_no_sliver_holes():
-    road = load_scenario(SHARED / "USA_US101-23_1_T-1.xml").road
+    road = load_scenario(COMMONROAD_DIR / "USA_US101-23_1_T-1.xml").road
     holes = [ring for rings in road.drivable_area for ring in rings[1:]]
     assert all(shapely.Polygon(ring).area >= 1.0 for ring in holes)
 
