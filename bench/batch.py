@@ -1,7 +1,7 @@
 """Batch throughput: generated scenarios on the local pool (1 and 2 workers) and on a Dask LocalCluster.
 
 ``--count`` scenarios of ``generate_scenarios(seed, count)`` (in memory, pickled to the workers), planned with
-the default options (100 ms budget) through :func:`planner.batch.evaluate`, rows streamed to a temporary
+the default options (100 ms budget) through :func:`evaluation.batch.evaluate`, rows streamed to a temporary
 ``results.jsonl`` as in a real run.  For each run: wall time (pool / cluster start-up included), scenarios per
 second, time to the first row (start-up), and the steady-state rate between the first and the last row.  An
 ``inline`` run (``run_item`` in a loop in this process, no pool) gives the work itself.  Reported:
@@ -29,8 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from planner.batch import BatchConfig, evaluate, make_items
-from planner.batch_work import run_item
+from evaluation.batch import BatchConfig, evaluate, make_items
+from evaluation.work import run_item
 from scenarios import generate_scenarios
 
 RUNS = {"local1": ("local", 1), "local2": ("local", 2), "dask2": ("dask", 2)}

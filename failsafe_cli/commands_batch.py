@@ -1,6 +1,6 @@
 """``failsafe batch PATH...``: evaluate the planner over many scenarios, with numbers and pictures.
 
-Runs :func:`planner.batch.evaluate` (local process pool by default, Dask with ``--backend dask``), shows a
+Runs :func:`evaluation.batch.evaluate` (local process pool by default, Dask with ``--backend dask``), shows a
 progress bar, prints the summary table and writes into ``--out DIR``: ``results.jsonl`` (streamed, one line
 per scenario), ``results.csv``, ``summary.md`` and ``plots/``:
 
@@ -23,8 +23,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from planner import Contact, PlanOptionsError, PlanResult, PlanStatus, PrimitiveStep, Termination
-from planner.batch import (
+from evaluation.batch import (
     BatchConfig,
     BatchConfigError,
     BatchInputError,
@@ -35,8 +34,9 @@ from planner.batch import (
     WorkerStartupError,
     evaluate,
 )
-from planner.batch_report import write_report
-from planner.batch_work import TRAJECTORY_COLUMNS
+from evaluation.report import write_report
+from evaluation.work import TRAJECTORY_COLUMNS
+from planner import Contact, PlanOptionsError, PlanResult, PlanStatus, PrimitiveStep, Termination
 
 from .app import app, fail
 

@@ -11,8 +11,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from failsafe_cli.main import app
-from planner.batch import (
+from evaluation.batch import (
     BatchConfig,
     BatchConfigError,
     BatchInputError,
@@ -22,7 +21,8 @@ from planner.batch import (
     load_rows,
     make_items,
 )
-from planner.batch_report import summarize
+from evaluation.report import summarize
+from failsafe_cli.main import app
 from scenarios import generate_scenarios, library_paths, save_scenario
 
 LIBRARY_DIR = library_paths()[0].parent

@@ -1,7 +1,7 @@
 """Worker crashes: a scenario whose worker dies (os._exit, SIGSEGV) becomes an error row and the others finish;
 one that crashes only once is re-run and keeps its real row.  No public input makes the planner crash a process,
 so the crash comes from a work function passed to ``evaluate`` (the documented ``work`` parameter), which then
-calls the normal :func:`planner.batch_work.run_item`; pools, processes and deaths are real."""
+calls the normal :func:`evaluation.work.run_item`; pools, processes and deaths are real."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from planner.batch import BatchConfig, evaluate
-from planner.batch_work import run_item
+from evaluation.batch import BatchConfig, evaluate
+from evaluation.work import run_item
 from scenarios import generate_scenarios, save_scenario
 
 FAST = {"max_expansions": 50}

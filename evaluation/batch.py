@@ -1,21 +1,21 @@
 """Batch evaluation: plan many scenarios on a local process pool or on Dask, stream rows, summarize.
 
->>> from planner.batch import BatchConfig, evaluate
+>>> from evaluation.batch import BatchConfig, evaluate
 >>> results = evaluate(["scenarios/library"], BatchConfig(workers=2, budget_ms=100), out_dir="out")
 >>> results.summary.success_rate, len(results.rows)
 
 Inputs are scenario files (``.json`` or CommonRoad ``.xml``), folders of them (searched recursively, files
 sorted by relative path; folders that hold a ``results.jsonl``, i.e. earlier batch outputs, and hidden folders
 are skipped), or in-memory :class:`scenarios.Scenario` objects.  Each becomes a
-:class:`~planner.batch_work.WorkItem` whose ``id`` is the resolved file path (the scenario name for an
+:class:`~evaluation.work.WorkItem` whose ``id`` is the resolved file path (the scenario name for an
 in-memory scenario); a file given twice is evaluated once.
 
 Files are loaded in the worker, so a file that fails to load is an error row like a planner exception; a
-worker that dies is an error row too (see :mod:`planner.batch_backends`).  With an output directory, every
+worker that dies is an error row too (see :mod:`evaluation.backends`).  With an output directory, every
 row is appended to ``DIR/results.jsonl`` as it completes (flushed and fsynced), and ``resume=True`` finishes
 a previous run in the same directory without redoing or duplicating a row (error rows count as done; rows of
 scenarios that are not among the inputs stay in the file but are not reported).  At the end ``DIR/summary.md`` and
-``DIR/results.csv`` are written (:mod:`planner.batch_report`); pictures are the CLI's job
+``DIR/results.csv`` are written (:mod:`evaluation.report`); pictures are the CLI's job
 (``failsafe batch``, :mod:`failsafe_cli.commands_batch`).
 
 Row fields (``results.jsonl``, :class:`BatchRow`): ``id``, ``index``, ``name``, ``source`` (file path or
@@ -40,14 +40,14 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from planner import PlanOptions
 from primitives import FailsafeError
 from scenarios import Scenario
 
-from .batch_backends import SchedulerError, WorkerStartupError, run_dask, run_local
-from .batch_report import BatchSummary, is_failure, summarize, write_report
-from .batch_store import CONFIG_NAME, RESULTS_NAME, ResultsFileError, ResultsStore
-from .batch_work import ERROR_STATUS, WorkItem, jsonable, run_item
-from .options import PlanOptions
+from .backends import SchedulerError, WorkerStartupError, run_dask, run_local
+from .report import BatchSummary, is_failure, summarize, write_report
+from .store import CONFIG_NAME, RESULTS_NAME, ResultsFileError, ResultsStore
+from .work import ERROR_STATUS, WorkItem, jsonable, run_item
 
 SCENARIO_SUFFIXES = (".json", ".xml")
 BACKENDS = ("local", "dask")
@@ -319,7 +319,7 @@ def evaluate(
         ``results.csv`` are written at the end.
     progress : True for a rich progress bar on stderr (throughput, ETA), or a callable
         ``progress(row, done, total)`` called in the parent after each row.
-    work : the per-scenario function (default :func:`planner.batch_work.run_item`); a module-level, picklable
+    work : the per-scenario function (default :func:`evaluation.work.run_item`); a module-level, picklable
         ``work(item, plan_options) -> row dict``, for custom evaluations and for tests.
 
     Raises
@@ -482,7 +482,7 @@ def _progress_reporter(progress, *, total: int, already: int):
 
 def load_rows(out_dir: str | Path) -> list[BatchRow]:
     """The rows of ``out_dir/results.jsonl`` in file order (a cut-off last line is ignored)."""
-    from .batch_store import read_rows
+    from .store import read_rows
 
     rows, _ = read_rows(Path(out_dir) / RESULTS_NAME)
     return [BatchRow.from_dict(row) for row in rows]

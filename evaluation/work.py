@@ -2,10 +2,10 @@
 
 :func:`run_item` never raises for a bad scenario: a file that fails to load or a planner exception becomes an
 *error row* (``status = "error"``, ``error = {"type", "message", "stage", "traceback"}``).  Only a dead worker
-process (segfault, ``os._exit``, the OOM killer) escapes it; the backends (:mod:`planner.batch_backends`) turn
+process (segfault, ``os._exit``, the OOM killer) escapes it; the backends (:mod:`evaluation.backends`) turn
 that into an error row too.
 
-A row is a plain JSON-ready dict (one line of ``results.jsonl``; see :class:`planner.batch.BatchRow` for the
+A row is a plain JSON-ready dict (one line of ``results.jsonl``; see :class:`evaluation.batch.BatchRow` for the
 fields).  Non-finite floats are written as ``null`` so every line is strict JSON.
 """
 
@@ -20,11 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from planner import PlanOptions, PlanResult, PlanStatus, plan
 from scenarios import Scenario, load_scenario
-
-from .api import plan
-from .options import PlanOptions
-from .result import PlanResult, PlanStatus
 
 ERROR_STATUS = "error"  # the row status of a scenario that could not be loaded or planned
 FAILURE_STATUSES = (PlanStatus.IMPACT_MINIMIZED.value, PlanStatus.NO_SOLUTION.value)

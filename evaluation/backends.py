@@ -1,7 +1,7 @@
 """Where batch work runs: a local process pool (default) or Dask distributed.
 
-Both backends call the same work function (:func:`planner.batch_work.run_item` unless a caller passes its own
-module-level function) on the same :class:`~planner.batch_work.WorkItem` objects and hand each row to
+Both backends call the same work function (:func:`evaluation.work.run_item` unless a caller passes its own
+module-level function) on the same :class:`~evaluation.work.WorkItem` objects and hand each row to
 ``on_row`` in the parent process as soon as it completes, in completion order.
 
 Worker crashes (segfault, ``os._exit``, the OOM killer: the process dies and no row comes back):
@@ -33,12 +33,17 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing.connection import wait as wait_for_handles
 from typing import Any
 
-from .batch_work import ERROR_STATUS, WorkItem, base_row, error_dict, run_item
+from .work import ERROR_STATUS, WorkItem, base_row, error_dict, run_item
 
 Work = Callable[[WorkItem, Any], dict[str, Any]]
 OnRow = Callable[[dict[str, Any]], None]
 
-_PRELOAD = ["planner", "scenarios", "primitives"]  # imported once in the forkserver, inherited by every worker
+_PRELOAD = [
+    "evaluation",
+    "planner",
+    "scenarios",
+    "primitives",
+]  # imported once in the forkserver, inherited by every worker
 
 
 class WorkerCrashed(RuntimeError):
