@@ -14,6 +14,7 @@ from .errors import (
     InvalidStateError,
     MissingExtraError,
     PrimitiveError,
+    import_extra,
 )
 from .extended import (
     LIMIT_TOLERANCE,
@@ -57,5 +58,6 @@ __all__ = [
     "extended_states",
     "extended_stop_states",
     "extended_trajectories",
+    "import_extra",
     "is_admissible",
 ]

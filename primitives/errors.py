@@ -81,6 +81,26 @@ class MissingExtraError(FailsafeError):
         self.extra = extra
 
 
+def import_extra(module: str, extra: str, feature: str) -> Any:
+    """Import and return ``module``, or raise :class:`MissingExtraError` naming the extra that installs it.
+
+    Parameters
+    ----------
+    module : str
+        The module to import (``"matplotlib.pyplot"``, ``"commonroad"``, ``"distributed"``).
+    extra : str
+        The optional extra of ``failsafe`` that installs it (``"plot"``, ``"commonroad"``, ``"dask"``).
+    feature : str
+        What needs it, for the message (``"--plot"``, ``"CommonRoad XML"``, ``"the Dask backend"``).
+    """
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingExtraError(feature, extra, module.partition(".")[0]) from None
+
+
 class PrimitiveError(FailsafeError):
     """Root of all errors raised for bad input to the braking models."""
 
