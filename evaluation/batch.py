@@ -35,7 +35,7 @@ import json
 import os
 import re
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -201,9 +201,6 @@ class BatchResults:
     out_dir: Path | None
     settings: dict[str, Any]
     scenarios: dict[str, Scenario] = field(default_factory=dict, repr=False)  # in-memory inputs by id
-
-    def by_id(self) -> dict[str, BatchRow]:
-        return {row.id: row for row in self.rows}
 
     @property
     def failures(self) -> list[BatchRow]:
@@ -486,7 +483,3 @@ def load_rows(out_dir: str | Path) -> list[BatchRow]:
 
     rows, _ = read_rows(Path(out_dir) / RESULTS_NAME)
     return [BatchRow.from_dict(row) for row in rows]
-
-
-def rows_as_dicts(rows: Sequence[BatchRow]) -> list[dict[str, Any]]:
-    return [row.to_dict() for row in rows]

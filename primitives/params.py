@@ -115,11 +115,6 @@ class VehicleParams:
         """Maximum curvature rate rho = steer_rate_max / wheelbase, [1/(m s)]."""
         return self.steer_rate_max / self.wheelbase
 
-    @property
-    def curvature_max(self) -> float:
-        """Maximum curvature 1 / r_turn, [1/m]."""
-        return 1.0 / self.r_turn
-
     @classmethod
     def preset(cls, name: str, **overrides: float) -> VehicleParams:
         """Return the preset ``name`` (see :data:`PRESET_NAMES`), with optional field overrides."""
