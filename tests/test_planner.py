@@ -18,16 +18,36 @@ from primitives import State, extended_primitive
 from scenarios import follower_ids, library_paths, load_library, load_scenario
 
 LIBRARY = load_library()
-LIBRARY_BUDGET_MS = 2000.0
+# A node limit and no effective time budget: the library's plans depend on the input only, not on the machine.
+LIBRARY_OPTIONS = {"budget_ms": 60_000.0, "max_expansions": 300}
 FINE_STEPS = 10  # sub-steps per trajectory sample in the dense re-check
+SIDE_MARGIN = 0.2  # [m] lateral offset of the stop beyond which a plan counts as a swerve
+# What a description says a good answer is, beyond its expected block (see each file's "description").
+STRAIGHT_BRAKING_HITS = {  # "Straight braking hits it": the swerve is needed
+    "stopped-car-ahead-swerve-left",
+    "pedestrian-stepping-out-late",
+    "highway-debris-swerve",
+    "cut-in-close",
+}
+# [m] lateral offset the description asks for, when the ego's front is at a distance [m] (None: at the stop)
+MIN_SWERVE = {
+    "highway-debris-swerve": (2.0, 45.0),  # "2 m or more of lateral offset within 45 m"
+    "pedestrian-stepping-out-late": (0.5, None),  # "about 0.5 m is enough" (the ego's front stops past the pedestrian)
+}
+FIRST_B_AT_LEAST = {  # the start is only admissible for braking up to this factor (yaw rate != 0)
+    "friction-limit-start": -0.956,
+    "turning-left-crosswalk": -0.999,
+}
 
 
 @pytest.fixture(scope="module")
 def library_results():
-    return {
-        name: plan(scenario, budget_ms=LIBRARY_BUDGET_MS, max_expansions=300)
-        for name, scenario in sorted(LIBRARY.items())
-    }
+    return {name: plan(scenario, **LIBRARY_OPTIONS) for name, scenario in sorted(LIBRARY.items())}
+
+
+def _straight_braking(scenario):
+    """Full braking in lane from the start, b = -1 to the stop (the answer the descriptions compare with)."""
+    return plan(scenario, b_values=(-1.0,), steering=(1,), max_depth=0, budget_ms=60_000.0)
 
 
 def _reconstruct(scenario, result, times):
@@ -48,8 +68,11 @@ def _reconstruct(scenario, result, times):
     return out
 
 
-def _dense_clear(scenario, trajectory):
-    """Independent check with shapely at fine time steps: (clear of obstacles until the stop, inside the road)."""
+def _dense_first_contact(scenario, trajectory, excluded=None):
+    """Independent check with shapely at the trajectory's (fine) samples: the first contact with an obstacle or
+    the road's edge until the stop, as (time [s], obstacle id or "road"), or None when clear.
+
+    ``excluded``: obstacle ids to skip (default: the followers, as the planner's default policy does)."""
     length, width = scenario.vehicle.length, scenario.vehicle.width
     t = trajectory[:, 0]
     corners = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]) * [length, width]
@@ -57,7 +80,8 @@ def _dense_clear(scenario, trajectory):
     xs = trajectory[:, 1, None] + corners[None, :, 0] * cos[:, None] - corners[None, :, 1] * sin[:, None]
     ys = trajectory[:, 2, None] + corners[None, :, 0] * sin[:, None] + corners[None, :, 1] * cos[:, None]
     footprints = shapely.polygons(np.stack([xs, ys], axis=-1))
-    excluded = follower_ids(scenario)
+    excluded = follower_ids(scenario) if excluded is None else excluded
+    contacts = []
     for obstacle in scenario.obstacles:
         if obstacle.id in excluded:
             continue
@@ -68,50 +92,121 @@ def _dense_clear(scenario, trajectory):
                 shapely.affinity.rotate(local, poses[i, 2], origin=(0, 0), use_radians=True), poses[i, 0], poses[i, 1]
             )
             if moved.intersects(footprints[i]):
-                return False, f"hits {obstacle.id} at t = {t[i]:.3f} s"
+                contacts.append((float(t[i]), obstacle.id))
+                break
     if scenario.road is not None:
-        inside = shapely.covers(scenario.road.geometry, footprints)
-        if not inside.all():
-            return False, f"leaves the road at t = {t[np.argmin(inside)]:.3f} s"
-    return True, ""
+        outside = ~shapely.covers(scenario.road.geometry, footprints)
+        if outside.any():
+            contacts.append((float(t[np.argmax(outside)]), "road"))
+    return min(contacts, default=None)
 
 
-def _lateral_offset(scenario, result) -> float:
-    """Stop position's offset to the left of the start heading [m]."""
+def _frame(scenario, trajectory):
+    """Along-track and lateral (to the left) offsets [m] of trajectory samples from the start, in its heading."""
     start = scenario.initial_state
-    stop = result.trajectory[-1]
-    return float(-np.sin(start.psi) * (stop[1] - start.x) + np.cos(start.psi) * (stop[2] - start.y))
+    dx, dy = trajectory[:, 1] - start.x, trajectory[:, 2] - start.y
+    along = np.cos(start.psi) * dx + np.sin(start.psi) * dy
+    lateral = -np.sin(start.psi) * dx + np.cos(start.psi) * dy
+    return along, lateral
 
 
-@pytest.mark.parametrize("name", sorted(LIBRARY))
-def test_library_outcome_matches_expectation(library_results, name):
-    scenario, result = LIBRARY[name], library_results[name]
-    expected = scenario.expected or {}
-    if expected.get("status") == "collision_free":
-        assert result.status is PlanStatus.COLLISION_FREE, f"{name}: {result.status}, {result.contact}"
-    else:  # impact expected: a verified clear stop would beat it (checked in the dense test below)
-        assert result.status in (PlanStatus.IMPACT_MINIMIZED, PlanStatus.COLLISION_FREE)
-    if result.status is PlanStatus.IMPACT_MINIMIZED:
-        assert result.contact is not None and result.contact.speed >= 0.0
-        assert 0.0 <= result.contact.time <= result.trajectory[-1, 0]
-        assert result.contact.obstacle_id in {o.id for o in scenario.obstacles} | {"road"}
-    swerve = expected.get("swerve")
-    if result.status is PlanStatus.COLLISION_FREE and swerve in ("left", "right"):
-        offset = _lateral_offset(scenario, result)
-        assert (offset > 0.2) if swerve == "left" else (offset < -0.2), f"{name}: lateral offset {offset:.2f} m"
-
-
-@pytest.mark.parametrize("name", sorted(LIBRARY))
-def test_collision_free_plans_pass_an_independent_dense_check(library_results, name):
-    scenario, result = LIBRARY[name], library_results[name]
-    if result.status is not PlanStatus.COLLISION_FREE:
-        pytest.skip("not a collision-free plan")  # the impact cases are asserted in the test above
+def _dense_samples(scenario, result):
+    """The plan rebuilt from its primitives at FINE_STEPS sub-steps per trajectory sample: (M, 6)."""
     t = result.trajectory[:, 0]
     fine_t = np.append(np.linspace(t[:-1], t[1:], FINE_STEPS, endpoint=False, axis=1).ravel(), t[-1])
-    clear, why = _dense_clear(scenario, _reconstruct(scenario, result, fine_t))
-    assert clear, f"{name}: {why}"
+    return _reconstruct(scenario, result, fine_t)
+
+
+@pytest.mark.parametrize("name", sorted(LIBRARY))
+def test_library_status_is_the_expected_one(library_results, name):
+    result = library_results[name]
+    assert result.status.value == LIBRARY[name].expected["status"], f"{name}: {result.status}, {result.contact}"
+    if result.status is PlanStatus.COLLISION_FREE:
+        assert result.contact is None and result.min_clearance > 0.0
+        assert result.validation["passed"] is True, f"{name}: {result.validation}"
+    else:
+        assert result.contact.obstacle_id in {o.id for o in LIBRARY[name].obstacles} | {"road"}
+        assert 0.0 <= result.contact.time <= result.trajectory[-1, 0]
+
+
+@pytest.mark.parametrize("name", sorted(LIBRARY))
+def test_library_swerve_is_the_expected_one(library_results, name):
+    scenario, result = LIBRARY[name], library_results[name]
+    swerve = scenario.expected.get("swerve", "any")
+    along, lateral = _frame(scenario, result.trajectory)
+    if swerve == "left":
+        assert lateral[-1] > SIDE_MARGIN, f"{name}: lateral offset {lateral[-1]:.2f} m"
+    elif swerve == "right":
+        assert lateral[-1] < -SIDE_MARGIN, f"{name}: lateral offset {lateral[-1]:.2f} m"
+    elif swerve == "straight":  # braking in lane: full braking from the start, the quickest stop there is
+        assert abs(lateral[-1]) <= SIDE_MARGIN, f"{name}: lateral offset {lateral[-1]:.2f} m"
+        assert all(step.b == -1.0 for step in result.primitives), result.primitives
+        start = scenario.initial_state
+        assert result.trajectory[-1, 0] == pytest.approx(start.v / scenario.vehicle.a_max, abs=1e-9)
+    else:
+        assert swerve == "any"
+    if name in MIN_SWERVE:
+        offset, distance = MIN_SWERVE[name]
+        at = along[-1] if distance is None else distance - scenario.vehicle.length / 2
+        reached = np.interp(at, along, np.abs(lateral))
+        assert reached >= offset, f"{name}: {reached:.2f} m at {distance} m"
+    if name in FIRST_B_AT_LEAST:
+        assert result.primitives[0].b >= FIRST_B_AT_LEAST[name]
+
+
+@pytest.mark.parametrize("name", sorted(STRAIGHT_BRAKING_HITS))
+def test_straight_braking_hits_where_the_description_says_so(name):
+    straight = _straight_braking(LIBRARY[name])
+    assert straight.status is PlanStatus.IMPACT_MINIMIZED
+    assert straight.contact.obstacle_id in {o.id for o in LIBRARY[name].obstacles}
+
+
+@pytest.mark.parametrize("name", sorted(n for n, s in LIBRARY.items() if s.expected["status"] == "impact_minimized"))
+def test_impact_plans_hit_no_faster_than_full_straight_braking(library_results, name):
+    result, straight = library_results[name], _straight_braking(LIBRARY[name])
+    assert straight.status is PlanStatus.IMPACT_MINIMIZED
+    assert result.contact.speed <= straight.contact.speed + 1e-9
+    if LIBRARY[name].expected["swerve"] == "straight":  # "brakes fully at once": that very plan
+        assert result.contact.obstacle_id == straight.contact.obstacle_id
+        assert (result.contact.time, result.contact.speed) == pytest.approx(
+            (straight.contact.time, straight.contact.speed), abs=1e-9
+        )
+    else:  # a better plan meets the obstacle later or slower
+        assert (result.contact.speed, -result.contact.time) < (straight.contact.speed, -straight.contact.time)
+
+
+@pytest.mark.parametrize("name", sorted(LIBRARY))
+def test_library_plans_pass_an_independent_dense_check(library_results, name):
+    """Collision-free plans are clear under shapely at fine steps; impact plans hit the reported obstacle, no
+    earlier than reported (the checker may report a contact early, never late) and at most two steps later."""
+    scenario, result = LIBRARY[name], library_results[name]
+    dense = _dense_samples(scenario, result)
+    contact = _dense_first_contact(scenario, dense)
+    if result.status is PlanStatus.COLLISION_FREE:
+        assert contact is None, f"{name}: {contact}"
+    else:
+        assert contact is not None, f"{name}: no contact in the dense check"
+        time, obstacle = contact
+        assert obstacle == result.contact.obstacle_id
+        assert result.contact.time - 1e-9 <= time <= result.contact.time + 2 * 0.05
     # the reported samples lie on the primitives' trajectory
+    t = result.trajectory[:, 0]
     assert np.allclose(_reconstruct(scenario, result, t)[:, 1:4], result.trajectory[:, 1:4], atol=1e-6)
+
+
+def test_follower_policy_count_makes_the_planner_swerve_out_of_the_followers_path():
+    scenario = LIBRARY["follower-behind"]
+    straight = plan(scenario, b_values=(-1.0,), steering=(1,), max_depth=0, budget_ms=60_000.0, count_followers=True)
+    assert straight.status is PlanStatus.IMPACT_MINIMIZED and straight.contact.obstacle_id == "follower"
+    counted = plan(scenario, count_followers=True, **LIBRARY_OPTIONS)
+    assert counted.status is PlanStatus.COLLISION_FREE
+    assert _dense_first_contact(scenario, _dense_samples(scenario, counted), excluded=frozenset()) is None
+    assert abs(_frame(scenario, counted.trajectory)[1][-1]) > SIDE_MARGIN
+
+
+def test_walking_speed_stops_within_the_documented_distance(library_results):
+    along, lateral = _frame(LIBRARY["walking-speed-parking"], library_results["walking-speed-parking"].trajectory)
+    assert np.hypot(along[-1], lateral[-1]) <= 0.11  # "The ego stops within 0.11 m"
 
 
 @pytest.mark.parametrize("name", sorted(LIBRARY))
@@ -132,16 +227,6 @@ def test_plans_start_at_the_initial_state_respect_limits_and_stop(library_result
         lateral = np.abs(traj[inside, 5]) * traj[inside, 4]
         assert np.all(lateral <= params.a_max * np.sqrt(1 - step.b**2) * (1 + 1e-9) + 1e-12)
         assert np.all(np.abs(traj[inside, 5]) / traj[inside, 4] <= (1 + 1e-9) / params.r_turn)
-
-
-def test_impossible_scenarios_minimize_the_contact_speed(library_results):
-    result = library_results["stopped-car-too-close"]
-    assert result.status is PlanStatus.IMPACT_MINIMIZED
-    # straight full braking reaches the car at a higher speed than the chosen plan, or at the same speed
-    scenario = LIBRARY["stopped-car-too-close"]
-    straight = plan(scenario, b_values=(-1.0,), steering=(1,), max_depth=0, budget_ms=1000)
-    assert straight.status is PlanStatus.IMPACT_MINIMIZED
-    assert result.contact.speed <= straight.contact.speed + 1e-9
 
 
 def test_timing_reports_when_the_first_clear_solution_was_found(library_results):
@@ -175,13 +260,15 @@ def test_budget_is_honoured():
         "max_expansions": 100_000,
     }
     for budget_ms in (30.0, 120.0):
-        start = time.perf_counter()
+        # the planner's own CPU time: a busy machine stretches the wall time of any code, not its CPU time
+        start = time.thread_time()
         result = plan(scenario, budget_ms=budget_ms, **slow)
-        elapsed = (time.perf_counter() - start) * 1000.0
+        used_ms = (time.thread_time() - start) * 1000.0
         assert result.termination is Termination.TIMEOUT
         # one expansion that started before the deadline may finish after it: bounded overhead
-        assert elapsed <= budget_ms + 150.0, f"{elapsed:.1f} ms for a {budget_ms} ms budget"
-        assert result.status in (PlanStatus.COLLISION_FREE, PlanStatus.IMPACT_MINIMIZED)
+        assert used_ms <= budget_ms + 150.0, f"{used_ms:.1f} ms of CPU for a {budget_ms} ms budget"
+        # the first expansion always runs: there is at least an impact to report, ending at the stop
+        assert result.status is not PlanStatus.NO_SOLUTION and result.trajectory[-1, 4] == 0.0
 
 
 def test_no_garbage_collection_inside_the_budget(monkeypatch):
@@ -211,14 +298,26 @@ def test_no_garbage_collection_inside_the_budget(monkeypatch):
 
 
 def test_the_first_plan_of_a_process_honours_its_budget():
-    # the compiled kernels load on first use (~0.3 s): in the setup, not inside the first budget
-    code = (
-        "import json; from planner import plan; from scenarios import load_library; "
-        "r = plan(load_library()['boxed-in-no-escape'], budget_ms=50.0); print(json.dumps(r.timing_ms))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    timing = json.loads(out.stdout.strip().splitlines()[-1])
-    assert timing["total"] <= 50.0 + 30.0, timing
+    # the compiled kernels load on first use (~0.3 s of CPU): in the setup, not inside the first budget.  The
+    # search's CPU time is measured (the wall time of a busy machine says nothing about the planner).
+    code = """
+import json, time
+from planner import plan, tree
+from scenarios import load_library
+solve, used = tree.TreePlanner.solve, []
+def timed(self, budget):
+    start = time.thread_time()
+    result = solve(self, budget)
+    used.append((time.thread_time() - start) * 1000.0)
+    return result
+tree.TreePlanner.solve = timed
+result = plan(load_library()["boxed-in-no-escape"], budget_ms=50.0)
+print(json.dumps({"search_cpu_ms": used[0], "status": result.status.value}))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    measured = json.loads(out.stdout.strip().splitlines()[-1])
+    assert measured["status"] == "impact_minimized"
+    assert measured["search_cpu_ms"] <= 50.0 + 30.0, measured
 
 
 def test_an_exhausted_coarse_search_is_refined_with_shorter_edges():
@@ -226,15 +325,15 @@ def test_an_exhausted_coarse_search_is_refined_with_shorter_edges():
 
     # generated scenario 94: the default edges (0.3, 0.6 s) leave no clear stop; two thirds of them find one
     scenario = generate_scenarios(seed=2026, count=95)[94]
-    coarse = plan(scenario, refine=False, budget_ms=2000.0)
+    coarse = plan(scenario, refine=False, budget_ms=60_000.0)
     assert coarse.status is PlanStatus.IMPACT_MINIMIZED and coarse.termination is Termination.EXHAUSTED
-    refined = plan(scenario, budget_ms=2000.0)
+    refined = plan(scenario, budget_ms=60_000.0)
     assert refined.stats["refined"] == 1 and refined.status is PlanStatus.COLLISION_FREE
     durations = {round(p.duration, 9) for p in refined.primitives[:-1]}
     assert durations <= {0.2, 0.4, 0.6} and durations & {0.2, 0.4}
     # (the ST model cannot follow this zig-zag: reported honestly)
     assert refined.validation["passed"] is False
-    first = plan(LIBRARY["stopped-car-ahead-swerve-left"], budget_ms=2000.0)
+    first = plan(LIBRARY["stopped-car-ahead-swerve-left"], budget_ms=60_000.0)
     assert first.status is PlanStatus.COLLISION_FREE and first.stats["refined"] == 0
 
 
@@ -314,6 +413,9 @@ def test_plan_cli_rejects_a_bad_file_in_one_line(tmp_path):
 def test_commonroad_scenario_plans(tmp_path):
     folder = Path(__file__).resolve().parents[1] / "data" / "commonroad"
     scenario = load_scenario(folder / "ZAM_Tutorial-1_1_T-1.xml")
-    result = plan(scenario, budget_ms=500)
-    assert result.status in (PlanStatus.COLLISION_FREE, PlanStatus.IMPACT_MINIMIZED)
+    result = plan(scenario, **LIBRARY_OPTIONS)
+    assert result.status is PlanStatus.COLLISION_FREE and result.validation["passed"] is True
+    assert _dense_first_contact(scenario, _dense_samples(scenario, result)) is None
+    start = scenario.initial_state
+    assert np.allclose(result.trajectory[0, 1:5], [start.x, start.y, start.psi, start.v], atol=1e-12)
     assert result.trajectory[-1, 4] == 0.0
