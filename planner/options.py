@@ -10,16 +10,22 @@ from primitives import FailsafeError
 
 
 class PlanOptionsError(FailsafeError):
-    """A planner option is out of range; the message names the option, the limit and the value."""
+    """A planner option is out of range; the message names the option, the limit and the value.
+
+    ``field`` is the option's path among the keyword options of :func:`planner.plan` (``dt``,
+    ``actions.b_values[0]``, ``weights.time``).
+    """
 
 
 def _finite(name: str, value: Any) -> float:
     try:
         value = float(value)
     except (TypeError, ValueError):
-        raise PlanOptionsError(f"{name} must be a number, got {value!r}") from None
+        raise PlanOptionsError(
+            f"{name} must be a number, got {value!r}", field=name, limit="number", value=value
+        ) from None
     if not math.isfinite(value):
-        raise PlanOptionsError(f"{name} must be finite, got {value!r}")
+        raise PlanOptionsError(f"{name} must be finite, got {value!r}", field=name, limit="finite", value=value)
     return value
 
 
@@ -28,7 +34,7 @@ def _number_tuple(name: str, values: Any) -> tuple[float, ...]:
         values = (values,)
     out = tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(values))
     if not out:
-        raise PlanOptionsError(f"{name} must not be empty")
+        raise PlanOptionsError(f"{name} must not be empty", field=name, limit="at least 1 value", value=[])
     return out
 
 
@@ -60,20 +66,31 @@ class ActionSet:
         b_values = _number_tuple("b_values", self.b_values)
         for i, b in enumerate(b_values):
             if not -1.0 <= b < 0.0:
-                raise PlanOptionsError(f"b_values[{i}] must be in [-1, 0), got {b!r}")
+                raise PlanOptionsError(
+                    f"b_values[{i}] must be in [-1, 0), got {b!r}", field=f"b_values[{i}]", limit="[-1, 0)", value=b
+                )
         object.__setattr__(self, "b_values", tuple(sorted(set(b_values))))
         steering = _number_tuple("steering", self.steering)
         for i, s in enumerate(steering):
             if s not in (1.0, -1.0):
-                raise PlanOptionsError(f"steering[{i}] must be +1 or -1, got {s!r}")
+                raise PlanOptionsError(
+                    f"steering[{i}] must be +1 or -1, got {s!r}", field=f"steering[{i}]", limit=[1, -1], value=s
+                )
         object.__setattr__(self, "steering", tuple(sorted({int(s) for s in steering}, reverse=True)))
         durations = _number_tuple("durations", self.durations)
         for i, d in enumerate(durations):
             if not 0.0 < d <= 10.0:
-                raise PlanOptionsError(f"durations[{i}] must be in (0, 10] s, got {d!r}")
+                raise PlanOptionsError(
+                    f"durations[{i}] must be in (0, 10] s, got {d!r}", field=f"durations[{i}]", limit="(0, 10]", value=d
+                )
         object.__setattr__(self, "durations", tuple(sorted(set(durations))))
         if isinstance(self.chords, bool) or not isinstance(self.chords, int) or not 1 <= self.chords <= 64:
-            raise PlanOptionsError(f"chords must be an integer in [1, 64], got {self.chords!r}")
+            raise PlanOptionsError(
+                f"chords must be an integer in [1, 64], got {self.chords!r}",
+                field="chords",
+                limit="[1, 64]",
+                value=self.chords,
+            )
 
     def refined(self, dt: float) -> ActionSet | None:
         """The set of a second, finer search: two thirds of each duration (on the dt grid, at least dt) and the
@@ -100,12 +117,22 @@ class CostWeights:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = _finite(f.name, getattr(self, f.name))
+            value = _finite(f"weights.{f.name}", getattr(self, f.name))
             if value < 0.0:
-                raise PlanOptionsError(f"weights.{f.name} must be >= 0, got {value!r}")
+                raise PlanOptionsError(
+                    f"weights.{f.name} must be >= 0, got {value!r}",
+                    field=f"weights.{f.name}",
+                    limit=">= 0",
+                    value=value,
+                )
             object.__setattr__(self, f.name, value)
         if self.time <= 0.0:
-            raise PlanOptionsError(f"weights.time must be > 0 (the stop comes first), got {self.time!r}")
+            raise PlanOptionsError(
+                f"weights.time must be > 0 (the stop comes first), got {self.time!r}",
+                field="weights.time",
+                limit="> 0",
+                value=self.time,
+            )
 
 
 @dataclass(frozen=True)
@@ -141,31 +168,65 @@ class PlanOptions:
     def __post_init__(self) -> None:
         gap = _finite("optimality_gap", self.optimality_gap)
         if gap < 0.0:
-            raise PlanOptionsError(f"optimality_gap must be >= 0, got {gap!r}")
+            raise PlanOptionsError(
+                f"optimality_gap must be >= 0, got {gap!r}", field="optimality_gap", limit=">= 0", value=gap
+            )
         object.__setattr__(self, "optimality_gap", gap)
         if self.planner not in ("tree", "ompl"):
-            raise PlanOptionsError(f"planner must be 'tree' or 'ompl', got {self.planner!r}")
+            raise PlanOptionsError(
+                f"planner must be 'tree' or 'ompl', got {self.planner!r}",
+                field="planner",
+                limit=["tree", "ompl"],
+                value=self.planner,
+            )
         budget = _finite("budget_ms", self.budget_ms)
         if not 1.0 <= budget <= 60_000.0:
-            raise PlanOptionsError(f"budget_ms must be in [1, 60000] ms, got {budget!r}")
+            raise PlanOptionsError(
+                f"budget_ms must be in [1, 60000] ms, got {budget!r}",
+                field="budget_ms",
+                limit="[1, 60000]",
+                value=budget,
+            )
         object.__setattr__(self, "budget_ms", budget)
         dt = _finite("dt", self.dt)
         if not 0.005 <= dt <= 0.5:
-            raise PlanOptionsError(f"dt must be in [0.005, 0.5] s, got {dt!r}")
+            raise PlanOptionsError(
+                f"dt must be in [0.005, 0.5] s, got {dt!r}", field="dt", limit="[0.005, 0.5]", value=dt
+            )
         object.__setattr__(self, "dt", dt)
         for name, lo, hi in (("max_depth", 0, 8), ("max_expansions", 1, 100_000), ("seed", 0, 2**31 - 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-                raise PlanOptionsError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+                raise PlanOptionsError(
+                    f"{name} must be an integer in [{lo}, {hi}], got {value!r}",
+                    field=name,
+                    limit=f"[{lo}, {hi}]",
+                    value=value,
+                )
         for name in ("validate", "count_followers", "count_after_stop", "refine"):
             if not isinstance(getattr(self, name), bool):
-                raise PlanOptionsError(f"{name} must be true or false, got {getattr(self, name)!r}")
+                raise PlanOptionsError(
+                    f"{name} must be true or false, got {getattr(self, name)!r}",
+                    field=name,
+                    limit="true or false",
+                    value=getattr(self, name),
+                )
         if self.ompl_planner not in ("KPIECE1", "RRT", "EST"):
-            raise PlanOptionsError(f"ompl_planner must be one of KPIECE1, RRT, EST, got {self.ompl_planner!r}")
+            raise PlanOptionsError(
+                f"ompl_planner must be one of KPIECE1, RRT, EST, got {self.ompl_planner!r}",
+                field="ompl_planner",
+                limit=["KPIECE1", "RRT", "EST"],
+                value=self.ompl_planner,
+            )
         for i, d in enumerate(self.actions.durations):
             steps = d / dt
             if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
-                raise PlanOptionsError(f"actions.durations[{i}] = {d!r} s must be a positive multiple of dt = {dt!r} s")
+                raise PlanOptionsError(
+                    f"actions.durations[{i}] = {d!r} s must be a positive multiple of dt = {dt!r} s",
+                    field=f"actions.durations[{i}]",
+                    limit=f"a positive multiple of dt = {dt!r} s",
+                    value=d,
+                )
 
     @classmethod
     def from_kwargs(cls, **options: Any) -> PlanOptions:
@@ -178,9 +239,17 @@ class PlanOptions:
         flat_actions = {key: options.pop(key) for key in list(options) if key in action_keys}
         unknown = sorted(set(options) - known)
         if unknown:
-            raise PlanOptionsError(f"unknown option(s) {unknown}; valid options: {sorted(known | action_keys)}")
+            raise PlanOptionsError(
+                f"unknown option(s) {unknown}; valid options: {sorted(known | action_keys)}",
+                field=unknown[0],
+                limit=sorted(known | action_keys),
+                value=options[unknown[0]],
+            )
         if isinstance(actions, ActionSet):
-            actions = replace(actions, **flat_actions) if flat_actions else actions
+            try:
+                actions = replace(actions, **flat_actions) if flat_actions else actions
+            except PlanOptionsError as error:
+                raise error.under("actions") from None
         else:
             actions = _build(ActionSet, {**(actions or {}), **flat_actions}, "actions")
         if not isinstance(weights, CostWeights):
@@ -190,9 +259,18 @@ class PlanOptions:
 
 def _build(kind, values: Any, name: str):
     if not isinstance(values, dict):
-        raise PlanOptionsError(f"{name} must be an object, got {values!r}")
+        raise PlanOptionsError(f"{name} must be an object, got {values!r}", field=name, limit="object", value=values)
     valid = {f.name for f in fields(kind)}
     unknown = sorted(set(values) - valid)
     if unknown:
-        raise PlanOptionsError(f"unknown {name} field(s) {unknown}; valid: {sorted(valid)}")
-    return kind(**values)
+        raise PlanOptionsError(
+            f"unknown {name} field(s) {unknown}; valid: {sorted(valid)}",
+            field=f"{name}.{unknown[0]}",
+            limit=sorted(valid),
+            value=values[unknown[0]],
+        )
+    try:
+        return kind(**values)
+    except PlanOptionsError as error:
+        # CostWeights names its fields weights.*; ActionSet names them plainly (b_values[0]): put them under actions.
+        raise (error if error.field.startswith(f"{name}.") else error.under(name)) from None

@@ -124,13 +124,13 @@ class TreePlanner:
         self._reports: dict[int, tuple[Candidate, object]] = {}  # id -> (candidate kept alive, ST report)
         self._st_validation = False  # validate solutions during the search (ST parameters available)
         if options.validate:  # load the ST parameters and model now (once per process, ~0.4 s), not in the budget
-            from .validation import ValidationError, load_compiled_model, st_parameters_for
+            from .validation import TrajectoryInputError, load_compiled_model, st_parameters_for
 
             try:
                 st_parameters_for(self.params, getattr(scenario, "vehicle_preset", None))
                 load_compiled_model()
                 self._st_validation = True
-            except ValidationError:
+            except TrajectoryInputError:
                 pass  # a custom vehicle: validation will say so in the result
 
     # ------------------------------------------------------------------------------------------------ search
@@ -505,7 +505,7 @@ class TreePlanner:
         search_ms = budget.elapsed_ms()
         chosen, validation, tried = ranked[0], None, 0
         if self.options.validate:
-            from .validation import ValidationError
+            from .validation import TrajectoryInputError
 
             first_report = None
             last_ms = 0.0
@@ -519,7 +519,7 @@ class TreePlanner:
                 validation_started = budget.elapsed_ms()
                 try:
                     report = self._validate(candidate)
-                except ValidationError as error:
+                except TrajectoryInputError as error:
                     validation = {"model": "ST", "passed": None, "reason": f"not validated: {error}"}
                     break
                 tried += 1

@@ -6,7 +6,7 @@ What happens
 ------------
 1. The vehicle's ST parameters come from the matching CommonRoad vehicle (1 ford_escort, 2 bmw_320i,
    3 vw_vanagon; matched by the preset name or by wheelbase, length and width); a custom vehicle must pass its
-   own ``st_parameters`` (a ``vehiclemodels`` parameter object) or validation raises :class:`ValidationError`.
+   own ``st_parameters`` (a ``vehiclemodels`` parameter object) or validation raises :class:`TrajectoryInputError`.
 2. The ST state ``[x, y, delta, v, psi, yaw_rate, beta]`` starts at the plan's start as the vehicle-models
    document prescribes: position, heading, speed and yaw rate as given, slip angle beta = 0; the steering
    angle (not part of the plan) is the one at which beta stays 0 at the start, so the ST vehicle starts on the
@@ -63,7 +63,7 @@ _COMMONROAD_VEHICLES = {
 }
 
 
-class ValidationError(FailsafeError):
+class TrajectoryInputError(FailsafeError):
     """Validation cannot run (no ST parameters for a custom vehicle, a malformed trajectory)."""
 
 
@@ -152,7 +152,7 @@ def st_parameters_for(vehicle: VehicleParams, preset: str | None = None):
             for f in ("wheelbase", "length", "width")
         ):
             return _commonroad_vehicle(name)
-    raise ValidationError(
+    raise TrajectoryInputError(
         "no ST parameters for a custom vehicle (wheelbase, length and width match none of the CommonRoad "
         "vehicles ford_escort, bmw_320i, vw_vanagon); pass st_parameters=<vehiclemodels parameter object>"
     )
@@ -531,7 +531,7 @@ def validate_trajectory(
     error is the first value beyond the threshold, a lower bound of the whole run's.
 
     ``world`` may be the planner's CollisionWorld (saves rebuilding it); otherwise it is built from the
-    scenario with the default follower policy.  Raises ValidationError when it cannot run.
+    scenario with the default follower policy.  Raises TrajectoryInputError when it cannot run.
     """
     import time
 
@@ -541,13 +541,13 @@ def validate_trajectory(
     trajectory = getattr(result_or_trajectory, "trajectory", result_or_trajectory)
     trajectory = np.asarray(trajectory, dtype=float)
     if trajectory.ndim != 2 or trajectory.shape[1] != 6 or len(trajectory) < 2:
-        raise ValidationError(
+        raise TrajectoryInputError(
             f"trajectory must be an (N >= 2, 6) array of t, x, y, psi, v, yaw_rate, got shape {trajectory.shape}"
         )
     if not np.all(np.isfinite(trajectory)):
-        raise ValidationError("trajectory must be finite")
+        raise TrajectoryInputError("trajectory must be finite")
     if np.any(np.diff(trajectory[:, 0]) <= 0):
-        raise ValidationError("trajectory times must be strictly increasing")
+        raise TrajectoryInputError("trajectory times must be strictly increasing")
     vehicle = scenario.vehicle
     st_params = (
         st_parameters

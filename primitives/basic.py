@@ -54,9 +54,13 @@ def _validate_basic(state, params, b, s):
     starts, b, s = validate_inputs(state, params, b, s, check_admissible=False)
     bad = starts[:, 4] != 0.0
     if bad.any():
+        value = float(starts[int(np.argmax(bad)), 4])
         raise InadmissibleStartError(
             f"state.yaw_rate must be 0 rad/s for the Basic Model (a start without yaw rate), got "
-            f"{float(starts[int(np.argmax(bad)), 4])!r}; use extended_primitive for a start with yaw rate"
+            f"{value!r}; use extended_primitive for a start with yaw rate",
+            field="state.yaw_rate",
+            limit=0.0,
+            value=value,
         )
     return starts, b, s
 
@@ -69,9 +73,11 @@ def basic_primitive(state: State, params: VehicleParams, b: float, s: int = 1) -
     that the turning radius binds from the start) or "straight" (b = -1).
     """
     if not isinstance(state, State):
-        raise InvalidStateError(f"state must be a State, got {type(state).__name__}")
+        raise InvalidStateError(f"state must be a State, got {type(state).__name__}", field="state")
     if np.ndim(b) or np.ndim(s):
-        raise InvalidParameterError("b and s must be scalars for basic_primitive; use basic_stop_states for arrays")
+        raise InvalidParameterError(
+            "b and s must be scalars for basic_primitive; use basic_stop_states for arrays", field="b"
+        )
     starts, b_arr, s_arr = _validate_basic(state, params, b, s)
     table, code = basic_table(starts, params.a_max, params.r_turn, b_arr, s_arr)
     t_stop = float(table.rows.t_stop[0])
@@ -105,7 +111,9 @@ def basic_stop_states(state, params: VehicleParams, b, s=1) -> np.ndarray:
 def basic_trajectories(state, params: VehicleParams, b, s=1, n_samples: int = 250) -> np.ndarray:
     """Basic Model trajectories ``(N, n_samples, 5)``, each sampled evenly on [0, its t_stop]."""
     if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
-        raise InvalidParameterError(f"n_samples must be an integer >= 2, got {n_samples!r}")
+        raise InvalidParameterError(
+            f"n_samples must be an integer >= 2, got {n_samples!r}", field="n_samples", limit=">= 2", value=n_samples
+        )
     starts, b, s = _validate_basic(state, params, b, s)
     table, _ = basic_table(starts, params.a_max, params.r_turn, b, s)
     return table.states(table.rows.t_stop[:, None] * np.linspace(0.0, 1.0, int(n_samples))[None, :])

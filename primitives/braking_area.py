@@ -50,12 +50,16 @@ def _interval(name: str, value, default: float, positive: bool = False) -> tuple
         lo = hi = require_finite(name, value)
     else:
         if len(value) != 2:
-            raise InvalidParameterError(f"{name} must be a number or an interval (lo, hi), got {value!r}")
+            raise InvalidParameterError(
+                f"{name} must be a number or an interval (lo, hi), got {value!r}", field=name, value=value
+            )
         lo, hi = (require_finite(f"{name}[{i}]", x) for i, x in enumerate(value))
     if lo > hi:
-        raise InvalidParameterError(f"{name} interval must have lo <= hi, got ({lo!r}, {hi!r})")
+        raise InvalidParameterError(
+            f"{name} interval must have lo <= hi, got ({lo!r}, {hi!r})", field=name, limit="lo <= hi", value=[lo, hi]
+        )
     if positive and lo <= 0.0:
-        raise InvalidParameterError(f"{name} must be > 0, got lower bound {lo!r}")
+        raise InvalidParameterError(f"{name} must be > 0, got lower bound {lo!r}", field=name, limit="> 0", value=lo)
     return lo, hi
 
 
@@ -91,14 +95,18 @@ def braking_area(
         Number of b values per direction.
     """
     if not isinstance(params, VehicleParams):
-        raise InvalidParameterError(f"params must be a VehicleParams, got {type(params).__name__}")
+        raise InvalidParameterError(f"params must be a VehicleParams, got {type(params).__name__}", field="params")
     if not isinstance(samples, (int, np.integer)) or samples < 1 or samples > 50:
-        raise InvalidParameterError(f"samples must be an integer in [1, 50], got {samples!r}")
+        raise InvalidParameterError(
+            f"samples must be an integer in [1, 50], got {samples!r}", field="samples", limit="[1, 50]", value=samples
+        )
     if not isinstance(n_b, (int, np.integer)) or n_b < 2:
-        raise InvalidParameterError(f"n_b must be an integer >= 2, got {n_b!r}")
+        raise InvalidParameterError(f"n_b must be an integer >= 2, got {n_b!r}", field="n_b", limit=">= 2", value=n_b)
     b_max = require_finite("b_max", b_max)
     if not -1.0 < b_max <= -0.05:  # weaker braking spirals for very long: its outline is no useful area
-        raise InvalidParameterError(f"b_max must be in (-1, -0.05], got {b_max!r}")
+        raise InvalidParameterError(
+            f"b_max must be in (-1, -0.05], got {b_max!r}", field="b_max", limit="(-1, -0.05]", value=b_max
+        )
     intervals = {
         "a_max": _interval("a_max", a_max, params.a_max, positive=True),
         "r_turn": _interval("r_turn", r_turn, params.r_turn, positive=True),

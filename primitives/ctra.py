@@ -36,7 +36,7 @@ def _ctra_step(x, y, psi, v, omega, a, dt):
 def _ctra_run(state, params: VehicleParams, b, dt, s, keep_path: bool):
     dt = require_finite("dt", dt)
     if dt <= 0.0:
-        raise InvalidParameterError(f"dt must be > 0 s, got {dt!r}")
+        raise InvalidParameterError(f"dt must be > 0 s, got {dt!r}", field="dt", limit="> 0", value=dt)
     starts, b, s = validate_inputs(state, params, b, s, check_admissible=False)
     x, y, psi, v = (starts[:, i].copy() for i in range(4))
     a = b * params.a_max

@@ -118,16 +118,21 @@ class InadmissibleStartError(PrimitiveError):
 
 
 def require_finite(name: str, value: float, error: type[PrimitiveError] = InvalidParameterError) -> float:
-    """Return ``value`` as float or raise ``error`` naming ``name`` when it is NaN or infinite."""
-    value = float(value)
-    if not math.isfinite(value):
-        raise error(f"{name} must be finite, got {value!r}")
-    return value
+    """Return ``value`` as float or raise ``error`` naming ``name`` when it is not a finite number."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be a finite number, got {value!r}", field=name, limit="finite", value=value) from None
+    if not math.isfinite(number):
+        raise error(f"{name} must be finite, got {number!r}", field=name, limit="finite", value=number)
+    return number
 
 
 def require_positive(name: str, value: float, unit: str = "") -> float:
     """Return ``value`` as float or raise when it is not finite or not > 0."""
     value = require_finite(name, value)
     if value <= 0.0:
-        raise InvalidParameterError(f"{name} must be > 0{(' ' + unit) if unit else ''}, got {value!r}")
+        raise InvalidParameterError(
+            f"{name} must be > 0{(' ' + unit) if unit else ''}, got {value!r}", field=name, limit="> 0", value=value
+        )
     return value

@@ -53,7 +53,9 @@ def _start_rows(state) -> np.ndarray:
     if rows.ndim == 1:
         rows = rows[None, :]
     if rows.ndim != 2 or rows.shape[1] != 5:
-        raise InvalidStateError(f"state must be a State or an array of shape (5,) or (K, 5), got {rows.shape}")
+        raise InvalidStateError(
+            f"state must be a State or an array of shape (5,) or (K, 5), got {rows.shape}", field="state"
+        )
     return rows
 
 
@@ -67,7 +69,7 @@ def _first_bad(mask: np.ndarray) -> tuple[int, ...]:
 
 def _check_params(params) -> None:
     if not isinstance(params, VehicleParams):
-        raise InvalidParameterError(f"params must be a VehicleParams, got {type(params).__name__}")
+        raise InvalidParameterError(f"params must be a VehicleParams, got {type(params).__name__}", field="params")
 
 
 def _checked_actions(b, s) -> tuple[np.ndarray, np.ndarray]:
@@ -77,15 +79,22 @@ def _checked_actions(b, s) -> tuple[np.ndarray, np.ndarray]:
     bad = ~np.isfinite(b) | (b < -1.0) | (b >= 0.0)
     if bad.any():
         i = _first_bad(np.atleast_1d(bad))
+        value = float(np.atleast_1d(b)[i])
         raise InvalidParameterError(
-            f"b must be in [-1, 0) (a braking factor; 0 never stops), got {float(np.atleast_1d(b)[i])!r}"
-            f"{_where(i, b.size)}"
+            f"b must be in [-1, 0) (a braking factor; 0 never stops), got {value!r}{_where(i, b.size)}",
+            field="b",
+            limit="[-1, 0)",
+            value=value,
         )
     bad = (s != 1.0) & (s != -1.0)
     if bad.any():
         i = _first_bad(np.atleast_1d(bad))
+        value = float(np.atleast_1d(s)[i])
         raise InvalidParameterError(
-            f"s must be +1 (left) or -1 (right), got {float(np.atleast_1d(s)[i])!r}{_where(i, s.size)}"
+            f"s must be +1 (left) or -1 (right), got {value!r}{_where(i, s.size)}",
+            field="s",
+            limit=[1, -1],
+            value=value,
         )
     return b, s
 
@@ -105,15 +114,22 @@ def validate_inputs(state, params: VehicleParams, b, s, *, check_admissible: boo
         bad = ~np.isfinite(starts[:, column])
         if bad.any():
             i = int(np.argmax(bad))
+            value = float(starts[i, column])
             raise InvalidStateError(
-                f"state.{name} must be finite, got {float(starts[i, column])!r}{_where((i,), starts.shape[0])}"
+                f"state.{name} must be finite, got {value!r}{_where((i,), starts.shape[0])}",
+                field=f"state.{name}",
+                limit="finite",
+                value=value,
             )
     bad = starts[:, 3] < MIN_SPEED
     if bad.any():
         i = int(np.argmax(bad))
         raise InvalidStateError(
             f"state.v must be >= {MIN_SPEED:g} m/s (> 0) for a braking primitive, got "
-            f"{float(starts[i, 3])!r}{_where((i,), starts.shape[0])}"
+            f"{float(starts[i, 3])!r}{_where((i,), starts.shape[0])}",
+            field="state.v",
+            limit=f">= {MIN_SPEED:g}",
+            value=float(starts[i, 3]),
         )
 
     starts = np.broadcast_to(starts, shape + (5,)).reshape(size, 5) if shape else starts
@@ -144,7 +160,10 @@ def _check_admissible(starts: np.ndarray, params: VehicleParams, b: np.ndarray) 
         raise InadmissibleStartError(
             f"state.yaw_rate = {float(starts[i, 4])!r} rad/s is inadmissible for b = {float(b[i])!r}: |yaw_rate| * v = "
             f"{lateral[i]:.6g} m/s^2 exceeds the friction limit a_max * sqrt(1 - b^2) = {friction[i]:.6g} m/s^2 "
-            f"by {lateral[i] - friction[i]:.3g} m/s^2{_where((i,), b.size)}"
+            f"by {lateral[i] - friction[i]:.3g} m/s^2{_where((i,), b.size)}",
+            field="state.yaw_rate",
+            limit=f"friction limit a_max * sqrt(1 - b^2) = {friction[i]:.6g} m/s^2 (of |yaw_rate| * v)",
+            value=float(starts[i, 4]),
         )
     bad = radius_excess > LIMIT_TOLERANCE
     if bad.any():
@@ -152,7 +171,10 @@ def _check_admissible(starts: np.ndarray, params: VehicleParams, b: np.ndarray) 
         raise InadmissibleStartError(
             f"state.yaw_rate = {float(starts[i, 4])!r} rad/s is inadmissible: |yaw_rate| / v = {curvature[i]:.6g} 1/m "
             f"exceeds the turning radius limit 1 / r_turn = {1.0 / params.r_turn:.6g} 1/m by "
-            f"{curvature[i] - 1.0 / params.r_turn:.3g} 1/m{_where((i,), b.size)}"
+            f"{curvature[i] - 1.0 / params.r_turn:.3g} 1/m{_where((i,), b.size)}",
+            field="state.yaw_rate",
+            limit=f"turning radius limit 1 / r_turn = {1.0 / params.r_turn:.6g} 1/m (of |yaw_rate| / v)",
+            value=float(starts[i, 4]),
         )
 
 
@@ -169,7 +191,12 @@ def is_admissible(state, params: VehicleParams, b, s=1) -> np.ndarray:
 
 def _check_chords(chords) -> int:
     if isinstance(chords, bool) or not isinstance(chords, (int, np.integer)) or not 1 <= chords <= MAX_CHORDS:
-        raise InvalidParameterError(f"chords must be an integer in [1, {MAX_CHORDS}], got {chords!r}")
+        raise InvalidParameterError(
+            f"chords must be an integer in [1, {MAX_CHORDS}], got {chords!r}",
+            field="chords",
+            limit=f"[1, {MAX_CHORDS}]",
+            value=chords,
+        )
     return int(chords)
 
 
@@ -387,10 +414,11 @@ def extended_primitive(state: State, params: VehicleParams, b: float, s: int, ch
     if np.ndim(b) or np.ndim(s):
         raise InvalidParameterError(
             "b and s must be scalars for extended_primitive; "
-            "use extended_stop_states or extended_trajectories for arrays"
+            "use extended_stop_states or extended_trajectories for arrays",
+            field="b",
         )
     if not isinstance(state, State):
-        raise InvalidStateError(f"state must be a State, got {type(state).__name__}")
+        raise InvalidStateError(f"state must be a State, got {type(state).__name__}", field="state")
     starts, b_arr, s_arr = validate_inputs(state, params, b, s)
     table, code = build_table(starts, params, b_arr, s_arr, chords)
     return _primitive_from_row(table, int(code[0]), state, params, float(b), int(s), chords)
@@ -427,14 +455,16 @@ def extended_states(state, params: VehicleParams, b, s, t, chords: int = 1) -> n
     table, _ = build_table(starts, params, b, s, _check_chords(chords))
     t = np.asarray(t, dtype=float)
     if t.ndim not in (1, 2) or not np.all(np.isfinite(t)):
-        raise InvalidParameterError(f"t must be a finite (M,) or (N, M) array, got shape {t.shape}")
+        raise InvalidParameterError(f"t must be a finite (M,) or (N, M) array, got shape {t.shape}", field="t")
     return table.states(t)
 
 
 def extended_trajectories(state, params: VehicleParams, b, s, n_samples: int = 250, chords: int = 1) -> np.ndarray:
     """Trajectories ``(N, n_samples, 5)``, each sampled evenly on [0, its t_stop]."""
     if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
-        raise InvalidParameterError(f"n_samples must be an integer >= 2, got {n_samples!r}")
+        raise InvalidParameterError(
+            f"n_samples must be an integer >= 2, got {n_samples!r}", field="n_samples", limit=">= 2", value=n_samples
+        )
     starts, b, s = validate_inputs(state, params, b, s)
     table, _ = build_table(starts, params, b, s, _check_chords(chords))
     t = table.rows.t_stop[:, None] * np.linspace(0.0, 1.0, int(n_samples))[None, :]
@@ -477,7 +507,7 @@ class ExtendedActions:
         b, s = _checked_actions(b, s)
         if b.ndim != 1 or b.shape != s.shape:
             raise InvalidParameterError(
-                f"b and s must be two (A,) arrays of one length, got shapes {b.shape} and {s.shape}"
+                f"b and s must be two (A,) arrays of one length, got shapes {b.shape} and {s.shape}", field="b"
             )
         self.params = params
         self.b = np.ascontiguousarray(b)  # (A,) [-]
@@ -501,7 +531,7 @@ class ExtendedActions:
             and (rows.shape[0] == 0 or rows[:, 3].min() >= MIN_SPEED)
         ):
             validate_inputs(rows, self.params, self.b[:1], self.s[:1], check_admissible=False)
-            raise InvalidStateError(f"starts must be a (K, 5) array, got shape {rows.shape}")
+            raise InvalidStateError(f"starts must be a (K, 5) array, got shape {rows.shape}", field="starts")
         return rows
 
     def admissible(self, starts) -> np.ndarray:
@@ -529,7 +559,7 @@ class ExtendedActions:
         rows = np.ascontiguousarray(self._check_starts(starts))
         times = np.asarray(t, dtype=float)
         if times.ndim != 1 or not np.isfinite(times).all():
-            raise InvalidParameterError(f"t must be a finite (M,) array, got shape {times.shape}")
+            raise InvalidParameterError(f"t must be a finite (M,) array, got shape {times.shape}", field="t")
         ok = self._stable(rows[:, 3], np.abs(rows[:, 4]), self._friction[actions], self._straight[actions])
         if not ok.all():
             _check_admissible(rows, self.params, self.b[actions])  # raises, naming the limit and the excess

@@ -53,9 +53,11 @@ _PRESETS: dict[str, dict[str, float]] = {
 
 PRESET_NAMES: tuple[str, ...] = tuple(_PRESETS)
 
-# Accepted ranges: generous bounds around road vehicles (a kart to a truck on any surface).
-# steer_rate_max may be huge: it approximates the Basic Model's unlimited steering rate.
-_PHYSICAL_RANGES: dict[str, tuple[float, float]] = {
+# Accepted ranges: generous bounds around road vehicles (a kart to a truck on any surface).  They are the one
+# source of the vehicle limits: the scenario format (scenarios/format.py), its published JSON Schema and the
+# HTTP API take them from here.  steer_rate_max may be huge: it approximates the Basic Model's unlimited
+# steering rate.
+VEHICLE_RANGES: dict[str, tuple[float, float]] = {
     "a_max": (0.1, 50.0),
     "r_turn": (0.5, 100.0),
     "wheelbase": (0.3, 20.0),
@@ -63,10 +65,18 @@ _PHYSICAL_RANGES: dict[str, tuple[float, float]] = {
     "length": (0.3, 30.0),
     "width": (0.2, 5.0),
 }
+VEHICLE_UNITS: dict[str, str] = {
+    "a_max": "m/s^2",
+    "r_turn": "m",
+    "wheelbase": "m",
+    "steer_rate_max": "rad/s",
+    "length": "m",
+    "width": "m",
+}
 
 
 class UnknownPresetError(InvalidParameterError):
-    """The preset name is not one of :data:`PRESET_NAMES`."""
+    """The preset name is not one of :data:`PRESET_NAMES` (the only class of this error: scenarios raise it too)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,19 +105,16 @@ class VehicleParams:
     width: float = 1.8
 
     def __post_init__(self) -> None:
-        units = {
-            "a_max": "m/s^2",
-            "r_turn": "m",
-            "wheelbase": "m",
-            "steer_rate_max": "rad/s",
-            "length": "m",
-            "width": "m",
-        }
-        for name, unit in units.items():
+        for name, unit in VEHICLE_UNITS.items():
             value = require_positive(name, getattr(self, name), unit)
-            lo, hi = _PHYSICAL_RANGES[name]
+            lo, hi = VEHICLE_RANGES[name]
             if not lo <= value <= hi:  # far outside any road vehicle: a unit mistake, and numerically unsafe
-                raise InvalidParameterError(f"{name} must be in [{lo:g}, {hi:g}] {unit}, got {value!r}")
+                raise InvalidParameterError(
+                    f"{name} must be in [{lo:g}, {hi:g}] {unit}, got {value!r}",
+                    field=name,
+                    limit=f"[{lo:g}, {hi:g}]",
+                    value=value,
+                )
             object.__setattr__(self, name, value)
 
     @property
@@ -122,12 +129,18 @@ class VehicleParams:
             values = dict(_PRESETS[name])
         except (KeyError, TypeError):
             raise UnknownPresetError(
-                f"unknown vehicle preset {name!r}; valid presets: {', '.join(PRESET_NAMES)}"
+                f"preset must be one of {', '.join(map(repr, PRESET_NAMES))}, got {name!r}",
+                field="preset",
+                limit=list(PRESET_NAMES),
+                value=name,
             ) from None
-        unknown = set(overrides) - set(values)
+        unknown = sorted(set(overrides) - set(values))
         if unknown:
             raise InvalidParameterError(
-                f"unknown VehicleParams field(s) {sorted(unknown)}; valid fields: {', '.join(values)}"
+                f"{unknown[0]}: unknown VehicleParams field(s) {unknown}; valid fields: {', '.join(values)}",
+                field=unknown[0],
+                limit=list(values),
+                value=overrides[unknown[0]],
             )
         values.update(overrides)
         return cls(**values)

@@ -52,9 +52,9 @@ class Primitive:
         """
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if t.ndim != 1:
-            raise InvalidParameterError(f"t must be a scalar or a 1-D array, got shape {t.shape}")
+            raise InvalidParameterError(f"t must be a scalar or a 1-D array, got shape {t.shape}", field="t")
         if not np.all(np.isfinite(t)):
-            raise InvalidParameterError("t must be finite")
+            raise InvalidParameterError("t must be finite", field="t", limit="finite")
         return self._table.states(np.minimum(t, self.t_end)[None, :])[0]
 
     def state_at(self, t: float) -> State:
@@ -75,7 +75,12 @@ class Primitive:
         """This primitive ending at ``t_end`` [s] (0 < t_end <= t_stop); its ``end_state`` starts the next one."""
         t_end = require_finite("t_end", t_end)
         if not 0.0 < t_end <= self.t_stop:
-            raise InvalidParameterError(f"t_end must be in (0, t_stop = {self.t_stop!r}] s, got {t_end!r}")
+            raise InvalidParameterError(
+                f"t_end must be in (0, t_stop = {self.t_stop!r}] s, got {t_end!r}",
+                field="t_end",
+                limit=f"(0, {self.t_stop!r}]",
+                value=t_end,
+            )
         return Primitive(
             self.kind,
             self.t_stop,
@@ -93,7 +98,7 @@ class Primitive:
         """States every ``dt`` [s] from 0, always including ``t_end``: ``(K, 5)`` ndarray."""
         dt = require_finite("dt", dt)
         if dt <= 0.0:
-            raise InvalidParameterError(f"dt must be > 0 s, got {dt!r}")
+            raise InvalidParameterError(f"dt must be > 0 s, got {dt!r}", field="dt", limit="> 0", value=dt)
         t = np.arange(0.0, self.t_end, dt)
         return self.states(np.append(t, self.t_end))
 

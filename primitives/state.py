@@ -35,7 +35,7 @@ class State:
         for name in ("x", "y", "psi", "v", "yaw_rate"):
             object.__setattr__(self, name, require_finite(name, getattr(self, name), InvalidStateError))
         if self.v < 0.0:
-            raise InvalidStateError(f"v must be >= 0 m/s, got {self.v!r}")
+            raise InvalidStateError(f"v must be >= 0 m/s, got {self.v!r}", field="v", limit=">= 0", value=self.v)
 
     def as_array(self) -> np.ndarray:
         """Return ``(5,)`` ndarray ``[x, y, psi, v, yaw_rate]``."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from primitives.errors import FailsafeError
+from primitives.params import UnknownPresetError  # the one class; re-exported here for scenario readers
 
 
 class ScenarioError(FailsafeError):
@@ -59,13 +60,24 @@ class DuplicateIdError(ScenarioError):
     """Two obstacles share an id."""
 
 
-class UnknownPresetError(ScenarioError):
-    """A vehicle preset name is not one of :data:`primitives.PRESET_NAMES`."""
-
-
 class FormatVersionError(ScenarioError):
     """The file declares a ``format_version`` this reader does not understand."""
 
 
 class FileFormatError(ScenarioError):
-    """A file cannot be read: unknown extension, not JSON, not CommonRoad XML, commonroad-io missing."""
+    """A file cannot be read: unknown extension, not JSON, not CommonRoad XML."""
+
+
+__all__ = [
+    "DuplicateIdError",
+    "FileFormatError",
+    "FormatVersionError",
+    "InvalidGeometryError",
+    "InvalidValueError",
+    "MissingFieldError",
+    "ScenarioError",
+    "TimeOrderError",
+    "UnknownFieldError",
+    "UnknownPresetError",
+    "UnknownShapeError",
+]

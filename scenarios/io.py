@@ -89,7 +89,7 @@ def scenario_from_dict(document: Mapping[str, Any]) -> Scenario:
     try:
         initial_state = State(**{name: float(state_values[name]) for name in STATE_FIELDS})
     except PrimitiveError as error:
-        raise InvalidValueError(f"initial_state.{error}", "initial_state") from None
+        raise _scenario_error(error, "initial_state") from None
     obstacles = []
     for index, item in enumerate(document.get("obstacles", ())):
         try:
@@ -123,7 +123,13 @@ def _vehicle_from_dict(values: Mapping[str, Any]) -> tuple[VehicleParams, str | 
             return VehicleParams(**overrides), None
         return VehicleParams.preset(preset, **overrides), preset
     except PrimitiveError as error:
-        raise InvalidValueError(f"vehicle.{error}", "vehicle") from None
+        raise _scenario_error(error, "vehicle") from None
+
+
+def _scenario_error(error: PrimitiveError, prefix: str) -> ScenarioError:
+    """A primitives error about a scenario's vehicle or start state, as a ScenarioError under ``prefix``."""
+    located = error.under(prefix)
+    return InvalidValueError(str(located), located.field, limit=located.limit, value=located.value)
 
 
 def _shape_from_dict(values: Mapping[str, Any]) -> Shape:
@@ -134,7 +140,12 @@ def _shape_from_dict(values: Mapping[str, Any]) -> Shape:
         return Circle(float(values["radius"]))
     if kind == "polygon":
         return Polygon(tuple((float(x), float(y)) for x, y in values["points"]))
-    raise UnknownShapeError(f"type must be one of rectangle, circle, polygon, got {kind!r}", "type")
+    raise UnknownShapeError(
+        f"type must be one of rectangle, circle, polygon, got {kind!r}",
+        "type",
+        limit=["rectangle", "circle", "polygon"],
+        value=kind,
+    )
 
 
 def _obstacle_from_dict(values: Mapping[str, Any]) -> Obstacle:
@@ -155,7 +166,9 @@ def _require_finite_numbers(value: Any, path: str) -> None:
     """Raise :class:`InvalidValueError` at the first NaN or infinite number (depth first, document order)."""
     if isinstance(value, float):
         if not math.isfinite(value):
-            raise InvalidValueError(f"{path or 'value'} must be finite, got {value!r}", path)
+            raise InvalidValueError(
+                f"{path or 'value'} must be finite, got {value!r}", path, limit="finite", value=value
+            )
     elif isinstance(value, Mapping):
         for key, item in value.items():
             _require_finite_numbers(item, f"{path}.{key}" if path else str(key))
@@ -206,38 +219,62 @@ def _translate(error: jsonschema.ValidationError) -> ScenarioError:
         missing = next(name for name in error.validator_value if name not in value)
         field_path = f"{path}.{missing}" if path else missing
         hint = "; give all VehicleParams fields or a preset" if path == "vehicle" else ""
-        return MissingFieldError(f"{field_path} is missing (required field{hint})", field_path)
+        return MissingFieldError(f"{field_path} is missing (required field{hint})", field_path, limit="required")
     if error.validator == "additionalProperties":
         known = list(schema.get("properties", {}))
         extra = sorted(set(value) - set(known))
-        return UnknownFieldError(f"{where}: unknown field(s) {extra}; valid fields: {', '.join(known)}", path)
+        return UnknownFieldError(
+            f"{where}: unknown field(s) {extra}; valid fields: {', '.join(known)}",
+            f"{path}.{extra[0]}" if path else extra[0],
+            limit=known,
+            value=value[extra[0]],
+        )
     if error.validator == "exclusiveMinimum":
-        return InvalidValueError(f"{where} must be > {error.validator_value}{unit_text}, got {value!r}", path)
+        return InvalidValueError(
+            f"{where} must be > {error.validator_value}{unit_text}, got {value!r}",
+            path,
+            limit=f"> {error.validator_value}",
+            value=value,
+        )
     if error.validator == "minimum":
-        return InvalidValueError(f"{where} must be >= {error.validator_value}{unit_text}, got {value!r}", path)
+        return InvalidValueError(
+            f"{where} must be >= {error.validator_value}{unit_text}, got {value!r}",
+            path,
+            limit=f">= {error.validator_value}",
+            value=value,
+        )
     if error.validator in ("enum", "const"):
         options = error.validator_value if error.validator == "enum" else [error.validator_value]
         text = f"{where} must be one of {', '.join(map(repr, options))}, got {value!r}"
         if path.endswith("shape.type"):
-            return UnknownShapeError(text, path)
+            return UnknownShapeError(text, path, limit=list(options), value=value)
         if path == "vehicle.preset":
-            return UnknownPresetError(text, path)
+            return UnknownPresetError(text, field=path, limit=list(options), value=value)
         if path == "format_version":
-            return FormatVersionError(f"format_version must be {FORMAT_VERSION}, got {value!r}", path)
-        return InvalidValueError(text, path)
+            return FormatVersionError(
+                f"format_version must be {FORMAT_VERSION}, got {value!r}", path, limit=FORMAT_VERSION, value=value
+            )
+        return InvalidValueError(text, path, limit=list(options), value=value)
     if error.validator == "type":
         expected = error.validator_value
         unit_note = f" [{unit}]" if unit else ""
-        return InvalidValueError(f"{where} must be of type {expected}{unit_note}, got {value!r}", path)
+        return InvalidValueError(
+            f"{where} must be of type {expected}{unit_note}, got {value!r}", path, limit=expected, value=value
+        )
     if error.validator in ("minItems", "maxItems"):
         relation = "at least" if error.validator == "minItems" else "at most"
         items = schema.get("x-item-name", "items")
         return InvalidValueError(
-            f"{where} must have {relation} {error.validator_value} {items}, got {len(value)}", path
+            f"{where} must have {relation} {error.validator_value} {items}, got {len(value)}",
+            path,
+            limit=f"{'>=' if error.validator == 'minItems' else '<='} {error.validator_value} {items}",
+            value=len(value),
         )
     if error.validator == "minLength":
-        return InvalidValueError(f"{where} must be a non-empty string, got {value!r}", path)
-    return InvalidValueError(f"{where}: {error.message}", path)
+        return InvalidValueError(
+            f"{where} must be a non-empty string, got {value!r}", path, limit="non-empty string", value=value
+        )
+    return InvalidValueError(f"{where}: {error.message}", path, value=value)
 
 
 # ------------------------------------------------------------------------------------------------ writing

@@ -59,10 +59,12 @@ EXPECTED_KEYS: tuple[str, ...] = ("status", "swerve", "note")
 def _finite(path: str, value: Any, unit: str = "") -> float:
     """Return ``value`` as float; raise :class:`InvalidValueError` naming ``path`` unless a finite number."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise InvalidValueError(f"{path} must be a number{_unit(unit)}, got {value!r}", path)
+        raise InvalidValueError(
+            f"{path} must be a number{_unit(unit)}, got {value!r}", path, limit="number", value=value
+        )
     value = float(value)
     if not math.isfinite(value):
-        raise InvalidValueError(f"{path} must be finite, got {value!r}", path)
+        raise InvalidValueError(f"{path} must be finite, got {value!r}", path, limit="finite", value=value)
     return value
 
 
@@ -70,7 +72,7 @@ def _positive(path: str, value: Any, unit: str) -> float:
     """Return ``value`` as float or raise when it is not finite or not > 0."""
     value = _finite(path, value, unit)
     if value <= 0.0:
-        raise InvalidValueError(f"{path} must be > 0{_unit(unit)}, got {value!r}", path)
+        raise InvalidValueError(f"{path} must be > 0{_unit(unit)}, got {value!r}", path, limit="> 0", value=value)
     return value
 
 
@@ -81,15 +83,20 @@ def _unit(unit: str) -> str:
 def _points(path: str, points: Any, minimum: int = 3) -> tuple[tuple[float, float], ...]:
     """Validate a sequence of ``(x, y)`` pairs, [m], and return it as a tuple of float pairs."""
     if isinstance(points, str | bytes) or not isinstance(points, Sequence | np.ndarray):
-        raise InvalidValueError(f"{path} must be a list of [x, y] points, got {points!r}", path)
+        raise InvalidValueError(f"{path} must be a list of [x, y] points, got {points!r}", path, value=points)
     result = []
     for index, point in enumerate(points):
         point_path = f"{path}[{index}]"
         if isinstance(point, str | bytes) or not isinstance(point, Sequence | np.ndarray) or len(point) != 2:
-            raise InvalidValueError(f"{point_path} must be an [x, y] pair, got {point!r}", point_path)
+            raise InvalidValueError(f"{point_path} must be an [x, y] pair, got {point!r}", point_path, value=point)
         result.append((_finite(f"{point_path}[0]", point[0], "m"), _finite(f"{point_path}[1]", point[1], "m")))
     if len(result) < minimum:
-        raise InvalidGeometryError(f"{path} must have at least {minimum} points, got {len(result)}", path)
+        raise InvalidGeometryError(
+            f"{path} must have at least {minimum} points, got {len(result)}",
+            path,
+            limit=f">= {minimum} points",
+            value=len(result),
+        )
     return tuple(result)
 
 
@@ -97,14 +104,23 @@ def _check_polygon(path: str, polygon: shapely.Polygon) -> None:
     """Raise :class:`InvalidGeometryError` when ``polygon`` is degenerate, invalid or has (almost) no area."""
     corners = np.asarray(polygon.exterior.coords)
     if np.linalg.matrix_rank(corners - corners[0], tol=1e-9) < 2:
-        raise InvalidGeometryError(f"{path} is degenerate: all points lie on one line (zero area)", path)
+        raise InvalidGeometryError(
+            f"{path} is degenerate: all points lie on one line (zero area)",
+            path,
+            limit="area > 0",
+            value=corners.tolist(),
+        )
     if not polygon.is_valid:
         reason = shapely.validation.explain_validity(polygon)
-        raise InvalidGeometryError(f"{path} is not a valid polygon: {reason}", path)
+        raise InvalidGeometryError(
+            f"{path} is not a valid polygon: {reason}", path, limit="a simple polygon", value=corners.tolist()
+        )
     if polygon.area < MIN_POLYGON_AREA:
         raise InvalidGeometryError(
             f"{path} must enclose an area >= {MIN_POLYGON_AREA:g} m^2, got {polygon.area!r} m^2 (degenerate)",
             path,
+            limit=f">= {MIN_POLYGON_AREA:g} m^2",
+            value=polygon.area,
         )
 
 
@@ -262,19 +278,27 @@ class Obstacle:
 
     def __post_init__(self) -> None:
         if not isinstance(self.id, str) or not self.id:
-            raise InvalidValueError(f"id must be a non-empty string, got {self.id!r}", "id")
+            raise InvalidValueError(
+                f"id must be a non-empty string, got {self.id!r}", "id", limit="non-empty string", value=self.id
+            )
         if not isinstance(self.shape, Rectangle | Circle | Polygon):
             raise InvalidValueError(
-                f"shape must be a Rectangle, Circle or Polygon, got {type(self.shape).__name__}", "shape"
+                f"shape must be a Rectangle, Circle or Polygon, got {type(self.shape).__name__}",
+                "shape",
+                limit=["Rectangle", "Circle", "Polygon"],
+                value=type(self.shape).__name__,
             )
         if not isinstance(self.hold_last, bool):
-            raise InvalidValueError(f"hold_last must be true or false, got {self.hold_last!r}", "hold_last")
+            raise InvalidValueError(
+                f"hold_last must be true or false, got {self.hold_last!r}", "hold_last", value=self.hold_last
+            )
         states = tuple(self.states)
         for index, state in enumerate(states):
             if not isinstance(state, ObstacleState):
                 raise InvalidValueError(
                     f"states[{index}] must be an ObstacleState, got {type(state).__name__}",
                     f"states[{index}]",
+                    value=type(state).__name__,
                 )
         for index in range(1, len(states)):
             if not states[index].t > states[index - 1].t:
@@ -283,6 +307,8 @@ class Obstacle:
                     f"{path} must be > {states[index - 1].t!r} s (the previous state's t; times must be "
                     f"strictly increasing), got {states[index].t!r}",
                     path,
+                    limit=f"> {states[index - 1].t!r}",
+                    value=states[index].t,
                 )
         if not states and not isinstance(self.shape, Polygon):
             raise MissingFieldError(
@@ -371,7 +397,9 @@ def _rings_of(path: str, item: Any) -> list[tuple[Ring, ...]]:
         rings = [item.exterior.coords, *(hole.coords for hole in item.interiors)]
         return [tuple(_points(path, [tuple(c)[:2] for c in ring]) for ring in rings)]
     if isinstance(item, str | bytes) or not isinstance(item, Sequence | np.ndarray) or len(item) == 0:
-        raise InvalidValueError(f"{path} must be a polygon: a list of [x, y] points or a list of rings", path)
+        raise InvalidValueError(
+            f"{path} must be a polygon: a list of [x, y] points or a list of rings", path, value=item
+        )
     first = item[0]
     if isinstance(first, Sequence | np.ndarray) and len(first) > 0 and not isinstance(first[0], numbers.Real):
         # A list of rings: exterior first, then holes (the GeoJSON Polygon layout).
@@ -398,7 +426,9 @@ class Road:
         if isinstance(items, shapely.Polygon | shapely.MultiPolygon):
             items = (items,)
         if isinstance(items, str | bytes) or not isinstance(items, Sequence) or len(items) == 0:
-            raise InvalidGeometryError("drivable_area must contain at least one polygon", "drivable_area")
+            raise InvalidGeometryError(
+                "drivable_area must contain at least one polygon", "drivable_area", limit=">= 1 polygon", value=items
+            )
         polygons: list[tuple[Ring, ...]] = []
         for index, item in enumerate(items):
             polygons.extend(_rings_of(f"drivable_area[{index}]", item))
@@ -423,11 +453,14 @@ class Road:
 def _check_expected(expected: Mapping[str, Any]) -> dict[str, Any]:
     """Validate the ``expected`` block (see :class:`Scenario`) and return a plain dict copy."""
     if not isinstance(expected, Mapping):
-        raise InvalidValueError(f"expected must be an object, got {expected!r}", "expected")
+        raise InvalidValueError(f"expected must be an object, got {expected!r}", "expected", value=expected)
     unknown = sorted(set(expected) - set(EXPECTED_KEYS))
     if unknown:
         raise UnknownFieldError(
-            f"expected: unknown field(s) {unknown}; valid fields: {', '.join(EXPECTED_KEYS)}", "expected"
+            f"expected: unknown field(s) {unknown}; valid fields: {', '.join(EXPECTED_KEYS)}",
+            "expected",
+            limit=list(EXPECTED_KEYS),
+            value=unknown,
         )
     if "status" not in expected:
         raise MissingFieldError("expected.status is missing (required field)", "expected.status")
@@ -435,14 +468,20 @@ def _check_expected(expected: Mapping[str, Any]) -> dict[str, Any]:
         raise InvalidValueError(
             f"expected.status must be one of {', '.join(EXPECTED_STATUSES)}, got {expected['status']!r}",
             "expected.status",
+            limit=list(EXPECTED_STATUSES),
+            value=expected["status"],
         )
     if "swerve" in expected and expected["swerve"] not in EXPECTED_SWERVES:
         raise InvalidValueError(
             f"expected.swerve must be one of {', '.join(EXPECTED_SWERVES)}, got {expected['swerve']!r}",
             "expected.swerve",
+            limit=list(EXPECTED_SWERVES),
+            value=expected["swerve"],
         )
     if "note" in expected and not isinstance(expected["note"], str):
-        raise InvalidValueError(f"expected.note must be a string, got {expected['note']!r}", "expected.note")
+        raise InvalidValueError(
+            f"expected.note must be a string, got {expected['note']!r}", "expected.note", value=expected["note"]
+        )
     return dict(expected)
 
 
@@ -491,7 +530,9 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise InvalidValueError(f"name must be a non-empty string, got {self.name!r}", "name")
+            raise InvalidValueError(
+                f"name must be a non-empty string, got {self.name!r}", "name", limit="non-empty string", value=self.name
+            )
         if not isinstance(self.vehicle, VehicleParams):
             raise InvalidValueError(f"vehicle must be a VehicleParams, got {type(self.vehicle).__name__}", "vehicle")
         if not isinstance(self.initial_state, State):
@@ -511,6 +552,8 @@ class Scenario:
                     f"obstacles[{index}].id {obstacle.id!r} is already used by "
                     f"obstacles[{seen[obstacle.id]}]; ids must be unique",
                     f"obstacles[{index}].id",
+                    limit="unique ids",
+                    value=obstacle.id,
                 )
             seen[obstacle.id] = index
         object.__setattr__(self, "obstacles", obstacles)
@@ -518,13 +561,17 @@ class Scenario:
             raise InvalidValueError(f"road must be a Road or None, got {type(self.road).__name__}", "road")
         for name in ("description", "source"):
             if not isinstance(getattr(self, name), str):
-                raise InvalidValueError(f"{name} must be a string, got {getattr(self, name)!r}", name)
+                raise InvalidValueError(
+                    f"{name} must be a string, got {getattr(self, name)!r}", name, value=getattr(self, name)
+                )
         if self.expected is not None:
             object.__setattr__(self, "expected", _check_expected(self.expected))
         if self.vehicle_preset is not None and self.vehicle_preset not in PRESET_NAMES:
             raise UnknownPresetError(
                 f"vehicle_preset must be one of {', '.join(PRESET_NAMES)}, got {self.vehicle_preset!r}",
-                "vehicle_preset",
+                field="vehicle_preset",
+                limit=list(PRESET_NAMES),
+                value=self.vehicle_preset,
             )
 
     @property

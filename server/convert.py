@@ -16,10 +16,10 @@ import numpy as np
 import shapely
 
 from planner import PlanOptions, PlanOptionsError, PlanResult
-from primitives import PrimitiveError, State, UnknownPresetError, VehicleParams
-from scenarios import Scenario, ScenarioError, scenario_from_dict
+from primitives import FailsafeError, PrimitiveError, State, VehicleParams
+from scenarios import Scenario, scenario_from_dict
 
-from .errors import Failure, error_kind, field_of_message, limit_error, lookup, message_error, parse_path
+from .errors import Failure, domain_error, limit_error
 from .schemas import (
     BatchRequest,
     BrakingAreaRequest,
@@ -153,17 +153,13 @@ def plan_options(options: PlanOptionsIn | None, settings: Settings, prefix: str 
     try:
         PlanOptions.from_kwargs(**dict(values))
     except PlanOptionsError as error:
-        raise Rejected(options_failure(error, values, prefix)) from None
+        raise Rejected(options_failure(error, prefix)) from None
     return values
 
 
-def options_failure(error: PlanOptionsError, values: dict[str, Any], prefix: str = "options") -> Failure:
-    name = field_of_message(str(error))
-    if name.split("[")[0] in ACTION_FIELDS:
-        name = f"actions.{name}"
-    path = f"{prefix}.{name}" if name else prefix
-    value = lookup(values, parse_path(name)) if name else None
-    return message_error(error, field_path=path, kind="plan_options_error", value=value)
+def options_failure(error: PlanOptionsError, prefix: str = "options") -> Failure:
+    """A :class:`PlanOptionsError` (its field is relative to the options) as a 422 under ``prefix``."""
+    return domain_error(error, prefix=prefix)
 
 
 def check_samples(scenario: Scenario, options: dict[str, Any], settings: Settings, prefix: str = "options") -> None:
@@ -191,11 +187,19 @@ def scenario_from_document(document: dict[str, Any], prefix: str = "") -> Scenar
     """:func:`scenarios.scenario_from_dict`, its errors as :class:`Rejected` with the field path."""
     try:
         return scenario_from_dict(document)
-    except ScenarioError as error:
-        path = error.path or ""
-        full = f"{prefix}.{path}" if prefix and path else (prefix or path)
-        value = lookup(document, parse_path(path)) if path else None
-        raise Rejected(message_error(error, field_path=full, kind=error_kind(error), value=value)) from None
+    except FailsafeError as error:
+        raise Rejected(domain_error(error, prefix=prefix)) from None
+
+
+def initial_state_failure(error: PrimitiveError, prefix: str = "") -> Failure:
+    """A primitive error raised while planning: its ``state.*`` field is the scenario's ``initial_state.*``."""
+    name = error.field
+    field = "initial_state" + name[len("state") :] if name == "state" or name.startswith("state.") else name
+    if field == error.field and not field.startswith("initial_state"):
+        field = f"initial_state.{field}" if field else "initial_state"
+    located = type(error).__new__(type(error))
+    FailsafeError.__init__(located, str(error), field=field, limit=error.limit, value=error.value)
+    return domain_error(located, prefix=prefix)
 
 
 def vehicle_params(vehicle: Any, prefix: str = "vehicle") -> VehicleParams:
@@ -205,37 +209,29 @@ def vehicle_params(vehicle: Any, prefix: str = "vehicle") -> VehicleParams:
         if preset is None:
             return VehicleParams(**values)
         return VehicleParams.preset(preset, **values)
-    except UnknownPresetError as error:
-        raise Rejected(message_error(error, field_path=f"{prefix}.preset", kind=error_kind(error))) from None
     except PrimitiveError as error:
-        name = field_of_message(str(error))
-        raise Rejected(
-            message_error(error, field_path=f"{prefix}.{name}" if name else prefix, kind=error_kind(error))
-        ) from None
+        raise Rejected(domain_error(error, prefix=prefix)) from None
 
 
 def state(value: Any, prefix: str = "state") -> State:
     try:
         return State(value.x, value.y, value.psi, value.v, value.yaw_rate)
     except PrimitiveError as error:
-        name = field_of_message(str(error))
-        raise Rejected(message_error(error, field_path=f"{prefix}.{name}", kind=error_kind(error))) from None
+        raise Rejected(domain_error(error, prefix=prefix)) from None
 
 
-def primitive_failure(error: PrimitiveError, action_prefix: str = "", document: Any = None) -> Failure:
-    """Name the field of a primitive error: ``b``/``s`` (of ``actions[i]``), ``state.*``, ``vehicle.*``."""
-    name = field_of_message(str(error))
+def primitive_failure(error: PrimitiveError, action_prefix: str = "") -> Failure:
+    """Place a primitive error in the request: ``b``/``s`` of ``actions[i]``, ``state.*``, ``vehicle.*``."""
+    name = error.field
     if name.startswith("state."):
-        path = name
+        failure = domain_error(error)
     elif name in ("b", "s"):
-        path = f"{action_prefix}{name}"
+        failure = domain_error(error, prefix=action_prefix.rstrip("."))
     elif name in VEHICLE_FIELDS:
-        path = f"vehicle.{name}"
+        failure = domain_error(error, prefix="vehicle")
     else:
-        path = name or "body"
-    value = lookup(document, parse_path(path)) if document is not None else None
-    failure = message_error(error, field_path=path, kind=error_kind(error), value=value)
-    if action_prefix and not path.startswith(action_prefix):
+        failure = domain_error(error)
+    if action_prefix and not failure.detail[0].field.startswith(action_prefix):
         item = failure.detail[0]
         msg = f"{failure.message} ({action_prefix.rstrip('.')})"
         failure = Failure(422, msg, (type(item)(item.loc, item.field, msg, item.type, item.limit, item.value),))

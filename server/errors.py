@@ -1,9 +1,9 @@
 """Errors as values and their HTTP form: every bad input becomes a 422 naming the field, the limit and the value.
 
 ``{"message": "<first problem>", "detail": [{"loc", "field", "msg", "type", "limit", "value"}, ...]}`` is the body
-of every error response (401, 413, 422, 503, 504).  Domain errors (``ScenarioError`` with its ``.path``,
-``PrimitiveError`` and ``PlanOptionsError`` whose messages start with the field name) and pydantic's validation
-errors are translated here, so that handlers and worker tasks never format errors themselves.
+of every error response (401, 413, 422, 503, 504).  Domain errors (every :class:`~primitives.FailsafeError`) are
+built from their ``field``, ``limit`` and ``value`` attributes, pydantic's validation errors from their ``loc``
+and context, so that handlers and worker tasks never format errors themselves.
 """
 
 from __future__ import annotations
@@ -13,11 +13,9 @@ import re
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-VALUE_TEXT_MAX = 200  # characters of an offending value echoed back
+from primitives import FailsafeError
 
-_FIELD = re.compile(r"^(?P<field>[A-Za-z_]\w*(?:\[\d+\])*(?:\.[A-Za-z_]\w*(?:\[\d+\])*)*)(?=[\s:,]|$)")
-_LIMIT = re.compile(r"must (?:be|have|enclose)\s+(?P<limit>.+?),? got\b|exceeds the (?P<limit2>.+?) by\b")
-_VALUE = re.compile(r"\bgot (?P<value>.+?)(?: \(|; |$)")
+VALUE_TEXT_MAX = 200  # characters of an offending value echoed back
 
 
 @dataclass(frozen=True)
@@ -129,27 +127,21 @@ def limit_error(path: str, limit: Any, value: Any, what: str, *, status_code: in
     return Failure(status_code, msg, (item,))
 
 
-def message_error(
-    exc: Exception, *, field_path: str, kind: str, value: Any = None, prefix: tuple[str | int, ...] = ("body",)
-) -> Failure:
-    """A domain error whose message names the field: message kept, limit and value (when not given) parsed out of
-    it."""
-    text = str(exc)
-    limit_match = _LIMIT.search(text)
-    limit = (limit_match.group("limit") or limit_match.group("limit2")) if limit_match else None
-    loc = parse_path(field_path)
-    if value is None:
-        value_match = _VALUE.search(text)
-        value = value_match.group("value") if value_match else None
-    msg = text if text.startswith(field_path) or not field_path else f"{field_path}: {text}"
-    item = FieldError((*prefix, *loc), field_path, msg, kind, limit, value)
-    return Failure(422, msg, (item,))
+def domain_error(error: FailsafeError, *, prefix: str = "", kind: str | None = None, status_code: int = 422) -> Failure:
+    """A domain error as a failure, built from its ``field``, ``limit`` and ``value`` attributes.
 
-
-def field_of_message(text: str) -> str:
-    """The field a domain message starts with (``"state.yaw_rate = 1.2 rad/s is ..."`` -> ``state.yaw_rate``)."""
-    match = _FIELD.match(text)
-    return match.group("field") if match else ""
+    ``prefix`` is where the domain object sits in the request (``"vehicle"``, ``"scenarios[2]"``); the field
+    path and the message get it prepended (:meth:`~primitives.FailsafeError.under`).
+    """
+    error = error.under(prefix) if prefix else error
+    field_path = error.field or "body"
+    msg = str(error)
+    if error.field and not msg.startswith(error.field):
+        msg = f"{error.field}: {msg}"
+    item = FieldError(
+        ("body", *parse_path(error.field)), field_path, msg, kind or error_kind(error), error.limit, error.value
+    )
+    return Failure(status_code, msg, (item,))
 
 
 def _snake(name: str) -> str:

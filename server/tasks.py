@@ -20,11 +20,19 @@ import numpy as np
 import shapely
 
 from planner import PlanOptionsError, plan
-from primitives import PRESET_NAMES, PrimitiveError, State, VehicleParams, braking_area, extended_primitive
+from primitives import (
+    PRESET_NAMES,
+    FailsafeError,
+    PrimitiveError,
+    State,
+    VehicleParams,
+    braking_area,
+    extended_primitive,
+)
 
 from . import convert
 from .convert import Rejected
-from .errors import Failure, error_kind, message_error
+from .errors import Failure, domain_error
 from .schemas import BrakingAreaRequest, PrimitiveBatchRequest, PrimitiveRequest
 from .settings import Settings
 
@@ -109,12 +117,12 @@ def warm_up(sleep_s: float = 0.0) -> int:
         ],
     }
     plan(convert.scenario_from_document(document), budget_ms=50.0, validate=True)
-    from planner.validation import ValidationError, st_parameters_for
+    from planner.validation import TrajectoryInputError, st_parameters_for
 
     for name in PRESET_NAMES:  # the ST parameters of every preset (vehiclemodels loads them lazily, ~0.1 s each)
         try:
             st_parameters_for(VehicleParams.preset(name), name)
-        except ValidationError:
+        except TrajectoryInputError:
             pass
     primitive = extended_primitive(State(0.0, 0.0, 0.0, 5.0, 0.0), VehicleParams.preset("bmw_320i"), -0.8, 1)
     convert.primitive_response(primitive, 0.05)
@@ -181,32 +189,26 @@ def plan_task(
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     except PlanOptionsError as error:
-        return TaskResult(failure=convert.options_failure(error, options, options_prefix))
+        return TaskResult(failure=convert.options_failure(error, options_prefix))
     except PrimitiveError as error:
-        name = f"{prefix}.initial_state" if prefix else "initial_state"
-        return TaskResult(failure=message_error(error, field_path=name, kind=error_kind(error)))
+        return TaskResult(failure=convert.initial_state_failure(error, prefix))
     except ImportError as error:  # the OMPL backend is optional
         path = f"{options_prefix}.planner"
-        return TaskResult(
-            failure=message_error(
-                ValueError(f"{path} must be 'tree' on this server: the ompl backend is not available ({error})"),
-                field_path=path,
-                kind="backend_unavailable",
-                value=options.get("planner"),
-            )
+        unavailable = FailsafeError(
+            f"{path} must be 'tree' on this server: the ompl backend is not available ({error})",
+            field=path,
+            limit=["tree"],
+            value=options.get("planner"),
         )
+        return TaskResult(failure=domain_error(unavailable, kind="backend_unavailable"))
     planning_ms = (time.monotonic() - started) * 1000.0
     timing = {"budget": budget, "planning": planning_ms, "queue": queue_ms}
     if result.termination.value == "invalid_start":
         path = f"{prefix}.initial_state.yaw_rate" if prefix else "initial_state.yaw_rate"
         reason = result.reason or "the start state is inadmissible for every action"
         value = document["initial_state"]["yaw_rate"]
-        return TaskResult(
-            failure=message_error(
-                ValueError(f"{path}: {reason}"), field_path=path, kind="inadmissible_start", value=value
-            ),
-            timing_ms=timing,
-        )
+        inadmissible = FailsafeError(f"{path}: {reason}", field=path, limit="admissible for some action", value=value)
+        return TaskResult(failure=domain_error(inadmissible, kind="inadmissible_start"), timing_ms=timing)
     if picture is not None:
         from failsafe_cli.plotting import plot_plan
 
@@ -240,7 +242,7 @@ def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Se
             try:
                 primitive = extended_primitive(start, params, b, s, chords=body.chords)
             except PrimitiveError as error:
-                raise Rejected(convert.primitive_failure(error, prefix, body.model_dump())) from None
+                raise Rejected(convert.primitive_failure(error, prefix)) from None
             samples = primitive.t_stop / body.dt
             if samples > settings.max_samples:
                 raise Rejected(
@@ -299,9 +301,8 @@ def braking_area_task(body: BrakingAreaRequest, settings: Settings) -> TaskResul
                 )
             ) from None
         except PrimitiveError as error:
-            name = convert.field_of_message(str(error)).split("[")[0]
-            path = f"intervals.{name}" if name in ("a_max", "r_turn", "v0", "psi0", "x0", "y0") else (name or "body")
-            raise Rejected(message_error(error, field_path=path, kind=error_kind(error))) from None
+            interval = error.field.split("[")[0] in ("a_max", "r_turn", "v0", "psi0", "x0", "y0")
+            raise Rejected(domain_error(error, prefix="intervals" if interval else "")) from None
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     return TaskResult(

@@ -13,6 +13,7 @@ import pytest
 import reference_models as rm
 
 from primitives import (
+    FailsafeError,
     InadmissibleStartError,
     InvalidParameterError,
     InvalidStateError,
@@ -149,3 +150,36 @@ def test_is_admissible_matches_reference_over_a_grid():
         got = is_admissible(st, BMW, b, s)
         ref = [rm.reference_admissible(st, BMW, float(bi), int(si)) for bi, si in zip(b, s, strict=True)]
         np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize(
+    ("call", "field", "limit", "value"),
+    [
+        (lambda: extended_primitive(START, BMW, 0.3, 1), "b", "[-1, 0)", 0.3),
+        (lambda: extended_primitive(START, BMW, -0.5, 2), "s", [1, -1], 2.0),
+        (lambda: extended_primitive(START, BMW, -0.5, 1, chords=0), "chords", "[1, 4096]", 0),
+        (lambda: State(0.0, 0.0, 0.0, -1.0, 0.0), "v", ">= 0", -1.0),
+        (lambda: State(0.0, math.nan, 0.0, 1.0, 0.0), "y", "finite", None),
+        (lambda: VehicleParams.preset("bmw_320i", wheelbase=0.2), "wheelbase", "[0.3, 20]", 0.2),
+        (lambda: VehicleParams.preset("trabant"), "preset", ["ford_escort", "bmw_320i", "vw_vanagon"], "trabant"),
+        (lambda: ctra_stop_states(START, BMW, [-0.5], -0.01), "dt", "> 0", -0.01),
+        (lambda: extended_primitive(State(0.0, 0.0, 0.0, 15.0, 3.0), BMW, -0.8, 1), "state.yaw_rate", None, 3.0),
+    ],
+)
+def test_errors_carry_field_limit_and_value(call, field, limit, value):
+    """The CLI and the server build their messages and 422 bodies from these attributes, not from the text."""
+    with pytest.raises(FailsafeError) as info:
+        call()
+    error = info.value
+    assert error.field == field and str(error).startswith(field)
+    if limit is not None:
+        assert error.limit == limit
+    else:
+        assert "friction limit" in error.limit
+    if value is not None:
+        assert error.value == value
+    else:
+        assert math.isnan(error.value)
+    nested = error.under("vehicle")
+    assert nested.field == f"vehicle.{field}" and str(nested).startswith(f"vehicle.{field}")
+    assert type(nested) is type(error) and nested.limit == error.limit

@@ -11,9 +11,8 @@ import pytest
 import shapely
 import shapely.affinity
 
-from primitives import VehicleParams
+from primitives import FailsafeError, VehicleParams
 from scenarios import (
-    ScenarioError,
     library_paths,
     load_library,
     load_scenario,
@@ -297,7 +296,7 @@ def test_bad_file_gives_one_clear_error(tmp_path, change, error, message):
     path.write_text(json.dumps(mutate(change)))
     with pytest.raises(error, match=message) as raised:
         load_scenario(path)
-    assert isinstance(raised.value, ScenarioError) and isinstance(raised.value, ValueError)
+    assert isinstance(raised.value, FailsafeError) and isinstance(raised.value, ValueError)
     assert "\n" not in str(raised.value)
 
 

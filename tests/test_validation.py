@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 
 from planner import PlanStatus, check_trajectories, plan
 from planner.validation import (
-    ValidationError,
+    TrajectoryInputError,
     commonroad_vehicle,
     simulate_st,
     simulate_tracking,
@@ -256,7 +256,7 @@ def test_custom_vehicle_needs_st_parameters():
     custom = VehicleParams(a_max=9.0, r_turn=6.0, wheelbase=3.1, steer_rate_max=0.5, length=5.0, width=2.0)
     start = State(0, 0, 0, 10.0, 0.0)
     primitive = extended_primitive(start, custom, -1.0, 1)
-    with pytest.raises(ValidationError, match="no ST parameters for a custom vehicle"):
+    with pytest.raises(TrajectoryInputError, match="no ST parameters for a custom vehicle"):
         validate_trajectory(_open_scenario(start, vehicle=custom), _trajectory(primitive))
     report = validate_trajectory(
         _open_scenario(start, vehicle=custom), _trajectory(primitive), st_parameters=commonroad_vehicle("bmw_320i")
@@ -267,11 +267,11 @@ def test_custom_vehicle_needs_st_parameters():
 
 
 def test_bad_trajectory_input_is_rejected():
-    with pytest.raises(ValidationError, match=r"\(N >= 2, 6\)"):
+    with pytest.raises(TrajectoryInputError, match=r"\(N >= 2, 6\)"):
         validate_trajectory(_open_scenario(State(0, 0, 0, 5, 0)), np.zeros((3, 4)))
     bad = np.zeros((3, 6))
     bad[:, 0] = [0.0, 0.1, 0.1]
-    with pytest.raises(ValidationError, match="strictly increasing"):
+    with pytest.raises(TrajectoryInputError, match="strictly increasing"):
         validate_trajectory(_open_scenario(State(0, 0, 0, 5, 0)), bad)
 
 
