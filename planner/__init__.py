@@ -10,6 +10,7 @@ from .collision import CollisionReport, CollisionWorld, check_trajectories
 from .options import ActionSet, CostWeights, PlanOptions, PlanOptionsError
 from .result import Budget, Contact, PlanResult, PlanStatus, PrimitiveStep, Termination
 from .tree import TreePlanner
+from .validation import ValidationReport, validate_trajectory
 
 __all__ = [
     "FailsafeError",
@@ -26,6 +27,8 @@ __all__ = [
     "PrimitiveStep",
     "Termination",
     "TreePlanner",
+    "ValidationReport",
     "check_trajectories",
     "plan",
+    "validate_trajectory",
 ]

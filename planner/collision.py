@@ -1,154 +1,23 @@
-"""Space-time collision checking of batches of ego trajectories against static and moving obstacles.
+"""Space-time collision checking of batches of ego trajectories against static and moving obstacles and the road.
 
 This is the only module of the project that imports ``fcl``.  Units: m, s, rad.
 
-What is checked
----------------
-``check_trajectories(scenario_or_world, t, poses)`` takes K ego trajectories sampled at common times ``t`` (T,)
-and ``poses`` (K, T, 3) = x [m], y [m], psi [rad] of the ego reference point.  The ego footprint is the
-``length`` x ``width`` rectangle centred on the reference point and aligned with psi (the CommonRoad
-obstacle-shape convention).  Obstacles are rectangles, circles (exact discs: FCL cylinders) and polygons
-(non-convex ones are cut into convex pieces), static or moving (scenarios.model semantics: linear interpolation
-between states, absent before the first and after the last state unless ``hold_last``).
+``check_trajectories(scenario_or_world, t, poses)`` checks K ego trajectories sampled at common times ``t`` (T,),
+``poses`` (K, T, 3) = x, y, psi of the ego reference point (the centre of its ``length`` x ``width`` footprint).
+What holds, under the motion model between samples of docs/collision.md (constant turn rate and speed, or any
+path whose acceleration is bounded by the same margin; obstacles exactly as their states say):
 
-Motion between samples (what "nothing slips through" is proven for)
---------------------------------------------------------------------
-In each interval [t_i, t_i+1] the ego heading changes linearly by ``dpsi`` = the shortest signed angle from
-psi_i to psi_i+1 (|dpsi| <= pi), and the reference point moves at constant speed either along the chord or
-along the circular arc from c_i to c_i+1 that turns by ``dpsi`` (constant speed and yaw rate, CTRV).  Any
-reference path whose acceleration in normalised time s = (t - t_i) / dt is at most ``ell * |dpsi|`` is covered.
-Obstacles move exactly as their states say (piecewise linear, kinks included).
+* no collision is missed: each interval's footprint sweep is covered by the hull of its end footprints grown by
+  a margin, and a pair is decided by a 2-axis pre-filter, a separating-axis test (SAT), or FCL for the near
+  contacts the SAT cannot decide;
+* a reported collision means the true footprint came within ``CollisionReport.false_alarm_bound`` of it;
+* ``min_clearance`` is a signed lower bound of the true clearance, capped at ``clearance_horizon``;
+* ``off_road`` is exact up to the same margin (the sweep touches the drivable area's boundary, or the start is
+  outside it).
 
-The sweep and its margin
-------------------------
-For a pair (ego interval, obstacle) the ego footprint is expressed in the obstacle's local frame at both ends of
-the interval (eight corners Q0, Q1; for static obstacles this is the world frame).  Every corner q_v(s) of the
-relative footprint deviates from the linear interpolation of its end points, which lies in conv(Q0 u Q1), by
-at most max|q_v''| / 8 (the linear-interpolation error bound), and the relative footprint is the convex hull
-of its corners, so it lies inside ``conv(Q0 u Q1) (+) disc(margin)`` with
-
-    margin = (A + 2 |dphi| W1 + dphi^2 W0) / 8  +  e_pos + e_psi W0                    [m]
-
-    A   = ell |dpsi| + d dpsi^2           ego corner acceleration bound (d = ego half-diagonal,
-                                          ell = arc length = chord * (|dpsi|/2) / sin(|dpsi|/2))
-    W1  = ell + d |dpsi| + |do|           bound of |d/ds (corner - obstacle origin)|  (|do| = obstacle travel)
-    W0  = max_v (|w_v(0)| + |w_v(1)|)/2 + W1/2    bound of |corner - obstacle origin| over the interval
-    dphi                                  obstacle heading change in the interval
-    e_pos, e_psi                          largest deviation of the obstacle's true (kinked) pose from the chord of
-                                          its poses at t_i and t_i+1, at its state times inside the interval
-
-For a static obstacle dphi = |do| = e = 0 and the margin is the ego's own: ``(ell |dpsi| + d dpsi^2) / 8``
-(for a 4.5 x 1.8 m car turning 0.05 rad per step over a 1 m chord: 0.0067 m).  A pair collides when the
-distance between conv(Q0 u Q1) and the obstacle is <= margin + CONTACT_TOLERANCE =: threshold.
-
-What decides (pre-filter, SAT or FCL)
--------------------------------------
-Only pairs whose world AABBs overlap (the ego sweep's inflated by the ego margin + CONTACT_TOLERANCE, the
-obstacle part's over the interval) are examined; the others are farther apart than that at every time of the
-interval.  A moving part's interval box is the union of its world AABBs at t_i and t_i+1, grown by
-``reach * dphi^2 / 8`` (the deviation of a vertex at distance <= reach from its chord under the linear pose
-interpolation) and by the kinks (``e_pos + reach * min(e_psi, 2)``).  For an examined pair, in this order:
-
-* the 2-axis pre-filter (the part's local x and y axes, or a road segment's normal and direction; a lower
-  bound of the SAT gap): separation > threshold -> clear.  It also proves overlaps without the SAT: a corner
-  of Q0 or Q1 inside a rectangle part (all rectangles are the box of their pre-filter extents), or, for a road
-  segment, a sweep that straddles the segment's line with its whole extent along the segment inside the
-  segment, or a segment end inside one of the two footprints -> collision (off road; like the SAT's, these
-  tests are exact up to rounding of about 1e-12 m, far below CONTACT_TOLERANCE).  The road pre-filter is
-  computed in closed form from the poses (centre . a +- (length |a . u| + width |a . v|) / 2 per footprint).
-* otherwise the SAT gap (see Clearance; a lower bound of the distance of the convex sets, and <= 0 exactly
-  when they intersect or touch, because its axes contain every edge normal of both):
-
-  * SAT gap > threshold: clear (a proof of separation by more than the threshold);
-  * SAT gap <= 0: collision (the relative sweep and the obstacle part intersect, so their distance 0 is within
-    the threshold; rounding of the gap, about 1e-12 m, is far below CONTACT_TOLERANCE);
-  * 0 < SAT gap <= threshold (near contact, where the SAT gap may underestimate a vertex-vertex distance): FCL
-    decides with ``fcl.distance(...) <= threshold`` -- static obstacles through the world's broadphase
-    manager (built once per world), moving ones placed at their t_i pose with the relative sweep mapped back,
-    the road through its wall mesh.
-
-The deciding SAT uses, on the ego side, the 4 footprint edge normals and only the 8 of the 16 corner-to-corner
-bridges that can be edges of conv(Q0 u Q1): a bridge q0[a] -> q1[b] is a hull edge only if its outward normal
-lies in the normal cones of corner a of Q0 and corner b of Q1; Q1 is Q0 turned by the relative rotation theta
-with its corners in the same order, so the cones overlap (in their interiors) only for b = a - kk (mod 4),
-kk in {floor(theta / 90 deg), floor(theta / 90 deg) + 1}; a hull edge whose normal is on a cone's boundary is
-parallel to a footprint edge, whose normal is an axis anyway.  On the part side it uses the part's edge
-normals without antiparallel duplicates (2 for a rectangle, 1 for a segment); for rectangles and road segments
-these are pre-filter axes, so the deciding gap is max(pre-filter separation, separation along the ego axes).
-The SAT gap that ranks owners and enters ``min_clearance`` uses all 16 bridges (see Clearance).
-
-Conservativeness, precisely: a reported collision in an interval means that some point x of conv(Q0 u Q1) is
-within ``margin + CONTACT_TOLERANCE`` of the obstacle.  Write x = (1 - l) a + l b with a in the start and b in
-the end footprint (a = c0 + R0 u, b = c1 + R1 u'); the footprint at s = l contains y = c(l) + R(l)((1 - l) u +
-l u'), and |x - y| <= |chord error of the centre| + 2 l (1 - l) |dpsi_rel| d <= margin + d |dpsi_rel| / 2,
-where dpsi_rel = dpsi - dphi is the relative rotation.  So a false alarm happens only when the true distance in
-that interval is at most
-
-    false_alarm_bound = 2 margin + d |dpsi_rel| / 2 + CONTACT_TOLERANCE                  [m]
-
-(``CollisionReport.false_alarm_bound`` holds the per-trajectory largest value over the pairs that can decide a
-collision, i.e. those within contact reach up to the first collision, and the ego's own intervals; for pure
-translation it is just ``CONTACT_TOLERANCE``: the swept area of a translating convex shape is exactly the hull
-of its end shapes).  In addition, an obstacle counts in a whole interval when it is present at any time in it
-(an obstacle that appears or vanishes inside an interval is treated as present, held at its first or last pose,
-for the whole interval).  Collisions are never missed under the motion model above.
-
-Clearance
----------
-``min_clearance`` is a signed **lower bound** of the true continuous-time clearance
-(``clearance_is_lower_bound`` is always True): min over intervals and obstacle parts of a pair value
-
-    value = max(SAT gap - margin, pre-filter separation - margin, AABB separation)
-
-where the SAT gap is the largest separation of conv(Q0 u Q1) and the obstacle along the edge normals of both,
-all 16 corner-to-corner bridge directions of Q0 and Q1 (only 8 can be hull edges, but the others often bound
-the distance better) and (for circles) the centre-to-corner directions, the pre-filter
-separation that along the part's two pre-filter axes, and the AABB separation that of the world AABBs of the
-inflated ego sweep and the part over the interval (each a lower bound of the distance).  The SAT term equals
-the Euclidean distance for discs and whenever the closest features are a vertex and an edge; for vertex-vertex
-contacts it underestimates.  Negative values mean collision: then its magnitude is the penetration depth of the
-inflated sweep (an over-estimate of the true depth).  Values are capped at ``clearance_horizon`` (pairs farther
-away are not examined): ``clearance_horizon`` means "at least this".  The minimum is exact for this definition
-but computed lazily: each trajectory's intervals are examined in time order, and a pair's 16-bridge SAT runs
-only when its cheaper bounds (the AABB separation, then the pre-filter and, where the decision computed it, the
-8-bridge gap, which is never larger) are below the minimum found so far (the overlapping pairs of the first
-collision interval always get it: it ranks the owner).  For a colliding trajectory ``min_clearance`` (<= 0)
-covers the intervals up to its first collision only.
-
-Drivable area
--------------
-``off_road[k]`` is True when the swept footprint (inflated by the ego margin) touches the boundary of the
-drivable area (exterior or hole rings, each segment a two-vertex part of a pseudo obstacle: decided like an
-obstacle part above, near contact -> FCL distance against a wall mesh of the boundary) or the first reference
-point is outside it (``shapely.contains_xy``; then no road pairs are examined).  Because consecutive sweeps
-overlap, a trajectory that starts inside and never touches the boundary stays inside; one that leaves the road
-(a reference point outside at some sample) has a sweep that intersects the boundary before it, which the SAT
-proves.  Road pairs are examined in time order up to the first interval with a proven touch.
-``first_off_road_time`` is t_i of the first off-road interval (t[0] for a start outside).
-
-Times
------
-``t_offset`` (default 0) is the absolute time of ``t[0]``: obstacles are taken at ``t_offset + t`` and all
-reported times are absolute, so a caller can check only the part of a motion after a known-clear prefix.
-
-Speed
------
-The per-pair work runs in one numba kernel (``planner._collision_kernels.check_batch``, compiled once per
-machine and cached), one trajectory at a time and its intervals in time order: a hierarchical AABB broad phase
-(the trajectory's sweep box against the parts' total boxes, then time chunks of ``_CHUNK`` intervals, then
-intervals; absent or excluded obstacles have empty boxes), then per candidate pair the relative corners
-(straight from the poses: the ego centre in the obstacle frame and the relative heading), the margin, the
-pre-filter and the deciding SAT.  Obstacle pairs are examined up to the trajectory's first interval with a
-proven overlap (that interval included, for the owner and the clearance), road pairs up to its first proven
-off-road interval; pairs within the clearance horizon but not within contact reach only lower the running
-clearance minimum.  The kernel returns the near-contact pairs (0 < SAT gap <= threshold); FCL then runs, in
-Python, on those before each trajectory's first proven collision or off-road interval, in (trajectory, time,
-gap) order, stopping at each trajectory's first hit, and the clearance, margin and false-alarm bound are read
-from the kernel's per-interval running values at the final first collision interval.  The obstacle side
-(poses, presence, kinks, part boxes per set of active obstacles) is cached per time grid; a uniform grid
-(m0 + k) * step, as every node of the planner checks (t0 + k dt), is a slice of one base grid per step: the
-kernel gets the base's tables and boxes whole with the slice's first sample and slices them itself, so a new
-time offset costs neither a recomputation nor a copy (and one compiled version serves every grid).
+The per-pair work runs in the numba kernel ``planner._collision_kernels.check_batch``; the obstacle side is built
+once per world and cached per time grid (uniform grids are slices of one base grid per step).  The proofs and
+the details: docs/collision.md.
 """
 
 from __future__ import annotations

@@ -1,33 +1,14 @@
 """Best-first, anytime tree search over Extended-Model primitives to a standstill.
 
-Nodes are states on the way (with their time offset t0).  From every node, the closed-form *to-stop
-completions* for all admissible (b, s) of the action set are evaluated in one batch and collision-checked in
-one call: a clear completion is a solution at once.  The same batch tells which edges (the completions
-truncated after each duration of the action set) are clear, and the states where they end are the children.
+Nodes are states on the way (with their time offset t0).  From every node, the closed-form to-stop completions
+for all admissible (b, s) of the action set are evaluated in one batch and collision-checked in one call: a clear
+completion is a solution at once, and the completions truncated after each edge duration give the children.
+The cost puts a quick stop first, then clearance, then steering effort (``CostWeights``); a node's lower bound is
+full straight braking from it.  The search ends when the best is optimal for the action set and depth, when
+nothing is left, after ``max_expansions`` (all three deterministic), or when the budget runs out.  With
+validation on, a solution becomes the first best only when the ST model can track it.
 
-Cost of a solution (lower is better; weights in ``CostWeights``)::
-
-    cost = w_time * t_stop  +  w_clearance * max(0, clearance_target - min_clearance)  +  w_steering * int |yaw_rate| dt
-
-A quick stop comes first (t_stop [s]: every second costs w_time), then clearance [m] and steering effort [rad].
-The lower bound of a node is w_time * (t0 + v / a_max) + w_steering * (effort so far): no completion can stop
-sooner than full straight braking.  Nodes are expanded in the order of their lower bound (ties: creation
-order); the search stops when the best cost is at or below every open bound (optimal for the action set and
-depth), when nothing is left, after ``max_expansions`` expansions, or when the time budget runs out.  Only the
-last of these depends on the clock; the first three give identical results for identical input.
-
-With validation on (the default), the first solution becomes the best only after the CommonRoad ST model has
-tracked it within the thresholds (``planner.validation``): the search goes on for a trackable one, and the
-rejected ones stay fallbacks, reported with their failed validation when nothing better is found.  Later
-improvements are validated once the search ends, the best first and then the earlier bests, down to the
-validated first solution (so one validation is kept in the reserve, not one per improvement).  Until the first
-solution the open list is ordered greedily (nodes on the completion whose first contact was slowest first);
-afterwards by lower bound.  The first eight expansions take one node each (a greedy dive), later ones up to four
-nodes with the same t0 in one batch.
-
-Collisions while the ego already stands still are not counted by default (``count_after_stop``): the ego is at
-rest.  Vehicles behind the ego are excluded by the follower policy (``scenarios.follower_ids``) unless
-``count_followers``.  Leaving the drivable area counts as a contact with the obstacle id "road".
+The search order, the coarse-to-fine second search, the time reserve and the policies: docs/planner.md.
 """
 
 from __future__ import annotations
@@ -62,12 +43,12 @@ MAX_VALIDATION_CANDIDATES = 8  # next-best clear candidates tried when the best 
 EXPANSION_BATCH = 4  # nodes expanded together (same t0): one evaluation and one collision check for all
 EXPANSION_SCAN = 16  # how deep into the open list the batch may reach
 # The first expansions go one node at a time: a greedy dive picks each next node with what the last one
-# showed, and most scenarios have a clear stop within a few (generated set: the 95th percentile of the time
-# to the first solution 4.9 -> 3.1 ms; seed 77: 4.5 -> 3.2 ms).  Batches pay once the search broadens.
+# showed, and most scenarios have a clear stop within a few (docs/benchmarks.md).  Batches pay once the search
+# broadens.
 SINGLE_EXPANSIONS = 8
-VALIDATION_MS_PER_S = 1.5  # [ms per s of trajectory]: ST validation, ~2.5x bench/validation.py's median
+VALIDATION_MS_PER_S = 1.5  # [ms per s of trajectory]: an estimate of the ST validation with room above its median
 RESERVE_FACTOR = 1.25  # iterations vary: keep back a quarter more than the slowest one so far
-RESULT_ASSEMBLY_MS = 1.5  # [ms] building the result after the search (measured: median 0.4, p90 0.7 ms)
+RESULT_ASSEMBLY_MS = 1.5  # [ms] building the result after the search, with room above its typical time
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,7 +104,7 @@ class TreePlanner:
         self._use_durations(actions.durations)
         self._reports: dict[int, tuple[Candidate, object]] = {}  # id -> (candidate kept alive, ST report)
         self._st_validation = False  # validate solutions during the search (ST parameters available)
-        if options.validate:  # load the ST parameters and model now (once per process, ~0.4 s), not in the budget
+        if options.validate:  # load the ST parameters and model now (once per process), not in the budget
             from .validation import TrajectoryInputError, load_compiled_model, st_parameters_for
 
             try:
@@ -609,7 +590,7 @@ _KERNELS_LOADED = False
 
 def _load_kernels(world: CollisionWorld, params, dt: float) -> None:
     """Load the compiled kernels (primitives, collision) once per process, in the setup: numba loads (or
-    compiles) them on their first call, ~0.3 s from its cache, which must not fall into the first budget."""
+    compiles) them on their first call, which must not fall into the first budget."""
     global _KERNELS_LOADED
     if _KERNELS_LOADED:
         return
