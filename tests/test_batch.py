@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -325,7 +326,6 @@ def test_one_install_holds_commonroad_and_dask():
 
 
 def test_dask_localcluster_gives_the_local_results(tmp_path):
-    pytest.importorskip("distributed")
     paths = library_paths()[:8]
     scenarios = generate_scenarios(seed=11, count=4)
     # A node limit and a generous budget: the outcome depends on the seed and the limit, not on timing.
@@ -348,11 +348,15 @@ def test_dask_localcluster_gives_the_local_results(tmp_path):
 
     assert [key(r) for r in dask.rows] == [key(r) for r in local.rows]
     assert all(not r.is_error for r in dask.rows)
-    assert len({r.worker_pid for r in dask.rows}) == 2  # really spread over the cluster's two processes
+    # planned in the cluster's worker processes, not here (which of the two takes which item is the scheduler's
+    # choice: on a busy machine one may take them all)
+    pids = {r.worker_pid for r in dask.rows}
+    assert pids and os.getpid() not in pids and len(pids) <= 2
 
 
 def test_cli_on_an_existing_dask_cluster(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # the dask extra: installed with [all], a missing one fails
+
     paths = [str(p) for p in library_paths()[:4]]
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         out = tmp_path / "out"

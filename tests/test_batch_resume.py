@@ -13,11 +13,58 @@ from pathlib import Path
 
 import pytest
 
-from scenarios import generate_scenarios, save_scenario
+from scenarios import library_paths
 
+LIBRARY_DIR = library_paths()[0].parent
 COUNT = 15
-KILL_AFTER_ROWS = 3
+QUICK = 3  # items that finish at once (the first expansion proves the straight stop optimal)
+KILL_AFTER_ROWS = QUICK
+BUDGET_MS = 500.0
 WAIT_S = 90.0  # bounded wait for the first rows (worker start-up included)
+# The other items cannot finish before their budget on any machine: no clear stop exists (a wall across the
+# plane, 45 m ahead at 35 m/s) and a depth-6 tree of 33 edges per node is never exhausted.  So after the quick
+# rows at least (COUNT - QUICK) * BUDGET_MS of wall time remain for the kill to land in, however busy the
+# machine (a busy machine only makes the batch slower).
+SLOW_OPTIONS = ["max_depth=6", "durations=[0.2,0.4,0.6]", "b_values=[-1.0,-0.95,-0.9,-0.8,-0.7,-0.6]"]
+WALL = {
+    "format_version": 1,
+    "vehicle": {"preset": "bmw_320i"},
+    "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 35.0, "yaw_rate": 0.0},
+    "obstacles": [
+        {"id": "wall", "shape": {"type": "polygon", "points": [[45, -200], [46, -200], [46, 200], [45, 200]]}}
+    ],
+}
+
+
+def _write_scenarios(folder: Path, count: int, quick: int) -> None:
+    """``quick`` copies of stopped-car-ahead, then walls, named so that the quick ones sort (and run) first."""
+    folder.mkdir()
+    quick_document = json.loads((LIBRARY_DIR / "stopped-car-ahead.json").read_text())
+    for i in range(count):
+        document = {**quick_document, "name": f"quick-{i}"} if i < quick else {**WALL, "name": f"wall-{i}"}
+        (folder / f"s{i:02d}.json").write_text(json.dumps(document))
+
+
+def _batch_command(scenarios: Path, out: Path, workers: int) -> list[str]:
+    options = [arg for option in SLOW_OPTIONS for arg in ("--option", option)]
+    return [
+        sys.executable,
+        "-m",
+        "failsafe_cli.main",
+        "batch",
+        str(scenarios),
+        "--out",
+        str(out),
+        "--workers",
+        str(workers),
+        "--budget-ms",
+        str(BUDGET_MS),
+        "--max-expansions",
+        "100000",
+        *options,
+        "--no-plots",
+        "--no-progress",
+    ]
 
 
 def _complete_rows(path: Path) -> list[dict]:
@@ -29,28 +76,9 @@ def _complete_rows(path: Path) -> list[dict]:
 
 def test_kill_then_resume_gives_every_scenario_once(tmp_path):
     scenarios = tmp_path / "scenarios"
-    scenarios.mkdir()
-    for i, scenario in enumerate(generate_scenarios(seed=21, count=COUNT, density=6.0)):
-        save_scenario(scenario, scenarios / f"s{i:02d}.json")
+    _write_scenarios(scenarios, COUNT, QUICK)
     out = tmp_path / "out"
-    # One worker and a 250 ms budget with no node limit: a few seconds of work, time to kill in the middle.
-    command = [
-        sys.executable,
-        "-m",
-        "failsafe_cli.main",
-        "batch",
-        str(scenarios),
-        "--out",
-        str(out),
-        "--workers",
-        "1",
-        "--budget-ms",
-        "250",
-        "--max-expansions",
-        "100000",
-        "--no-plots",
-        "--no-progress",
-    ]
+    command = _batch_command(scenarios, out, workers=1)
     results = out / "results.jsonl"
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
@@ -64,14 +92,14 @@ def test_kill_then_resume_gives_every_scenario_once(tmp_path):
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
+            process.wait(timeout=30)
         process.stderr.close()
     assert process.returncode == -signal.SIGKILL
     before = results.read_bytes()
     done_before = _complete_rows(results)
     assert KILL_AFTER_ROWS <= len(done_before) < COUNT, "the kill must land in the middle of the run"
 
-    resumed = subprocess.run([*command, "--resume"], capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run([*command, "--resume"], capture_output=True, text=True, timeout=240)
     assert resumed.returncode == 0, resumed.stderr
     rows = _complete_rows(results)
     ids = [row["id"] for row in rows]
@@ -115,27 +143,9 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_workers_do_not_outlive_a_killed_parent(tmp_path):
     scenarios = tmp_path / "scenarios"
-    scenarios.mkdir()
-    for i, scenario in enumerate(generate_scenarios(seed=22, count=8, density=6.0)):
-        save_scenario(scenario, scenarios / f"s{i:02d}.json")
+    _write_scenarios(scenarios, 8, 1)
     out = tmp_path / "out"
-    command = [
-        sys.executable,
-        "-m",
-        "failsafe_cli.main",
-        "batch",
-        str(scenarios),
-        "--out",
-        str(out),
-        "--workers",
-        "2",
-        "--budget-ms",
-        "400",
-        "--max-expansions",
-        "100000",
-        "--no-plots",
-        "--no-progress",
-    ]
+    command = _batch_command(scenarios, out, workers=2)
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     children: set[int] = set()
     try:
@@ -154,7 +164,7 @@ def test_workers_do_not_outlive_a_killed_parent(tmp_path):
     finally:
         if process.poll() is None:
             process.kill()
-            process.wait()
+            process.wait(timeout=30)
         for pid in children:  # only if the test failed: do not leave them behind
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)

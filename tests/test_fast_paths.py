@@ -252,6 +252,6 @@ print(json.dumps([before, [len(k.signatures) for k in kernels]]))
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
     before, after = json.loads(out.stdout.strip().splitlines()[-1])
     assert after == before

@@ -65,10 +65,10 @@ def test_all_22_commonroad_files_are_there():
 
 @pytest.mark.parametrize("path", COMMONROAD_FILES, ids=lambda p: p.stem)
 def test_commonroad_file_loads(path):
-    started = time.perf_counter()
+    started = time.thread_time()  # CPU time: a busy machine stretches the wall time, not this
     scenario = load_scenario(path)
-    elapsed = time.perf_counter() - started
-    assert elapsed < 5.0, f"{path.name} took {elapsed:.2f} s"
+    elapsed = time.thread_time() - started
+    assert elapsed < 5.0, f"{path.name} took {elapsed:.2f} s of CPU"
     assert scenario.source == f"commonroad:{path.name}"
     assert scenario.vehicle == VehicleParams.preset("bmw_320i")
     moving = [o for o in scenario.obstacles if not o.is_static]

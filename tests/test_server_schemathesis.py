@@ -1,6 +1,6 @@
 """Schemathesis against the service's own OpenAPI document, on a real uvicorn process.
 
-Positive and negative requests for every operation (fixed seed, >= 500 in all): no 5xx, every response
+Positive and negative requests for every operation (fixed seed, >= 500 per mode): no 5xx, every response
 conforms to the documented status codes, content types and schemas, and schema-violating input is rejected.
 The planner budget is kept small through the settings so the run stays short.
 """
@@ -26,7 +26,7 @@ from server.testing import running_server
 
 SEED = 20240613
 EXAMPLES = {GenerationMode.POSITIVE: 1200, GenerationMode.NEGATIVE: 600}
-MIN_REQUESTS = 500
+MIN_REQUESTS = 500  # per mode: each test stands alone
 SMALL = {
     "FAILSAFE_WORKERS": "2",
     "FAILSAFE_DEFAULT_BUDGET_MS": "10",
@@ -88,16 +88,5 @@ def test_openapi_contract(server, mode):
     except BaseException:
         print(server_errors(log_path)[-5000:])
         raise
-    counts[mode] = calls["n"]
     print(f"{mode.value}: {calls['n']} requests, statuses {dict(sorted(calls['statuses'].items()))}")
-    assert calls["n"] >= EXAMPLES[mode] * 0.9
-
-
-counts: dict[GenerationMode, int] = {}
-
-
-@pytest.mark.slow
-def test_at_least_500_generated_requests():
-    if len(counts) < 2:
-        pytest.skip("runs after both contract tests")
-    assert sum(counts.values()) >= MIN_REQUESTS, counts
+    assert calls["n"] >= max(EXAMPLES[mode] * 0.9, MIN_REQUESTS), calls
