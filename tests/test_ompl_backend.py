@@ -235,8 +235,10 @@ def test_a_hanging_worker_is_stopped_and_the_start_completions_answer(library):
 @pytest.mark.parametrize("planner_name", ["RRT", "EST"])
 def test_rrt_and_est_are_selectable(library, planner_name):
     scenario = library[IMPOSSIBLE]
-    result = _ompl(scenario, budget_ms=100, ompl_planner=planner_name)
+    # the small graph or a node limit ends the search, not the clock: the same work on a busy machine
+    result = _ompl(scenario, budget_ms=30_000, max_expansions=8, ompl_planner=planner_name)
     assert result.status == PlanStatus.IMPACT_MINIMIZED
+    assert result.termination in (Termination.EXHAUSTED, Termination.EXPANSION_LIMIT)
     assert result.stats["ompl_states"] > 1  # OMPL ran: the start has no clear completion
     _assert_well_formed(result, scenario, PlanOptions(ompl_planner=planner_name))
 
