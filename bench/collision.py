@@ -19,7 +19,9 @@ call: narrow-street-parked-cars (11 x 53 samples) and highway-debris-swerve cut 
 pre-filter proofs and index-pair broad phase, 4a44ddc the one before the first speed-up) times the same rows
 with ``planner/collision.py`` of that git revision, loaded from ``git show`` into a scratch module, side by side
 ("before" / "after"); ``--baseline ''`` skips it.  (Later revisions import the kernels of the working tree's
-``planner._collision_kernels``: compare those only while the kernel module is unchanged.)
+``planner._collision_kernels``: compare those only while the kernel module is unchanged; from the split of the
+checker into ``planner/collision_*.py`` on, a revision's ``collision.py`` imports the working tree's other
+modules, so only the orchestration is compared.)
 
 The kernels are compiled once per machine (numba cache); the first call of a fresh process pays the cache load
 and numba's start-up (a few tenths of a second), which the warm-up call of each row absorbs.

@@ -13,6 +13,7 @@ from planner.collision import (
     check_trajectories,
     footprint_corners,
 )
+from planner.collision_grids import compute_grid
 from primitives import State, VehicleParams
 from scenarios import follower_ids
 from scenarios.model import Circle, Obstacle, ObstacleState, Polygon, Rectangle, Road, Scenario
@@ -298,17 +299,17 @@ def test_uniform_grids_are_slices_of_one_base_grid_equal_to_computing_them() -> 
     for _ in range(20):
         first, n = int(rng.integers(0, 120)), int(rng.integers(2, 90))
         t = first * 0.05 + np.arange(n) * 0.05
-        sliced, computed = world.time_grid(t), world._compute_grid(t)
+        sliced, computed = world.time_grid(t), compute_grid(world, t)
         for name in ("poses", "interval_present", "kink_position", "kink_heading", "part_boxes", "part_total_boxes"):
             np.testing.assert_allclose(getattr(sliced, name), getattr(computed, name), rtol=0, atol=1e-9, err_msg=name)
-    assert list(world._base_grids) == [0.05]
+    assert list(world.grids.base_grids) == [0.05]
     # a grid off the multiples of its step is computed, not sliced
     t = 0.013 + np.arange(10) * 0.05
-    assert world.time_grid(t).poses.shape[1] == 10 and list(world._base_grids) == [0.05]
+    assert world.time_grid(t).poses.shape[1] == 10 and list(world.grids.base_grids) == [0.05]
     # so is one far beyond what a base grid keeps (parts x samples): the base stays as long as it was
-    length = world._base_grids[0.05].poses.shape[1]
+    length = world.grids.base_grids[0.05].poses.shape[1]
     t = 1e6 * 0.05 + np.arange(10) * 0.05  # 1e6 samples x 5 parts > 2e6
-    assert world.time_grid(t).base is None and world._base_grids[0.05].poses.shape[1] == length
+    assert world.time_grid(t).base is None and world.grids.base_grids[0.05].poses.shape[1] == length
 
 
 def test_prepare_builds_the_kernels_tables_before_any_check() -> None:
@@ -319,7 +320,7 @@ def test_prepare_builds_the_kernels_tables_before_any_check() -> None:
     scenario = load_library()["cut-in-braking"]
     world = CollisionWorld.from_scenario(scenario)
     world.prepare(0.05, 4.0)
-    base = world._base_grids[0.05]
+    base = world.grids.base_grids[0.05]
     prepared = dict(base.derived)
     assert "tables" in prepared and world.active_mask(frozenset()).tobytes() in prepared
     poses = np.zeros((1, 30, 3))

@@ -10,6 +10,7 @@ import shapely
 import planner.collision as collision
 from planner import _collision_kernels as kernels
 from planner.collision import CONTACT_TOLERANCE, CollisionWorld, check_trajectories, footprint_corners
+from planner.collision_grids import CHUNK
 from scenarios.model import Circle, Obstacle, ObstacleState, Polygon, Rectangle, Road
 
 SIZE = (4.5, 1.8)
@@ -73,7 +74,7 @@ def kernel_outputs(world: CollisionWorld, poses: np.ndarray, horizon: float, all
         boxes,
         chunk_boxes,
         chunk_phase,
-        collision._CHUNK,
+        CHUNK,
         10_000,
     )
 

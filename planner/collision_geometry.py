@@ -1,0 +1,114 @@
+"""Planar geometry of the collision checker: ego footprints, convex hulls, convex parts, road boundary segments.
+
+Pure numpy and shapely (no FCL): shared by the world (``planner.collision_world``), the time grids and the FCL
+narrow phase (``planner.collision_fcl``).  Units: m, rad.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+import shapely
+
+ROAD = -1
+"""Obstacle index of the road-boundary pseudo obstacle (its parts are the boundary's segments)."""
+
+MAX_CONVEX_PART_VERTICES = 8  # convex polygons with more vertices are cut into triangles (keeps SAT arrays small)
+
+
+def footprint_corners(poses: np.ndarray, length: float, width: float) -> np.ndarray:
+    """Corners of ``length`` x ``width`` rectangles centred on ``poses``.
+
+    Parameters
+    ----------
+    poses : (..., 3) ndarray
+        x [m], y [m], psi [rad].
+    length, width : float, [m]
+
+    Returns
+    -------
+    (..., 4, 2) ndarray
+        Counter-clockwise corners, front-left first.
+    """
+    poses = np.asarray(poses, dtype=float)
+    cos_psi, sin_psi = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    a, b = 0.5 * length * cos_psi, 0.5 * width * sin_psi  # x offsets of the half length and the half width
+    e, f = 0.5 * length * sin_psi, 0.5 * width * cos_psi  # y offsets
+    x, y = poses[..., 0], poses[..., 1]
+    out = np.empty((*poses.shape[:-1], 4, 2))
+    out[..., 0, 0], out[..., 0, 1] = x + a - b, y + e + f
+    out[..., 1, 0], out[..., 1, 1] = x - a - b, y - e + f
+    out[..., 2, 0], out[..., 2, 1] = x - a + b, y - e - f
+    out[..., 3, 0], out[..., 3, 1] = x + a + b, y + e - f
+    return out
+
+
+def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex hull (Andrew's monotone chain) of a few points (N, 2) [m]."""
+    pts = sorted(map(tuple, np.round(points, 12)))
+    if len(pts) <= 2:
+        return np.array(pts)
+
+    def half_chain(sequence: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:
+        chain: list[tuple[float, float]] = []
+        for p in sequence:
+            while (
+                len(chain) >= 2
+                and (
+                    (chain[-1][0] - chain[-2][0]) * (p[1] - chain[-2][1])
+                    - (chain[-1][1] - chain[-2][1]) * (p[0] - chain[-2][0])
+                )
+                <= 0.0
+            ):
+                chain.pop()
+            chain.append(p)
+        return chain
+
+    lower = half_chain(pts)
+    upper = half_chain(reversed(pts))
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def convex_parts(polygon: shapely.Polygon) -> list[np.ndarray]:
+    """Convex pieces (each (n, 2), counter-clockwise, [m]) whose union is ``polygon``."""
+    polygon = shapely.normalize(shapely.simplify(polygon, 0.0))
+    ring = np.asarray(polygon.exterior.coords)[:-1]
+    is_convex = not polygon.interiors and abs(polygon.convex_hull.area - polygon.area) <= 1e-12 * max(polygon.area, 1.0)
+    if is_convex and len(ring) <= MAX_CONVEX_PART_VERTICES:
+        return [convex_hull_ccw(ring)]
+    triangles = shapely.get_parts(shapely.constrained_delaunay_triangles(polygon))
+    return [convex_hull_ccw(np.asarray(tri.exterior.coords)[:-1]) for tri in triangles if tri.area > 0.0]
+
+
+def obstacle_parts(obstacle: Any) -> list[tuple[np.ndarray, float]]:
+    """Convex parts of an obstacle's shape in its local frame: (vertices (n, 2) [m], radius [m]); a disc is one
+    vertex at the origin with its radius, a rectangle its four corners, a polygon its convex pieces."""
+    shape = obstacle.shape
+    if hasattr(shape, "radius"):
+        return [(np.zeros((1, 2)), float(shape.radius))]
+    if hasattr(shape, "length") and hasattr(shape, "width"):
+        a, b = 0.5 * float(shape.length), 0.5 * float(shape.width)
+        return [(np.array([[a, b], [-a, b], [-a, -b], [a, -b]]), 0.0)]
+    return [(p, 0.0) for p in convex_parts(shapely.Polygon(shape.points))]
+
+
+def static_pose(obstacle: Any) -> np.ndarray:
+    """(3,) pose x [m], y [m], psi [rad] of a static obstacle (its first state; the origin without states)."""
+    if not obstacle.states:
+        return np.zeros(3)
+    s = obstacle.states[0]
+    return np.array([s.x, s.y, s.psi], dtype=float)
+
+
+def road_segments(geometry: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The boundary segments (a, b) [m] of a drivable area (exterior and hole rings; zero-length ones dropped)."""
+    segments = []
+    for polygon in shapely.get_parts(geometry):
+        for ring in [polygon.exterior, *polygon.interiors]:
+            coords = np.asarray(ring.coords)
+            for a, b in zip(coords[:-1], coords[1:], strict=True):
+                if np.any(a != b):
+                    segments.append((a, b))
+    return segments
