@@ -20,12 +20,11 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Body, Depends, FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import HTMLResponse, JSONResponse, Response
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from . import convert, tasks
+from . import convert, tasks, viewer
 from .convert import Rejected
 from .errors import ApiError, Failure, FieldError, from_validation_errors
 from .middleware import BodyLimitMiddleware, RequestContextMiddleware, configure_logging
@@ -424,9 +423,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def openapi_json() -> JSONResponse:
         return JSONResponse(app.openapi())
 
-    @app.get("/docs", include_in_schema=False, dependencies=auth)
-    async def docs() -> HTMLResponse:
-        return get_swagger_ui_html(openapi_url="/openapi.json", title="failsafe API")
+    viewer.install(app, auth)  # the page at /, the library and parse routes, /docs with its assets offline
 
     _install_error_handlers(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)

@@ -20,6 +20,7 @@ from primitives import FailsafeError, PrimitiveError, State, VehicleParams
 from scenarios import Scenario, scenario_from_dict
 
 from .errors import Failure, domain_error, limit_error
+from .layers import split_includes
 from .schemas import (
     BatchRequest,
     BrakingAreaRequest,
@@ -150,8 +151,9 @@ def plan_options(options: PlanOptionsIn | None, settings: Settings, prefix: str 
             )
         )
     values["budget_ms"] = float(budget)
+    planner_values, _ = split_includes(values)
     try:
-        PlanOptions.from_kwargs(**dict(values))
+        PlanOptions.from_kwargs(**planner_values)
     except PlanOptionsError as error:
         raise Rejected(options_failure(error, prefix)) from None
     return values

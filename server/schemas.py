@@ -255,6 +255,14 @@ class PlanOptionsIn(_Model):
     actions: ActionsIn | None = None
     weights: WeightsIn | None = None
     ompl_planner: Literal["KPIECE1", "RRT", "EST"] | None = None
+    include_tree: bool | None = Field(
+        None, description="Add `tree_edges` to the answer: the (x, y) paths of the explored edges (for the viewer)."
+    )
+    include_st_path: bool | None = Field(
+        None,
+        description="Add `st_path` to the answer: the ST vehicle tracking the plan (validation's model and "
+        "controller) with its lateral error, computed after the search (for the viewer).",
+    )
 
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, populate_by_name=True)
 
@@ -457,6 +465,14 @@ class PlanResponse(BaseModel):
     stats: dict[str, float]
     contact: ContactOut | None = None
     reason: str | None = None
+    tree_edges: list[list[list[float]]] | None = Field(
+        None, description="With options.include_tree: the explored edges, each a list of [x, y] points [m]"
+    )
+    st_path: dict[str, Any] | None = Field(
+        None,
+        description="With options.include_st_path: parallel lists t [s], x, y [m], psi [rad], lateral_error [m] "
+        "of the ST vehicle tracking the plan, or {reason} when the ST model cannot run",
+    )
 
 
 class SegmentOut(BaseModel):

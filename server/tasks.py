@@ -30,7 +30,7 @@ from primitives import (
     extended_primitive,
 )
 
-from . import convert
+from . import convert, layers
 from .convert import Rejected
 from .errors import Failure, domain_error
 from .schemas import BrakingAreaRequest, PrimitiveBatchRequest, PrimitiveRequest
@@ -161,6 +161,7 @@ def plan_task(
         Return the JSON as bytes (serialized here, off the event loop), else as a dict.
     """
     started = time.monotonic()
+    options, includes = layers.split_includes(options)
     queue_ms = (started - submitted) * 1000.0 if submitted is not None else 0.0
     requested = float(options["budget_ms"])
     budget = requested
@@ -175,6 +176,7 @@ def plan_task(
         if result.termination.value != "invalid_start":
             COSTS.update(result.timing_ms, validate)
         response = convert.plan_response(result, {"queue": queue_ms, "budget": budget}, prefix)
+        layers.add_layers(response, scenario, result, includes)
         if wants_validation and not validate and response.get("validation") is None:
             response["validation"] = {
                 "model": "ST",

@@ -1,0 +1,195 @@
+"""The browser viewer and what it needs besides the planning API: the page, the scenario library, scenario parsing,
+and the API docs served from the package (no CDN).
+
+``/`` is the viewer (static files in ``server/viewer/``, plain JavaScript and Canvas, no build step); its assets
+are under ``/viewer/``.  ``GET /v1/library`` lists the built-in scenarios (and the vehicle presets' dimensions,
+so that the page can draw a preset's footprint); ``GET /v1/library/{name}`` returns one scenario file;
+``POST /v1/scenario/parse`` turns an uploaded JSON or CommonRoad XML file into the scenario JSON.  ``/docs`` is
+Swagger UI with its JavaScript and CSS vendored in ``server/viewer/swagger/`` (swagger-ui-dist, Apache-2.0).
+The page and its assets need no API key; the ``/v1`` routes (and ``/docs``, as before) follow the API key rule.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, FastAPI, Query, Request
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
+
+from primitives import PRESET_NAMES, MissingExtraError, VehicleParams
+from scenarios import ScenarioError, library_paths, load_scenario, scenario_from_dict, scenario_to_dict
+
+from .errors import ApiError, Failure, FieldError, error_kind, parse_path
+
+VIEWER_DIR = Path(__file__).with_name("viewer")
+SWAGGER_DIR = "/viewer/swagger"
+_SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def library_index() -> dict[str, Any]:
+    """The library listing: ``{"scenarios": [{name, description, expected}], "vehicle_presets": {name: params}}``."""
+    items = []
+    for path in library_paths():
+        document = json.loads(path.read_text(encoding="utf-8"))
+        items.append(
+            {
+                "name": path.stem,
+                "description": document.get("description", ""),
+                "expected": document.get("expected"),
+            }
+        )
+    presets = {name: asdict(VehicleParams.preset(name)) for name in PRESET_NAMES}
+    return {"scenarios": items, "vehicle_presets": presets}
+
+
+def library_document(name: str) -> dict[str, Any]:
+    """The library file ``name`` (without ``.json``) as it is; an unknown name is a 404 naming the known ones."""
+    paths = {path.stem: path for path in library_paths()}
+    if name not in paths:
+        known = ", ".join(sorted(paths))
+        item = FieldError(("path", "name"), "name", f"no library scenario {name!r}; known: {known}", "not_found")
+        raise ApiError(Failure(404, item.msg, (item,)))
+    return json.loads(paths[name].read_text(encoding="utf-8"))
+
+
+def _file_kind(kind: str | None, content_type: str, text: bytes) -> str:
+    if kind is not None:
+        return kind
+    media = content_type.split(";")[0].strip().lower()
+    if media in ("application/xml", "text/xml"):
+        return "xml"
+    if media == "application/json":
+        return "json"
+    return "xml" if text.lstrip()[:1] == b"<" else "json"
+
+
+def parse_scenario(data: bytes, kind: str, filename: str) -> dict[str, Any]:
+    """The canonical scenario JSON of an uploaded file (``kind`` "json" or "xml").
+
+    Bad content is a 422 naming the field (``file`` for an unreadable file); a CommonRoad file on a server
+    without the ``commonroad`` extra is a 415 naming the extra.
+    """
+    name = _SAFE_NAME.sub("_", Path(filename).name)[:100] or f"upload.{kind}"
+    if not name.lower().endswith(f".{kind}"):
+        name = f"{name}.{kind}"
+    try:
+        if kind == "json":
+            try:
+                document = json.loads(data.decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as error:
+                where = f" at line {error.lineno} column {error.colno}" if hasattr(error, "lineno") else ""
+                raise _file_error(f"file: {name} is not valid JSON: {getattr(error, 'msg', error)}{where}") from None
+            if not isinstance(document, dict):
+                raise _file_error(f"file: {name} must hold a JSON object (a scenario), got {type(document).__name__}")
+            return scenario_to_dict(scenario_from_dict(document))
+        with tempfile.TemporaryDirectory(prefix="failsafe-upload-") as folder:
+            path = Path(folder) / name
+            path.write_bytes(data)
+            try:
+                scenario = load_scenario(path)
+            except ScenarioError as error:
+                # the temporary folder means nothing to the user: name the file as they sent it
+                text = str(error).replace(f"{folder}/", "")
+                raise ApiError(_scenario_failure(error, text)) from None
+        return scenario_to_dict(scenario)
+    except MissingExtraError as error:
+        item = FieldError(("body",), "file", str(error), "missing_extra", error.limit, error.value)
+        raise ApiError(Failure(415, str(error), (item,))) from None
+    except ScenarioError as error:
+        raise ApiError(_scenario_failure(error, str(error))) from None
+
+
+def _file_error(message: str) -> ApiError:
+    item = FieldError(("body",), "file", message, "file_format_error")
+    return ApiError(Failure(422, message, (item,)))
+
+
+def _scenario_failure(error: ScenarioError, text: str) -> Failure:
+    if "commonroad" in text and "install" in text:  # the loader's own word that the extra is missing
+        item = FieldError(("body",), "file", text, "missing_extra", "commonroad")
+        return Failure(415, text, (item,))
+    field = error.field or "file"
+    if error.field and not text.startswith(error.field):
+        text = f"{error.field}: {text}"
+    loc = ("body", *parse_path(error.field))
+    return Failure(422, text, (FieldError(loc, field, text, error_kind(error), error.limit, error.value),))
+
+
+def _router() -> APIRouter:
+    router = APIRouter(prefix="/v1", tags=["viewer"])
+
+    @router.get("/library", summary="The built-in scenario library (names, descriptions, vehicle presets)")
+    async def library() -> Any:
+        return JSONResponse(library_index())
+
+    @router.get("/library/{name}", summary="One library scenario file (format_version 1)")
+    async def library_item(name: str) -> Any:
+        return JSONResponse(library_document(name))
+
+    @router.post(
+        "/scenario/parse",
+        summary="Read a scenario file (JSON or CommonRoad XML) into the scenario JSON",
+        description=(
+            "The body is the file as it is. Its kind comes from `?format=json|xml`, else the Content-Type "
+            "(application/xml, text/xml, application/json), else its first character. The answer is the "
+            "canonical scenario JSON that POST /v1/fail-safe takes. Reading CommonRoad XML needs the "
+            "server's `commonroad` extra (415 naming it when absent)."
+        ),
+        openapi_extra={
+            "requestBody": {
+                "content": {
+                    "application/json": {"schema": {"type": "object"}},
+                    "application/xml": {"schema": {"type": "string"}},
+                },
+                "required": True,
+            }
+        },
+    )
+    async def parse(
+        request: Request,
+        format: Annotated[Literal["json", "xml"] | None, Query(description="The file's kind")] = None,
+        filename: Annotated[str, Query(max_length=200, description="The file's name, for messages")] = "",
+    ) -> Any:
+        data = await request.body()
+        kind = _file_kind(format, request.headers.get("content-type", ""), data)
+        # CommonRoad parsing takes a while (lanelet unions): off the event loop
+        document = await run_in_threadpool(parse_scenario, data, kind, filename or f"upload.{kind}")
+        return JSONResponse(document)
+
+    return router
+
+
+def install(app: FastAPI, auth: list[Any]) -> None:
+    """Add the viewer page, its assets, the library and parse routes and the offline ``/docs`` to ``app``.
+
+    Parameters
+    ----------
+    app : FastAPI
+        The application of :func:`server.app.create_app`.
+    auth : list
+        The API key dependencies of the API routes (empty when the server has no key).
+    """
+    app.include_router(_router(), dependencies=auth)
+    app.mount("/viewer", StaticFiles(directory=VIEWER_DIR), name="viewer")
+
+    @app.get("/", include_in_schema=False)
+    async def index() -> FileResponse:
+        return FileResponse(VIEWER_DIR / "index.html", media_type="text/html")
+
+    @app.get("/docs", include_in_schema=False, dependencies=auth)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="failsafe API",
+            swagger_js_url=f"{SWAGGER_DIR}/swagger-ui-bundle.js",
+            swagger_css_url=f"{SWAGGER_DIR}/swagger-ui.css",
+            swagger_favicon_url=f"{SWAGGER_DIR}/favicon-32x32.png",
+        )

@@ -1,0 +1,349 @@
+"""The viewer in a real browser: headless Chromium from the system's packages, driven by Playwright, against a real
+``failsafe serve`` (server.testing.running_server).
+
+Every page records its console errors and uncaught exceptions and every request to a host other than the test
+server (those are blocked: the page must work offline); a test fails on any of them.  Chromium logs a fetch that
+got a 4xx answer as a console error ("Failed to load resource"): a test that provokes one names the status it
+expects, and only those lines are allowed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from urllib.parse import parse_qs, urlparse
+
+import pytest
+from playwright.sync_api import sync_playwright
+
+from scenarios import library_paths
+from server.testing import running_server
+
+CHROMIUM = "/usr/bin/chromium"
+# The flags that work on this machine (closed network: no background connections, no component updates).
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+WAIT_MS = 60_000  # [ms] for a plan or a page: generous, the machine may be busy
+LIBRARY = {path.stem: json.loads(path.read_text()) for path in library_paths()}
+COMMONROAD_FILE = Path(__file__).resolve().parents[1] / "data" / "commonroad" / "ESP_Ceuta-5_1_T-1.xml"
+
+COUNT_PIXELS = """([r, g, b, tolerance]) => {
+  const canvas = document.getElementById('view');
+  const data = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
+  let n = 0;
+  for (let i = 0; i < data.length; i += 4) {
+    if (Math.abs(data[i] - r) <= tolerance && Math.abs(data[i + 1] - g) <= tolerance
+        && Math.abs(data[i + 2] - b) <= tolerance) n++;
+  }
+  return n;
+}"""
+
+
+def rgb(color: str) -> list[int]:
+    return [int(color[i : i + 2], 16) for i in (1, 3, 5)]
+
+
+@pytest.fixture(scope="module")
+def server():
+    with running_server(workers=2) as base:
+        yield base
+
+
+@pytest.fixture(scope="module")
+def browser():
+    assert Path(CHROMIUM).exists(), f"{CHROMIUM} is missing: apt-get install chromium (.ci/run does)"
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        yield browser
+        browser.close()
+
+
+class Watched:
+    """A page with its console errors, page errors and outside requests recorded."""
+
+    def __init__(self, browser, base: str) -> None:
+        self.context = browser.new_context(viewport={"width": 1280, "height": 800}, accept_downloads=True)
+        self.page = self.context.new_page()
+        self.base = base
+        self.errors: list[str] = []
+        self.outside: list[str] = []
+        self.allowed_statuses: set[int] = set()
+        host = urlparse(base).netloc
+        self.page.on("console", lambda message: self._console(message))
+        self.page.on("pageerror", lambda error: self.errors.append(f"page error: {error}"))
+
+        def route(route):
+            if urlparse(route.request.url).netloc == host or route.request.url.startswith(("data:", "blob:")):
+                route.continue_()
+            else:
+                self.outside.append(route.request.url)
+                route.abort()
+
+        self.page.route("**/*", route)
+
+    def _console(self, message) -> None:
+        if message.type != "error":
+            return
+        match = re.match(r"Failed to load resource: the server responded with a status of (\d+)", message.text)
+        if match and int(match.group(1)) in self.allowed_statuses:
+            return
+        self.errors.append(f"console error: {message.text}")
+
+    def open(self, query: str = "") -> None:
+        self.page.goto(f"{self.base}/{query}")
+
+    def wait_status(self) -> str:
+        self.page.wait_for_function(
+            "document.getElementById('status').textContent !== '' || document.body.dataset.state === 'error'",
+            timeout=WAIT_MS,
+        )
+        return self.page.text_content("#status")
+
+    def items(self, layer: str | None = None) -> list[dict]:
+        items = self.page.evaluate("window.failsafeViewer.displayList()")
+        return [item for item in items if layer is None or item["layer"] == layer]
+
+    def viewer_state(self, name: str):
+        return self.page.evaluate(f"window.failsafeViewer.state.{name}")
+
+    def close(self) -> None:
+        self.context.close()
+
+
+@pytest.fixture
+def watched(browser, server):
+    page = Watched(browser, server)
+    yield page
+    page.close()
+    assert not page.errors, page.errors
+    assert not page.outside, f"requests left the machine: {page.outside}"
+
+
+def centroid(ring: list[list[float]]) -> tuple[float, float]:
+    return (sum(p[0] for p in ring) / len(ring), sum(p[1] for p in ring) / len(ring))
+
+
+def test_run_url_plans_the_library_scenario_and_draws_it(watched):
+    name = "stopped-car-ahead-swerve-left"
+    watched.open(f"?scenario={name}&run=1&t=end")
+    status = watched.wait_status()
+    assert status == LIBRARY[name]["expected"]["status"]
+    result = watched.viewer_state("result")
+    assert result["status"] == status and len(result["trajectory"]["t"]) > 2
+
+    plan = watched.items("plan")
+    assert len(plan) == 1
+    assert plan[0]["points"][-1] == pytest.approx(
+        [result["trajectory"]["x"][-1], result["trajectory"]["y"][-1]], abs=1e-9
+    )
+    obstacles = {item["id"]: item for item in watched.items("static-obstacle")}
+    assert set(obstacles) == {o["id"] for o in LIBRARY[name]["obstacles"]}
+    # the pixels: the plan's and the obstacles' colours are on the canvas, the tree's is not (toggle off)
+    watched.page.wait_for_timeout(200)  # the drawing runs on the next animation frame
+    for item in (plan[0], next(iter(obstacles.values()))):
+        colour = item["stroke"] if item["kind"] == "line" else item["fill"]
+        assert watched.page.evaluate(COUNT_PIXELS, [*rgb(colour), 6]) > 40, (item["layer"], colour)
+    assert watched.items("tree") == []
+    watched.page.check("#layer-tree")
+    assert len(watched.items("tree")) == len(result["tree_edges"]) > 0
+
+    # ego at the slider's time: the stop (t=end), then the start after dragging the slider to its left end
+    ego = watched.items("ego")[0]
+    assert centroid(ego["rings"][0]) == pytest.approx(
+        (result["trajectory"]["x"][-1], result["trajectory"]["y"][-1]), abs=1e-6
+    )
+    assert watched.page.text_content("#termination") == result["termination"]
+    assert watched.page.text_content("#validation")  # the validation numbers are in the side panel
+
+
+def test_slider_moves_obstacles_and_ego(watched):
+    name = "oncoming-head-on"
+    watched.open(f"?scenario={name}&run=1&t=0")
+    assert watched.wait_status() == LIBRARY[name]["expected"]["status"]
+    result = watched.viewer_state("result")
+    t_end = watched.viewer_state("tEnd")
+    box = watched.page.locator("#time-slider").bounding_box()
+    watched.page.mouse.click(box["x"] + box["width"] * 0.5, box["y"] + box["height"] / 2)
+    t = watched.viewer_state("t")
+    assert 0.3 * t_end < t < 0.7 * t_end
+    assert float(parse_qs(urlparse(watched.page.url).query)["t"][0]) == pytest.approx(t, abs=0.006)
+    assert watched.page.text_content("#time-label") == f"t = {t:.2f} s"
+
+    # the oncoming car where the scenario file puts it at t (linear between its states)
+    car = LIBRARY[name]["obstacles"][0]
+    states = car["states"]
+    x_expected = next(
+        s0["x"] + (t - s0["t"]) / (s1["t"] - s0["t"]) * (s1["x"] - s0["x"])
+        for s0, s1 in zip(states, states[1:], strict=False)
+        if s0["t"] <= t <= s1["t"]
+    )
+    moving = [item for item in watched.items("moving-obstacle") if item["id"] == car["id"]]
+    assert centroid(moving[0]["rings"][0])[0] == pytest.approx(x_expected, abs=1e-6)
+    # the ego on its plan at t (linear between the plan's samples)
+    trajectory = result["trajectory"]
+    i = max(k for k, tk in enumerate(trajectory["t"]) if tk <= t)
+    w = (t - trajectory["t"][i]) / (trajectory["t"][i + 1] - trajectory["t"][i])
+    x_ego = trajectory["x"][i] + w * (trajectory["x"][i + 1] - trajectory["x"][i])
+    assert centroid(watched.items("ego")[0]["rings"][0])[0] == pytest.approx(x_ego, abs=1e-6)
+
+    # impact_minimized: the contact point and time are drawn
+    label = watched.items("contact-label")
+    assert len(label) == 1 and f"t = {result['contact']['time']:.2f} s" in label[0]["text"]
+    assert len(watched.items("contact-point")) == 1
+
+    # play runs the clock to the end of the plan
+    watched.page.click("#play")
+    watched.page.wait_for_function("window.failsafeViewer.state.playing === false", timeout=WAIT_MS)
+    assert watched.viewer_state("t") == pytest.approx(t_end)
+
+
+def test_st_path_and_braking_area_layers(watched):
+    name = "stopped-car-ahead-swerve-left"
+    watched.open(f"?scenario={name}&run=1&t=end&budget=2000")  # a budget that always leaves time to validate
+    watched.wait_status()
+    result = watched.viewer_state("result")
+    st = watched.items("st-path")
+    assert len(st) == 1 and len(st[0]["points"]) == len(result["st_path"]["t"])
+    assert max(abs(e) for e in result["st_path"]["lateral_error"]) == pytest.approx(
+        result["validation"]["max_lateral_error"], abs=2e-4
+    )
+    watched.page.uncheck("#layer-st")
+    assert watched.items("st-path") == []
+    watched.page.check("#layer-braking")
+    watched.page.wait_for_function("window.failsafeViewer.state.braking !== null", timeout=WAIT_MS)
+    assert len(watched.items("braking-area")) >= 1
+
+
+def test_broken_upload_shows_the_error_next_to_the_file_input(watched):
+    watched.allowed_statuses = {422}
+    watched.open()
+    watched.page.wait_for_function("document.getElementById('library-select').options.length > 1")
+    bad_speed = {
+        "name": "broken",
+        "vehicle": {"preset": "bmw_320i"},
+        "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": -3.0, "yaw_rate": 0.0},
+    }
+    upload = {"name": "broken.json", "mimeType": "application/json", "buffer": json.dumps(bad_speed).encode()}
+    watched.page.set_input_files("#file-input", files=[upload])
+    watched.page.wait_for_function("document.getElementById('file-error').textContent !== ''", timeout=WAIT_MS)
+    message = watched.page.text_content("#file-error")
+    assert message.startswith("initial_state.v") and "-3" in message
+    assert watched.page.get_attribute("#file-input", "aria-invalid") == "true"
+    assert watched.page.text_content("#budget-error") == "" and watched.page.text_content("#status") == ""
+
+    watched.page.set_input_files(
+        "#file-input", files=[{"name": "cut.json", "mimeType": "application/json", "buffer": b'{"name": "x",'}]
+    )
+    watched.page.wait_for_function(
+        "document.getElementById('file-error').textContent.includes('not valid JSON')", timeout=WAIT_MS
+    )
+    assert "cut.json" in watched.page.text_content("#file-error")
+
+
+def test_option_errors_go_next_to_the_option(watched):
+    watched.allowed_statuses = {422}
+    watched.open("?scenario=stopped-car-ahead")
+    watched.page.wait_for_function("!document.getElementById('plan-button').disabled", timeout=WAIT_MS)
+    watched.page.fill("#budget", "999999")
+    watched.page.click("#plan-button")
+    watched.page.wait_for_function("document.getElementById('budget-error').textContent !== ''", timeout=WAIT_MS)
+    assert watched.page.text_content("#budget-error").startswith("options.budget_ms")
+    assert watched.page.get_attribute("#budget", "aria-invalid") == "true"
+    assert watched.page.text_content("#library-error") == ""
+    watched.page.fill("#budget", "100")
+    watched.page.click("#plan-button")
+    assert watched.wait_status() == "collision_free"
+    assert watched.page.text_content("#budget-error") == ""
+
+
+def test_pasted_json_and_commonroad_upload_are_planned(watched):
+    watched.open()
+    watched.page.wait_for_function("document.getElementById('library-select').options.length > 1")
+    watched.page.click("#paste-details summary")
+    watched.page.fill("#paste-input", json.dumps(LIBRARY["stopped-car-ahead"]))
+    watched.page.click("#paste-load")
+    assert watched.wait_status() == "collision_free"
+    assert "scenario" not in parse_qs(urlparse(watched.page.url).query)  # not a library scenario: no name
+
+    watched.page.set_input_files("#file-input", str(COMMONROAD_FILE))
+    watched.page.wait_for_function(
+        "window.failsafeViewer.state.scenario && window.failsafeViewer.state.scenario.source === "
+        "'commonroad:ESP_Ceuta-5_1_T-1.xml' && document.getElementById('status').textContent !== ''",
+        timeout=WAIT_MS,
+    )
+    assert watched.page.text_content("#status") in ("collision_free", "impact_minimized")
+    assert len(watched.items("road")) >= 1
+
+
+def test_downloads(watched):
+    watched.open("?scenario=stopped-car-too-close&run=1&t=end")
+    status = watched.wait_status()
+    with watched.page.expect_download() as download:
+        watched.page.click("#download-json")
+    result = json.loads(Path(download.value.path()).read_text())
+    assert result["status"] == status and result["trajectory"]["t"]
+    with watched.page.expect_download() as download:
+        watched.page.click("#download-svg")
+    svg = Path(download.value.path()).read_text()
+    assert svg.startswith("<svg") and svg.count("<path") >= 3 and "contact t =" in svg
+    with watched.page.expect_download() as download:
+        watched.page.click("#download-png")
+    assert Path(download.value.path()).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_zoom_and_pan(watched):
+    watched.open("?scenario=stopped-car-ahead&run=1&t=end")
+    watched.wait_status()
+    before = watched.viewer_state("view")
+    watched.page.focus("#view")
+    watched.page.keyboard.press("+")
+    watched.page.keyboard.press("ArrowLeft")
+    after = watched.viewer_state("view")
+    assert after["scale"] == pytest.approx(before["scale"] * 1.25)
+    assert after["cx"] < before["cx"]
+    box = watched.page.locator("#view").bounding_box()
+    watched.page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    watched.page.mouse.wheel(0, -300)
+    watched.page.wait_for_function(f"window.failsafeViewer.state.view.scale > {after['scale'] * 1.01}")
+    watched.page.mouse.down()
+    watched.page.mouse.move(box["x"] + box["width"] / 2 + 100, box["y"] + box["height"] / 2, steps=4)
+    watched.page.mouse.up()
+    dragged = watched.viewer_state("view")
+    assert dragged["cx"] == pytest.approx(after["cx"] - 100 / dragged["scale"], rel=1e-6, abs=1e-6)
+
+
+def test_docs_page_renders_offline(watched):
+    watched.open("docs")
+    watched.page.wait_for_selector(".swagger-ui .information-container .title", timeout=WAIT_MS)
+    assert "failsafe" in watched.page.text_content(".swagger-ui .information-container .title")
+    watched.page.wait_for_selector("#operations-planning-post_fail_safe_v1_fail_safe_post, .opblock", timeout=WAIT_MS)
+    assert watched.page.locator(".opblock").count() >= 5
+    assert not math.isnan(watched.page.evaluate("document.querySelectorAll('link[rel=stylesheet]').length"))
+
+
+def test_page_asks_for_the_api_key(browser):
+    with running_server(env={"FAILSAFE_API_KEY": "open-sesame"}, workers=1) as base:
+        page = Watched(browser, base)
+        page.allowed_statuses = {401}
+        try:
+            page.open("?scenario=stopped-car-ahead&run=1")
+            page.page.wait_for_selector("#api-key-row:not([hidden])", timeout=WAIT_MS)
+            assert "API key" in page.page.text_content("#api-key-error")
+            page.page.fill("#api-key", "open-sesame")
+            page.page.click("#api-key-form button")
+            assert page.wait_status() == "collision_free"
+            assert page.page.is_hidden("#api-key-row")
+        finally:
+            page.close()
+        assert not page.errors, page.errors
+        assert not page.outside, page.outside
