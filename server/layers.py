@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from primitives import FailsafeError
+
 INCLUDE_OPTIONS = ("include_tree", "include_st_path")
 DECIMALS = 3  # [m], [rad], [s]: millimetres are more than a picture needs
 
@@ -59,14 +61,14 @@ def st_path(scenario: Any, result: Any) -> dict[str, Any]:
         psi [rad], lateral_error [m] (signed distance from the plan); or ``{"reason": ...}`` when the ST
         model cannot run (a custom vehicle, a plan of one sample).
     """
-    from planner.validation import ValidationError, simulate_tracking, st_parameters_for
+    from planner.validation import simulate_tracking, st_parameters_for
 
     trajectory = np.asarray(result.trajectory, dtype=float)
     if trajectory.ndim != 2 or len(trajectory) < 2:
         return {"reason": "no ST path: the plan has fewer than two samples"}
     try:
         parameters = st_parameters_for(scenario.vehicle, getattr(scenario, "vehicle_preset", None))
-    except ValidationError as error:
+    except FailsafeError as error:  # no ST parameters for this vehicle
         return {"reason": f"no ST path: {error}"}
     sim = simulate_tracking(trajectory, scenario.vehicle, parameters)
     columns = {"t": 0, "x": 1, "y": 2, "psi": 3, "lateral_error": 7}
