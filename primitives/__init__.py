@@ -19,6 +19,7 @@ from .errors import (
 from .extended import (
     LIMIT_TOLERANCE,
     MIN_SPEED,
+    T_RULES,
     ExtendedActions,
     extended_kinds,
     extended_primitive,
@@ -33,6 +34,7 @@ from .state import State
 
 __all__ = [
     "LIMIT_TOLERANCE",
+    "T_RULES",
     "MIN_SPEED",
     "PRESET_NAMES",
     "BrakingArea",

@@ -97,7 +97,7 @@ def basic_primitive(state: State, params: VehicleParams, b: float, s: int = 1) -
         params=params,
         b=float(b),
         s=int(s),
-        chords=1,
+        chords=None,  # no T stretches
         _table=table,
     )
 

@@ -152,3 +152,99 @@ def radius_displacement(r_turn: float, heading_change: float) -> complex:
     """Displacement [m] on R (paper eq. 45): ``r (sin phi + i (1 - cos phi))``, written without cancellation."""
     half = math.sin(0.5 * heading_change)
     return r_turn * complex(math.sin(heading_change), 2.0 * half * half)
+
+
+# --- T, exact rule: curvature k1 + rho tau, speed v1 + a tau, so yaw rate quadratic and heading cubic  ----------
+# The displacement int_0^tau (v1 + a s) exp(i phi(s)) ds with phi(s) = w1 s + m s^2 / 2 + q s^3 / 3 (w1 = v1 k1,
+# m = a k1 + rho v1, q = a rho).  On a sub-piece of length h write s = h u, phi = lam u + mu u^2 + nu u^3; the
+# Taylor coefficients of E(u) = exp(i phi) obey E' = i phi' E, i.e. the three-term recurrence
+#     (k + 1) e_{k+1} = i (lam e_k + 2 mu e_{k-1} + 3 nu e_{k-2}),  e_0 = 1,
+# and int_0^1 (v + a h u) E(u) h du = h sum_k e_k (v / (k + 1) + a h / (k + 2)).  Sub-pieces are short enough
+# (|lam| <= 1, |mu| <= 0.25, |nu| <= 0.05) that the heading varies by at most 1.3 rad on each: the integral is
+# then at least cos(1.3) times the distance, every term is bounded by the majorant series (the same recurrence
+# on |lam|, |mu|, |nu|, which sums to at most e^1.3), so there is no cancellation, and summing until the
+# majorant's last three coefficients are below 1e-17 reaches machine precision (about 20 terms at the limits,
+# fewer for the short steps between samples).
+_EXACT_MAX_LINEAR = 1.0  # [rad] |lam| of one sub-piece
+_EXACT_MAX_QUADRATIC = 0.25  # [rad] |mu|
+_EXACT_MAX_CUBIC = 0.05  # [rad] |nu|
+_EXACT_MAX_TERMS = 60  # never reached within the limits above (the majorant stops the sum near 25)
+_EXACT_TOLERANCE = 1e-17
+_INVERSE = 1.0 / np.arange(1.0, _EXACT_MAX_TERMS + 3.0)  # _INVERSE[k] = 1 / (k + 1)
+
+
+@njit(error_model="numpy")
+def _cubic_phase_series(v: float, a: float, lam: float, mu: float, nu: float, h: float) -> complex:
+    """``int_0^h (v + a s) exp(i (lam (s/h) + mu (s/h)^2 + nu (s/h)^3)) ds`` [m] for small lam, mu, nu [rad]."""
+    lam_abs, mu2_abs, nu3_abs = abs(lam), 2.0 * abs(mu), 3.0 * abs(nu)
+    growth = lam_abs + mu2_abs + nu3_abs
+    ah = a * h
+    # e_k, e_{k-1}, e_{k-2} as (re, im) pairs and the majorant's c_k, c_{k-1}, c_{k-2}
+    e0_re, e0_im, e1_re, e1_im, e2_re, e2_im = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    c0, c1, c2 = 1.0, 0.0, 0.0
+    total_re = v + 0.5 * ah
+    total_im = 0.0
+    k = 0
+    while k < _EXACT_MAX_TERMS:
+        inv = _INVERSE[k]
+        s_re = lam * e0_re + 2.0 * mu * e1_re + 3.0 * nu * e2_re
+        s_im = lam * e0_im + 2.0 * mu * e1_im + 3.0 * nu * e2_im
+        # e_{k+1} = i s / (k + 1)
+        e0_re, e0_im, e1_re, e1_im, e2_re, e2_im = -s_im * inv, s_re * inv, e0_re, e0_im, e1_re, e1_im
+        c0, c1, c2 = (lam_abs * c0 + mu2_abs * c1 + nu3_abs * c2) * inv, c0, c1
+        k += 1
+        weight = v * _INVERSE[k] + ah * _INVERSE[k + 1]
+        total_re += e0_re * weight
+        total_im += e0_im * weight
+        # the majorant's next terms shrink at least by half once k + 1 >= 2 growth: its tail is below 2 (c0 + c1 + c2)
+        if c0 + c1 + c2 < _EXACT_TOLERANCE and k + 1 >= 2.0 * growth:
+            break
+    return complex(total_re * h, total_im * h)
+
+
+@njit(error_model="numpy")
+def exact_t_heading(v1: float, a: float, k1: float, rho: float, tau: float) -> float:
+    """Heading change [rad] of an exact T piece: ``v1 k1 tau + (a k1 + rho v1) tau^2 / 2 + a rho tau^3 / 3``."""
+    return tau * (v1 * k1 + tau * (0.5 * (a * k1 + rho * v1) + tau * (a * rho / 3.0)))
+
+
+@njit(error_model="numpy")
+def exact_t_displacement(v1: float, a: float, k1: float, rho: float, tau: float) -> complex:
+    """Displacement [m] of an exact T piece (curvature ``k1 + rho s`` [1/m], speed ``v1 + a s``), complex, s-frame.
+
+    ``int_0^tau (v1 + a s) exp(i phi(s)) ds`` with the cubic heading phi of :func:`exact_t_heading`, exact to a
+    few ulp (relative) for every input (the series above on equal sub-pieces).
+    """
+    w1 = v1 * k1
+    m = a * k1 + rho * v1
+    q = a * rho
+    # bounds over [0, tau] of |yaw rate| and |its derivative|, hence of lam, mu, nu on n sub-pieces
+    yaw_bound = abs(w1) + abs(m) * tau + abs(q) * tau * tau
+    slope_bound = abs(m) + 2.0 * abs(q) * tau
+    linear = yaw_bound * tau
+    quadratic = 0.5 * slope_bound * tau * tau
+    cubic = abs(q) * tau * tau * tau / 3.0
+    pieces = max(
+        1.0,
+        math.ceil(
+            max(
+                linear / _EXACT_MAX_LINEAR,
+                math.sqrt(quadratic / _EXACT_MAX_QUADRATIC),
+                np.cbrt(cubic / _EXACT_MAX_CUBIC),
+            )
+        ),
+    )
+    n = int(pieces)
+    h = tau / n
+    h2 = h * h
+    if n == 1:
+        return _cubic_phase_series(v1, a, w1 * h, 0.5 * m * h2, q * h2 * h / 3.0, h)
+    out = 0j
+    for j in range(n):
+        start = j * h
+        v = v1 + a * start
+        k = k1 + rho * start
+        phase = exact_t_heading(v1, a, k1, rho, start)
+        local = _cubic_phase_series(v, a, v * k * h, 0.5 * (a * k + rho * v) * h2, q * h2 * h / 3.0, h)
+        out += complex(math.cos(phase), math.sin(phase)) * local
+    return out

@@ -5,21 +5,25 @@ The model as one rule (MODEL-NOTES.md), in the "s-frame" where every turn is a l
     k(t) = min(k0 + rho t, min_{tau<=t} E(tau) + rho (t - tau))  steer towards s as fast as rho = steer_rate/L
     yaw_rate(t) = s v(t) k(t),  v(t) = v0 + b a_max t
 The pieces of k are the paper's stretches T (slope rho), F (on the friction curve) and R (on 1/r_turn), always in
-the order T F T R with some left out, which gives the nine types A-I.  T stretches use the paper's chord
-linearization of the yaw rate (split at the parabola's apex); ``chords=k`` puts k chords on each part and
-converges to the exact rule.  Breakpoints are those of the exact rule.
+the order T F T R with some left out, which gives the nine types A-I.  T stretches follow the rule exactly by
+default (``t_rule="exact"``: curvature rate rho, so a quadratic yaw rate and a cubic heading, in closed form by
+closed_forms.exact_t_displacement); ``t_rule="chord"`` is the paper's chord linearization of the yaw rate (split
+at the parabola's apex, ``chords=k`` chords on each part, converging to the exact rule like 1/k^2), which keeps
+the friction and radius limits but not the steering-rate limit.  Breakpoints are those of the exact rule under
+both.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
 from .compiled import njit
 from .errors import InadmissibleStartError, InvalidParameterError, InvalidStateError
 from .params import VehicleParams
-from .pieces import KIND_F, KIND_R, KIND_T, PieceTable, RowParams, columns_states
+from .pieces import KIND_F, KIND_R, KIND_T, KIND_T_EXACT, PieceTable, RowParams, columns_states
 from .primitive import Primitive
 from .state import State
 
@@ -27,6 +31,9 @@ from .state import State
 # F or R must start on F or R, and rounding would otherwise put it a hair outside.
 LIMIT_TOLERANCE = 1e-9
 MAX_CHORDS = 4096
+# How T stretches are evaluated: "exact" (curvature rate exactly rho: the steering-rate limit holds) or "chord"
+# (the paper's linearization of the yaw rate: keeps friction and radius, not the steering rate)
+T_RULES = ("exact", "chord")
 MIN_SPEED = 1e-6  # [m/s]: slower starts are at rest for every purpose (and 1/v^2 would overflow)
 
 _TYPE_BY_STRETCHES = {  # bits: T0 = 1, F = 2, T1 = 4, R = 8
@@ -200,6 +207,43 @@ def _check_chords(chords) -> int:
     return int(chords)
 
 
+def resolve_t_rule(t_rule: str | None, chords) -> tuple[str, int | None]:
+    """``(t_rule, chords)`` checked: ("exact", None) or ("chord", k).
+
+    ``t_rule`` None (not given) means "exact", unless ``chords`` is given: then the chord rule (the contract's
+    ``chords=`` argument of the paper's linearization; prefer ``t_rule="chord"``).  Under the exact rule
+    ``chords`` must be None.
+    """
+    if t_rule is None and chords is not None:
+        warnings.warn(
+            "chords= without t_rule selects the chord rule (the paper's linearization, which does not keep the "
+            "steering-rate limit); say t_rule='chord' (the default is now t_rule='exact')",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        t_rule = "chord"
+    if t_rule is None:
+        t_rule = "exact"
+    if t_rule not in T_RULES:
+        raise InvalidParameterError(
+            f"t_rule must be one of {', '.join(map(repr, T_RULES))}, got {t_rule!r}",
+            field="t_rule",
+            limit=list(T_RULES),
+            value=t_rule,
+        )
+    if t_rule == "exact":
+        if chords is not None:
+            raise InvalidParameterError(
+                f"chords applies only to t_rule='chord' (the paper's linearization), got chords={chords!r} "
+                "with t_rule='exact'",
+                field="chords",
+                limit="only with t_rule='chord'",
+                value=chords,
+            )
+        return "exact", None
+    return "chord", _check_chords(1 if chords is None else chords)
+
+
 # --- breakpoints ----------------------------------------------------------------------------------------------
 
 
@@ -303,6 +347,43 @@ def _chord_columns(
 
 
 @njit(error_model="numpy")
+def _exact_table_kernel(starts, b, s, a_max, rho, r_turn):
+    """Piece table of the exact rule: slots T0, F, T1, R (KIND_T_EXACT pieces carry curvature and its rate)."""
+    n = starts.shape[0]
+    a = np.empty(n)
+    friction = np.empty(n)
+    z = np.empty(n)
+    kind = np.empty((n, 4), dtype=np.int8)
+    start = np.empty((n, 4))
+    duration = np.empty((n, 4))
+    curvature = np.zeros((n, 4))
+    curvature_rate = np.zeros((n, 4))
+    code = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        v0 = starts[i, 3]
+        root = math.sqrt(max(0.0, 1.0 - b[i] * b[i]))
+        a[i] = b[i] * a_max
+        friction[i] = a_max * root
+        z[i] = root / b[i]
+        t_stop = -v0 / a[i]
+        t0_end, f_end, t1_end, k0, k_t1 = stretch_boundaries(
+            v0, s[i] * starts[i, 4] / v0, a[i], friction[i], rho, r_turn
+        )
+        kind[i, 0], kind[i, 1], kind[i, 2], kind[i, 3] = KIND_T_EXACT, KIND_F, KIND_T_EXACT, KIND_R
+        start[i, 0], start[i, 1], start[i, 2], start[i, 3] = 0.0, t0_end, f_end, t1_end
+        duration[i, 0], duration[i, 1], duration[i, 2] = t0_end, f_end - t0_end, t1_end - f_end
+        duration[i, 3] = t_stop - t1_end
+        curvature[i, 0], curvature[i, 2] = k0, k_t1
+        curvature_rate[i, 0], curvature_rate[i, 2] = rho, rho
+        code[i] = (
+            0
+            if friction[i] == 0.0
+            else ((t0_end > 0.0) * 1 + (f_end > t0_end) * 2 + (t1_end > f_end) * 4 + (t_stop > t1_end) * 8)
+        )
+    return a, friction, z, kind, start, duration, curvature, curvature_rate, code
+
+
+@njit(error_model="numpy")
 def _table_kernel(starts, b, s, a_max, rho, r_turn, fractions):
     n = starts.shape[0]
     chords = fractions.size - 1
@@ -344,19 +425,29 @@ def _table_kernel(starts, b, s, a_max, rho, r_turn, fractions):
     return a, friction, z, kind, start, duration, yaw_start, yaw_slope, code
 
 
-def build_table(starts, params: VehicleParams, b, s, chords: int) -> tuple[PieceTable, np.ndarray]:
-    """Piece table and stretch-type code (bits T0=1, F=2, T1=4, R=8; 0 = straight) of validated inputs."""
+def _run_table_kernel(starts, b, s, kernel_params: tuple[float, float, float], fractions: np.ndarray | None):
+    """The exact rule's table kernel (``fractions`` None) or the chord rule's (chord node fractions)."""
+    if fractions is None:
+        return _exact_table_kernel(starts, b, s, *kernel_params)
+    return _table_kernel(starts, b, s, *kernel_params, fractions)
+
+
+def _chord_fractions(chords: int | None) -> np.ndarray | None:
+    return None if chords is None else np.linspace(0.0, 1.0, chords + 1)
+
+
+def build_table(starts, params: VehicleParams, b, s, chords: int | None = None) -> tuple[PieceTable, np.ndarray]:
+    """Piece table and stretch-type code (bits T0=1, F=2, T1=4, R=8; 0 = straight) of validated inputs.
+
+    ``chords`` None evaluates the T stretches by the exact rule, an integer k by the chord rule with k chords
+    per part.
+    """
     n = starts.shape[0]
     starts = np.ascontiguousarray(starts, dtype=float)
     s = np.ascontiguousarray(s, dtype=float)
-    a, friction, z, kind, start, duration, yaw_start, yaw_slope, code = _table_kernel(
-        starts,
-        np.ascontiguousarray(b, dtype=float),
-        s,
-        float(params.a_max),
-        float(params.curvature_rate_max),
-        float(params.r_turn),
-        np.linspace(0.0, 1.0, chords + 1),
+    kernel_params = (float(params.a_max), float(params.curvature_rate_max), float(params.r_turn))
+    a, friction, z, kind, start, duration, yaw_start, yaw_slope, code = _run_table_kernel(
+        starts, np.ascontiguousarray(b, dtype=float), s, kernel_params, _chord_fractions(chords)
     )
     rows = RowParams(
         x0=starts[:, 0].copy(),
@@ -389,9 +480,15 @@ def type_name(code: int) -> str:
 
 
 # --- public API -----------------------------------------------------------------------------------------------
+# ``t_rule`` : "exact" (the default) evaluates T stretches with the curvature rate exactly
+# steer_rate_max / wheelbase; "chord" is the paper's chord linearization of the yaw rate (``chords`` chords per
+# part, 1 = the paper's), which keeps the friction and radius limits but NOT the steering-rate limit.  Passing
+# ``chords`` alone selects the chord rule (the contract's ``chords=1`` argument).
 
 
-def extended_primitive(state: State, params: VehicleParams, b: float, s: int, chords: int = 1) -> Primitive:
+def extended_primitive(
+    state: State, params: VehicleParams, b: float, s: int, chords: int | None = None, *, t_rule: str | None = None
+) -> Primitive:
     """The Extended Model's primitive from ``state`` to the stop.
 
     Parameters
@@ -403,14 +500,19 @@ def extended_primitive(state: State, params: VehicleParams, b: float, s: int, ch
         Braking factor in [-1, 0): longitudinal acceleration b * a_max.  b = -1 brakes straight.
     s : int
         Steering direction, +1 left, -1 right.
-    chords : int
-        Chords per T stretch part (1 = the paper's linearization with the apex split).
+    chords : int, optional
+        Chords per T stretch part under the chord rule (1 = the paper's linearization with the apex split);
+        giving it without ``t_rule`` selects the chord rule.
+    t_rule : {"exact", "chord"}, optional
+        How T stretches (steering at the rate limit) are evaluated: "exact" (default; curvature rate exactly
+        steer_rate_max / wheelbase, closed form) or "chord" (the paper's linearization: does not keep the
+        steering-rate limit).
 
     Raises
     ------
-    InvalidParameterError, InvalidStateError, InadmissibleStartError (all ValueError)
+    InvalidParameterError, InvalidStateError, InadmissibleStartError (all FailsafeError, a ValueError)
     """
-    chords = _check_chords(chords)
+    t_rule, chords = resolve_t_rule(t_rule, chords)
     if np.ndim(b) or np.ndim(s):
         raise InvalidParameterError(
             "b and s must be scalars for extended_primitive; "
@@ -421,10 +523,10 @@ def extended_primitive(state: State, params: VehicleParams, b: float, s: int, ch
         raise InvalidStateError(f"state must be a State, got {type(state).__name__}", field="state")
     starts, b_arr, s_arr = validate_inputs(state, params, b, s)
     table, code = build_table(starts, params, b_arr, s_arr, chords)
-    return _primitive_from_row(table, int(code[0]), state, params, float(b), int(s), chords)
+    return _primitive_from_row(table, int(code[0]), state, params, float(b), int(s), chords, t_rule)
 
 
-def _primitive_from_row(table: PieceTable, code: int, state, params, b, s, chords) -> Primitive:
+def _primitive_from_row(table: PieceTable, code: int, state, params, b, s, chords, t_rule) -> Primitive:
     t_stop = float(table.rows.t_stop[0])
     p = table.shape[1]
     half = (p - 2) // 2
@@ -439,42 +541,68 @@ def _primitive_from_row(table: PieceTable, code: int, state, params, b, s, chord
         s=s,
         chords=chords,
         _table=table,
+        t_rule=t_rule,
     )
 
 
-def extended_stop_states(state, params: VehicleParams, b, s, chords: int = 1) -> np.ndarray:
-    """Stop states ``(N, 5)`` for arrays of b and s (and start states ``(K, 5)``), broadcast together."""
+def extended_stop_states(
+    state, params: VehicleParams, b, s, chords: int | None = None, *, t_rule: str | None = None
+) -> np.ndarray:
+    """Stop states ``(N, 5)`` for arrays of b and s (and start states ``(K, 5)``), broadcast together.
+
+    ``chords`` and ``t_rule`` as in :func:`extended_primitive` (default: the exact rule).
+    """
+    _, chords = resolve_t_rule(t_rule, chords)
     starts, b, s = validate_inputs(state, params, b, s)
-    table, _ = build_table(starts, params, b, s, _check_chords(chords))
+    table, _ = build_table(starts, params, b, s, chords)
     return table.stop_states()
 
 
-def extended_states(state, params: VehicleParams, b, s, t, chords: int = 1) -> np.ndarray:
-    """States ``(N, M, 5)`` at times ``t`` [s] (``(M,)`` or ``(N, M)``, clipped to each primitive's stop)."""
+def extended_states(
+    state, params: VehicleParams, b, s, t, chords: int | None = None, *, t_rule: str | None = None
+) -> np.ndarray:
+    """States ``(N, M, 5)`` at times ``t`` [s] (``(M,)`` or ``(N, M)``, clipped to each primitive's stop).
+
+    ``chords`` and ``t_rule`` as in :func:`extended_primitive` (default: the exact rule).
+    """
+    _, chords = resolve_t_rule(t_rule, chords)
     starts, b, s = validate_inputs(state, params, b, s)
-    table, _ = build_table(starts, params, b, s, _check_chords(chords))
+    table, _ = build_table(starts, params, b, s, chords)
     t = np.asarray(t, dtype=float)
     if t.ndim not in (1, 2) or not np.all(np.isfinite(t)):
         raise InvalidParameterError(f"t must be a finite (M,) or (N, M) array, got shape {t.shape}", field="t")
     return table.states(t)
 
 
-def extended_trajectories(state, params: VehicleParams, b, s, n_samples: int = 250, chords: int = 1) -> np.ndarray:
-    """Trajectories ``(N, n_samples, 5)``, each sampled evenly on [0, its t_stop]."""
+def extended_trajectories(
+    state,
+    params: VehicleParams,
+    b,
+    s,
+    n_samples: int = 250,
+    chords: int | None = None,
+    *,
+    t_rule: str | None = None,
+) -> np.ndarray:
+    """Trajectories ``(N, n_samples, 5)``, each sampled evenly on [0, its t_stop].
+
+    ``chords`` and ``t_rule`` as in :func:`extended_primitive` (default: the exact rule).
+    """
+    _, chords = resolve_t_rule(t_rule, chords)
     if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
         raise InvalidParameterError(
             f"n_samples must be an integer >= 2, got {n_samples!r}", field="n_samples", limit=">= 2", value=n_samples
         )
     starts, b, s = validate_inputs(state, params, b, s)
-    table, _ = build_table(starts, params, b, s, _check_chords(chords))
+    table, _ = build_table(starts, params, b, s, chords)
     t = table.rows.t_stop[:, None] * np.linspace(0.0, 1.0, int(n_samples))[None, :]
     return table.states(t)
 
 
 def extended_kinds(state, params: VehicleParams, b, s) -> np.ndarray:
-    """Trajectory types ``(N,)`` ("A".."I", "straight") for arrays of b and s."""
+    """Trajectory types ``(N,)`` ("A".."I", "straight") for arrays of b and s (the same under both rules)."""
     starts, b, s = validate_inputs(state, params, b, s)
-    _, code = build_table(starts, params, b, s, 1)
+    _, code = build_table(starts, params, b, s)
     return _TYPE_NAMES[code]
 
 
@@ -488,8 +616,8 @@ class ExtendedActions:
     """The Extended Model for one vehicle and a fixed list of actions (b, s), evaluated from many starts.
 
     For callers that evaluate the same actions again and again (the planner: every node tries all of them):
-    params, b, s and chords are checked and everything that depends on them alone (friction limits, the chord
-    fractions) is prepared once; each call then checks its starts with one pass over the array (the full,
+    params, b, s and the T rule are checked and everything that depends on them alone (friction limits, the
+    chord fractions) is prepared once; each call then checks its starts with one pass over the array (the full,
     per-field message of :func:`validate_inputs` only when that pass fails).  Results are bit for bit those of
     :func:`is_admissible` and :func:`extended_states` on the same inputs.
 
@@ -498,11 +626,13 @@ class ExtendedActions:
     params : VehicleParams
     b, s : (A,) array_like
         Braking factors in [-1, 0) and steering directions (+1 left, -1 right) of the actions.
-    chords : int
-        Chords per T stretch part, as in :func:`extended_states`.
+    chords : int, optional
+        Chords per T stretch part under the chord rule, as in :func:`extended_states`.
+    t_rule : {"exact", "chord"}, optional
+        As in :func:`extended_primitive` (default: the exact rule).
     """
 
-    def __init__(self, params: VehicleParams, b, s, chords: int = 1):
+    def __init__(self, params: VehicleParams, b, s, chords: int | None = None, *, t_rule: str | None = None):
         _check_params(params)
         b, s = _checked_actions(b, s)
         if b.ndim != 1 or b.shape != s.shape:
@@ -512,13 +642,13 @@ class ExtendedActions:
         self.params = params
         self.b = np.ascontiguousarray(b)  # (A,) [-]
         self.s = np.ascontiguousarray(s)  # (A,) [-]
-        self.chords = _check_chords(chords)
+        self.t_rule, self.chords = resolve_t_rule(t_rule, chords)
         self.a = self.b * params.a_max  # (A,) [m/s^2] longitudinal acceleration
         friction = params.a_max * np.sqrt(np.maximum(0.0, 1.0 - self.b * self.b))  # (A,) [m/s^2], as is_admissible
         self._straight = friction == 0.0  # b = -1: admissible only without a yaw rate
         # lateral / inf = 0 keeps the straight columns finite; _stable decides them by lateral == 0
         self._friction = np.where(self._straight, np.inf, friction)
-        self._fractions = np.linspace(0.0, 1.0, self.chords + 1)
+        self._fractions = _chord_fractions(self.chords)
         self._kernel_params = (float(params.a_max), float(params.curvature_rate_max), float(params.r_turn))
 
     def _check_starts(self, starts) -> np.ndarray:
@@ -566,8 +696,8 @@ class ExtendedActions:
         s = self.s[actions]
         # read-only views: the argument types extended_states passes (its inputs are broadcast views), so that
         # the kernels' compiled versions are the ones it loads (numba compiles one per array mutability)
-        a, friction, z, kind, start, duration, yaw_start, yaw_slope, _ = _table_kernel(
-            _read_only(rows), _read_only(self.b[actions]), _read_only(s), *self._kernel_params, self._fractions
+        a, friction, z, kind, start, duration, yaw_start, yaw_slope, _ = _run_table_kernel(
+            _read_only(rows), _read_only(self.b[actions]), _read_only(s), self._kernel_params, self._fractions
         )
         # the layout of PieceTable's kernel arguments (contiguous columns: the rows of the transposed copy),
         # without building the table

@@ -1,9 +1,10 @@
 """Piece tables: a batch of primitives as rows of closed-form pieces, evaluated in compiled kernels.
 
-A primitive is a chain of pieces of three kinds (T: linear yaw rate, F: friction spiral, R: circle), each
-continuing the pose and speed where the previous one ended.  A batch of N primitives shares one column layout
-of P piece slots; unused slots have zero duration.  The kernels (numba) loop over rows, pieces and samples: a
-batch of a few dozen short trajectories would otherwise cost hundreds of small numpy calls.
+A primitive is a chain of pieces of four kinds (exact T: steering at the rate limit, curvature linear in time,
+so a quadratic yaw rate; T: a chord of the paper's linearization, a linear yaw rate; F: friction spiral; R:
+circle), each continuing the pose and speed where the previous one ended.  A batch of N primitives shares one
+column layout of P piece slots; unused slots have zero duration.  The kernels (numba) loop over rows, pieces and
+samples: a batch of a few dozen short trajectories would otherwise cost hundreds of small numpy calls.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from functools import cached_property
 import numpy as np
 
 from .closed_forms import (
+    exact_t_displacement,
+    exact_t_heading,
     friction_displacement,
     friction_heading,
     friction_log_speed,
@@ -25,7 +28,7 @@ from .closed_forms import (
 )
 from .compiled import njit
 
-KIND_NONE, KIND_T, KIND_F, KIND_R = 0, 1, 2, 3
+KIND_NONE, KIND_T, KIND_F, KIND_R, KIND_T_EXACT = 0, 1, 2, 3, 4  # KIND_T: a chord (linear yaw rate)
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,7 +60,10 @@ class PieceTable:
     """N primitives x P piece slots.
 
     kind : (N, P) int8, KIND_*;  start, duration : (N, P) [s];
-    yaw_start, yaw_slope : (N, P) [rad/s], [rad/s^2], s-frame yaw rate of T pieces (unused elsewhere).
+    yaw_start, yaw_slope : (N, P), the s-frame coefficients of T pieces (unused elsewhere): on chords (KIND_T)
+        the yaw rate [rad/s] at the piece start and its slope [rad/s^2]; on exact T pieces (KIND_T_EXACT) the
+        curvature [1/m] at the piece start and its rate [1/(m s)].  Both are linear in the time in the piece,
+        so a sample step shifts them alike.
     """
 
     rows: RowParams
@@ -128,6 +134,8 @@ def _piece_heading(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) -> fl
     """Heading change [rad] of a piece after ``tau`` [s] (s-frame)."""
     if tau <= 0.0:  # zero-length steps turn nothing
         return 0.0
+    if kind == KIND_T_EXACT:
+        return exact_t_heading(v_start, a, yaw_start, yaw_slope, tau)
     if kind == KIND_T:
         return linear_yaw_heading(yaw_start, yaw_slope, tau)
     if kind == KIND_F:
@@ -142,6 +150,8 @@ def _piece_displacement(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) 
     """Local complex displacement [m] of a piece after ``tau`` [s] (s-frame, start heading 0)."""
     if tau <= 0.0:  # zero-length steps move nothing
         return 0j
+    if kind == KIND_T_EXACT:
+        return exact_t_displacement(v_start, a, yaw_start, yaw_slope, tau)
     if kind == KIND_T:
         return linear_yaw_displacement(v_start, a, yaw_start, yaw_slope, tau)
     if kind == KIND_F:
@@ -154,6 +164,8 @@ def _piece_displacement(kind, v_start, a, z, r_turn, yaw_start, yaw_slope, tau) 
 @njit(error_model="numpy")
 def _piece_yaw_rate(kind, v, friction, r_turn, yaw_start, yaw_slope, tau) -> float:
     """s-frame yaw rate [rad/s] at speed ``v`` [m/s] (already clipped at 0) inside a piece."""
+    if kind == KIND_T_EXACT:
+        return v * (yaw_start + yaw_slope * tau)
     if kind == KIND_T:
         return yaw_start + yaw_slope * tau
     if kind == KIND_F:

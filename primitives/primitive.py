@@ -27,7 +27,11 @@ class Primitive:
     segments : tuple of (name, t_start, t_end)
         The T (steering at the rate limit), F (friction circle) and R (turning radius) stretches covering
         [0, t_stop] in order; zero-length stretches are left out.
-    start : State;  params : VehicleParams;  b : float;  s : int;  chords : int
+    start : State;  params : VehicleParams;  b : float;  s : int
+    chords : int or None
+        Chords per T stretch part under the chord rule; None under the exact rule (and for the Basic Model).
+    t_rule : str
+        "exact" (T stretches at exactly the steering-rate limit) or "chord" (the paper's linearization).
     """
 
     kind: str
@@ -37,9 +41,10 @@ class Primitive:
     params: VehicleParams
     b: float
     s: int
-    chords: int
+    chords: int | None
     _table: PieceTable
     t_end: float | None = None
+    t_rule: str = "exact"
 
     def __post_init__(self) -> None:
         if self.t_end is None:
@@ -92,6 +97,7 @@ class Primitive:
             self.chords,
             self._table,
             t_end,
+            self.t_rule,
         )
 
     def sample(self, dt: float) -> np.ndarray:

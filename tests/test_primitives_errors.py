@@ -72,9 +72,22 @@ def test_bad_s(s):
 @pytest.mark.parametrize("chords", [0, -3, 1.5, math.nan])
 def test_bad_chords(chords):
     with pytest.raises(InvalidParameterError, match=r"chords"):
-        extended_primitive(START, BMW, -0.5, 1, chords=chords)
+        extended_primitive(START, BMW, -0.5, 1, chords=chords, t_rule="chord")
     with pytest.raises(InvalidParameterError, match=r"chords"):
-        extended_stop_states(START, BMW, [-0.5], 1, chords=chords)
+        extended_stop_states(START, BMW, [-0.5], 1, chords=chords, t_rule="chord")
+
+
+def test_t_rule_and_chords():
+    with pytest.raises(InvalidParameterError, match=r"t_rule must be one of 'exact', 'chord', got 'fresnel'"):
+        extended_primitive(START, BMW, -0.5, 1, t_rule="fresnel")
+    with pytest.raises(InvalidParameterError, match=r"chords applies only to t_rule='chord'.*chords=2"):
+        extended_stop_states(START, BMW, [-0.5], 1, chords=2, t_rule="exact")
+    # the contract's chords= argument alone still selects the paper's linearization, with a warning
+    with pytest.warns(DeprecationWarning, match=r"t_rule='chord'"):
+        p = extended_primitive(START, BMW, -0.5, 1, chords=1)
+    assert (p.t_rule, p.chords) == ("chord", 1)
+    q = extended_primitive(START, BMW, -0.5, 1)
+    assert (q.t_rule, q.chords) == ("exact", None)
 
 
 @pytest.mark.parametrize("dt", [0.0, -0.01, math.nan, math.inf])

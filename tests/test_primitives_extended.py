@@ -1,4 +1,8 @@
-"""The Extended Model's closed forms against the independent numerical reference (tests/reference_models.py)."""
+"""The Extended Model's closed forms against the independent numerical reference (tests/reference_models.py).
+
+Mostly the chord rule (t_rule="chord", the paper's linearization); the exact rule, the default, is tested in
+tests/test_primitives_exact.py.
+"""
 
 from __future__ import annotations
 
@@ -29,7 +33,7 @@ def _merged(names):
 
 def _check_against_chords(case: cp.Case, chords: int, n: int = 400, ivp: bool = False):
     """Compare p.states on a dense grid with the chord reference; return (pos_err, psi_err)."""
-    p = extended_primitive(case.state, case.params, case.b, case.s, chords=chords)
+    p = extended_primitive(case.state, case.params, case.b, case.s, chords=chords, t_rule="chord")
     segs = rm.reference_segments(case.state, case.params, case.b, case.s)
     t = cp.dense_times(p.t_stop, segs, n)
     got = p.states(t)
@@ -57,7 +61,7 @@ def test_every_type_is_produced_and_recognised(case):
     assert rm.kind_of(ref) == cp.expected_kind(case.name)
     assert p.kind == cp.expected_kind(case.name)
     assert p.t_stop == pytest.approx(-case.state.v / (case.b * case.params.a_max), rel=1e-14)
-    assert (p.b, p.s, p.chords) == (case.b, case.s, 1)
+    assert (p.b, p.s, p.chords, p.t_rule) == (case.b, case.s, None, "exact")
     assert p.start == case.state and p.params == case.params
     segs = p.segments
     assert segs[0][1] == 0.0 and segs[-1][2] == pytest.approx(p.t_stop, rel=1e-14)
@@ -71,8 +75,8 @@ def test_every_type_is_produced_and_recognised(case):
     got_bp = [t0 for (n0, *_), (n1, t0, _) in zip(segs[:-1], segs[1:], strict=True) if n0 != n1]
     ref_bp = [t0 for _, t0, *_ in ref[1:]]
     np.testing.assert_allclose(got_bp, ref_bp, rtol=1e-9, atol=1e-12 * p.t_stop)
-    for chords in (3, 64):
-        assert extended_primitive(case.state, case.params, case.b, case.s, chords=chords).kind == p.kind
+    for chords in (1, 3, 64):
+        assert extended_primitive(case.state, case.params, case.b, case.s, chords=chords, t_rule="chord").kind == p.kind
 
 
 @pytest.mark.parametrize("case", cp.TYPE_CASES, ids=str)
@@ -86,7 +90,7 @@ def test_stop_state_and_state_at(case):
     p = extended_primitive(case.state, case.params, case.b, case.s)
     stop = p.stop_state
     assert isinstance(stop, State) and stop.v == 0.0
-    ref = rm.quad_chords(case.state, case.params, case.b, case.s, 1, [p.t_stop])[0]
+    ref = rm.quad_exact(case.state, case.params, case.b, case.s, [p.t_stop])[0]
     assert math.hypot(stop.x - ref[0], stop.y - ref[1]) < POS_TOL
     assert abs(stop.psi - ref[2]) < PSI_TOL
     np.testing.assert_allclose(p.states([p.t_stop, 2 * p.t_stop + 1.0]), [stop.as_array()] * 2, atol=1e-12)
@@ -104,7 +108,7 @@ def test_chords_converge_to_the_exact_rule():
         exact = rm.quad_exact(case.state, case.params, case.b, case.s, t)
         errs = []
         for k in (1, 4, 16, 64, 256):
-            got = extended_primitive(case.state, case.params, case.b, case.s, chords=k).states(t)
+            got = extended_primitive(case.state, case.params, case.b, case.s, chords=k, t_rule="chord").states(t)
             errs.append(cp.pos_err(got, exact))
         report.append((case.name, errs))
         if "T" not in names:  # no T stretch: chords change nothing
@@ -140,7 +144,7 @@ def test_random_cases_recognised():
 def test_random_cases_many_chords_against_exact():
     worst = 0.0
     for case in RANDOM[:120]:
-        p = extended_primitive(case.state, case.params, case.b, case.s, chords=64)
+        p = extended_primitive(case.state, case.params, case.b, case.s, chords=64, t_rule="chord")
         t = cp.dense_times(p.t_stop, n=120)
         got = p.states(t)
         chord_ref = rm.quad_chords(case.state, case.params, case.b, case.s, 64, t)
@@ -204,7 +208,7 @@ DEGENERATE = _degenerate_cases()
 def test_degenerate_cases(case):
     for chords in (1, 2, 64):
         _check_against_chords(case, chords, n=200)
-        p = extended_primitive(case.state, case.params, case.b, case.s, chords=chords)
+        p = extended_primitive(case.state, case.params, case.b, case.s, chords=chords, t_rule="chord")
         assert np.all(np.isfinite(np.array([p.stop_state.as_array()])))
         assert p.stop_state.v == 0.0
         # a start within 1e-9 of a limit may be put on the limit
@@ -254,7 +258,7 @@ def _curvature_rate_bound(case, chords, t):
 def test_physical_limits_along_every_trajectory(chords):
     worst_rate = 0.0
     for case in cp.TYPE_CASES + DEGENERATE + RANDOM[:150]:
-        p = extended_primitive(case.state, case.params, case.b, case.s, chords=chords)
+        p = extended_primitive(case.state, case.params, case.b, case.s, chords=chords, t_rule="chord")
         t = np.unique(cp.dense_times(p.t_stop, p.segments, 3000))
         st = p.states(t)
         v, yaw = st[:, 3], st[:, 4]
@@ -277,7 +281,7 @@ def test_physical_limits_along_every_trajectory(chords):
 def test_exact_limit_respects_the_curvature_rate():
     """With many chords the rate limit holds except at most |a| dt / v above it (dt = t_stop / 256)."""
     for case in cp.TYPE_CASES + RANDOM[:60]:
-        p = extended_primitive(case.state, case.params, case.b, case.s, chords=256)
+        p = extended_primitive(case.state, case.params, case.b, case.s, chords=256, t_rule="chord")
         t = np.linspace(0.0, p.t_stop, 2000)
         st = p.states(t)
         ok = st[:, 3] > 0.5 * case.state.v  # |a| dt / v <= 2 / 256 here
@@ -293,10 +297,10 @@ RECURSION_FRACS = (0.11, 0.42, 0.87)
 
 
 def _continue(case, chords, frac):
-    p = extended_primitive(case.state, case.params, case.b, case.s, chords=chords)
+    p = extended_primitive(case.state, case.params, case.b, case.s, chords=chords, t_rule="chord")
     tau = frac * p.t_stop
     mid = p.state_at(tau)
-    q = extended_primitive(mid, case.params, case.b, case.s, chords=chords)
+    q = extended_primitive(mid, case.params, case.b, case.s, chords=chords, t_rule="chord")
     assert q.t_stop == pytest.approx(p.t_stop - tau, rel=1e-9, abs=1e-12)
     t = np.linspace(0.0, q.t_stop, 120)
     return p.states(tau + t), q.states(t), t, tau
@@ -389,10 +393,10 @@ def test_stop_states_batch_equals_per_primitive(st, chords):
     ref = [rm.reference_admissible(st, params, bi, si) for bi, si in zip(b, s, strict=True)]
     np.testing.assert_array_equal(keep, ref)
     b, s = b[keep], s[keep]
-    got = extended_stop_states(st, params, b, s, chords=chords)
+    got = extended_stop_states(st, params, b, s, chords=chords, t_rule="chord")
     assert got.shape == (b.size, 5)
     for row, bi, si in zip(got, b, s, strict=True):
-        one = extended_primitive(st, params, float(bi), int(si), chords=chords).stop_state.as_array()
+        one = extended_primitive(st, params, float(bi), int(si), chords=chords, t_rule="chord").stop_state.as_array()
         np.testing.assert_allclose(row, one, rtol=1e-12, atol=1e-10)
 
 
@@ -430,7 +434,7 @@ def test_trajectories_batch_equals_states(n_samples):
 def test_batch_random_stop_states_match_reference():
     for case in RANDOM[:80]:
         got = extended_stop_states(case.state, case.params, [case.b], [case.s])[0]
-        ref = rm.quad_chords(case.state, case.params, case.b, case.s, 1, [np.inf])[0]
+        ref = rm.quad_exact(case.state, case.params, case.b, case.s, [np.inf])[0]
         assert math.hypot(got[0] - ref[0], got[1] - ref[1]) < POS_TOL, case
         assert abs(got[2] - ref[2]) < PSI_TOL + 4e-15 * abs(ref[2]), case
 
@@ -444,9 +448,11 @@ def test_golden_stop_states(entry):
     p = extended_primitive(case.state, case.params, case.b, case.s)
     assert p.kind == entry["type"]
     assert p.t_stop == pytest.approx(entry["t_stop"], rel=1e-14)
-    np.testing.assert_allclose(p.stop_state.as_array()[:3], entry["stop_paper"], atol=1e-4)
-    exact = extended_primitive(case.state, case.params, case.b, case.s, chords=512).stop_state
-    np.testing.assert_allclose(exact.as_array()[:3], entry["stop_exact"], atol=1e-4)
+    paper = extended_primitive(case.state, case.params, case.b, case.s, chords=1, t_rule="chord")
+    np.testing.assert_allclose(paper.stop_state.as_array()[:3], entry["stop_paper"], atol=1e-4)
+    np.testing.assert_allclose(p.stop_state.as_array()[:3], entry["stop_exact"], atol=1e-4)
+    many = extended_primitive(case.state, case.params, case.b, case.s, chords=512, t_rule="chord").stop_state
+    np.testing.assert_allclose(many.as_array()[:3], entry["stop_exact"], atol=1e-4)
 
 
 def test_extended_states_and_kinds_batch():
@@ -457,11 +463,11 @@ def test_extended_states_and_kinds_batch():
     b = np.linspace(-1.0, -0.2, 12)
     s = np.where(np.arange(b.size) % 2 == 0, 1, -1)
     t = np.linspace(0.0, 3.0, 33)
-    got = extended_states(st, params, b, s, t, chords=2)
+    got = extended_states(st, params, b, s, t, chords=2, t_rule="chord")
     kinds = extended_kinds(st, params, b, s)
     assert got.shape == (12, 33, 5) and kinds.shape == (12,)
     for row, kind, bi, si in zip(got, kinds, b, s, strict=True):
-        p = extended_primitive(st, params, float(bi), int(si), chords=2)
+        p = extended_primitive(st, params, float(bi), int(si), chords=2, t_rule="chord")
         np.testing.assert_allclose(row, p.states(t), rtol=1e-12, atol=1e-10)
         assert kind == p.kind == rm.reference_kind(st, params, float(bi), int(si))
 
