@@ -191,7 +191,9 @@ def planner_pattern(name: str, samples: int | None) -> tuple[Any, np.ndarray, np
     t_stop = -state[3] / (b * scenario.vehicle.a_max)
     n_samples = int(math.ceil(t_stop.max() / options.dt - 1e-9)) + 1
     times = np.arange(n_samples) * options.dt
-    completion = extended_states(state, scenario.vehicle, b, s, times, chords=options.actions.chords)
+    completion = extended_states(
+        state, scenario.vehicle, b, s, times, chords=options.actions.chords, t_rule=options.actions.t_rule
+    )
     poses = completion[:, :samples, :3]
     return scenario, times[:samples], poses
 

@@ -22,13 +22,13 @@ from primitives import (
 from .app import app, fail
 
 
-def _fan(start: State, params: VehicleParams, b_values: list[float], chords: int):
+def _fan(start: State, params: VehicleParams, b_values: list[float], chords: int | None, t_rule: str | None):
     """Primitives for every (b, s) that is admissible from ``start``; skipped ones are reported, not hidden."""
     fan, skipped = [], []
     for b in b_values:
         for s in (1,) if b == -1.0 else (1, -1):
             try:
-                fan.append(extended_primitive(start, params, b, s, chords=chords))
+                fan.append(extended_primitive(start, params, b, s, chords=chords, t_rule=t_rule))
             except InadmissibleStartError as error:
                 skipped.append(f"b={b:g} s={s:+d}: {error}")
     return fan, skipped
@@ -69,7 +69,14 @@ def _plot(path: Path, start: State, params: VehicleParams, fan) -> None:
 
 
 def _run(
-    vehicle: str, v0: float, yaw_rate: float, b_values: list[float], chords: int, plot: Path | None, as_json: bool
+    vehicle: str,
+    v0: float,
+    yaw_rate: float,
+    b_values: list[float],
+    chords: int | None,
+    t_rule: str | None,
+    plot: Path | None,
+    as_json: bool,
 ) -> None:
     if vehicle not in PRESET_NAMES:
         fail(f"--vehicle must be one of {', '.join(PRESET_NAMES)}, got {vehicle!r}")
@@ -78,7 +85,8 @@ def _run(
     try:
         params = VehicleParams.preset(vehicle)
         start = State(0.0, 0.0, 0.0, v0, yaw_rate)
-        fan, skipped = _fan(start, params, b_values, chords)
+        t_rule = t_rule or ("exact" if chords is None else "chord")
+        fan, skipped = _fan(start, params, b_values, chords, t_rule)
     except PrimitiveError as error:
         fail(str(error))
     if as_json:
@@ -101,7 +109,8 @@ def _run(
         )
         sys.stdout.write("\n")
     else:
-        typer.echo(f"{vehicle}: v0 = {v0:g} m/s, yaw rate = {yaw_rate:g} rad/s, chords = {chords}")
+        rule = t_rule if chords is None else f"{t_rule}, chords = {chords}"
+        typer.echo(f"{vehicle}: v0 = {v0:g} m/s, yaw rate = {yaw_rate:g} rad/s, T rule = {rule}")
         typer.echo(
             f"{'b':>6} {'s':>3} {'type':>8} {'segments':>9} {'t_stop [s]':>10} {'x_stop [m]':>10} "
             f"{'y_stop [m]':>10} {'psi_stop [rad]':>14}"
@@ -136,9 +145,12 @@ def primitives_command(
     v0: float = typer.Option(16.0, help="start speed (m/s)"),
     yaw_rate: float = typer.Option(0.0, help="start yaw rate (rad/s), positive = left"),
     b: str = typer.Option("-1,-0.9,-0.8,-0.7,-0.6,-0.5,-0.4,-0.3,-0.2", help="braking factors in [-1, 0)"),
-    chords: int = typer.Option(1, help="chords per T stretch part (1 = the paper's linearization)"),
+    t_rule: str | None = typer.Option(
+        None, help="T stretches: exact (default, keeps the steering-rate limit) or chord (the paper's linearization)"
+    ),
+    chords: int | None = typer.Option(None, help="chords per T stretch part under --t-rule chord (1 = the paper's)"),
     plot: Path | None = typer.Option(None, help="write a PNG of the primitives and the braking area"),
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
 ) -> None:
     """Extended-Model primitives to the stop for a fan of braking factors, both steering directions."""
-    _run(vehicle, v0, yaw_rate, _parse_b(b), chords, plot, as_json)
+    _run(vehicle, v0, yaw_rate, _parse_b(b), chords, t_rule, plot, as_json)

@@ -16,7 +16,7 @@ def plan(scenario, options: PlanOptions | None = None, **kwargs: Any) -> PlanRes
 
     Options are a :class:`PlanOptions` or keyword arguments (``planner``, ``budget_ms``, ``dt``, ``max_depth``,
     ``max_expansions``, ``seed``, ``validate``, ``count_followers``, ``count_after_stop``, ``actions``,
-    ``weights``, or the flat action keys ``b_values``, ``steering``, ``durations``, ``chords``).
+    ``weights``, or the flat action keys ``b_values``, ``steering``, ``durations``, ``chords``, ``t_rule``).
     Bad options raise :class:`planner.options.PlanOptionsError` (a ValueError).
     """
     if options is None:

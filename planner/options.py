@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
-from primitives import FailsafeError
+from primitives import T_RULES, FailsafeError
 
 
 class PlanOptionsError(FailsafeError):
@@ -50,8 +50,13 @@ class ActionSet:
         Steering directions from {+1 (left), -1 (right)}.
     durations : tuple of float, [s]
         Edge durations before the next primitive starts; multiples of ``PlanOptions.dt``.
-    chords : int
-        Chords per T stretch part of the Extended Model (1 = the paper's linearization).
+    t_rule : {"exact", "chord"}
+        How the Extended Model's T stretches (steering at the rate limit) are evaluated: "exact" (the default;
+        the curvature rate is exactly steer_rate_max / wheelbase, so plans keep the steering-rate limit) or
+        "chord" (the paper's linearization of the yaw rate, which keeps the friction and turning-radius limits
+        but not the steering-rate limit).  Given ``chords`` alone, "chord".
+    chords : int or None
+        Chords per T stretch part under the chord rule (1 = the paper's linearization); None under "exact".
     """
 
     # Defaults chosen on the library plus 100 generated scenarios (tests/../bench): with 20 expansions this set
@@ -60,7 +65,8 @@ class ActionSet:
     b_values: tuple[float, ...] = (-1.0, -0.95, -0.8, -0.6)
     steering: tuple[int, ...] = (1, -1)
     durations: tuple[float, ...] = (0.3, 0.6)
-    chords: int = 1
+    chords: int | None = None
+    t_rule: str | None = None
 
     def __post_init__(self) -> None:
         b_values = _number_tuple("b_values", self.b_values)
@@ -84,13 +90,34 @@ class ActionSet:
                     f"durations[{i}] must be in (0, 10] s, got {d!r}", field=f"durations[{i}]", limit="(0, 10]", value=d
                 )
         object.__setattr__(self, "durations", tuple(sorted(set(durations))))
-        if isinstance(self.chords, bool) or not isinstance(self.chords, int) or not 1 <= self.chords <= 64:
+        t_rule = self.t_rule if self.t_rule is not None else ("exact" if self.chords is None else "chord")
+        if t_rule not in T_RULES:
             raise PlanOptionsError(
-                f"chords must be an integer in [1, 64], got {self.chords!r}",
+                f"t_rule must be one of {', '.join(map(repr, T_RULES))}, got {t_rule!r}",
+                field="t_rule",
+                limit=list(T_RULES),
+                value=t_rule,
+            )
+        object.__setattr__(self, "t_rule", t_rule)
+        if t_rule == "exact":
+            if self.chords is not None:
+                raise PlanOptionsError(
+                    f"chords applies only to t_rule 'chord' (the paper's linearization), got chords = {self.chords!r}"
+                    " with t_rule 'exact'",
+                    field="chords",
+                    limit="only with t_rule 'chord'",
+                    value=self.chords,
+                )
+            return
+        chords = 1 if self.chords is None else self.chords
+        if isinstance(chords, bool) or not isinstance(chords, int) or not 1 <= chords <= 64:
+            raise PlanOptionsError(
+                f"chords must be an integer in [1, 64], got {chords!r}",
                 field="chords",
                 limit="[1, 64]",
-                value=self.chords,
+                value=chords,
             )
+        object.__setattr__(self, "chords", chords)
 
     def refined(self, dt: float) -> ActionSet | None:
         """The set of a second, finer search: two thirds of each duration (on the dt grid, at least dt) and the
@@ -231,7 +258,7 @@ class PlanOptions:
     @classmethod
     def from_kwargs(cls, **options: Any) -> PlanOptions:
         """Options from keyword arguments; ``actions`` and ``weights`` may be dicts; flat action keys
-        (b_values, steering, durations, chords) are accepted too."""
+        (b_values, steering, durations, chords, t_rule) are accepted too."""
         known = {f.name for f in fields(cls)}
         action_keys = {f.name for f in fields(ActionSet)}
         actions = options.pop("actions", None)
@@ -245,6 +272,8 @@ class PlanOptions:
                 limit=sorted(known | action_keys),
                 value=options[unknown[0]],
             )
+        if flat_actions.get("chords") is not None and "t_rule" not in flat_actions:
+            flat_actions["t_rule"] = "chord"  # chords alone selects the chord rule, as in ActionSet
         if isinstance(actions, ActionSet):
             try:
                 actions = replace(actions, **flat_actions) if flat_actions else actions

@@ -99,7 +99,9 @@ class TreePlanner:
         pairs = [(b, s) for b in actions.b_values for s in actions.steering if b > -1.0 or s == actions.steering[0]]
         self.action_b = np.array([b for b, _ in pairs])
         self.action_s = np.array([s for _, s in pairs], dtype=float)
-        self.model = ExtendedActions(self.params, self.action_b, self.action_s, chords=actions.chords)
+        self.model = ExtendedActions(
+            self.params, self.action_b, self.action_s, chords=actions.chords, t_rule=actions.t_rule
+        )
         self._grids: dict[int, np.ndarray] = {}  # n -> the sample times k * dt, k < n [s] (the same every batch)
         self._use_durations(actions.durations)
         self._reports: dict[int, tuple[Candidate, object]] = {}  # id -> (candidate kept alive, ST report)

@@ -32,7 +32,7 @@ from .schemas import (
 from .settings import Settings
 
 TRAJECTORY_COLUMNS = ("t", "x", "y", "psi", "v", "yaw_rate")
-ACTION_FIELDS = ("b_values", "steering", "durations", "chords")
+ACTION_FIELDS = ("b_values", "steering", "durations", "chords", "t_rule")
 VEHICLE_FIELDS = ("a_max", "r_turn", "wheelbase", "steer_rate_max", "length", "width")
 
 

@@ -26,6 +26,13 @@ SIZE_MAX = 1e4  # [m] obstacle sizes
 PRESETS = ("ford_escort", "bmw_320i", "vw_vanagon")
 
 
+_T_RULE_DESCRIPTION = (
+    "How the Extended Model's T stretches are evaluated: 'exact' (default; steering at exactly the steering-rate "
+    "limit) or 'chord' (the paper's linearization, which does not keep the steering-rate limit); 'chord' when "
+    "only chords is given."
+)
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
@@ -213,7 +220,10 @@ class ActionsIn(_Model):
         json_schema_extra={"x-unit": "s"},
         examples=[[0.3, 0.6]],
     )
-    chords: int | None = Field(None, ge=1, le=64, description="Chords per T stretch (1 = the paper's).")
+    chords: int | None = Field(
+        None, ge=1, le=64, description="Chords per T stretch part under t_rule 'chord' (1 = the paper's)."
+    )
+    t_rule: Literal["exact", "chord"] | None = Field(None, description=_T_RULE_DESCRIPTION)
 
 
 class WeightsIn(_Model):
@@ -325,7 +335,10 @@ class PrimitiveRequest(_Model):
         "Braking factor: longitudinal acceleration b * a_max; -1 brakes straight", "", ge=-1.0, lt=0.0, examples=[-0.8]
     )
     s: Literal[1, -1] = Field(description="Steering direction: +1 left, -1 right.", examples=[1])
-    chords: int = Field(1, ge=1, le=64, description="Chords per T stretch (1 = the paper's linearization).")
+    chords: int | None = Field(
+        None, ge=1, le=64, description="Chords per T stretch part under t_rule 'chord' (1 = the paper's)."
+    )
+    t_rule: Literal["exact", "chord"] | None = Field(None, description=_T_RULE_DESCRIPTION)
     dt: float = _number("Sample step of the trajectory", "s", default=0.05, ge=0.001, le=10.0)
 
 
@@ -340,7 +353,10 @@ class PrimitiveBatchRequest(_Model):
     vehicle: Vehicle
     state: MovingStateIn
     actions: list[ActionIn] = Field(min_length=1)
-    chords: int = Field(1, ge=1, le=64, description="Chords per T stretch (1 = the paper's linearization).")
+    chords: int | None = Field(
+        None, ge=1, le=64, description="Chords per T stretch part under t_rule 'chord' (1 = the paper's)."
+    )
+    t_rule: Literal["exact", "chord"] | None = Field(None, description=_T_RULE_DESCRIPTION)
     dt: float = _number("Sample step of the trajectory", "s", default=0.05, ge=0.001, le=10.0)
 
 

@@ -240,9 +240,10 @@ def primitives_task(body: PrimitiveRequest | PrimitiveBatchRequest, settings: Se
                 )
             )
         out = []
+        t_rule = body.t_rule or ("exact" if body.chords is None else "chord")
         for b, s, prefix in actions:
             try:
-                primitive = extended_primitive(start, params, b, s, chords=body.chords)
+                primitive = extended_primitive(start, params, b, s, chords=body.chords, t_rule=t_rule)
             except PrimitiveError as error:
                 raise Rejected(convert.primitive_failure(error, prefix)) from None
             samples = primitive.t_stop / body.dt

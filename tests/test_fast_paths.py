@@ -57,14 +57,15 @@ def test_admissible_is_is_admissible():
     assert 0 < got.sum() < got.size  # both answers occur
 
 
-@pytest.mark.parametrize("chords", [1, 3])
+@pytest.mark.parametrize("chords", [None, 1, 3])
 def test_states_are_extended_states_bit_for_bit(chords):
-    actions = ExtendedActions(PARAMS, B, S, chords=chords)
+    rule = "exact" if chords is None else "chord"
+    actions = ExtendedActions(PARAMS, B, S, chords=chords, t_rule=rule)
     starts = random_starts(2, 120)
     owner, action = np.nonzero(actions.admissible(starts))
     t = np.arange(61) * 0.05
     got = actions.states(starts[owner], action, t)
-    expected = extended_states(starts[owner], PARAMS, B[action], S[action], t, chords=chords)
+    expected = extended_states(starts[owner], PARAMS, B[action], S[action], t, chords=chords, t_rule=rule)
     assert got.shape == expected.shape == (owner.size, t.size, 5)
     assert got.tobytes() == expected.tobytes()
 
@@ -105,7 +106,7 @@ def test_bad_shapes_and_actions_are_rejected():
     with pytest.raises(InvalidParameterError, match="s must be"):
         ExtendedActions(PARAMS, [-0.5], [2])
     with pytest.raises(InvalidParameterError, match="chords"):
-        ExtendedActions(PARAMS, B, S, chords=0)
+        ExtendedActions(PARAMS, B, S, chords=0, t_rule="chord")
     with pytest.raises(InvalidParameterError, match="params"):
         ExtendedActions({"a_max": 10.0}, B, S)
     assert ExtendedActions(PARAMS, B, S).admissible(np.zeros((0, 5))).shape == (0, B.size)
@@ -152,7 +153,9 @@ def _loop_children_and_impact(planner: TreePlanner, node, best_cost: float):
     starts = np.repeat(state[None], b.size, axis=0)
     t_stop = -starts[:, 3] / (b * params.a_max)
     n = int(math.ceil(t_stop.max() / dt - 1e-9)) + 1
-    completion = extended_states(starts, params, b, s, np.arange(n) * dt, chords=opts.actions.chords)
+    completion = extended_states(
+        starts, params, b, s, np.arange(n) * dt, chords=opts.actions.chords, t_rule=opts.actions.t_rule
+    )
     t0 = node.steps * dt
     report = check_trajectories(
         planner.world,

@@ -198,7 +198,8 @@ def test_follower_policy_count_makes_the_planner_swerve_out_of_the_followers_pat
     scenario = LIBRARY["follower-behind"]
     straight = plan(scenario, b_values=(-1.0,), steering=(1,), max_depth=0, budget_ms=60_000.0, count_followers=True)
     assert straight.status is PlanStatus.IMPACT_MINIMIZED and straight.contact.obstacle_id == "follower"
-    counted = plan(scenario, count_followers=True, **LIBRARY_OPTIONS)
+    # the swerve takes more search than the library's default: within the steering-rate limit it is slower
+    counted = plan(scenario, count_followers=True, **{**LIBRARY_OPTIONS, "max_expansions": 2000})
     assert counted.status is PlanStatus.COLLISION_FREE
     assert _dense_first_contact(scenario, _dense_samples(scenario, counted), excluded=frozenset()) is None
     assert abs(_frame(scenario, counted.trajectory)[1][-1]) > SIDE_MARGIN
