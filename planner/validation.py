@@ -31,7 +31,9 @@ What happens
    after-stop policies).
 
 Pass (defaults in :class:`ValidationThresholds`): max lateral error <= 0.5 m, the plan's combined acceleration
-<= mu g (1 % rounding slack), the ST path collision-free and on the road.
+<= mu g, its kinematic steering rate d/dt atan(L yaw_rate / v) <= steer_rate_max and its curvature <= 1 / r_turn
+(each with 1 % rounding slack), the ST path collision-free and on the road.  The ST simulation clips its own
+steering rate, so only the plan itself can show a steering-rate violation.
 """
 
 from __future__ import annotations
@@ -69,11 +71,13 @@ class TrajectoryInputError(FailsafeError):
 
 @dataclass(frozen=True)
 class ValidationThresholds:
-    """Pass criteria: ST lateral error [m], the plan's combined acceleration as a multiple of mu g [-], and a
-    collision-free, on-road ST path."""
+    """Pass criteria: ST lateral error [m]; the plan's combined acceleration, steering rate and curvature as
+    multiples of mu g, steer_rate_max and 1 / r_turn [-]; a collision-free, on-road ST path."""
 
     max_lateral_error: float = 0.5
     max_acceleration_ratio: float = 1.01  # the plan's combined acceleration over mu g (rounding slack only)
+    max_steering_rate_ratio: float = 1.01  # the plan's steering rate over steer_rate_max (rounding slack only)
+    max_curvature_ratio: float = 1.01  # the plan's curvature over 1 / r_turn (rounding slack only)
     require_collision_free: bool = True
 
 
@@ -112,6 +116,9 @@ class ValidationReport:
     model: str = "ST"
     duration_ms: float = 0.0
     st_path: np.ndarray | None = None  # (M, 4) t, x, y, psi of the simulated vehicle
+    # [rad/s] of the plan's kinematic steering angle atan(wheelbase * yaw_rate / v), judged against steer_rate_max
+    planned_peak_steering_rate: float = 0.0
+    steering_rate_limit: float = math.inf  # [rad/s] the vehicle's steer_rate_max
 
     def to_dict(self) -> dict:
         """JSON-ready fields (without the ST path and the run time, which depends on the machine)."""
@@ -512,6 +519,27 @@ def _planned_peak_acceleration(trajectory: np.ndarray) -> float:
     return float(max(np.max(np.hypot(a_lon, lateral[:-1])), np.max(np.hypot(a_lon, lateral[1:]))))
 
 
+# below this speed [m/s] the curvature yaw_rate / v of a plan is rounding (both vanish at the stop)
+_PLANNED_CURVATURE_MIN_SPEED = 0.05
+
+
+def _planned_curvature(trajectory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Times [s] and curvatures yaw_rate / v [1/m] of the samples moving faster than a rounding residue."""
+    moving = trajectory[:, 4] > _PLANNED_CURVATURE_MIN_SPEED
+    return trajectory[moving, 0], trajectory[moving, 5] / trajectory[moving, 4]
+
+
+def planned_peak_steering_rate(trajectory: np.ndarray, wheelbase: float) -> float:
+    """Largest |d delta / dt| [rad/s] of the kinematic steering angle delta = atan(wheelbase * kappa) of a plan
+    (``(N, 6)`` t, x, y, psi, v, yaw_rate; kappa = yaw_rate / v [1/m]), by differences between successive
+    moving samples (a lower bound of the true peak, exact where the rate is constant, as on T stretches)."""
+    t, kappa = _planned_curvature(trajectory)
+    if t.size < 2:
+        return 0.0
+    delta = np.arctan(wheelbase * kappa)
+    return float(np.max(np.abs(np.diff(delta) / np.diff(t))))
+
+
 def validate_trajectory(
     scenario,
     result_or_trajectory,
@@ -609,6 +637,19 @@ def validate_trajectory(
             f"the plan's combined acceleration {planned_peak:.2f} m/s^2 exceeds mu g = "
             f"{friction:.2f} m/s^2 (x {thresholds.max_acceleration_ratio:g} allowed)"
         )
+    steering_rate = planned_peak_steering_rate(trajectory, vehicle.wheelbase)
+    if steering_rate > thresholds.max_steering_rate_ratio * vehicle.steer_rate_max:
+        reasons.append(
+            f"the plan's steering rate {steering_rate:.3f} rad/s exceeds steer_rate_max = "
+            f"{vehicle.steer_rate_max:.3f} rad/s (x {thresholds.max_steering_rate_ratio:g} allowed)"
+        )
+    _, kappa = _planned_curvature(trajectory)
+    curvature = float(np.max(np.abs(kappa), initial=0.0))
+    if curvature > thresholds.max_curvature_ratio / vehicle.r_turn:
+        reasons.append(
+            f"the plan's turning radius {1.0 / curvature:.3f} m is below r_turn = {vehicle.r_turn:.3f} m "
+            f"(curvature x {thresholds.max_curvature_ratio:g} allowed)"
+        )
     if thresholds.require_collision_free and collided:
         reasons.append(f"the ST path hits {report.obstacle_ids[0]} at t = {report.first_collision_time[0]:.2f} s")
     if thresholds.require_collision_free and off_road:
@@ -626,4 +667,6 @@ def validate_trajectory(
         reason="; ".join(reasons),
         duration_ms=(time.perf_counter() - started) * 1000.0,
         st_path=sim[:, :4],
+        planned_peak_steering_rate=steering_rate,
+        steering_rate_limit=vehicle.steer_rate_max,
     )

@@ -307,3 +307,34 @@ def test_steady_state_steering_makes_the_st_model_drive_the_curve(v, kappa, acce
     beta = brentq(slip_rate, -0.5, 0.5, xtol=1e-14)
     rates = st_dynamics([0, 0, delta, v, 0, v * kappa, beta], [0.0, accel], p)
     assert abs(rates[5]) < 1e-9 and abs(rates[6]) < 1e-12
+
+
+# --- the plan's own limits: steering rate and turning radius ------------------------------------------------------
+
+
+def test_planned_steering_rate_is_reported_and_judged():
+    start = State(0.0, 0.0, 0.0, 12.0, 0.0)
+    exact = _trajectory(extended_primitive(start, BMW, -0.5, 1))
+    report = validate_trajectory(_open_scenario(start), exact)
+    assert report.passed, report.reason
+    assert report.steering_rate_limit == BMW.steer_rate_max
+    # the exact rule steers at the limit, never beyond (differences of a constant rate are exact)
+    assert 0.99 * BMW.steer_rate_max < report.planned_peak_steering_rate <= BMW.steer_rate_max * (1 + 1e-6)
+    assert report.to_dict()["planned_peak_steering_rate"] == report.planned_peak_steering_rate
+    # the paper's chord linearization of the same primitive steers faster than the vehicle can
+    chord = _trajectory(extended_primitive(start, BMW, -0.5, 1, chords=1, t_rule="chord"))
+    report = validate_trajectory(_open_scenario(start), chord)
+    assert report.planned_peak_steering_rate > 1.01 * BMW.steer_rate_max
+    assert not report.passed
+    assert f"steering rate {report.planned_peak_steering_rate:.3f} rad/s exceeds steer_rate_max" in report.reason
+
+
+def test_a_plan_tighter_than_the_turning_radius_fails():
+    dt, v0, a, radius = 0.05, 3.0, -1.0, 0.5 * BMW.r_turn
+    t = np.arange(0.0, v0 / -a, dt)
+    v = v0 + a * t
+    psi = (v0 * t + 0.5 * a * t * t) / radius
+    trajectory = np.column_stack([t, radius * np.sin(psi), radius * (1 - np.cos(psi)), psi, v, v / radius])
+    report = validate_trajectory(_open_scenario(State(0, 0, 0, v0, v0 / radius)), trajectory)
+    assert not report.passed
+    assert f"turning radius {radius:.3f} m is below r_turn = {BMW.r_turn:.3f} m" in report.reason
