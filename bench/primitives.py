@@ -1,4 +1,8 @@
-"""Reproduce the paper's Table II on this machine: closed form against vectorized CTRA.
+"""Reproduce the paper's Table II on this machine: closed form against CTRA, compiled and vectorized.
+
+CTRA is timed twice with the same step rule: compiled (numba, one row at a time: the honest baseline, quoted
+first) and stepped by numpy calls from Python.  The Extended Model is timed with exact T stretches (the default)
+and with the paper's chord linearization (t_rule="chord") in the same run.
 
 1000 stop states (1000 b values evenly over [-1, -0.1], one start, s = +1) and 1000 trajectories of 250 samples,
 for v0 = 5, 10 and 20 m/s; CTRA steps at dt = 0.01112 s.  Parameters as in the paper (a_max = 10 m/s^2,
@@ -7,7 +11,8 @@ repeats and the ratios measured in the same run.
 
 A second table times the Extended Model against its last numpy implementation (BASELINE_COMMIT, loaded from
 git into a temporary package) on the v0 = 20 m/s rows and on the tree planner's call pattern: 31 primitives x
-70 samples (dt = 0.05 s, chords = 1), one ``extended_states`` call per expansion.
+70 samples (dt = 0.05 s; the baseline had only the chord rule, now the exact one), one ``extended_states``
+call per expansion.
 
     .venv/bin/python -m bench.primitives [--repeats N]
 """
@@ -37,6 +42,7 @@ from primitives import (
     extended_trajectories,
     is_admissible,
 )
+from primitives.ctra import ctra_stop_states_compiled
 
 DT_CTRA = 0.01112  # [s], the paper's step
 SPEEDS = (5.0, 10.0, 20.0)  # [m/s]
@@ -128,7 +134,7 @@ def baseline_table(args, params, b) -> None:
             (
                 f"planner: {len(pb)} x {t.size} samples, dt {PLANNER_DT}",
                 lambda: old.extended_states(starts, old_bmw, pb, ps, t, chords=1),
-                lambda: extended_states(starts, bmw, pb, ps, t, chords=1),
+                lambda: extended_states(starts, bmw, pb, ps, t),
             ),
         )
         print(
@@ -158,9 +164,14 @@ def main() -> None:
         rows.append(
             (
                 v0,
+                median_seconds(lambda start=start: ctra_stop_states_compiled(start, params, b, DT_CTRA), args.repeats),
                 median_seconds(lambda start=start: ctra_stop_states(start, params, b, DT_CTRA), args.ctra_repeats),
                 median_seconds(lambda start=start: basic_stop_states(start, params, b, 1), args.repeats),
                 median_seconds(lambda start=start: extended_stop_states(start, params, b, 1), args.repeats),
+                median_seconds(
+                    lambda start=start: extended_stop_states(start, params, b, 1, chords=1, t_rule="chord"),
+                    args.repeats,
+                ),
                 median_seconds(lambda start=start: ctra_trajectories(start, params, b, DT_CTRA), args.ctra_repeats),
                 median_seconds(lambda start=start: basic_trajectories(start, params, b, 1, 250), args.repeats),
                 median_seconds(lambda start=start: extended_trajectories(start, params, b, 1, 250), args.repeats),
@@ -168,28 +179,41 @@ def main() -> None:
         )
 
     print("Table II on this machine: median wall time [ms] of 1000 primitives, ratio = CTRA / closed form")
-    print(f"CTRA dt = {DT_CTRA} s; closed form: Basic Model (the paper's) and Extended Model (chords = 1)\n")
-    header = (
-        f"{'v0 [m/s]':>8} | {'CTRA':>9} {'Basic':>8} {'Extended':>9} {'ratio B':>8} {'ratio E':>8}"
-        f" || {'CTRA':>9} {'Basic':>8} {'Extended':>9} {'ratio B':>8} {'ratio E':>8}"
+    print(
+        f"CTRA dt = {DT_CTRA} s, compiled (numba) and numpy-vectorized; closed form: Basic Model (the paper's), "
+        "Extended Model with exact T stretches (the default) and with the paper's chords (t_rule='chord')\n"
     )
-    print(f"{'':>8} | {'1000 stop states':^46} || {'1000 trajectories x 250 samples':^46}")
+    header = (
+        f"{'v0 [m/s]':>8} | {'CTRA jit':>9} {'CTRA np':>9} {'Basic':>8} {'Ext.':>8} {'Ext.chord':>9}"
+        f" {'jit/B':>7} {'jit/E':>7} {'np/B':>7} {'np/E':>7} {'E/chord':>7}"
+    )
+    print(f"{'':>8} | {'1000 stop states':^95}")
     print(header)
     print("-" * len(header))
-    for v0, c_stop, b_stop, e_stop, c_traj, b_traj, e_traj in rows:
+    for v0, c_jit, c_np, b_stop, e_stop, e_chord, *_ in rows:
         print(
-            f"{v0:8.0f} | {c_stop * 1e3:9.2f} {b_stop * 1e3:8.3f} {e_stop * 1e3:9.3f} {c_stop / b_stop:8.0f}"
-            f" {c_stop / e_stop:8.0f} || {c_traj * 1e3:9.2f} {b_traj * 1e3:8.3f} {e_traj * 1e3:9.3f}"
-            f" {c_traj / b_traj:8.0f} {c_traj / e_traj:8.0f}"
+            f"{v0:8.0f} | {c_jit * 1e3:9.3f} {c_np * 1e3:9.2f} {b_stop * 1e3:8.3f} {e_stop * 1e3:8.3f}"
+            f" {e_chord * 1e3:9.3f} {c_jit / b_stop:7.1f} {c_jit / e_stop:7.1f} {c_np / b_stop:7.0f}"
+            f" {c_np / e_stop:7.0f} {e_stop / e_chord:7.2f}"
         )
-    basic_stop = [row[2] for row in rows]
+    header = f"{'v0 [m/s]':>8} | {'CTRA np':>9} {'Basic':>8} {'Ext.':>8} {'np/B':>7} {'np/E':>7}"
+    print(f"\n{'':>8} | {'1000 trajectories x 250 samples':^45}")
+    print(header)
+    print("-" * len(header))
+    for v0, *_, c_traj, b_traj, e_traj in rows:
+        print(
+            f"{v0:8.0f} | {c_traj * 1e3:9.2f} {b_traj * 1e3:8.3f} {e_traj * 1e3:8.3f} {c_traj / b_traj:7.0f}"
+            f" {c_traj / e_traj:7.0f}"
+        )
+    fast = rows[2]
     print(
-        f"\nclosed-form stop states, v0 = 20 vs 5 m/s: Basic x{basic_stop[2] / basic_stop[0]:.2f}, "
-        f"Extended x{rows[2][3] / rows[0][3]:.2f} (flat = independent of v0)"
+        f"\nclosed-form stop states, v0 = 20 vs 5 m/s: Basic x{fast[3] / rows[0][3]:.2f}, "
+        f"Extended x{fast[4] / rows[0][4]:.2f} (flat = independent of v0)"
     )
     print(
-        f"targets: ratio at v0 = 20 m/s >= 50 (Basic: {rows[2][1] / rows[2][2]:.0f}); "
-        f"1000 stop states < 2 ms (Basic: {rows[2][2] * 1e3:.3f} ms, Extended: {rows[2][3] * 1e3:.3f} ms)"
+        f"targets at v0 = 20 m/s: compiled CTRA / Extended (exact) >= 20: {fast[1] / fast[4]:.1f}; "
+        f"Extended exact / chord <= 1.5: {fast[4] / fast[5]:.2f}; "
+        f"1000 stop states < 2 ms (Basic: {fast[3] * 1e3:.3f} ms, Extended: {fast[4] * 1e3:.3f} ms)"
     )
     baseline_table(args, params, b)
 

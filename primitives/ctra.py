@@ -7,8 +7,11 @@ b (and s); the time stepping itself is the sequential loop the closed form avoid
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .compiled import njit
 from .errors import InvalidParameterError, require_finite
 from .extended import validate_inputs
 from .params import VehicleParams
@@ -67,3 +70,51 @@ def ctra_trajectories(state, params: VehicleParams, b, dt: float, s=1) -> np.nda
     The yaw rate column is the rate applied in the step that ends at t_k.
     """
     return _ctra_run(state, params, b, dt, s, keep_path=True)[1]
+
+
+@njit(error_model="numpy")
+def _ctra_stop_kernel(starts, b, s, a_max, r_turn, dt):
+    """The loop of :func:`_ctra_run` compiled, one row at a time (the same step rule, the same last step)."""
+    n = starts.shape[0]
+    out = np.zeros((n, 5))
+    for i in range(n):
+        x, y, psi, v = starts[i, 0], starts[i, 1], starts[i, 2], starts[i, 3]
+        a = b[i] * a_max
+        friction = a_max * math.sqrt(max(0.0, 1.0 - b[i] * b[i]))
+        remaining = -v / a
+        while remaining > 0.0:
+            step = min(remaining, dt)
+            omega = s[i] * min(friction / v if v > 0.0 else 0.0, v / r_turn)
+            turn = omega * step
+            psi_new = psi + turn
+            v_new = v + a * step
+            if abs(turn) < _SMALL_TURN:
+                distance = v * step + 0.5 * a * step * step
+                mid = psi + 0.5 * turn
+                x += distance * math.cos(mid)
+                y += distance * math.sin(mid)
+            else:
+                c0, s0, c1, s1 = math.cos(psi), math.sin(psi), math.cos(psi_new), math.sin(psi_new)
+                x += (v_new * omega * s1 + a * c1 - v * omega * s0 - a * c0) / (omega * omega)
+                y += (-v_new * omega * c1 + a * s1 + v * omega * c0 - a * s0) / (omega * omega)
+            psi = psi_new
+            v = 0.0 if remaining <= dt else v_new
+            remaining -= step
+        out[i, 0], out[i, 1], out[i, 2] = x, y, psi
+    return out
+
+
+def ctra_stop_states_compiled(state, params: VehicleParams, b, dt: float, s=1) -> np.ndarray:
+    """:func:`ctra_stop_states` with the time stepping compiled (numba): the honest baseline of Table II."""
+    dt = require_finite("dt", dt)
+    if dt <= 0.0:
+        raise InvalidParameterError(f"dt must be > 0 s, got {dt!r}", field="dt", limit="> 0", value=dt)
+    starts, b, s = validate_inputs(state, params, b, s, check_admissible=False)
+    return _ctra_stop_kernel(
+        np.ascontiguousarray(starts),
+        np.ascontiguousarray(b),
+        np.ascontiguousarray(s, dtype=float),
+        float(params.a_max),
+        float(params.r_turn),
+        float(dt),
+    )

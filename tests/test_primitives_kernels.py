@@ -12,7 +12,7 @@ import common_primitives as cp
 import numpy as np
 import pytest
 
-from primitives import VehicleParams, extended_primitive, extended_states, is_admissible
+from primitives import State, VehicleParams, extended_primitive, extended_states, is_admissible
 
 CASES = cp.TYPE_CASES + cp.random_cases(77, 40)
 
@@ -37,7 +37,7 @@ def _planner_batch(seed: int = 1, n: int = 44):
 
 @pytest.mark.parametrize("case", CASES, ids=str)
 def test_unsorted_times_give_the_sorted_states(case):
-    p = extended_primitive(case.state, case.params, case.b, case.s, chords=3)
+    p = extended_primitive(case.state, case.params, case.b, case.s, chords=3, t_rule="chord")
     rng = np.random.default_rng(5)
     t = rng.uniform(-0.1, 1.1 * p.t_stop, 60)
     order = np.argsort(t)
@@ -55,7 +55,7 @@ def test_at_rest_from_the_stop_on(case):
 @pytest.mark.parametrize("case", CASES, ids=str)
 def test_one_long_step_matches_chained_short_steps(case):
     """A sparse sample is one step over a whole piece (subdivided series); dense ones chain short steps."""
-    p = extended_primitive(case.state, case.params, case.b, case.s, chords=2)
+    p = extended_primitive(case.state, case.params, case.b, case.s, chords=2, t_rule="chord")
     dense = np.linspace(0.0, p.t_stop, 801)
     sparse = dense[::100]
     scale = max(1.0, float(np.max(np.abs(p.states(dense)[:, :2] - p.states([0.0])[:, :2]))))
@@ -103,3 +103,18 @@ def test_works_without_a_writable_numba_cache():
     p = VehicleParams.preset("bmw_320i")
     expected = extended_states(np.array([[1.0, 2.0, 0.3, 20.0, 0.02]]), p, -0.8, 1, [0.0, 1.0, 9.0])
     np.testing.assert_array_equal(uncached, expected)
+
+
+def test_compiled_ctra_is_the_numpy_ctra():
+    """bench.primitives' honest baseline steps by the same rule as ctra_stop_states."""
+    from primitives import ctra_stop_states
+    from primitives.ctra import ctra_stop_states_compiled
+
+    params = VehicleParams.preset("bmw_320i")
+    b = np.linspace(-1.0, -0.1, 37)
+    for v0 in (0.5, 5.0, 20.0):
+        start = State(1.0, -2.0, 0.3, v0, 0.0)
+        for s in (1, -1):
+            got = ctra_stop_states_compiled(start, params, b, 0.01112, s)
+            expected = ctra_stop_states(start, params, b, 0.01112, s)
+            np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
