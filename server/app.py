@@ -212,7 +212,7 @@ def _build_router(settings: Settings) -> APIRouter:
         response_model=PrimitiveOut | PrimitiveBatchOut,
         summary="Sample Extended-Model braking primitives",
         description=(
-            "`{vehicle, state, b, s, chords?, dt?}` -> one primitive; "
+            "`{vehicle, state, b, s, t_rule?, chords?, dt?}` -> one primitive; "
             "`{vehicle, state, actions: [{b, s}, ...]}`"
             f" -> `{{primitives: [...]}}` in the order of the actions (at most {settings.max_actions}). "
             f"Each trajectory has at most {settings.max_samples} samples (t_stop / dt)."

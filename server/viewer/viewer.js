@@ -340,6 +340,8 @@ function showResult(result) {
       ["peak_acceleration", 2, "m/s²"],
       ["planned_peak_acceleration", 2, "m/s²"],
       ["friction_limit", 2, "m/s²"],
+      ["planned_peak_steering_rate", 3, "rad/s"],
+      ["steering_rate_limit", 3, "rad/s"],
       ["collision_free", 0],
       ["on_road", 0],
       ["candidates_tried", 0],
