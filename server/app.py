@@ -76,9 +76,12 @@ def _pool(request: Request) -> WorkerPool:
     return pool
 
 
-async def _run(request: Request, fn: Any, *args: Any, timeout_s: float, **kwargs: Any) -> tasks.TaskResult:
+async def _run(
+    request: Request, fn: Any, *args: Any, guard_s: float, wait_s: float | None = None, **kwargs: Any
+) -> tasks.TaskResult:
+    """Run a task in the pool: ``guard_s`` [s] from when a worker takes it, ``wait_s`` [s] from now at most."""
     try:
-        result: tasks.TaskResult = await _pool(request).run(fn, *args, timeout_s=timeout_s, **kwargs)
+        result: tasks.TaskResult = await _pool(request).run(fn, *args, guard_s=guard_s, wait_s=wait_s, **kwargs)
     except WorkerTimeout as error:
         raise ApiError(
             Failure(504, f"the worker did not answer in time: {error} (budget + hard_timeout_margin_ms)")
@@ -192,7 +195,9 @@ def _build_router(settings: Settings) -> APIRouter:
         arrived = request.state._state.get("arrived", time.monotonic())
         deadline = arrived + options["budget_ms"] / 1000.0
         margin = settings.hard_timeout_margin_ms + (settings.plot_margin_ms if picture else 0.0)
-        timeout_s = deadline + margin / 1000.0 - time.monotonic()
+        # the worker plans for what is left of the budget, so the whole budget plus the margin bounds its run
+        guard_s = (options["budget_ms"] + margin) / 1000.0
+        wait_s = max(0.0, deadline + margin / 1000.0 - time.monotonic())
         result = await _run(
             request,
             tasks.plan_task,
@@ -202,7 +207,8 @@ def _build_router(settings: Settings) -> APIRouter:
             deadline=deadline,
             submitted=time.monotonic(),
             picture=picture,
-            timeout_s=timeout_s,
+            guard_s=guard_s,
+            wait_s=wait_s,
         )
         media = PICTURE_MEDIA[picture] if picture is not None else "application/json"
         return Response(content=result.value, media_type=media)
@@ -223,7 +229,7 @@ def _build_router(settings: Settings) -> APIRouter:
         # In the pool like the plans: a primitive is ~1 ms of numpy that holds the GIL, and in a thread of this
         # process it competed with the event loop (measured with bench/server.py on 2 cores: 2.9 ms of server CPU
         # per request and ~370 requests/s, against 0.8 ms + 1.4 ms in the workers and ~600-750 requests/s).
-        result = await _run(request, tasks.primitives_task, body, settings, timeout_s=SAMPLE_MARGIN_S)
+        result = await _run(request, tasks.primitives_task, body, settings, guard_s=SAMPLE_MARGIN_S)
         return Response(content=result.value, media_type="application/json")
 
     @router.post(
@@ -243,7 +249,7 @@ def _build_router(settings: Settings) -> APIRouter:
             tasks.braking_area_task,
             body,
             settings,
-            timeout_s=SAMPLE_MARGIN_S + settings.hard_timeout_margin_ms / 1000.0,
+            guard_s=SAMPLE_MARGIN_S + settings.hard_timeout_margin_ms / 1000.0,
         )
         return Response(content=result.value, media_type="application/json")
 
@@ -278,7 +284,7 @@ def _build_router(settings: Settings) -> APIRouter:
                 prepared.append(rejected.failure)
         rounds = math.ceil(len(prepared) / _pool(request).size)
         longest = max((p[1]["budget_ms"] for p in prepared if not isinstance(p, Failure)), default=0.0)
-        timeout_s = rounds * (longest + settings.hard_timeout_margin_ms) / 1000.0
+        wait_s = rounds * (longest + settings.hard_timeout_margin_ms) / 1000.0
 
         async def one(i: int, item: Any) -> bytes:
             if isinstance(item, Failure):
@@ -291,7 +297,8 @@ def _build_router(settings: Settings) -> APIRouter:
                     document,
                     options,
                     settings,
-                    timeout_s=timeout_s,
+                    guard_s=(options["budget_ms"] + settings.hard_timeout_margin_ms) / 1000.0,
+                    wait_s=wait_s,
                     prefix=f"scenarios[{i}]",
                     options_prefix=options_prefix,
                 )
@@ -364,9 +371,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        pool = await WorkerPool(
-            settings.workers, retire_grace_s=(settings.max_budget_ms + settings.hard_timeout_margin_ms) / 1000.0
-        ).start()
+        pool = await WorkerPool(settings.workers).start()
         app.state.pool = pool
         log.info("worker pool started", extra={"fields": {"workers": settings.workers}})
         try:

@@ -132,12 +132,6 @@ def warm_up(sleep_s: float = 0.0) -> int:
     return os.getpid()
 
 
-def sleep_task(seconds: float) -> int:
-    """Occupy a worker (used by the tests of the hard time guard)."""
-    time.sleep(seconds)
-    return os.getpid()
-
-
 def plan_task(
     document: dict[str, Any],
     options: dict[str, Any],

@@ -1,17 +1,24 @@
 """The pool of worker processes that does all planning and sampling (never the event loop).
 
-A :class:`WorkerPool` runs ``size`` processes (forkserver context where available, else spawn; never fork: the
-server process runs threads), each with its own duplex pipe to the event loop.  The loop sends a task (pickled
-``(fn, args, kwargs)``) to an idle worker itself and is woken by the pipe's file descriptor when the answer is
-there (``loop.add_reader``): no helper threads, so a request costs the server process two small pipe writes and
-reads and no thread hand-offs (``concurrent.futures.ProcessPoolExecutor`` passed each task through two threads
-of its own, which cost ~0.8 ms of server CPU and GIL contention per request on 2 cores).  Tasks wait for an idle
-worker in arrival order.
+An asyncio layer over :mod:`planner.processes` (how a worker starts, the task protocol, the guard, kill and
+crash): :class:`WorkerPool` keeps ``size`` workers and is woken by each worker's answer descriptor
+(``loop.add_reader``), so a request costs the server process two small pipe writes and reads and no thread
+hand-offs (``concurrent.futures.ProcessPoolExecutor`` passed each task through two threads of its own, which
+cost CPU and GIL contention per request on 2 cores).
 
-:meth:`WorkerPool.run` awaits a task with a hard wall-clock guard: when it does not answer in time the request
-fails with :class:`WorkerTimeout` (504); a task still queued is dropped, one that runs has its worker
-terminated and replaced (the other workers go on).  A crashed worker gives :class:`WorkerUnavailable` (503)
-and is replaced.  :attr:`WorkerPool.replaced` counts the replacements.
+:meth:`WorkerPool.run` awaits a task without blocking the loop.  Tasks wait for an idle worker in arrival
+order within a ``group``, and groups take turns (round robin), so that one caller's many tasks cannot hold
+every worker while another caller waits.  Two time limits, both never negative:
+
+- ``guard_s``, the task's own guard, counted from when a worker takes the task: a worker that overruns it
+  is killed and replaced (the other workers go on) and the caller gets :class:`WorkerTimeout` (504).  Only
+  this kills a worker.
+- ``wait_s``, how long the caller waits from the call (queueing included): when it passes, a task still
+  queued is dropped and the caller gets :class:`WorkerTimeout`; a running task goes on within its guard and
+  its answer is dropped.  A cancelled call (a client that went away) is treated the same.
+
+A worker that dies gives :class:`WorkerUnavailable` (503) and is replaced.  :attr:`WorkerPool.replaced`
+counts the replacements.
 """
 
 from __future__ import annotations
@@ -19,272 +26,297 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
-import multiprocessing
-import os
-import pickle
-import time
-from multiprocessing.connection import Connection
+from collections.abc import Hashable
+from dataclasses import dataclass
 from typing import Any
+
+from planner.processes import Worker, WorkerCrashed, WorkerSpec, WorkerStartError, check_guard, task_message
+from planner.processes import WorkerTimeout as WorkerTimeout  # re-exported: the 504 of the app
 
 from . import tasks
 
 log = logging.getLogger("failsafe.server")
 
-PRELOAD = ["numpy", "shapely", "scipy", "planner", "primitives", "scenarios", "server.tasks"]
-START_TIMEOUT_S = 120.0  # [s] a new worker must have warmed up by then
-
-
-class WorkerTimeout(Exception):
-    """A task did not finish within its hard wall-clock guard."""
+SPEC = WorkerSpec(
+    preload=("numpy", "shapely", "scipy", "planner", "primitives", "scenarios", "server.tasks"),
+    initializer=tasks.init_worker,
+)
 
 
 class WorkerUnavailable(Exception):
-    """The pool is shut down or a worker died."""
+    """The pool is shut down, or the task's worker died (it is replaced)."""
 
 
-def _context() -> multiprocessing.context.BaseContext:
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(PRELOAD)
-        return context
-    return multiprocessing.get_context("spawn")
+@dataclass(eq=False)
+class _Task:
+    future: asyncio.Future
+    message: bytes
+    guard_s: float | None
 
 
-def _worker_main(connection: Connection) -> None:
-    """A worker process: warm up, then answer ``(fn, args, kwargs)`` messages with ``(ok, value)`` until None."""
-    tasks.init_worker()
-    connection.send_bytes(pickle.dumps((True, os.getpid()), protocol=pickle.HIGHEST_PROTOCOL))
-    while True:
-        try:
-            message = connection.recv_bytes()
-        except (EOFError, OSError):
-            return
-        work = pickle.loads(message)
-        if work is None:
-            return
-        fn, args, kwargs = work
-        try:
-            answer = (True, fn(*args, **kwargs))
-        except BaseException as error:  # noqa: BLE001 - handed to the awaiting request (a bug: logged there)
-            answer = (False, error)
-        try:
-            data = pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL)
-        except Exception as error:  # noqa: BLE001 - an unpicklable result or exception
-            data = pickle.dumps((False, RuntimeError(f"unpicklable task result: {error!r}")))
-        try:
-            connection.send_bytes(data)
-        except (BrokenPipeError, OSError):
-            return
+class _Slot:
+    """One worker, the task it runs (None when idle) and the timer of that task's guard."""
 
-
-class _Worker:
-    """One process, its end of the pipe and the future of the task it runs (None when idle)."""
-
-    def __init__(self, process: multiprocessing.process.BaseProcess, connection: Connection) -> None:
-        self.process = process
-        self.connection = connection
-        self.future: asyncio.Future | None = None
-        self.ready = False
+    def __init__(self, worker: Worker) -> None:
+        self.worker = worker
+        self.descriptor = worker.fileno()  # the loop watches it; kept for after the worker closed it
+        self.task: _Task | None = None
+        self.guard: asyncio.TimerHandle | None = None
 
 
 class WorkerPool:
     """``size`` worker processes; create with :meth:`start`, stop with :meth:`close`."""
 
-    def __init__(self, size: int, *, retire_grace_s: float = 60.0) -> None:
+    def __init__(self, size: int, *, spec: WorkerSpec = SPEC) -> None:
         self.size = size
-        self.retire_grace_s = retire_grace_s  # kept for the callers; a stuck worker is terminated at once
-        self.replaced = 0  # workers replaced after a timeout or a crash
-        self._context = _context()
-        self._workers: list[_Worker] = []
-        self._idle: collections.deque[_Worker] = collections.deque()
-        self._waiting: collections.deque[tuple[asyncio.Future, bytes]] = collections.deque()
+        self.spec = spec
+        self.replaced = 0  # workers replaced after a guard overrun or a crash
+        self._slots: list[_Slot] = []
+        self._idle: collections.deque[_Slot] = collections.deque()
+        self._queues: collections.OrderedDict[Hashable, collections.deque[_Task]] = collections.OrderedDict()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._running = False
-        self._spawning: set[asyncio.Task] = set()
+        self._starting: set[asyncio.Task] = set()
 
     # ------------------------------------------------------------------------------------------- lifecycle
 
     async def start(self) -> WorkerPool:
-        """Start the processes and wait until every one has warmed up."""
+        """Start the processes and wait until every one has warmed up.
+
+        Raises
+        ------
+        WorkerUnavailable
+            When a worker does not start (the pool is closed again).
+        """
         self._loop = asyncio.get_running_loop()
         self._running = True
-        starting = [self._spawn() for _ in range(self.size)]
-        await asyncio.gather(*starting)
+        try:
+            await asyncio.gather(*(self._add_worker() for _ in range(self.size)))
+        except WorkerStartError as error:
+            await self.close(grace_s=0.0)
+            raise WorkerUnavailable(str(error)) from None
         return self
 
-    async def _spawn(self) -> None:
+    async def _add_worker(self) -> None:
         assert self._loop is not None
-        parent, child = self._context.Pipe(duplex=True)
-        # not a daemon (a task may start processes: the OMPL backend does); a worker whose pipe closes exits
-        process = self._context.Process(target=_worker_main, args=(child,), name="failsafe-worker")
-        await self._loop.run_in_executor(None, process.start)  # forkserver start: off the loop (~10-50 ms)
-        child.close()
-        worker = _Worker(process, parent)
-        self._workers.append(worker)
-        ready: asyncio.Future = self._loop.create_future()
-        worker.future = ready
-        self._loop.add_reader(parent.fileno(), self._on_readable, worker)
+        worker = await self._loop.run_in_executor(None, Worker, self.spec)  # fork + exec: off the loop
+        started: asyncio.Future = self._loop.create_future()
+        descriptor = worker.fileno()
+        self._loop.add_reader(descriptor, _wake, started)
         try:
-            await asyncio.wait_for(ready, timeout=START_TIMEOUT_S)
-        except (TimeoutError, WorkerUnavailable):
-            self._discard(worker)
-            raise WorkerUnavailable("a worker process did not start") from None
-        worker.ready = True
-        self._release(worker)
+            await asyncio.wait_for(started, timeout=self.spec.start_timeout_s)
+        except BaseException as error:  # no answer in time, or the pool closes meanwhile
+            self._loop.remove_reader(descriptor)
+            worker.kill()
+            if isinstance(error, TimeoutError):
+                timeout = self.spec.start_timeout_s
+                raise WorkerStartError(f"a worker process did not start within {timeout:.0f} s") from None
+            raise
+        self._loop.remove_reader(descriptor)
+        worker.accept_ready()  # raises WorkerStartError
+        if not self._running:
+            worker.kill()
+            return
+        slot = _Slot(worker)
+        self._slots.append(slot)
+        self._loop.add_reader(slot.descriptor, self._on_answer, slot)
+        self._idle.append(slot)
+        self._dispatch()
+
+    @property
+    def pids(self) -> list[int]:
+        """The process ids of the workers that are ready."""
+        return [slot.worker.pid for slot in self._slots]
 
     @property
     def alive(self) -> bool:
+        """The pool runs (started and not closed)."""
         return self._running
 
     async def close(self, grace_s: float = 5.0) -> None:
-        """Stop the pool: fail queued tasks, give running ones ``grace_s`` [s], then terminate."""
+        """Stop the pool: fail queued tasks, give running ones ``grace_s`` [s], then kill the workers."""
         if not self._running:
             return
         self._running = False
-        while self._waiting:
-            future, _ = self._waiting.popleft()
-            if not future.done():
-                future.set_exception(WorkerUnavailable("the worker pool was shut down"))
-        workers, self._workers = self._workers, []
+        for task in self._starting:
+            task.cancel()
+        for queue in self._queues.values():
+            for task in queue:
+                _fail(task.future, WorkerUnavailable("the worker pool was shut down"))
+        self._queues.clear()
+        slots, self._slots = self._slots, []
         self._idle.clear()
-        for worker in workers:
-            self._stop_reading(worker)
-            try:
-                worker.connection.send_bytes(pickle.dumps(None))
-            except OSError:
-                pass
-
-        def join() -> None:
-            deadline = time.monotonic() + grace_s
-            for worker in workers:
-                worker.process.join(timeout=max(0.0, deadline - time.monotonic()))
-            for worker in workers:
-                if worker.process.is_alive():
-                    worker.process.terminate()
-                    worker.process.join(timeout=2.0)
-                if worker.process.is_alive():
-                    worker.process.kill()
-                    worker.process.join(timeout=2.0)
-                worker.connection.close()
-
-        await asyncio.get_running_loop().run_in_executor(None, join)
-        for worker in workers:
-            if worker.future is not None and not worker.future.done():
-                worker.future.set_exception(WorkerUnavailable("the worker pool was shut down"))
+        for slot in slots:
+            self._forget(slot)
+        await asyncio.get_running_loop().run_in_executor(None, _close_all, [s.worker for s in slots], grace_s)
+        for slot in slots:
+            if slot.task is not None:
+                _fail(slot.task.future, WorkerUnavailable("the worker pool was shut down"))
 
     # ------------------------------------------------------------------------------------------------ tasks
 
-    async def run(self, fn: Any, *args: Any, timeout_s: float, **kwargs: Any) -> Any:
-        """Run ``fn(*args, **kwargs)`` in a worker; raise WorkerTimeout after ``timeout_s`` [s]."""
+    async def run(
+        self,
+        fn: Any,
+        *args: Any,
+        guard_s: float | None,
+        wait_s: float | None = None,
+        group: Hashable = None,
+        **kwargs: Any,
+    ) -> Any:
+        """Run ``fn(*args, **kwargs)`` in a worker and return its value.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function (pickled by name).
+        guard_s : float or None
+            [s] The task's guard from when a worker takes it; None for none.  An overrun kills the worker.
+        wait_s : float, optional
+            [s] The longest this call waits from now, queueing included (None: until the guard).
+        group : hashable, optional
+            Tasks of one group run in arrival order; groups take turns for the workers.
+
+        Raises
+        ------
+        WorkerTimeout
+            The guard or ``wait_s`` passed.
+        WorkerUnavailable
+            The pool is not running, or the worker died.
+        """
+        check_guard(guard_s)
+        check_guard(wait_s)
         if not self._running or self._loop is None:
             raise WorkerUnavailable("the worker pool is not running")
-        message = pickle.dumps((fn, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
-        future: asyncio.Future = self._loop.create_future()
-        entry = (future, message)
-        self._waiting.append(entry)
+        task = _Task(self._loop.create_future(), task_message(fn, args, kwargs), guard_s)
+        self._queues.setdefault(group, collections.deque()).append(task)
         self._dispatch()
         try:
-            ok, value = await asyncio.wait_for(future, timeout=max(0.0, timeout_s))
+            if wait_s is None:
+                return await asyncio.shield(task.future)
+            return await asyncio.wait_for(asyncio.shield(task.future), timeout=wait_s)
         except TimeoutError:
-            try:
-                self._waiting.remove(entry)  # still queued: nothing runs it
-            except ValueError:
-                self._kill_running(future, f"a task ran past its hard guard of {timeout_s:.3f} s")
-            raise WorkerTimeout(f"no answer within {timeout_s * 1000:.0f} ms") from None
+            self._abandon(task, group)
+            raise WorkerTimeout(f"no answer within {wait_s * 1000:.0f} ms") from None
         except asyncio.CancelledError:
-            try:
-                self._waiting.remove(entry)
-            except ValueError:
-                pass  # it runs: its answer is dropped, the worker freed as usual
+            self._abandon(task, group)
             raise
-        if not ok:
-            raise value
-        return value
+
+    def _abandon(self, task: _Task, group: Hashable) -> None:
+        """The caller gave up: drop the task if it is queued; if it runs, its answer is dropped."""
+        queue = self._queues.get(group)
+        if queue is not None and task in queue:
+            queue.remove(task)
+            if not queue:
+                del self._queues[group]
+        if not task.future.done():
+            task.future.cancel()
+
+    def _next_task(self) -> _Task | None:
+        while self._queues:
+            group, queue = next(iter(self._queues.items()))
+            task = queue.popleft()
+            if queue:
+                self._queues.move_to_end(group)  # the next group's turn
+            else:
+                del self._queues[group]
+            if not task.future.done():
+                return task
+        return None
 
     def _dispatch(self) -> None:
-        while self._idle and self._waiting:
-            future, message = self._waiting.popleft()
-            if future.done():
-                continue
-            worker = self._idle.popleft()
-            worker.future = future
+        while self._idle and self._queues:
+            task = self._next_task()
+            if task is None:
+                return
+            slot = self._idle.popleft()
+            slot.task = task
             try:
-                os.set_blocking(worker.connection.fileno(), True)  # see _on_readable
-                worker.connection.send_bytes(message)
-            except OSError as error:
-                worker.future = None
-                future.set_exception(WorkerUnavailable(f"a worker process died ({error}); it was restarted"))
-                self._replace(worker, f"send failed: {error}")
+                slot.worker.send(task.message, task.guard_s)
+            except WorkerCrashed as error:
+                _fail(task.future, WorkerUnavailable(f"{error}; it was restarted"))
+                self._replace(slot, str(error))
+                continue
+            if task.guard_s is not None:
+                assert self._loop is not None
+                slot.guard = self._loop.call_later(task.guard_s, self._on_guard, slot, task)
 
-    def _release(self, worker: _Worker) -> None:
-        worker.future = None
-        if self._running and worker in self._workers:
-            self._idle.append(worker)
+    def _on_answer(self, slot: _Slot) -> None:
+        task, slot.task = slot.task, None
+        if slot.guard is not None:
+            slot.guard.cancel()
+            slot.guard = None
+        try:
+            value = slot.worker.receive()
+        except WorkerCrashed as error:
+            if task is not None:
+                _fail(task.future, WorkerUnavailable(f"{error}; it was restarted"))
+            self._replace(slot, str(error))
+            return
+        except Exception as error:  # noqa: BLE001 - the task's own error: the caller's to handle
+            if task is not None:
+                _fail(task.future, error)
+        else:
+            if task is not None and not task.future.done():
+                task.future.set_result(value)
+        if self._running and slot in self._slots:
+            self._idle.append(slot)
             self._dispatch()
 
-    def _on_readable(self, worker: _Worker) -> None:
-        try:
-            # uvloop makes a watched descriptor non-blocking; a large answer arrives in several chunks, so the
-            # read must block until the whole message is there (the worker writes it in one go)
-            os.set_blocking(worker.connection.fileno(), True)
-            answer = pickle.loads(worker.connection.recv_bytes())
-        except (EOFError, OSError, pickle.UnpicklingError) as error:
-            future = worker.future
-            if future is not None and not future.done():
-                future.set_exception(
-                    WorkerUnavailable(f"a worker process died ({type(error).__name__}); it was restarted")
-                )
-            if worker.ready:
-                self._replace(worker, f"a worker died (exit code {worker.process.exitcode})")
-            else:  # died while warming up: _spawn reports it (no endless restarts of a worker that cannot start)
-                self._discard(worker)
+    def _on_guard(self, slot: _Slot, task: _Task) -> None:
+        if slot.task is not task:
             return
-        future = worker.future
-        if future is not None and not future.done():
-            future.set_result(answer)  # before the worker is ready: its "warmed up" message
-        if worker.ready:
-            self._release(worker)
+        slot.task = slot.guard = None
+        guard_ms = (task.guard_s or 0.0) * 1000.0
+        _fail(task.future, WorkerTimeout(f"no answer within the task's guard of {guard_ms:.0f} ms"))
+        self._replace(slot, f"a task ran past its guard of {guard_ms:.0f} ms")
 
     # ------------------------------------------------------------------------------------------ replacing
 
-    def _stop_reading(self, worker: _Worker) -> None:
+    def _forget(self, slot: _Slot) -> None:
         if self._loop is not None:
-            try:
-                self._loop.remove_reader(worker.connection.fileno())
-            except (OSError, ValueError):
-                pass
+            self._loop.remove_reader(slot.descriptor)
+        if slot.guard is not None:
+            slot.guard.cancel()
+            slot.guard = None
 
-    def _discard(self, worker: _Worker) -> None:
-        self._stop_reading(worker)
-        if worker in self._workers:
-            self._workers.remove(worker)
-        if worker in self._idle:
-            self._idle.remove(worker)
-        if worker.process.is_alive():
-            worker.process.kill()
-        worker.process.join(timeout=5.0)
-        worker.connection.close()
-
-    def _kill_running(self, future: asyncio.Future, why: str) -> None:
-        worker = next((w for w in self._workers if w.future is future), None)
-        if worker is not None:
-            worker.future = None
-            self._replace(worker, why)
-
-    def _replace(self, worker: _Worker, why: str) -> None:
-        """Terminate ``worker`` and start another in its place (in the background)."""
-        if worker not in self._workers:
+    def _replace(self, slot: _Slot, why: str) -> None:
+        """Kill ``slot``'s worker and start another in its place (in the background)."""
+        if slot not in self._slots:
             return
-        self._discard(worker)
+        self._forget(slot)
+        self._slots.remove(slot)
+        if slot in self._idle:
+            self._idle.remove(slot)
+        slot.worker.kill()
+        assert self._loop is not None
+        self._loop.run_in_executor(None, slot.worker.kill, 5.0)  # reap it off the loop
         self.replaced += 1
         log.warning("replacing a worker process: %s", why)
-        if self._running and self._loop is not None:
-            task = self._loop.create_task(self._spawn_quietly())
-            self._spawning.add(task)
-            task.add_done_callback(self._spawning.discard)
+        if self._running:
+            task = self._loop.create_task(self._add_worker_quietly())
+            self._starting.add(task)
+            task.add_done_callback(self._starting.discard)
 
-    async def _spawn_quietly(self) -> None:
+    async def _add_worker_quietly(self) -> None:
         try:
-            await self._spawn()
-        except Exception as error:  # noqa: BLE001 - the pool goes on with fewer workers; logged
+            await self._add_worker()
+        except WorkerStartError as error:  # the pool goes on with fewer workers; logged
             log.error("a replacement worker did not start: %s", error)
+
+
+def _wake(future: asyncio.Future) -> None:
+    if not future.done():
+        future.set_result(None)
+
+
+def _fail(future: asyncio.Future, error: BaseException) -> None:
+    if not future.done():
+        future.set_exception(error)
+
+
+def _close_all(workers: list[Worker], grace_s: float) -> None:
+    for worker in workers:  # ask all first, then wait: they stop in parallel
+        worker.stop()
+    for worker in workers:
+        worker.close(grace_s)

@@ -6,6 +6,7 @@ import asyncio
 import copy
 import json
 import os
+import time
 
 import numpy as np
 import pytest
@@ -14,7 +15,6 @@ from fastapi.testclient import TestClient
 from planner import plan
 from scenarios import library_paths, load_scenario
 from server import Settings, create_app
-from server.tasks import sleep_task
 from server.workers import WorkerPool, WorkerTimeout, WorkerUnavailable
 
 LIBRARY = {path.stem: path for path in library_paths()}
@@ -411,15 +411,15 @@ def test_hard_guard_gives_504_and_the_pool_recovers():
 
 def test_worker_pool_timeout_and_crash_recovery():
     async def scenario():
-        pool = await WorkerPool(1, retire_grace_s=0.5).start()
+        pool = await WorkerPool(1).start()
         try:
             with pytest.raises(WorkerTimeout):
-                await pool.run(sleep_task, 5.0, timeout_s=0.3)
+                await pool.run(time.sleep, 5.0, guard_s=0.3)
             assert pool.replaced == 1
             with pytest.raises(WorkerUnavailable):
-                await pool.run(os._exit, 3, timeout_s=10.0)
+                await pool.run(os._exit, 3, guard_s=10.0)
             assert pool.replaced == 2
-            assert await pool.run(sleep_task, 0.0, timeout_s=30.0) > 0
+            assert await pool.run(os.getpid, guard_s=30.0) > 0
         finally:
             await pool.close()
 
