@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import re
 import tempfile
+import zlib
 from dataclasses import asdict
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -31,6 +32,7 @@ from .errors import ApiError, Failure, FieldError, error_kind, parse_path
 
 VIEWER_DIR = Path(__file__).with_name("viewer")
 SWAGGER_DIR = "/viewer/swagger"
+INFLATE_FACTOR = 16  # a gzip-compressed upload may inflate to this many times max_body_bytes
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -58,6 +60,25 @@ def library_document(name: str) -> dict[str, Any]:
         item = FieldError(("path", "name"), "name", f"no library scenario {name!r}; known: {known}", "not_found")
         raise ApiError(Failure(404, item.msg, (item,)))
     return json.loads(paths[name].read_text(encoding="utf-8"))
+
+
+def _inflate(data: bytes, request: Request) -> bytes:
+    """The body as sent, or inflated when it came gzip-compressed (the page compresses uploads: a CommonRoad file
+    is XML, ~10x its information, and often larger than max_body_bytes), at most INFLATE_FACTOR times
+    max_body_bytes inflated."""
+    if request.headers.get("content-encoding", "").strip().lower() != "gzip":
+        return data
+    limit = INFLATE_FACTOR * request.app.state.settings.max_body_bytes
+    inflater = zlib.decompressobj(wbits=31)
+    try:
+        out = inflater.decompress(data, limit)
+    except zlib.error as error:
+        raise _file_error(f"file: the body is not valid gzip data ({error})") from None
+    if inflater.unconsumed_tail or not inflater.eof:
+        text = f"file: inflated, the file exceeds {limit} bytes ({INFLATE_FACTOR} x max_body_bytes)"
+        item = FieldError(("body",), "file", text, "limit_exceeded", limit)
+        raise ApiError(Failure(413, text, (item,)))
+    return out
 
 
 def _file_kind(kind: str | None, content_type: str, text: bytes) -> str:
@@ -140,7 +161,8 @@ def _router() -> APIRouter:
         description=(
             "The body is the file as it is. Its kind comes from `?format=json|xml`, else the Content-Type "
             "(application/xml, text/xml, application/json), else its first character. The answer is the "
-            "canonical scenario JSON that POST /v1/fail-safe takes. Reading CommonRoad XML needs the "
+            "canonical scenario JSON that POST /v1/fail-safe takes. `Content-Encoding: gzip` is accepted (up to "
+            f"{INFLATE_FACTOR} x max_body_bytes inflated). Reading CommonRoad XML needs the "
             "server's `commonroad` extra (415 naming it when absent)."
         ),
         openapi_extra={
@@ -158,7 +180,7 @@ def _router() -> APIRouter:
         format: Annotated[Literal["json", "xml"] | None, Query(description="The file's kind")] = None,
         filename: Annotated[str, Query(max_length=200, description="The file's name, for messages")] = "",
     ) -> Any:
-        data = await request.body()
+        data = _inflate(await request.body(), request)
         kind = _file_kind(format, request.headers.get("content-type", ""), data)
         # CommonRoad parsing takes a while (lanelet unions): off the event loop
         document = await run_in_threadpool(parse_scenario, data, kind, filename or f"upload.{kind}")

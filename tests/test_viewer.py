@@ -35,7 +35,8 @@ CHROMIUM_FLAGS = [
 ]
 WAIT_MS = 60_000  # [ms] for a plan or a page: generous, the machine may be busy
 LIBRARY = {path.stem: json.loads(path.read_text()) for path in library_paths()}
-COMMONROAD_FILE = Path(__file__).resolve().parents[1] / "data" / "commonroad" / "ESP_Ceuta-5_1_T-1.xml"
+# 1.1 MB of XML: over the server's body limit, so the page must send it compressed
+COMMONROAD_FILE = Path(__file__).resolve().parents[1] / "data" / "commonroad" / "DEU_Flensburg-2_1_T-1.xml"
 
 COUNT_PIXELS = """([r, g, b, tolerance]) => {
   const canvas = document.getElementById('view');
@@ -278,7 +279,7 @@ def test_pasted_json_and_commonroad_upload_are_planned(watched):
     watched.page.set_input_files("#file-input", str(COMMONROAD_FILE))
     watched.page.wait_for_function(
         "window.failsafeViewer.state.scenario && window.failsafeViewer.state.scenario.source === "
-        "'commonroad:ESP_Ceuta-5_1_T-1.xml' && document.getElementById('status').textContent !== ''",
+        "'commonroad:DEU_Flensburg-2_1_T-1.xml' && document.getElementById('status').textContent !== ''",
         timeout=WAIT_MS,
     )
     assert watched.page.text_content("#status") in ("collision_free", "impact_minimized")

@@ -3,6 +3,7 @@ of a plan (tree edges, ST path) and the offline API docs."""
 
 from __future__ import annotations
 
+import gzip
 import json
 import re
 from pathlib import Path
@@ -67,6 +68,23 @@ def test_parse_commonroad_xml(client):
     # the scenario the page gets back is what POST /v1/fail-safe takes
     planned = client.post("/v1/fail-safe", json={**answer.json(), "options": {"budget_ms": 200.0}})
     assert planned.status_code == 200, planned.text
+
+
+def test_parse_takes_gzip_and_bounds_the_inflated_size(client):
+    small = gzip.compress(COMMONROAD_FILE.read_bytes())
+    answer = client.post(
+        "/v1/scenario/parse?format=xml&filename=ZAM_Tutorial-1_1_T-1.xml",
+        content=small,
+        headers={"content-encoding": "gzip"},
+    )
+    assert answer.status_code == 200, answer.text
+    assert answer.json() == scenario_to_dict(load_scenario(COMMONROAD_FILE))
+    limit = 16 * client.app.state.settings.max_body_bytes
+    bomb = gzip.compress(b" " * (limit + 1))
+    answer = client.post("/v1/scenario/parse?format=json", content=bomb, headers={"content-encoding": "gzip"})
+    assert answer.status_code == 413 and answer.json()["detail"][0]["limit"] == limit
+    answer = client.post("/v1/scenario/parse?format=json", content=b"not gzip", headers={"content-encoding": "gzip"})
+    assert answer.status_code == 422 and "gzip" in answer.json()["message"]
 
 
 @pytest.mark.parametrize(

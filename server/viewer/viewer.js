@@ -60,8 +60,9 @@ class ApiFailure extends Error {
   }
 }
 
-async function api(path, { method = "GET", body, contentType } = {}) {
+async function api(path, { method = "GET", body, contentType, encoding } = {}) {
   const headers = {};
+  if (encoding) headers["Content-Encoding"] = encoding;
   const key = sessionStorage.getItem(KEY_STORAGE);
   if (key) headers["X-API-Key"] = key;
   if (contentType) headers["Content-Type"] = contentType;
@@ -187,7 +188,14 @@ async function parseAndShow(body, contentType, filename, source) {
   if (contentType === "application/json") query.set("format", "json");
   if (contentType === "application/xml") query.set("format", "xml");
   try {
-    const document_ = await api(`/v1/scenario/parse?${query}`, { method: "POST", body, contentType });
+    let encoding;
+    if (typeof body !== "string" && "CompressionStream" in window) {
+      // files go gzip-compressed: CommonRoad XML shrinks ~10x and then fits the server's body limit
+      const stream = new Blob([body]).stream().pipeThrough(new CompressionStream("gzip"));
+      body = await new Response(stream).arrayBuffer();
+      encoding = "gzip";
+    }
+    const document_ = await api(`/v1/scenario/parse?${query}`, { method: "POST", body, contentType, encoding });
     $("library-select").value = "";
     setScenario(document_, "", source);
     await planCurrent();
