@@ -82,22 +82,23 @@ def _ctra_stop_kernel(starts, b, s, a_max, r_turn, dt):
         a = b[i] * a_max
         friction = a_max * math.sqrt(max(0.0, 1.0 - b[i] * b[i]))
         remaining = -v / a
+        c0, s0 = math.cos(psi), math.sin(psi)  # carried from step to step: one cos and sin per step
         while remaining > 0.0:
             step = min(remaining, dt)
             omega = s[i] * min(friction / v if v > 0.0 else 0.0, v / r_turn)
             turn = omega * step
             psi_new = psi + turn
             v_new = v + a * step
+            c1, s1 = math.cos(psi_new), math.sin(psi_new)
             if abs(turn) < _SMALL_TURN:
                 distance = v * step + 0.5 * a * step * step
                 mid = psi + 0.5 * turn
                 x += distance * math.cos(mid)
                 y += distance * math.sin(mid)
             else:
-                c0, s0, c1, s1 = math.cos(psi), math.sin(psi), math.cos(psi_new), math.sin(psi_new)
                 x += (v_new * omega * s1 + a * c1 - v * omega * s0 - a * c0) / (omega * omega)
                 y += (-v_new * omega * c1 + a * s1 + v * omega * c0 - a * s0) / (omega * omega)
-            psi = psi_new
+            psi, c0, s0 = psi_new, c1, s1
             v = 0.0 if remaining <= dt else v_new
             remaining -= step
         out[i, 0], out[i, 1], out[i, 2] = x, y, psi
