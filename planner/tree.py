@@ -79,6 +79,84 @@ class Candidate:
     contact: Contact | None
 
 
+@dataclass(frozen=True, eq=False)
+class _Completions:
+    """One expansion batch's to-stop completions (one row per admissible (node, action) pair, node-major)."""
+
+    nodes: list[Node]
+    owner: np.ndarray  # (M,) index of each row's node
+    b: np.ndarray  # (M,) braking factor
+    s: np.ndarray  # (M,) steering direction (float)
+    t0: float  # [s] the nodes' time offset
+    t_stop: np.ndarray  # (M,) [s] since the node
+    n_samples: int  # samples of the common grid k dt
+    completion: np.ndarray  # (M, n_samples, 5) states, clipped at the stop
+    report: object  # the CollisionReport of the completions (from t0 on)
+    collision_time: np.ndarray  # (M,) [s] absolute first collision (inf: none)
+    off_road_time: np.ndarray  # (M,) [s] absolute first off-road interval (inf: none)
+    contact_time: np.ndarray  # (M,) [s] the earlier of the two, inf when it does not count (after the stop)
+    yaw: np.ndarray  # (M, n_samples) |yaw_rate| [rad/s]
+    node_effort: np.ndarray  # (M,) [rad] the node's steering effort so far
+    cost: np.ndarray  # (M,) cost with the completion's own clearance (a lower bound of the exact cost)
+    clear: np.ndarray  # (M,) bool: no counted contact
+
+
+class _Search:
+    """The state of one search: the open list, the best clear plan and impact so far, the counters."""
+
+    def __init__(self, root: Node, refined) -> None:
+        self.root = root
+        self.counter = itertools.count()
+        # Until a first solution exists, nodes are expanded greedily: those whose generating completion hit its
+        # first contact slowest-first (most promising), then by bound.  Afterwards strictly by lower bound.
+        self.open_nodes: list[tuple[tuple[float, float], int, Node]] = [
+            ((0.0, root.lower_bound), next(self.counter), root)
+        ]
+        self.refined = refined  # the finer action set of the second search (None: off or already run)
+        self.refined_ran = False
+        self.best: Candidate | None = None
+        self.best_impact: Candidate | None = None
+        self.edges: list[np.ndarray] = []
+        self.solutions_seen: list[Candidate] = []
+        self.expansions = 0
+        self.slowest_expansion_ms = 0.0
+        self.first_solution_ms: float | None = None  # [ms] when the first (validated) clear plan became the best
+        self.first_solution_expansions = 0
+        self.trackable: Candidate | None = None  # the first solution, validated in the search
+        self.improvements: list[Candidate] = []  # earlier bests after it (not validated yet), in order of finding
+        self.validation_ms = 0.0  # [ms] the longest validation so far (the reserve keeps one for the final best)
+        self.termination = Termination.EXHAUSTED
+
+    def restart(self) -> None:
+        """Start the second, finer search from the root."""
+        self.refined = None
+        self.open_nodes = [((0.0, self.root.lower_bound), next(self.counter), self.root)]
+        self.refined_ran = True
+
+    def order_by_bound(self) -> None:
+        """After the first solution: best-first by lower bound, dropping the nodes that cannot improve."""
+        self.open_nodes = [
+            ((n.lower_bound, 0.0), c, n) for _, c, n in self.open_nodes if n.lower_bound < self.best.cost - COST_TIE
+        ]
+        heapq.heapify(self.open_nodes)
+
+    def take_impacts(self, impacts: list[Candidate]) -> None:
+        """Keep the best colliding candidate by :func:`impact_key` (the first of equals)."""
+        for candidate in impacts:
+            if self.best_impact is None or impact_key(candidate) < impact_key(self.best_impact):
+                self.best_impact = candidate
+
+    def push_children(self, children: list[tuple[Node, np.ndarray]]) -> None:
+        """Open the children (greedy order until a solution exists, then those that may improve, by bound)."""
+        for child, edge in children:
+            if self.best is None:
+                heapq.heappush(self.open_nodes, ((child.promise, child.lower_bound), next(self.counter), child))
+                self.edges.append(edge)
+            elif child.lower_bound < self.best.cost - COST_TIE:
+                heapq.heappush(self.open_nodes, ((child.lower_bound, 0.0), next(self.counter), child))
+                self.edges.append(edge)
+
+
 class TreePlanner:
     """The tree search for one scenario; ``solve(budget)`` may be called repeatedly."""
 
@@ -119,133 +197,126 @@ class TreePlanner:
     # ------------------------------------------------------------------------------------------------ search
 
     def solve(self, budget: Budget) -> PlanResult:
+        """Plan within ``budget`` (started here): the search, then the result with its validation."""
         budget.start()
-        opts = self.options
         start = self.scenario.initial_state
         root_path = start.as_array()[None, :]
         if start.v < MIN_SPEED:  # already at rest
             return self.standing_result(root_path, budget)
-        admissible = is_admissible(start, self.params, self.action_b, self.action_s)
-        if not admissible.any():
+        if not is_admissible(start, self.params, self.action_b, self.action_s).any():
             return self.no_solution(self.inadmissible_reason(start), budget)
-
-        counter = itertools.count()
-        self._use_durations(opts.actions.durations)
+        self._use_durations(self.options.actions.durations)
         self._reports = {}
-        root = Node(0, root_path, (), 0.0, opts.weights.time * start.v / self.params.a_max)
-        # Until a first solution exists, nodes are expanded greedily: those whose generating completion hit its
-        # first contact slowest-first (most promising), then by bound.  Afterwards strictly by lower bound.
-        open_nodes: list[tuple[tuple[float, float], int, Node]] = [((0.0, root.lower_bound), next(counter), root)]
-        best: Candidate | None = None
-        best_impact: Candidate | None = None
-        edges: list[np.ndarray] = []
-        solutions_seen: list[Candidate] = []
-        expansions = 0
-        slowest_expansion_ms = 0.0
-        first_solution_ms = None  # [ms] when the first (validated, if validating) clear solution became the best
-        trackable: Candidate | None = None  # the first solution, validated in the search
-        improvements: list[Candidate] = []  # earlier bests after it (not validated yet), in order of finding
-        validation_ms = 0.0  # [ms] the longest validation so far (the reserve keeps one for the final best)
-        first_solution_expansions = 0
-        stats_refined = False  # the second, finer search ran
-        termination = Termination.EXHAUSTED
-        refined = opts.actions.refined(opts.dt) if opts.refine else None
-        while open_nodes or (
-            refined is not None
-            and best is None
-            and not solutions_seen
-            and not budget.expired(reserve_ms=self._reserve_ms(slowest_expansion_ms, best))
-        ):
-            if not open_nodes:
+        root = Node(0, root_path, (), 0.0, self.options.weights.time * start.v / self.params.a_max)
+        search = _Search(root, self.options.actions.refined(self.options.dt) if self.options.refine else None)
+        self._run(search, budget)
+        self._use_durations(self.options.actions.durations)
+        return self._search_result(search, budget)
+
+    def _run(self, search: _Search, budget: Budget) -> None:
+        """Expand batches of nodes until the search ends (``search.termination`` says why)."""
+        while search.open_nodes or self._may_refine(search, budget):
+            if not search.open_nodes:
                 # Coarse-to-fine: the action set is exhausted without a clear stop and budget is left; search again
                 # from the start with shorter edges (the best impact so far stays).
-                self._use_durations(refined.durations)
-                refined = None
-                open_nodes = [((0.0, root.lower_bound), next(counter), root)]
-                stats_refined = True
-            if best is not None and best.cost <= open_nodes[0][0][0] + opts.optimality_gap + COST_TIE:
-                termination = Termination.OPTIMAL
+                self._use_durations(search.refined.durations)
+                search.restart()
+            ending = self._ending(search, budget)
+            if ending is not None:
+                search.termination = ending
                 break
-            if expansions >= opts.max_expansions:
-                termination = Termination.EXPANSION_LIMIT
-                break
-            reserve_ms = self._reserve_ms(slowest_expansion_ms, best)
-            if best is not None and best is not trackable and self._st_validation:
-                reserve_ms += RESERVE_FACTOR * validation_ms  # the final best still needs its validation
-            if expansions > 0 and budget.expired(reserve_ms=reserve_ms):
-                termination = Termination.TIMEOUT
-                break
-            batch = self._pop_batch(open_nodes, 1 if expansions < SINGLE_EXPANSIONS else EXPANSION_BATCH)
-            expansions += len(batch)
+            batch = self._pop_batch(search.open_nodes, 1 if search.expansions < SINGLE_EXPANSIONS else EXPANSION_BATCH)
+            search.expansions += len(batch)
             expansion_started = budget.elapsed_ms()
-            solutions, impacts, children = self.expand_batch(batch, best.cost if best else math.inf)
-            first_solution = best is None and bool(solutions)
-            for candidate in sorted(solutions, key=lambda c: c.cost):
-                solutions_seen.append(candidate)
-                # a strictly better cost only: equal trajectories reached through more primitives lose the tie
-                if best is None or candidate.cost < best.cost - COST_TIE:
-                    # with validation on, the first solution must be one the ST model can follow: the search
-                    # goes on for one when it cannot (the rejected ones stay fallbacks).  Later improvements are
-                    # validated at the end, best first, down to this trackable one.
-                    if best is None and self._st_validation:
-                        validation_started = budget.elapsed_ms()
-                        passed = self._validate(candidate).passed
-                        validation_ms = max(validation_ms, budget.elapsed_ms() - validation_started)
-                        if not passed:
-                            continue
-                        trackable = candidate
-                    if best is not None:
-                        improvements.append(best)
-                    best = candidate
-            first_solution = first_solution and best is not None
+            solutions, impacts, children = self.expand_batch(batch, search.best.cost if search.best else math.inf)
+            first_solution = self._take_solutions(search, solutions, budget)
             if first_solution:
-                first_solution_ms = budget.elapsed_ms()
-                first_solution_expansions = expansions
+                search.first_solution_ms = budget.elapsed_ms()
+                search.first_solution_expansions = search.expansions
             # an iteration = the expansion and the validation of its new solutions: the reserve keeps one back
-            slowest_expansion_ms = max(slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
-            if first_solution:  # switch to best-first by bound, dropping what cannot improve
-                open_nodes = [
-                    ((n.lower_bound, 0.0), c, n) for _, c, n in open_nodes if n.lower_bound < best.cost - COST_TIE
-                ]
-                heapq.heapify(open_nodes)
-            for candidate in impacts:
-                if best_impact is None or impact_key(candidate) < impact_key(best_impact):
-                    best_impact = candidate
-            for child, edge in children:
-                if best is None:
-                    heapq.heappush(open_nodes, ((child.promise, child.lower_bound), next(counter), child))
-                    edges.append(edge)
-                elif child.lower_bound < best.cost - COST_TIE:
-                    heapq.heappush(open_nodes, ((child.lower_bound, 0.0), next(counter), child))
-                    edges.append(edge)
-        if termination is Termination.EXHAUSTED and best is not None:
-            termination = Termination.OPTIMAL  # nothing left to expand: the best is optimal for the action set
-        self._use_durations(opts.actions.durations)
+            search.slowest_expansion_ms = max(search.slowest_expansion_ms, budget.elapsed_ms() - expansion_started)
+            if first_solution:
+                search.order_by_bound()
+            search.take_impacts(impacts)
+            search.push_children(children)
+        if search.termination is Termination.EXHAUSTED and search.best is not None:
+            search.termination = Termination.OPTIMAL  # nothing left to expand: the best is optimal for the action set
+
+    def _may_refine(self, search: _Search, budget: Budget) -> bool:
+        """Whether the finer second search is still to run: not yet run, no clear plan found, budget left."""
+        return (
+            search.refined is not None
+            and search.best is None
+            and not search.solutions_seen
+            and not budget.expired(reserve_ms=self._reserve_ms(search.slowest_expansion_ms, search.best))
+        )
+
+    def _ending(self, search: _Search, budget: Budget) -> Termination | None:
+        """Why the search stops before the next expansion (optimal, node limit, budget), or None to go on."""
+        best = search.best
+        if best is not None and best.cost <= search.open_nodes[0][0][0] + self.options.optimality_gap + COST_TIE:
+            return Termination.OPTIMAL
+        if search.expansions >= self.options.max_expansions:
+            return Termination.EXPANSION_LIMIT
+        reserve_ms = self._reserve_ms(search.slowest_expansion_ms, best)
+        if best is not None and best is not search.trackable and self._st_validation:
+            reserve_ms += RESERVE_FACTOR * search.validation_ms  # the final best still needs its validation
+        if search.expansions > 0 and budget.expired(reserve_ms=reserve_ms):
+            return Termination.TIMEOUT
+        return None
+
+    def _take_solutions(self, search: _Search, solutions: list[Candidate], budget: Budget) -> bool:
+        """Make the cheapest of a batch's clear solutions the best when it improves; True when this is the first
+        best of the search.  With validation on, the first best must be one the ST model can follow: the search
+        goes on for one when it cannot (the rejected ones stay fallbacks).  Later improvements are validated at
+        the end, best first, down to this trackable one."""
+        first_solution = search.best is None and bool(solutions)
+        for candidate in sorted(solutions, key=lambda c: c.cost):
+            search.solutions_seen.append(candidate)
+            best = search.best
+            # a strictly better cost only: equal trajectories reached through more primitives lose the tie
+            if best is None or candidate.cost < best.cost - COST_TIE:
+                if best is None and self._st_validation:
+                    validation_started = budget.elapsed_ms()
+                    passed = self._validate(candidate).passed
+                    search.validation_ms = max(search.validation_ms, budget.elapsed_ms() - validation_started)
+                    if not passed:
+                        continue
+                    search.trackable = candidate
+                if best is not None:
+                    search.improvements.append(best)
+                search.best = candidate
+        return first_solution and search.best is not None
+
+    def _search_result(self, search: _Search, budget: Budget) -> PlanResult:
+        """The plan result of a finished search: its best clear plan, else its best impact, validated."""
+        termination, best, solutions_seen = search.termination, search.best, search.solutions_seen
+        edges = tuple(search.edges)
         stats = {
-            "expansions": expansions,
-            "open": len(open_nodes),
-            "edges": len(edges),
+            "expansions": search.expansions,
+            "open": len(search.open_nodes),
+            "edges": len(search.edges),
             "solutions": len(solutions_seen),
-            "first_solution_expansions": first_solution_expansions,
-            "refined": int(stats_refined),
+            "first_solution_expansions": search.first_solution_expansions,
+            "refined": int(search.refined_ran),
         }
         if best is not None:
             # the best first, then the earlier bests (cheapest first), ending with the validated first solution
-            ranked = [best] + improvements[::-1][: MAX_VALIDATION_CANDIDATES - 2]
-            if trackable is not None and trackable not in ranked:
-                ranked.append(trackable)
+            ranked = [best] + search.improvements[::-1][: MAX_VALIDATION_CANDIDATES - 2]
+            if search.trackable is not None and search.trackable not in ranked:
+                ranked.append(search.trackable)
         elif solutions_seen:  # clear plans, none of them trackable: the cheapest, reported with its validation
             ranked = sorted(solutions_seen, key=lambda c: c.cost)
             if termination is Termination.OPTIMAL:
                 termination = Termination.EXHAUSTED
         if best is not None or solutions_seen:
-            result = self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, tuple(edges))
-            if first_solution_ms is not None:
-                result = replace(result, timing_ms={**result.timing_ms, "first_solution": first_solution_ms})
+            result = self.validated_result(ranked, PlanStatus.COLLISION_FREE, termination, budget, stats, edges)
+            if search.first_solution_ms is not None:
+                result = replace(result, timing_ms={**result.timing_ms, "first_solution": search.first_solution_ms})
             return result
-        if best_impact is not None:
+        if search.best_impact is not None:
             return self.validated_result(
-                [best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats, tuple(edges)
+                [search.best_impact], PlanStatus.IMPACT_MINIMIZED, termination, budget, stats, edges
             )
         return self.no_solution("no admissible primitive from any node", budget)
 
@@ -325,22 +396,33 @@ class TreePlanner:
         a solution, and afterwards the validated first solution ends the ranking.  Nodes are the root (checked
         by ``solve``) or states the model produced, so the model's and the checker's input checks are not
         repeated here."""
-        opts = self.options
-        dt = opts.dt
         steps0 = nodes[0].steps
         if any(node.steps != steps0 for node in nodes):
             raise ValueError("expand_batch needs nodes with the same time offset")
+        batch = self._completions(nodes)
+        if batch is None:
+            return [], [], []
+        solutions = self._solutions(batch, best_cost)
+        promise, impacts = self._impact(batch)
+        children = self._children(batch, promise, best_cost)
+        return solutions, impacts, children
+
+    def _completions(self, nodes: list[Node]) -> _Completions | None:
+        """The to-stop completions of every admissible (node, action) pair of a batch, collision-checked from t0
+        on, with their first contact times and costs (None when no action is admissible)."""
+        opts = self.options
+        dt = opts.dt
         node_states = np.array([node.state for node in nodes])
         owner, action = np.nonzero(self.model.admissible(node_states))  # node-major, actions in their order
         if owner.size == 0:
-            return [], [], []
+            return None
         b, s = self.action_b[action], self.action_s[action]
         starts = node_states[owner]
         t_stop = -starts[:, 3] / self.model.a[action]
         n_samples = int(math.ceil(float(t_stop.max()) / dt - 1e-9)) + 1
         grid = self._grid(n_samples)
         completion = self.model.states(starts, action, grid)
-        t0 = steps0 * dt
+        t0 = nodes[0].steps * dt
         # Only the completions are checked (from t0 on): the nodes' paths were clear when their parents were
         # expanded.  Clearance beyond the cost's target earns nothing: measuring it further would only cost time.
         weights = opts.weights
@@ -360,14 +442,35 @@ class TreePlanner:
             + weights.clearance * np.maximum(0.0, weights.clearance_target - report.min_clearance)
             + weights.steering * effort
         )
+        return _Completions(
+            nodes=nodes,
+            owner=owner,
+            b=b,
+            s=s,
+            t0=t0,
+            t_stop=t_stop,
+            n_samples=n_samples,
+            completion=completion,
+            report=report,
+            collision_time=collision_time,
+            off_road_time=off_road_time,
+            contact_time=contact_time,
+            yaw=yaw,
+            node_effort=node_effort,
+            cost=cost,
+            clear=np.isinf(contact_time),
+        )
 
-        clear = np.isinf(contact_time)
+    def _solutions(self, batch: _Completions, best_cost: float) -> list[Candidate]:
+        """The batch's clear completions that improve on ``best_cost`` with their exact cost."""
+        weights = self.options.weights
+        report, cost = batch.report, batch.cost
         solutions = []
-        for k in np.flatnonzero(clear & (cost < best_cost)):
+        for k in np.flatnonzero(batch.clear & (cost < best_cost)):
             # the completion's clearance bounds the whole trajectory's from above, so this cost is a lower bound;
             # a candidate that may improve is re-measured along its whole path for its exact cost
-            node = nodes[owner[k]]
-            clearance = self._path_clearance(node, completion[k]) if node.steps else report.min_clearance[k]
+            node = batch.nodes[batch.owner[k]]
+            clearance = self._path_clearance(node, batch.completion[k]) if node.steps else report.min_clearance[k]
             exact = cost[k] + weights.clearance * (
                 max(0.0, weights.clearance_target - clearance)
                 - max(0.0, weights.clearance_target - report.min_clearance[k])
@@ -376,82 +479,98 @@ class TreePlanner:
                 solutions.append(
                     Candidate(
                         node,
-                        float(b[k]),
-                        int(s[k]),
-                        completion[k],
-                        float(t_stop[k]),
+                        float(batch.b[k]),
+                        int(batch.s[k]),
+                        batch.completion[k],
+                        float(batch.t_stop[k]),
                         float(exact),
                         float(clearance),
                         None,
                     )
                 )
+        return solutions
 
-        # first-contact speed of each completion (0 = clear), at the sample nearest to the contact
-        promise = np.zeros(b.size)
+    def _impact(self, batch: _Completions) -> tuple[np.ndarray, list[Candidate]]:
+        """The first-contact speed of each completion (0 = clear; at the sample nearest to the contact) and the
+        batch's best colliding candidate by :func:`impact_key` as a list of at most one."""
+        promise = np.zeros(batch.b.size)
         impacts = []
-        hit = np.flatnonzero(~clear)
+        hit = np.flatnonzero(~batch.clear)
         if hit.size:
-            index = np.minimum(np.maximum(np.rint((contact_time[hit] - t0) / dt), 0), n_samples - 1).astype(np.int64)
-            promise[hit] = completion[hit, index, 3]
+            contact_time, cost = batch.contact_time, batch.cost
+            index = np.rint((contact_time[hit] - batch.t0) / self.options.dt)
+            index = np.minimum(np.maximum(index, 0), batch.n_samples - 1).astype(np.int64)
+            promise[hit] = batch.completion[hit, index, 3]
             # impact_key order (speed, then the latest contact, then cost); lexsort is stable: the first of equals
             k = hit[np.lexsort((cost[hit], -contact_time[hit], promise[hit]))[0]]
-            obstacle = ROAD_ID if off_road_time[k] <= collision_time[k] else (report.obstacle_ids[k] or "unknown")
+            if batch.off_road_time[k] <= batch.collision_time[k]:
+                obstacle = ROAD_ID
+            else:
+                obstacle = batch.report.obstacle_ids[k] or "unknown"
             contact = Contact(float(contact_time[k]), obstacle, float(promise[k]))
             impacts.append(
                 Candidate(
-                    nodes[owner[k]],
-                    float(b[k]),
-                    int(s[k]),
-                    completion[k],
-                    float(t_stop[k]),
+                    batch.nodes[batch.owner[k]],
+                    float(batch.b[k]),
+                    int(batch.s[k]),
+                    batch.completion[k],
+                    float(batch.t_stop[k]),
                     float(cost[k]),
-                    float(report.min_clearance[k]),
+                    float(batch.report.min_clearance[k]),
                     contact,
                 )
             )
+        return promise, impacts
 
+    def _children(self, batch: _Completions, promise: np.ndarray, best_cost: float) -> list[tuple[Node, np.ndarray]]:
+        """The children of the batch's nodes, with their edge paths (N, 2) [m]: each completion truncated after
+        each edge duration that ends before the stop and before its first contact, faster than MIN_CHILD_SPEED,
+        within the depth, and with a lower bound that may improve on ``best_cost``."""
+        opts = self.options
+        dt, weights, nodes, completion = opts.dt, opts.weights, batch.nodes, batch.completion
         children = []
-        deep = np.array([len(node.actions) < opts.max_depth for node in nodes])[owner]
+        deep = np.array([len(node.actions) < opts.max_depth for node in nodes])[batch.owner]
         durations = self._duration_steps
-        if deep.any():
-            # which (completion, duration) pairs make children: one column per duration, then row-major order
-            # (by completion, then duration) is the order of the per-candidate loops this replaces
-            keep = np.zeros((b.size, len(durations)), dtype=bool)
-            bounds = np.empty(keep.shape)
-            efforts = np.empty(keep.shape)
-            for j, steps in enumerate(durations):
-                if steps >= n_samples:  # longer than every completion: no child (steps dt > t_stop - dt)
-                    continue
-                duration = steps * dt
-                speed = completion[:, steps, 3]
-                yaw_edge = yaw[:, : steps + 1]  # row sums as in a per-row yaw_edge.sum(): the same rounding
-                efforts[:, j] = node_effort + dt * (yaw_edge.sum(axis=1) - 0.5 * (yaw_edge[:, 0] + yaw_edge[:, -1]))
-                bounds[:, j] = (
-                    weights.time * (t0 + duration + speed / self.params.a_max) + weights.steering * efforts[:, j]
-                )
-                keep[:, j] = (
-                    deep
-                    & ~(duration >= t_stop - dt)
-                    & ~(contact_time < t0 + duration)
-                    & ~(speed < MIN_CHILD_SPEED)
-                    & ~(bounds[:, j] >= best_cost - COST_TIE)
-                )
-            ks, js = np.nonzero(keep)
-            b_list, s_list, promise_list = b.tolist(), s.tolist(), promise.tolist()
-            for k, j, effort_kj, bound_kj in zip(
-                ks.tolist(), js.tolist(), efforts[ks, js].tolist(), bounds[ks, js].tolist(), strict=True
-            ):
-                node, steps = nodes[owner[k]], durations[j]
-                child = Node(
-                    node.steps + steps,
-                    np.concatenate([node.path, completion[k, 1 : steps + 1]]),
-                    node.actions + ((b_list[k], int(s_list[k]), steps * dt),),
-                    effort_kj,
-                    bound_kj,
-                    promise_list[k],
-                )
-                children.append((child, completion[k, : steps + 1, :2].copy()))
-        return solutions, impacts, children
+        if not deep.any():
+            return children
+        # which (completion, duration) pairs make children: one column per duration, then row-major order
+        # (by completion, then duration) is the order of the per-candidate loops this replaces
+        keep = np.zeros((batch.b.size, len(durations)), dtype=bool)
+        bounds = np.empty(keep.shape)
+        efforts = np.empty(keep.shape)
+        for j, steps in enumerate(durations):
+            if steps >= batch.n_samples:  # longer than every completion: no child (steps dt > t_stop - dt)
+                continue
+            duration = steps * dt
+            speed = completion[:, steps, 3]
+            yaw_edge = batch.yaw[:, : steps + 1]  # row sums as in a per-row yaw_edge.sum(): the same rounding
+            efforts[:, j] = batch.node_effort + dt * (yaw_edge.sum(axis=1) - 0.5 * (yaw_edge[:, 0] + yaw_edge[:, -1]))
+            bounds[:, j] = (
+                weights.time * (batch.t0 + duration + speed / self.params.a_max) + weights.steering * efforts[:, j]
+            )
+            keep[:, j] = (
+                deep
+                & ~(duration >= batch.t_stop - dt)
+                & ~(batch.contact_time < batch.t0 + duration)
+                & ~(speed < MIN_CHILD_SPEED)
+                & ~(bounds[:, j] >= best_cost - COST_TIE)
+            )
+        ks, js = np.nonzero(keep)
+        b_list, s_list, promise_list = batch.b.tolist(), batch.s.tolist(), promise.tolist()
+        for k, j, effort_kj, bound_kj in zip(
+            ks.tolist(), js.tolist(), efforts[ks, js].tolist(), bounds[ks, js].tolist(), strict=True
+        ):
+            node, steps = nodes[batch.owner[k]], durations[j]
+            child = Node(
+                node.steps + steps,
+                np.concatenate([node.path, completion[k, 1 : steps + 1]]),
+                node.actions + ((b_list[k], int(s_list[k]), steps * dt),),
+                effort_kj,
+                bound_kj,
+                promise_list[k],
+            )
+            children.append((child, completion[k, : steps + 1, :2].copy()))
+        return children
 
     # ------------------------------------------------------------------------------------------------ results
 
