@@ -308,7 +308,13 @@ async function loadBrakingArea() {
 // ------------------------------------------------------------------------------------------------ side panel
 
 const fmt = (value, digits = 3) =>
-  value === null || value === undefined ? "–" : typeof value === "number" ? value.toFixed(digits) : String(value);
+  value === null || value === undefined
+    ? "–"
+    : typeof value === "number"
+      ? value.toFixed(digits)
+      : typeof value === "object"
+        ? JSON.stringify(value)
+        : String(value);
 
 function facts(element, entries) {
   element.replaceChildren();
@@ -340,26 +346,22 @@ function showResult(result) {
   const rows = [];
   if (result && !validation) rows.push(["validation", "off"]);
   if (validation) {
-    const order = [
-      ["passed", 0],
-      ["max_lateral_error", 3, "m"],
-      ["max_heading_error", 3, "rad"],
-      ["stop_position_error", 3, "m"],
-      ["peak_acceleration", 2, "m/s²"],
-      ["planned_peak_acceleration", 2, "m/s²"],
-      ["friction_limit", 2, "m/s²"],
-      ["planned_peak_steering_rate", 3, "rad/s"],
-      ["steering_rate_limit", 3, "rad/s"],
-      ["collision_free", 0],
-      ["on_road", 0],
-      ["candidates_tried", 0],
-      ["skipped", 0],
-      ["reason", 0],
-    ];
-    for (const [name, digits, unit] of order) {
-      if (!(name in validation) || validation[name] === "") continue;
-      const value = validation[name];
-      rows.push([name.replaceAll("_", " "), typeof value === "number" && digits ? `${fmt(value, digits)} ${unit}` : fmt(value)]);
+    const units = {
+      max_lateral_error: [3, "m"],
+      max_heading_error: [3, "rad"],
+      stop_position_error: [3, "m"],
+      peak_acceleration: [2, "m/s²"],
+      planned_peak_acceleration: [2, "m/s²"],
+      friction_limit: [2, "m/s²"],
+      planned_peak_steering_rate: [3, "rad/s"],
+      steering_rate_limit: [3, "rad/s"],
+    };
+    // the known numbers with their units; any other field as it is (later issues add some)
+    for (const [name, value] of Object.entries(validation)) {
+      if (name === "model" || value === "") continue;
+      const [digits, unit] = units[name] || [3, ""];
+      const text = typeof value === "number" && !Number.isInteger(value) ? `${fmt(value, digits)} ${unit}` : fmt(value);
+      rows.push([name.replaceAll("_", " "), text.trim()]);
     }
   }
   facts($("validation"), rows);
