@@ -1,4 +1,5 @@
-"""The planner's fast paths give what the checked public functions give, bit for bit, and still reject bad input.
+"""The planner's fast paths give what the checked public functions give, bit for bit, and still reject bad input;
+the cost they compute is the documented formula (checked on plans whose terms are known by hand).
 
 ``primitives.ExtendedActions`` (is_admissible / extended_states for a fixed action list), ``planner.collision.
 check_planned`` (check_trajectories without input checks) and the vectorized children and impacts of
@@ -12,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from planner import PlanStatus, plan
 from planner.collision import CollisionWorld, check_planned, check_trajectories
 from planner.options import PlanOptions
 from planner.tree import COST_TIE, MIN_CHILD_SPEED, Node, TreePlanner, impact_key
@@ -21,10 +23,11 @@ from primitives import (
     InvalidParameterError,
     InvalidStateError,
     VehicleParams,
+    extended_primitive,
     extended_states,
     is_admissible,
 )
-from scenarios import generate_scenarios, load_library
+from scenarios import generate_scenarios, load_library, scenario_from_dict
 
 PARAMS = VehicleParams.preset("bmw_320i")
 B = np.array([-1.0, -0.95, -0.95, -0.8, -0.8, -0.6, -0.6])
@@ -141,9 +144,57 @@ def test_check_planned_is_check_trajectories():
         assert got.obstacle_ids == expected.obstacle_ids
 
 
+OPEN_PLANE = {
+    "format_version": 1,
+    "name": "open-plane",
+    "vehicle": {"preset": "bmw_320i"},
+    "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 16.0, "yaw_rate": 0.0},
+}
+ONE_COMPLETION = {"max_depth": 0, "budget_ms": 60_000.0, "validate": False}  # the start's completions alone
+
+
+@pytest.mark.parametrize("gap", [0.3, 0.5, 0.8, 1.5])
+def test_cost_of_straight_braking_beside_a_wall_is_the_documented_formula(gap):
+    """cost = w_time t_stop + w_clearance max(0, clearance_target - min_clearance) + w_steering int |yaw_rate| dt
+    (planner.tree): full straight braking along a wall ``gap`` [m] beside the ego's side, by hand:
+    t_stop = v0 / a_max, min_clearance = gap, no steering."""
+    params = PARAMS
+    edge = params.width / 2 + gap
+    wall = {
+        "id": "wall",
+        "shape": {"type": "polygon", "points": [[-50, edge], [100, edge], [100, edge + 1], [-50, edge + 1]]},
+    }
+    scenario = scenario_from_dict({**OPEN_PLANE, "obstacles": [wall]})
+    weights = {"time": 1.5, "clearance": 2.0, "clearance_target": 1.0, "steering": 0.3}
+    result = plan(scenario, b_values=(-1.0,), steering=(1,), weights=weights, **ONE_COMPLETION)
+    t_stop = 16.0 / params.a_max
+    assert result.status is PlanStatus.COLLISION_FREE
+    assert result.trajectory[-1, 0] == pytest.approx(t_stop, abs=1e-12)
+    assert result.min_clearance == pytest.approx(min(gap, 1.0), abs=1e-9)  # reported up to the target only
+    assert result.cost == pytest.approx(1.5 * t_stop + 2.0 * max(0.0, 1.0 - gap), abs=1e-9)
+
+
+def test_cost_of_a_steered_stop_is_the_documented_formula():
+    """One Extended-Model completion (b = -0.8, s = +1) on an open plane: t_stop = v0 / (0.8 a_max), no
+    clearance term, and the steering effort int |yaw_rate| dt integrated independently (fine trapezoid on the
+    closed form; the planner integrates on its dt grid)."""
+    scenario = scenario_from_dict(OPEN_PLANE)
+    weights = {"time": 1.0, "clearance": 0.5, "clearance_target": 1.0, "steering": 2.0}
+    result = plan(scenario, b_values=(-0.8,), steering=(1,), weights=weights, **ONE_COMPLETION)
+    primitive = extended_primitive(scenario.initial_state, PARAMS, b=-0.8, s=1)
+    t = np.linspace(0.0, primitive.t_stop, 200_001)
+    yaw_rate = np.abs(primitive.states(t)[:, 4])
+    effort = float(np.sum(0.5 * (yaw_rate[1:] + yaw_rate[:-1]) * np.diff(t)))
+    assert primitive.t_stop == pytest.approx(16.0 / (0.8 * PARAMS.a_max), rel=1e-12)
+    assert effort > 0.5  # a real steering term: a formula without it would be off by far more than the tolerance
+    assert result.status is PlanStatus.COLLISION_FREE and result.min_clearance == pytest.approx(1.0)
+    assert result.cost == pytest.approx(primitive.t_stop + 2.0 * effort, abs=2e-3)
+
+
 def _loop_children_and_impact(planner: TreePlanner, node, best_cost: float):
     """The children (b, s, duration, steps, effort, bound) and the best impact by the per-candidate loops that
-    expand_batch had before it was vectorized, from the public functions."""
+    expand_batch had before it was vectorized, from the public functions.  (Its cost and bound follow the same
+    formula as the planner: the formula itself is checked on hand-computed plans by the tests above.)"""
     opts, params, dt = planner.options, planner.params, planner.options.dt
     state = node.state
     ok = is_admissible(

@@ -10,9 +10,11 @@ import time
 
 import numpy as np
 import pytest
+import shapely
 from fastapi.testclient import TestClient
 
 from planner import plan
+from primitives import State, VehicleParams, braking_area, extended_primitive
 from scenarios import library_paths, load_scenario
 from server import Settings, create_app
 from server.workers import WorkerPool, WorkerTimeout, WorkerUnavailable
@@ -91,8 +93,27 @@ def test_fail_safe_library_scenario_as_is(client):
     assert body["primitives"][0]["kind"] == "straight"
     assert body["trajectory"]["v"][-1] == 0.0 and body["stop_state"]["v"] == 0.0
     assert set(body["trajectory"]) == {"t", "x", "y", "psi", "v", "yaw_rate"}
-    assert body["timing_ms"]["budget"] <= 100.0 and "queue" in body["timing_ms"]
-    assert "validation" in body  # filled by the planner when validate is on
+    assert body["timing_ms"]["budget"] <= 100.0 and body["timing_ms"]["queue"] >= 0.0
+    expected = plan(load_scenario(LIBRARY["stopped-car-ahead"]), budget_ms=60_000.0).to_dict()
+    assert body["primitives"] == expected["primitives"] and body["stop_state"] == expected["stop_state"]
+    validation = body["validation"]  # the ST check, or (only after a long queue) said to be skipped
+    assert validation["model"] == "ST"
+    if validation.get("skipped") != "budget":
+        assert validation["passed"] is True and validation["collision_free"] is True
+
+
+def test_fail_safe_validation_report_values(client):
+    """With budget to spare, the response carries the ST report the planner computes, value for value."""
+    document = {**library_document("stopped-car-ahead-swerve-left"), "options": {"budget_ms": 60_000.0}}
+    response = client.post("/v1/fail-safe", json=document)
+    assert response.status_code == 200, response.text
+    validation = response.json()["validation"]
+    expected = plan(load_scenario(LIBRARY["stopped-car-ahead-swerve-left"]), budget_ms=60_000.0).validation
+    assert "skipped" not in validation
+    assert validation["model"] == "ST" and validation["passed"] is True and validation["reason"] == ""
+    assert validation["collision_free"] is True and validation["on_road"] is True
+    assert 0.0 < validation["max_lateral_error"] == pytest.approx(expected["max_lateral_error"], abs=1e-9)
+    assert set(validation) == set(expected)
 
 
 @pytest.mark.parametrize("name", sorted(LIBRARY))
@@ -125,7 +146,18 @@ def test_budget_runs_out_returns_best_so_far(client):
     assert response.status_code == 200, response.text
     body = response.json()
     assert body["termination"] == "timeout"
-    assert body["status"] in ("collision_free", "impact_minimized") and body["trajectory"]["t"]
+    # the first expansion always runs and its straight full braking is clear: the best so far is at least as good
+    straight = plan(
+        load_scenario(LIBRARY["narrow-street-parked-cars"]),
+        validate=False,
+        b_values=(-1.0,),
+        steering=(1,),
+        max_depth=0,
+        budget_ms=60_000.0,
+    )
+    assert straight.status.value == "collision_free"
+    assert body["status"] == "collision_free" and body["cost"] <= straight.cost + 1e-9
+    assert body["trajectory"]["v"][-1] == 0.0
 
 
 @pytest.mark.parametrize(
@@ -153,9 +185,15 @@ def test_primitive_single_and_batch(client):
     single = client.post("/v1/primitives", json={**PRIMITIVE, "dt": 0.1})
     assert single.status_code == 200, single.text
     body = single.json()
-    assert body["kind"] in "ABCDEFGHI" and body["t_stop"] > 0
-    assert body["trajectory"]["t"][-1] == pytest.approx(body["t_stop"])
-    assert body["segments"][0]["t_start"] == 0.0 and body["segments"][-1]["t_end"] == pytest.approx(body["t_stop"])
+    expected = extended_primitive(State(0.0, 0.0, 0.0, 10.0, 0.0), VehicleParams.preset("bmw_320i"), b=-0.8, s=1)
+    assert body["kind"] == expected.kind and body["t_stop"] == pytest.approx(expected.t_stop, abs=1e-12)
+    assert [(g["name"], g["t_start"], g["t_end"]) for g in body["segments"]] == [
+        (name, pytest.approx(t0, abs=1e-12), pytest.approx(t1, abs=1e-12)) for name, t0, t1 in expected.segments
+    ]
+    t = np.array(body["trajectory"]["t"])
+    assert t[0] == 0.0 and t[-1] == pytest.approx(expected.t_stop) and np.allclose(np.diff(t)[:-1], 0.1)
+    served = np.column_stack([body["trajectory"][k] for k in ("x", "y", "psi", "v", "yaw_rate")])
+    np.testing.assert_allclose(served, expected.states(t), atol=1e-9)
     batch = {k: v for k, v in PRIMITIVE.items() if k not in ("b", "s")}
     batch["actions"] = [{"b": -1.0, "s": 1}, {"b": -0.5, "s": -1}]
     response = client.post("/v1/primitives", json=batch)
@@ -175,7 +213,13 @@ def test_braking_area_geojson(client):
     assert response.status_code == 200, response.text
     body = response.json()
     assert body["area"]["type"] in ("Polygon", "MultiPolygon") and body["hull"]["type"] == "Polygon"
-    assert body["combinations"] == 9 and 0 < body["area_m2"] <= body["hull_area_m2"] + 1e-6
+    expected = braking_area(
+        VehicleParams.preset("bmw_320i"), State(0.0, 0.0, 0.0, 15.0, 0.0), v0=(14.0, 16.0), a_max=(8.0, 10.0)
+    )
+    assert body["combinations"] == expected.combinations == 9
+    assert body["area_m2"] == pytest.approx(expected.union.area, rel=1e-9)
+    assert body["hull_area_m2"] == pytest.approx(expected.hull.area, rel=1e-9)
+    assert shapely.geometry.shape(body["hull"]).equals_exact(expected.hull, 1e-9)
     ring = body["hull"]["coordinates"][0]
     assert ring[0] == ring[-1]  # GeoJSON rings are closed
 
@@ -406,7 +450,12 @@ def test_hard_guard_gives_504_and_the_pool_recovers():
         document = {**library_document("narrow-street-parked-cars"), "options": {"budget_ms": 1.0}}
         response = guarded.post("/v1/fail-safe", json=document)
         assert response.status_code == 504 and "hard_timeout_margin_ms" in response.json()["message"]
-        assert guarded.post("/v1/primitives", json=PRIMITIVE).status_code == 200
+        # the pool replaces the stopped worker: a later request is answered (the replacement's start-up may
+        # outlast the primitive guard of a few seconds on a busy machine: those answers are 504s, then a 200)
+        statuses = []
+        while len(statuses) < 12 and 200 not in statuses:
+            statuses.append(guarded.post("/v1/primitives", json=PRIMITIVE).status_code)
+        assert statuses[-1] == 200 and set(statuses) <= {200, 504}, statuses
 
 
 def test_worker_pool_timeout_and_crash_recovery():
