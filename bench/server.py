@@ -8,8 +8,8 @@ budget + 50 ms at 20 clients with no errors; primitives >= 500 requests/s.
 
 The load generator shares the machine's cores with the server, so it is kept light: ``--client raw`` (the
 default) speaks HTTP/1.1 keep-alive over asyncio streams (a few µs per request), ``--client httpx`` uses
-httpx.AsyncClient (about 1 ms of CPU per request: at 400 requests/s it takes most of a core from the server).
-The client's own CPU share is printed.  ``--repeat N`` runs every case N times and prints the medians;
+httpx.AsyncClient (much more CPU per request: at a few hundred requests/s it takes most of a core from the
+server).  The client's own CPU share is printed.  ``--repeat N`` runs every case N times and prints the medians;
 ``--baseline DIR`` also serves from another checkout (e.g. ``git archive <commit> | tar -x -C DIR``) and
 measures it in the same run, alternating with this one, so that both see the same background load.
 """

@@ -1,9 +1,9 @@
-"""numba kernels of :mod:`planner.collision` (the whole per-pair hot path; no ``fcl`` here).
+"""numba kernels of the collision check (the whole per-pair hot path; no ``fcl`` here).
 
-The geometry and the guarantees are documented in the module docstring of :mod:`planner.collision`; this
-module implements them pair by pair, compiled.  Units: m, s, rad.
+The geometry and the guarantees are derived in docs/collision.md; this module implements them pair by pair,
+compiled.  :mod:`planner.collision` calls :func:`check_batch`.  Units: m, s, rad.
 
-Array layouts (built by ``planner.collision``):
+Array layouts (built by ``planner.collision_world`` and ``planner.collision_grids``):
 
 * ``part_int`` (P, 4) int64: obstacle index (``ROAD`` = -1 for road segments), kind (``KIND_*``), vertex count,
   number of distinct edge normals.
@@ -73,7 +73,7 @@ def ego_axes(q: np.ndarray, all_bridges: bool, ax: np.ndarray, ay: np.ndarray) -
 
     The 4 footprint edge normals and either all 16 corner-to-corner bridge normals or only the 8 that can be
     hull edges: q0[a] -> q1[b] with b = a - kk (mod 4), kk in {floor(theta / 90 deg), that + 1}, theta the
-    rotation from the start to the end footprint (see the module docstring of planner.collision)."""
+    rotation from the start to the end footprint (docs/collision.md)."""
     n = 0
     for base in (0, 4):
         for v in range(2):
@@ -228,7 +228,7 @@ def _footprint(
     x: float, y: float, c: float, s: float, half_length: float, half_width: float, q: np.ndarray, row: int
 ) -> None:
     """Counter-clockwise corners (front-left first) of the footprint at (x, y) with heading (c, s) into
-    q[row:row + 4] (the formula of planner.collision.footprint_corners)."""
+    q[row:row + 4] (the formula of planner.collision_geometry.footprint_corners)."""
     a, b, e, f = half_length * c, half_width * s, half_length * s, half_width * c
     q[row, 0], q[row, 1] = x + a - b, y + e + f
     q[row + 1, 0], q[row + 1, 1] = x - a - b, y - e + f
@@ -251,7 +251,7 @@ def relative_sweep(
 ) -> tuple[float, float]:
     """Relative corners q (8, 2) of the ego footprint in the frame of obstacle j at both ends of interval i
     (``samples`` rows x, y, cos, sin; ``intervals`` rows arc, |dpsi|, A, signed dpsi), and the sweep margin [m]
-    and |dpsi_rel| [rad] (see the planner.collision docstring)."""
+    and |dpsi_rel| [rad] (docs/collision.md)."""
     for end in range(2):
         s = i + end
         dx, dy = samples[s, 0] - obs_grid[j, s, 0], samples[s, 1] - obs_grid[j, s, 1]
@@ -346,7 +346,7 @@ def check_batch(
     chunk: int,
     capacity: int,
 ):
-    """Everything of planner.collision's check but the FCL near-contact decisions, one trajectory at a time.
+    """Everything of the collision check but the FCL near-contact decisions, one trajectory at a time.
 
     For each trajectory k (poses (K, T, 3)), in time order: the hierarchical AABB broad phase (whole trajectory,
     chunks of ``chunk`` intervals, intervals; the ego sweep box inflated by its margin + ``tolerance``, the

@@ -180,7 +180,7 @@ class PlanOptions:
     planner: str = "tree"
     budget_ms: float = 100.0
     dt: float = 0.05
-    max_depth: int = 4  # measured: finds 445 of the 449 clear stops of the generated set (depth 3: 444) within 100 ms
+    max_depth: int = 4  # deeper trees find the few clear stops that take four primitives (docs/benchmarks.md)
     max_expansions: int = 400
     seed: int = 0
     validate: bool = True
