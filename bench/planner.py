@@ -89,7 +89,7 @@ def _run_one(job):
         )
     wall_ms = (time.perf_counter() - start) * 1000.0
     t_stop = float(result.trajectory[-1, 0]) if result.trajectory.size else float("nan")
-    passed = (result.validation or {}).get("passed")
+    passed = result.validation.passed if result.validation is not None else None
     # planning time = the budgeted part (search + validation); setup (collision world) is reported apart
     plan_ms = result.timing_ms.get("total", wall_ms)
     clear_ms = result.timing_ms.get("first_solution", plan_ms) if result.status.value == "collision_free" else math.inf

@@ -21,9 +21,10 @@ scenarios that are not among the inputs stay in the file but are not reported). 
 Row fields (``results.jsonl``, :class:`BatchRow`): ``id``, ``index``, ``name``, ``source`` (file path or
 null), ``class``, ``status`` (``collision_free`` | ``impact_minimized`` | ``no_solution`` | ``error``),
 ``termination``, ``planner``, ``primitives``, ``stop_state``, ``min_clearance``, ``cost``, ``contact``,
-``reason``, ``validation`` (the planner's ST validation dict, or null), ``timing_ms`` (``load``, ``plan``: wall
-clock of the ``plan`` call, ``planner_<key>``: the planner's own ``timing_ms`` entries such as
-``planner_total`` and ``planner_setup``, ``total``: everything in the worker),
+``reason``, ``validation`` (the ST validation report's JSON, ``ValidationReport.to_dict()``, or null; a
+:class:`~planner.ValidationReport` on :class:`BatchRow`), ``timing_ms`` (``load``, ``plan``: wall clock of the
+``plan`` call, ``planner_<key>``: the planner's own ``timing_ms`` entries such as ``planner_total`` and
+``planner_setup``, ``total``: everything in the worker),
 ``error`` (``type``, ``message``, ``stage``: load | plan | worker | dispatch, ``traceback``) or null,
 ``attempts`` (2 when the row was re-run after a worker crash), ``trajectory`` (only for failures, for plots),
 ``stats``, ``worker_pid``.
@@ -40,14 +41,15 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from planner import PlanOptions
+from planner import PlanOptions, PlanResult, ValidationReport
+from planner.result import TRAJECTORY_COLUMNS
 from primitives import FailsafeError
 from scenarios import Scenario
 
 from .backends import SchedulerError, WorkerStartupError, run_dask, run_local
 from .report import BatchSummary, is_failure, summarize, write_report
 from .store import CONFIG_NAME, RESULTS_NAME, ResultsFileError, ResultsStore
-from .work import ERROR_STATUS, WorkItem, jsonable, run_item
+from .work import ERROR_STATUS, WorkItem, run_item
 
 SCENARIO_SUFFIXES = (".json", ".xml")
 BACKENDS = ("local", "dask")
@@ -154,7 +156,7 @@ class BatchRow:
     cost: float | None = None
     contact: dict[str, Any] | None = None
     reason: str | None = None
-    validation: dict[str, Any] | None = None
+    validation: ValidationReport | None = None
     timing_ms: dict[str, float | None] = field(default_factory=dict)
     error: dict[str, str] | None = None
     attempts: int = 1
@@ -170,13 +172,25 @@ class BatchRow:
         values["primitives"] = tuple(row.get("primitives") or ())
         values["timing_ms"] = dict(row.get("timing_ms") or {})
         values["stats"] = dict(row.get("stats") or {})
+        if row.get("validation") is not None:
+            values["validation"] = ValidationReport.from_dict(row["validation"])
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
+        """The row's line of ``results.jsonl`` (JSON-ready)."""
         out = asdict(self)
         out["class"] = out.pop("scenario_class")
         out["primitives"] = list(self.primitives)
+        out["validation"] = self.validation.to_dict() if self.validation is not None else None
         return out
+
+    def plan_result(self) -> PlanResult:
+        """The row's plan as a :class:`~planner.PlanResult` (with the trajectory a failure row keeps; empty
+        otherwise), e.g. for its picture.  Raises :class:`~planner.PlanResultError` for an error row."""
+        data = self.to_dict()
+        data["trajectory"] = self.trajectory or {name: [] for name in TRAJECTORY_COLUMNS}
+        data["timing_ms"] = {}  # the row's timings are the batch's, not the planner's
+        return PlanResult.from_dict(data)
 
     @property
     def is_error(self) -> bool:
@@ -332,7 +346,7 @@ def evaluate(
     out_dir = Path(out_dir) if out_dir is not None else (Path(config.out_dir) if config.out_dir else None)
     options = config.plan()
     items = make_items(scenarios_or_paths)
-    options_record = json.loads(json.dumps(jsonable(asdict(options))))
+    options_record = json.loads(json.dumps(asdict(options)))  # tuples as lists, as the file holds them
     store = ResultsStore(out_dir) if out_dir is not None else None
     done: dict[str, dict[str, Any]] = {}
     if store is not None:

@@ -11,21 +11,31 @@ fields).  Non-finite floats are written as ``null`` so every line is strict JSON
 
 from __future__ import annotations
 
-import math
 import os
 import time
 import traceback
-from dataclasses import asdict, dataclass, is_dataclass
+from dataclasses import dataclass
 from typing import Any
-
-import numpy as np
 
 from planner import PlanOptions, PlanResult, PlanStatus, plan
 from scenarios import Scenario, load_scenario
 
 ERROR_STATUS = "error"  # the row status of a scenario that could not be loaded or planned
 FAILURE_STATUSES = (PlanStatus.IMPACT_MINIMIZED.value, PlanStatus.NO_SOLUTION.value)
-TRAJECTORY_COLUMNS = ("t", "x", "y", "psi", "v", "yaw_rate")
+# the plan-result keys a row holds (besides ``trajectory``, kept for failures only)
+_RESULT_KEYS = (
+    "status",
+    "termination",
+    "planner",
+    "primitives",
+    "stop_state",
+    "min_clearance",
+    "cost",
+    "contact",
+    "reason",
+    "validation",
+    "stats",
+)
 _TRACEBACK_CHARS = 2000
 
 
@@ -69,7 +79,7 @@ def run_item(item: WorkItem, options: PlanOptions) -> dict[str, Any]:
     row["timing_ms"] = {
         "load": (loaded - started) * 1e3,
         "plan": (planned - loaded) * 1e3,
-        **{f"planner_{key}": _finite_or_none(value) for key, value in result.timing_ms.items()},
+        **row["timing_ms"],  # the planner's own, from summarize_result
         "total": (time.perf_counter() - started) * 1e3,
     }
     return row
@@ -101,28 +111,16 @@ def base_row(item: WorkItem) -> dict[str, Any]:
 
 
 def summarize_result(result: PlanResult) -> dict[str, Any]:
-    """The row fields of a plan result: the plan summary, validation, and the trajectory of a failure."""
-    validation = jsonable(_validation_dict(result.validation))
-    out: dict[str, Any] = {
-        "status": result.status.value,
-        "termination": result.termination.value,
-        "planner": result.planner,
-        "primitives": [p.to_dict() for p in result.primitives],
-        "stop_state": jsonable(result.stop_state),
-        "min_clearance": _finite_or_none(result.min_clearance),
-        "cost": _finite_or_none(result.cost),
-        "contact": jsonable(result.contact.to_dict()) if result.contact is not None else None,
-        "reason": result.reason or None,
-        "validation": validation,
-        "stats": jsonable(dict(result.stats)),
-    }
-    failed_validation = validation is not None and validation.get("passed") is False
+    """The row fields of a plan result (its JSON, :meth:`PlanResult.to_dict`): the plan summary, the validation,
+    the planner's timings as ``timing_ms.planner_<key>``, and the trajectory of a failure only (for the failure
+    pictures; successful rows stay small)."""
+    data = result.to_dict()
+    out = {key: data.get(key) for key in _RESULT_KEYS}
+    out["reason"] = out["reason"] or None
+    out["timing_ms"] = {f"planner_{key}": value for key, value in data["timing_ms"].items()}
+    failed_validation = result.validation is not None and result.validation.passed is False
     if result.status.value in FAILURE_STATUSES or failed_validation:
-        # Kept for the per-scenario failure plots; successful rows stay small.
-        out["trajectory"] = {
-            name: jsonable(result.trajectory[:, i].tolist()) if result.trajectory.size else []
-            for i, name in enumerate(TRAJECTORY_COLUMNS)
-        }
+        out["trajectory"] = data["trajectory"]
     return out
 
 
@@ -130,44 +128,3 @@ def error_dict(error: BaseException, stage: str) -> dict[str, str]:
     """``{"type", "message", "stage", "traceback"}`` of an exception (the traceback's last 2000 characters)."""
     text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
     return {"type": type(error).__name__, "message": str(error), "stage": stage, "traceback": text[-_TRACEBACK_CHARS:]}
-
-
-def _validation_dict(validation: Any) -> dict[str, Any] | None:
-    """The validation as a dict, whether the planner gives a dict, a dataclass or an object with ``to_dict``."""
-    if validation is None:
-        return None
-    if isinstance(validation, dict):
-        return dict(validation)
-    if hasattr(validation, "to_dict"):
-        return dict(validation.to_dict())
-    if is_dataclass(validation):
-        return asdict(validation)
-    return {
-        name: getattr(validation, name)
-        for name in ("model", "passed", "max_lateral_error", "collision_free", "reason")
-        if hasattr(validation, name)
-    }
-
-
-def _finite_or_none(value: Any) -> float | None:
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
-def jsonable(value: Any) -> Any:
-    """``value`` with numpy scalars/arrays turned into Python values and non-finite floats into None."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, (str, int, float, bool)) or value is None:
-        return value
-    return str(value)

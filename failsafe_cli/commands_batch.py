@@ -28,15 +28,13 @@ from evaluation.batch import (
     BatchConfigError,
     BatchInputError,
     BatchResults,
-    BatchRow,
     ResultsFileError,
     SchedulerError,
     WorkerStartupError,
     evaluate,
 )
 from evaluation.report import write_report
-from evaluation.work import TRAJECTORY_COLUMNS
-from planner import Contact, PlanOptionsError, PlanResult, PlanStatus, PrimitiveStep, Termination
+from planner import PlanOptionsError
 
 from .app import app, fail
 
@@ -182,26 +180,6 @@ def print_summary(results: BatchResults) -> None:
 # ------------------------------------------------------------------------------------------------ plots
 
 
-def plan_result_of(row: BatchRow) -> PlanResult:
-    """A :class:`PlanResult` rebuilt from a row (the trajectory is kept for failures only), for plot_plan."""
-    trajectory = np.empty((0, 6))
-    if row.trajectory and row.trajectory.get("t"):
-        trajectory = np.column_stack([np.asarray(row.trajectory[c], float) for c in TRAJECTORY_COLUMNS])
-    contact = Contact(**row.contact) if row.contact else None
-    return PlanResult(
-        status=PlanStatus(row.status),
-        trajectory=trajectory,
-        primitives=tuple(PrimitiveStep(**p) for p in row.primitives),
-        min_clearance=row.min_clearance,
-        cost=row.cost,
-        contact=contact,
-        reason=row.reason or "",
-        termination=Termination(row.termination) if row.termination else Termination.EXHAUSTED,
-        planner=row.planner or "tree",
-        validation=row.validation,
-    )
-
-
 def write_plots(results: BatchResults, out_dir: Path, *, max_failure_plots: int = 20) -> list[str]:
     """Draw the batch pictures into ``out_dir/plots``; return their paths relative to ``out_dir``."""
     import matplotlib
@@ -309,6 +287,6 @@ def _failure_plots(results: BatchResults, folder: Path, limit: int) -> list[Path
         folder.mkdir(parents=True, exist_ok=True)
         name = re.sub(r"[^A-Za-z0-9_.-]+", "_", row.name or Path(row.id).stem)[:80]
         path = folder / f"{row.index:04d}-{name}.png"
-        plot_plan(scenario, plan_result_of(row), path)
+        plot_plan(scenario, row.plan_result(), path)
         written.append(path)
     return written

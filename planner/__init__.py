@@ -8,9 +8,9 @@ from primitives import FailsafeError  # the project's one error root, re-exporte
 from .api import plan
 from .collision import CollisionReport, CollisionWorld, check_trajectories
 from .options import ActionSet, CostWeights, PlanOptions, PlanOptionsError
-from .result import Budget, Contact, PlanResult, PlanStatus, PrimitiveStep, Termination
+from .result import Budget, Contact, PlanResult, PlanResultError, PlanStatus, PrimitiveStep, Termination
 from .tree import TreePlanner
-from .validation import ValidationReport, validate_trajectory
+from .validation import TrajectoryInputError, ValidationReport, validate_trajectory
 
 __all__ = [
     "FailsafeError",
@@ -23,10 +23,12 @@ __all__ = [
     "PlanOptions",
     "PlanOptionsError",
     "PlanResult",
+    "PlanResultError",
     "PlanStatus",
     "PrimitiveStep",
     "Termination",
     "TreePlanner",
+    "TrajectoryInputError",
     "ValidationReport",
     "check_trajectories",
     "plan",

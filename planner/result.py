@@ -7,10 +7,15 @@ import enum
 import gc
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from primitives import FailsafeError
+
+from .validation import TrajectoryInputError, ValidationReport
 
 
 class PlanStatus(enum.StrEnum):
@@ -73,6 +78,14 @@ def collection_paused():
             gc.enable()
 
 
+TRAJECTORY_COLUMNS = ("t", "x", "y", "psi", "v", "yaw_rate")  # the columns of a trajectory and its JSON keys
+STOP_STATE_KEYS = ("x", "y", "psi", "v", "yaw_rate")
+
+
+class PlanResultError(FailsafeError):
+    """A plan-result JSON (:meth:`PlanResult.from_dict`) that cannot be read; ``field`` is the path in it."""
+
+
 @dataclass(frozen=True)
 class PrimitiveStep:
     """One primitive of a plan: braking factor b [-], steering s, duration [s], Extended-Model type."""
@@ -83,7 +96,17 @@ class PrimitiveStep:
     kind: str
 
     def to_dict(self) -> dict[str, Any]:
-        return {"b": self.b, "s": self.s, "duration": self.duration, "kind": self.kind}
+        return {"b": float(self.b), "s": int(self.s), "duration": float(self.duration), "kind": str(self.kind)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "primitives[0]") -> PrimitiveStep:
+        item = _object(data, where)
+        return cls(
+            b=_number(item, "b", where),
+            s=int(_number(item, "s", where)),
+            duration=_number(item, "duration", where),
+            kind=str(_required(item, "kind", where)),
+        )
 
 
 @dataclass(frozen=True)
@@ -95,7 +118,16 @@ class Contact:
     speed: float
 
     def to_dict(self) -> dict[str, Any]:
-        return {"time": self.time, "obstacle_id": self.obstacle_id, "speed": self.speed}
+        return {"time": _finite(self.time), "obstacle_id": str(self.obstacle_id), "speed": _finite(self.speed)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "contact") -> Contact:
+        item = _object(data, where)
+        return cls(
+            time=_number(item, "time", where),
+            obstacle_id=str(_required(item, "obstacle_id", where)),
+            speed=_number(item, "speed", where),
+        )
 
 
 @dataclass(frozen=True)
@@ -103,7 +135,8 @@ class PlanResult:
     """The planner's answer (see CONTRACTS.md "Plan result").
 
     trajectory : (N, 6) ndarray of t [s], x [m], y [m], psi [rad], v [m/s], yaw_rate [rad/s], ending at the stop
-    (empty for no_solution).  tree_edges : sampled (x, y) paths of the explored edges, for plots.
+    (empty for no_solution).  validation : the ST validation's report (None when not asked for).
+    tree_edges : sampled (x, y) paths of the explored edges, for pictures (not part of the JSON).
     """
 
     status: PlanStatus
@@ -117,43 +150,189 @@ class PlanResult:
     planner: str = "tree"
     timing_ms: dict[str, float] = field(default_factory=dict)
     stats: dict[str, int] = field(default_factory=dict)
-    validation: dict[str, Any] | None = None
+    validation: ValidationReport | None = None
     tree_edges: tuple[np.ndarray, ...] = field(default=(), repr=False, compare=False)
 
     @property
     def stop_state(self) -> dict[str, float] | None:
+        """The last trajectory row as ``{x, y, psi, v, yaw_rate}`` (None without a trajectory)."""
         if self.trajectory.size == 0:
             return None
-        last = self.trajectory[-1]
-        return {
-            "x": float(last[1]),
-            "y": float(last[2]),
-            "psi": float(last[3]),
-            "v": float(last[4]),
-            "yaw_rate": float(last[5]),
-        }
+        return dict(zip(STOP_STATE_KEYS, (_finite(value) for value in self.trajectory[-1, 1:]), strict=True))
 
     def to_dict(self) -> dict[str, Any]:
-        """The plan-result JSON of CONTRACTS.md."""
-        columns = ("t", "x", "y", "psi", "v", "yaw_rate")
-        trajectory = {
-            name: self.trajectory[:, i].tolist() if self.trajectory.size else [] for i, name in enumerate(columns)
-        }
+        """The plan-result JSON of CONTRACTS.md (and the README's "Contract extensions").
+
+        Plain Python values only (ready for ``json.dumps(..., allow_nan=False)``): non-finite numbers become
+        None (null).  ``contact`` is present for an impact, ``reason`` when not empty.  The tree's edges, the ST
+        path and the validation's run time are not part of it.
+        """
+        trajectory = np.asarray(self.trajectory, dtype=float).reshape(-1, 6)
+        finite = bool(np.all(np.isfinite(trajectory)))
         out: dict[str, Any] = {
-            "status": self.status.value,
-            "trajectory": trajectory,
+            "status": PlanStatus(self.status).value,
+            "trajectory": {
+                name: trajectory[:, i].tolist() if finite else [_finite(v) for v in trajectory[:, i]]
+                for i, name in enumerate(TRAJECTORY_COLUMNS)
+            },
             "primitives": [p.to_dict() for p in self.primitives],
             "stop_state": self.stop_state,
-            "min_clearance": self.min_clearance,
-            "cost": self.cost,
-            "termination": self.termination.value,
-            "planner": self.planner,
-            "validation": self.validation,
-            "timing_ms": dict(self.timing_ms),
-            "stats": dict(self.stats),
+            "min_clearance": _finite(self.min_clearance),
+            "cost": _finite(self.cost),
+            "termination": Termination(self.termination).value,
+            "planner": str(self.planner),
+            "validation": self.validation.to_dict() if self.validation is not None else None,
+            "timing_ms": {str(k): _finite(v) for k, v in self.timing_ms.items()},
+            "stats": {str(k): _plain_number(v) for k, v in self.stats.items()},
         }
         if self.contact is not None:
             out["contact"] = self.contact.to_dict()
         if self.reason:
             out["reason"] = self.reason
         return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PlanResult:
+        """The result of its JSON form (:meth:`to_dict`, ``failsafe plan --out``, the server's reply).
+
+        ``from_dict(r.to_dict()).to_dict() == r.to_dict()``; nulls among numbers come back as NaN.  Only
+        ``status`` and ``trajectory`` are required; ``stop_state`` is derived from the trajectory, and keys
+        outside the plan result (a batch row's ``id``, ``error``, ...) are ignored.  Raises
+        :class:`PlanResultError` naming the field.
+        """
+        data = _object(data, "")
+        status = _required(data, "status", "")
+        try:
+            status = PlanStatus(status)
+        except ValueError:
+            raise PlanResultError(
+                f"status must be one of {', '.join(s.value for s in PlanStatus)}, got {status!r}",
+                field="status",
+                limit=[s.value for s in PlanStatus],
+                value=status,
+            ) from None
+        termination = data.get("termination") or Termination.EXHAUSTED.value
+        try:
+            termination = Termination(termination)
+        except ValueError:
+            raise PlanResultError(
+                f"termination must be one of {', '.join(t.value for t in Termination)}, got {termination!r}",
+                field="termination",
+                limit=[t.value for t in Termination],
+                value=termination,
+            ) from None
+        primitives = data.get("primitives") or ()
+        if not isinstance(primitives, list | tuple):
+            raise PlanResultError(
+                f"primitives must be a list, got {type(primitives).__name__}", field="primitives", value=primitives
+            )
+        validation = data.get("validation")
+        if validation is not None:
+            try:
+                validation = ValidationReport.from_dict(validation)
+            except TrajectoryInputError as error:
+                raise PlanResultError(str(error), field=error.field, value=error.value) from None
+        contact = data.get("contact")
+        return cls(
+            status=status,
+            trajectory=trajectory_from_dict(_required(data, "trajectory", "")),
+            primitives=tuple(PrimitiveStep.from_dict(p, f"primitives[{i}]") for i, p in enumerate(primitives)),
+            min_clearance=_optional_number(data, "min_clearance"),
+            cost=_optional_number(data, "cost"),
+            contact=Contact.from_dict(contact) if contact is not None else None,
+            reason=str(data.get("reason") or ""),
+            termination=termination,
+            planner=str(data.get("planner") or "tree"),
+            timing_ms={str(k): _nan_for_none(v, f"timing_ms.{k}") for k, v in _mapping(data, "timing_ms").items()},
+            stats={str(k): _stat(v, f"stats.{k}") for k, v in _mapping(data, "stats").items()},
+            validation=validation,
+        )
+
+
+def trajectory_from_dict(columns: Any, where: str = "trajectory") -> np.ndarray:
+    """The ``(N, 6)`` array t, x, y, psi, v, yaw_rate of the trajectory JSON ``{"t": [...], ..., "yaw_rate": [...]}``
+    (nulls become NaN); raises :class:`PlanResultError` for a missing column or columns of unequal length."""
+    columns = _object(columns, where)
+    arrays = []
+    for name in TRAJECTORY_COLUMNS:
+        path = f"{where}.{name}"
+        values = _required(columns, name, where)
+        if not isinstance(values, list | tuple | np.ndarray):
+            raise PlanResultError(f"{path} must be a list of numbers, got {type(values).__name__}", field=path)
+        try:
+            arrays.append(np.array([np.nan if v is None else v for v in values], dtype=float).reshape(-1))
+        except (TypeError, ValueError):
+            raise PlanResultError(f"{path} must be a list of numbers (or null)", field=path) from None
+    lengths = {len(a) for a in arrays}
+    if len(lengths) > 1:
+        raise PlanResultError(
+            f"{where}: the columns {', '.join(TRAJECTORY_COLUMNS)} must have one length, got "
+            f"{', '.join(str(len(a)) for a in arrays)}",
+            field=where,
+        )
+    return np.column_stack(arrays) if arrays[0].size else np.empty((0, 6))
+
+
+# ------------------------------------------------------------------------------------------- JSON helpers
+
+
+def _finite(value: Any) -> float | None:
+    """``value`` as a Python float, None for None, NaN and infinities."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _plain_number(value: Any) -> int | float | None:
+    """An int stays an int (numpy's too); a float is :func:`_finite`."""
+    if isinstance(value, bool | np.bool_):
+        return int(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    return _finite(value)
+
+
+def _object(data: Any, where: str) -> Mapping[str, Any]:
+    if not isinstance(data, Mapping):
+        raise PlanResultError(
+            f"{where or 'a plan result'} must be an object, got {type(data).__name__}", field=where, value=None
+        )
+    return data
+
+
+def _required(data: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in data:
+        path = f"{where}.{key}" if where else key
+        raise PlanResultError(f"{path} is missing", field=path)
+    return data[key]
+
+
+def _number(data: Mapping[str, Any], key: str, where: str) -> float:
+    return _nan_for_none(_required(data, key, where), f"{where}.{key}" if where else key)
+
+
+def _nan_for_none(value: Any, path: str) -> float:
+    if value is None:
+        return math.nan
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise PlanResultError(f"{path} must be a number, got {value!r}", field=path, value=value)
+    return float(value)
+
+
+def _optional_number(data: Mapping[str, Any], key: str) -> float | None:
+    value = data.get(key)
+    return None if value is None else _nan_for_none(value, key)
+
+
+def _stat(value: Any, path: str) -> int | float:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    return _nan_for_none(value, path)
+
+
+def _mapping(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    value = data.get(key) or {}
+    if not isinstance(value, Mapping):
+        raise PlanResultError(f"{key} must be an object, got {type(value).__name__}", field=key)
+    return value

@@ -607,7 +607,7 @@ class TreePlanner:
         search_ms = budget.elapsed_ms()
         chosen, validation, tried = ranked[0], None, 0
         if self.options.validate:
-            from .validation import TrajectoryInputError
+            from .validation import TrajectoryInputError, ValidationReport
 
             first_report = None
             last_ms = 0.0
@@ -622,21 +622,22 @@ class TreePlanner:
                 try:
                     report = self._validate(candidate)
                 except TrajectoryInputError as error:
-                    validation = {"model": "ST", "passed": None, "reason": f"not validated: {error}"}
+                    validation = ValidationReport.not_validated(f"not validated: {error}")
                     break
                 tried += 1
                 last_ms = budget.elapsed_ms() - validation_started
                 first_report = first_report or report
                 if report.passed:
-                    chosen, validation = candidate, report.to_dict()
+                    chosen, validation = candidate, report
                     break
             if validation is None and first_report is None and out_of_budget:
-                validation = {"model": "ST", "passed": None, "reason": "not validated: budget"}
+                validation = ValidationReport.not_validated("not validated: budget")
             if validation is None and first_report is not None:
-                validation = first_report.to_dict()
-                validation["reason"] = f"no candidate passed ({tried} tried); best: {first_report.reason}"
-            if validation is not None:
-                validation["candidates_tried"] = len(self._reports)  # during the search and after it
+                validation = replace(
+                    first_report, reason=f"no candidate passed ({tried} tried); best: {first_report.reason}"
+                )
+            if validation is not None:  # during the search and after it
+                validation = replace(validation, candidates_tried=len(self._reports))
         trajectory, steps = self._trajectory(chosen)
         total = budget.elapsed_ms()
         return PlanResult(

@@ -43,7 +43,9 @@ import math
 import types
 import warnings
 from collections import namedtuple
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 from vehiclemodels.parameters_vehicle1 import parameters_vehicle1
@@ -99,33 +101,112 @@ class ControllerGains:
     yaw_damping: float = 2.0
 
 
+_NOT_IN_JSON = {"json": False}  # dataclass field metadata: kept on the object, left out of ``to_dict``
+
+
 @dataclass(frozen=True)
 class ValidationReport:
-    """Outcome of :func:`validate_trajectory` (all lengths [m], angles [rad], accelerations [m/s^2])."""
+    """Outcome of :func:`validate_trajectory`, or of a validation that did not run (``passed`` None, see
+    :meth:`not_validated`).  All lengths [m], angles [rad], accelerations [m/s^2].
 
-    passed: bool
-    max_lateral_error: float
-    max_heading_error: float
-    stop_position_error: float
-    peak_acceleration: float  # of the ST vehicle (0.2 s sliding mean); its linear tyres never saturate
-    planned_peak_acceleration: float  # of the plan, judged against mu g
-    friction_limit: float
-    collision_free: bool
-    on_road: bool
-    reason: str
+    The JSON form (:meth:`to_dict`, the plan result's ``validation``) holds every field whose value is not None,
+    except ``duration_ms`` (machine-dependent) and ``st_path``; :meth:`from_dict` reads it back (absent = None).
+    A new field is one line here, with a default (None for a figure a report that did not run lacks).
+    """
+
+    passed: bool | None  # None: not validated (see ``reason``)
     model: str = "ST"
-    duration_ms: float = 0.0
-    st_path: np.ndarray | None = None  # (M, 4) t, x, y, psi of the simulated vehicle
+    max_lateral_error: float | None = None
+    max_heading_error: float | None = None
+    stop_position_error: float | None = None
+    peak_acceleration: float | None = None  # of the ST vehicle (0.2 s sliding mean); its linear tyres never saturate
+    planned_peak_acceleration: float | None = None  # of the plan, judged against mu g
     # [rad/s] of the plan's kinematic steering angle atan(wheelbase * yaw_rate / v), judged against steer_rate_max
-    planned_peak_steering_rate: float = 0.0
-    steering_rate_limit: float = math.inf  # [rad/s] the vehicle's steer_rate_max
+    planned_peak_steering_rate: float | None = None
+    steering_rate_limit: float | None = None  # [rad/s] the vehicle's steer_rate_max
+    friction_limit: float | None = None
+    collision_free: bool | None = None
+    on_road: bool | None = None
+    reason: str = ""
+    candidates_tried: int | None = None  # set by the planner: candidates it validated, during the search and after
+    skipped: str | None = None  # why a validation did not run, as a word ("budget": the server's queue ate it)
+    duration_ms: float = field(default=0.0, compare=False, metadata=_NOT_IN_JSON)
+    st_path: np.ndarray | None = field(default=None, repr=False, compare=False, metadata=_NOT_IN_JSON)  # (M, 4)
+    # t, x, y, psi of the simulated vehicle
 
-    def to_dict(self) -> dict:
-        """JSON-ready fields (without the ST path and the run time, which depends on the machine)."""
-        out = asdict(self)
-        out.pop("st_path")
-        out.pop("duration_ms")
+    @classmethod
+    def not_validated(cls, reason: str, **fields_: Any) -> ValidationReport:
+        """A report for a validation that did not run: ``passed`` None, ``reason`` saying why."""
+        return cls(passed=None, reason=reason, **fields_)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form: plain Python values, non-finite numbers as None, None-valued fields left out (``model``,
+        ``passed`` and ``reason`` always present)."""
+        out: dict[str, Any] = {}
+        for item in fields(self):
+            if not item.metadata.get("json", True):
+                continue
+            value = _plain(getattr(self, item.name))
+            if value is not None or item.name in ("passed", "model", "reason"):
+                out[item.name] = value
         return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ValidationReport:
+        """The report of its JSON form (:meth:`to_dict`); unknown keys raise :class:`TrajectoryInputError`."""
+        if not isinstance(data, Mapping):
+            raise TrajectoryInputError(
+                f"validation must be an object, got {type(data).__name__}", field="validation", value=data
+            )
+        known = {item.name for item in fields(cls) if item.metadata.get("json", True)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise TrajectoryInputError(
+                f"validation.{unknown[0]} is not a field of a validation report (fields: {', '.join(sorted(known))})",
+                field=f"validation.{unknown[0]}",
+                value=data[unknown[0]],
+            )
+        if "passed" not in data:
+            raise TrajectoryInputError("validation.passed is missing", field="validation.passed")
+        values = dict(data)
+        for item in fields(cls):
+            if values.get(item.name) is not None:
+                _check_json_type(item, values[item.name])
+        if values.get("reason") is None:
+            values["reason"] = ""
+        if values.get("model") is None:
+            values["model"] = "ST"
+        return cls(**values)
+
+
+def _check_json_type(item, value: Any) -> None:
+    """Raise :class:`TrajectoryInputError` when ``value`` does not fit the report field ``item`` (read from its
+    annotation: a bool, an int, a number or a text)."""
+    annotation = str(item.type)
+    if "bool" in annotation:
+        ok, expected = isinstance(value, bool), "true, false or null"
+    elif "int" in annotation:
+        ok, expected = isinstance(value, int) and not isinstance(value, bool), "an integer or null"
+    elif "float" in annotation:
+        ok, expected = isinstance(value, int | float) and not isinstance(value, bool), "a number or null"
+    else:
+        ok, expected = isinstance(value, str), "a string"
+    if not ok:
+        raise TrajectoryInputError(
+            f"validation.{item.name} must be {expected}, got {value!r}",
+            field=f"validation.{item.name}",
+            limit=expected,
+            value=value,
+        )
+
+
+def _plain(value: Any) -> Any:
+    """A report value as plain Python: numpy scalars as Python, non-finite floats as None."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 # ------------------------------------------------------------------------------------------- parameters
@@ -540,6 +621,28 @@ def planned_peak_steering_rate(trajectory: np.ndarray, wheelbase: float) -> floa
     return float(np.max(np.abs(np.diff(delta) / np.diff(t))))
 
 
+def _trajectory_of(result_or_trajectory: Any) -> np.ndarray:
+    """The (N, 6) float array of a PlanResult, a plan-result or trajectory JSON dict, or an array-like."""
+    if isinstance(result_or_trajectory, Mapping):
+        from .result import PlanResultError, trajectory_from_dict
+
+        data = result_or_trajectory
+        where = "trajectory" if "trajectory" in data else ""
+        try:
+            return trajectory_from_dict(data["trajectory"] if where else data, where or "trajectory")
+        except PlanResultError as error:
+            raise TrajectoryInputError(str(error), field=error.field, value=error.value) from None
+    trajectory = getattr(result_or_trajectory, "trajectory", result_or_trajectory)
+    try:
+        return np.asarray(trajectory, dtype=float)
+    except (TypeError, ValueError):
+        raise TrajectoryInputError(
+            "trajectory must be a PlanResult, its JSON dict or an (N, 6) array of t, x, y, psi, v, yaw_rate, got "
+            f"{type(result_or_trajectory).__name__}",
+            field="trajectory",
+        ) from None
+
+
 def validate_trajectory(
     scenario,
     result_or_trajectory,
@@ -552,30 +655,40 @@ def validate_trajectory(
     exclude_ids=None,
     stop_at_failure: bool = False,
 ) -> ValidationReport:
-    """Validate a plan (a PlanResult or an (N, 6) array t, x, y, psi, v, yaw_rate) against the ST model.
+    """Validate a plan against the ST model.
+
+    ``result_or_trajectory`` is a :class:`~planner.PlanResult`, its JSON form (a dict as
+    ``PlanResult.to_dict()``, ``failsafe plan --out`` and the server give it; only its ``trajectory`` is read),
+    the trajectory JSON alone (``{"t": [...], "x": [...], ...}``) or an (N, 6) array of t [s], x [m], y [m],
+    psi [rad], v [m/s], yaw_rate [rad/s].
 
     ``stop_at_failure`` ends the simulation as soon as the lateral error exceeds its threshold (the planner's
     way, when it screens candidates): the report then covers the ST path up to there, and its max lateral
     error is the first value beyond the threshold, a lower bound of the whole run's.
 
     ``world`` may be the planner's CollisionWorld (saves rebuilding it); otherwise it is built from the
-    scenario with the default follower policy.  Raises TrajectoryInputError when it cannot run.
+    scenario with the default follower policy.  Raises TrajectoryInputError when it cannot run (a malformed
+    trajectory, a custom vehicle without ``st_parameters``).
     """
     import time
 
     from .collision import CollisionWorld, check_trajectories
 
     started = time.perf_counter()
-    trajectory = getattr(result_or_trajectory, "trajectory", result_or_trajectory)
-    trajectory = np.asarray(trajectory, dtype=float)
+    trajectory = _trajectory_of(result_or_trajectory)
     if trajectory.ndim != 2 or trajectory.shape[1] != 6 or len(trajectory) < 2:
         raise TrajectoryInputError(
-            f"trajectory must be an (N >= 2, 6) array of t, x, y, psi, v, yaw_rate, got shape {trajectory.shape}"
+            f"trajectory must be an (N >= 2, 6) array of t, x, y, psi, v, yaw_rate, got shape {trajectory.shape}",
+            field="trajectory",
+            limit="(N >= 2, 6)",
+            value=trajectory.shape,
         )
     if not np.all(np.isfinite(trajectory)):
-        raise TrajectoryInputError("trajectory must be finite")
+        raise TrajectoryInputError("trajectory must be finite", field="trajectory", limit="finite")
     if np.any(np.diff(trajectory[:, 0]) <= 0):
-        raise TrajectoryInputError("trajectory times must be strictly increasing")
+        raise TrajectoryInputError(
+            "trajectory.t must be strictly increasing", field="trajectory.t", limit="strictly increasing"
+        )
     vehicle = scenario.vehicle
     st_params = (
         st_parameters

@@ -276,54 +276,19 @@ def _degenerate(path: str, what: str) -> Rejected:
     )
 
 
-def _finite_or_none(value: Any) -> float | None:
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
 def trajectory_dict(rows: np.ndarray) -> dict[str, list[float]]:
     """``(N, 6)`` t, x, y, psi, v, yaw_rate -> the parallel-array JSON of CONTRACTS.md."""
     rows = np.asarray(rows, dtype=float).reshape(-1, 6)
     return {name: rows[:, i].tolist() for i, name in enumerate(TRAJECTORY_COLUMNS)}
 
 
-def _json_clean(value: Any) -> Any:
-    """Non-finite floats -> None, numpy scalars -> Python, recursively (validation dicts come from elsewhere)."""
-    if isinstance(value, dict):
-        return {str(k): _json_clean(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_clean(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _json_clean(value.tolist())
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, float | np.floating):
-        return _finite_or_none(value)
-    return value
-
-
 def plan_response(result: PlanResult, extra_timing: dict[str, float] | None = None, prefix: str = "") -> dict[str, Any]:
-    """The plan-result JSON (:meth:`PlanResult.to_dict`) with finite numbers only."""
-    out = result.to_dict()
+    """The plan-result JSON (:meth:`PlanResult.to_dict`) with the server's timings added; a trajectory that is not
+    finite (numerically degenerate input) is refused, not sent with nulls in it."""
     if result.trajectory.size and not np.all(np.isfinite(result.trajectory)):
         raise _degenerate(f"{prefix}.initial_state" if prefix else "initial_state", "the planned trajectory")
-    for key in ("min_clearance", "cost"):
-        out[key] = _finite_or_none(out.get(key))
-    out["validation"] = _json_clean(out.get("validation"))
-    out["timing_ms"] = {k: float(v) for k, v in out.get("timing_ms", {}).items() if math.isfinite(float(v))}
+    out = result.to_dict()
     out["timing_ms"].update(extra_timing or {})
-    out["stats"] = {k: float(v) for k, v in out.get("stats", {}).items() if math.isfinite(float(v))}
-    if "contact" in out:
-        contact = out["contact"]
-        out["contact"] = {
-            "time": float(contact["time"]),
-            "obstacle_id": str(contact["obstacle_id"]),
-            "speed": float(contact["speed"]),
-        }
     return out
 
 

@@ -7,19 +7,19 @@ bytes), or a :class:`~server.errors.Failure` for bad input.  Exceptions leave a 
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import shapely
 
-from planner import PlanOptionsError, plan
+from planner import PlanOptionsError, ValidationReport, plan
 from primitives import (
     PRESET_NAMES,
     FailsafeError,
@@ -40,11 +40,6 @@ MIN_BUDGET_MS = 1.0  # the planner's smallest budget: a request whose time is up
 PICTURE_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 COST_SMOOTHING = 0.2  # weight of the newest plan in the running cost estimates below
 VALIDATION_SAFETY = 1.25  # validation is run only when the budget left covers this many times its estimated cost
-
-try:  # optional: orjson serializes the response bodies ~5-10x faster than json (same output for finite numbers)
-    import orjson
-except ImportError:  # pragma: no cover - depends on the installation
-    orjson = None
 
 
 class CostEstimate:
@@ -84,13 +79,11 @@ class TaskResult:
 
 
 def json_bytes(value: Any) -> bytes:
-    """The response body, serialized in the worker (finite numbers only: convert made sure)."""
-    if orjson is not None:
-        try:
-            return orjson.dumps(value, option=orjson.OPT_SERIALIZE_NUMPY)
-        except TypeError:  # e.g. an integer beyond 64 bits: json handles it
-            pass
-    return json.dumps(value, allow_nan=False, separators=(",", ":")).encode()
+    """The response body, serialized in the worker by orjson (several times faster than json on trajectories).
+
+    ``value`` holds finite numbers only (``PlanResult.to_dict`` and convert made sure); numpy scalars are allowed.
+    """
+    return orjson.dumps(value, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def init_worker() -> None:
@@ -169,19 +162,14 @@ def plan_task(
         result = plan(scenario, **{**options, "budget_ms": budget, "validate": validate})
         if result.termination.value != "invalid_start":
             COSTS.update(result.timing_ms, validate)
+        if wants_validation and not validate and result.validation is None:
+            reason = (
+                f"not validated: {budget:.1f} ms of the budget were left after {queue_ms:.1f} ms in the queue, less "
+                f"than the validation needs here (about {COSTS.search_ms + COSTS.validation_ms:.1f} ms with the search)"
+            )
+            result = replace(result, validation=ValidationReport.not_validated(reason, skipped="budget"))
         response = convert.plan_response(result, {"queue": queue_ms, "budget": budget}, prefix)
         layers.add_layers(response, scenario, result, includes)
-        if wants_validation and not validate and response.get("validation") is None:
-            response["validation"] = {
-                "model": "ST",
-                "passed": None,
-                "skipped": "budget",
-                "reason": (
-                    f"not validated: {budget:.1f} ms of the budget were left after {queue_ms:.1f} ms in the "
-                    f"queue, less than the validation needs here (about "
-                    f"{COSTS.search_ms + COSTS.validation_ms:.1f} ms with the search)"
-                ),
-            }
     except Rejected as rejected:
         return TaskResult(failure=rejected.failure)
     except PlanOptionsError as error:

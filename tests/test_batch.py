@@ -108,7 +108,7 @@ def test_summary_matches_rows(big_batch):
     assert summary.validation_checked == len(checked)
     free = [row.validation for row in results.rows if row.status == "collision_free" and row.validation is not None]
     assert summary.validation_checked_free == len(free)
-    assert summary.validation_passed_free == sum(1 for v in free if v.get("passed") is True)
+    assert summary.validation_passed_free == sum(1 for v in free if v.passed is True)
     assert sum(c.count for c in summary.by_class.values()) == summary.count
     with open(out / "results.csv", newline="") as handle:
         records = list(csv.DictReader(handle))

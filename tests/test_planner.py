@@ -232,7 +232,7 @@ def test_plans_start_at_the_initial_state_respect_limits_and_stop(library_result
 
 def test_timing_reports_when_the_first_clear_solution_was_found(library_results):
     clear = library_results["stopped-car-ahead-swerve-left"]
-    assert clear.status is PlanStatus.COLLISION_FREE and clear.validation["passed"]
+    assert clear.status is PlanStatus.COLLISION_FREE and clear.validation.passed
     assert 0.0 < clear.timing_ms["first_solution"] <= clear.timing_ms["search"] <= clear.timing_ms["total"]
     assert 1 <= clear.stats["first_solution_expansions"] <= clear.stats["expansions"]
     # no clear stop at all: nothing to time
@@ -333,7 +333,7 @@ def test_an_exhausted_coarse_search_is_refined_with_shorter_edges():
     durations = {round(p.duration, 9) for p in refined.primitives[:-1]}
     assert durations <= {0.2, 0.4, 0.6} and durations & {0.2, 0.4}
     # (the ST model cannot follow this zig-zag: reported honestly)
-    assert refined.validation["passed"] is False
+    assert refined.validation.passed is False
     first = plan(LIBRARY["stopped-car-ahead-swerve-left"], budget_ms=60_000.0)
     assert first.status is PlanStatus.COLLISION_FREE and first.stats["refined"] == 0
 

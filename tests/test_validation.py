@@ -263,7 +263,7 @@ def test_custom_vehicle_needs_st_parameters():
     )
     assert report.passed
     result = plan(_open_scenario(start, vehicle=custom), budget_ms=500)
-    assert result.validation["passed"] is None and "no ST parameters" in result.validation["reason"]
+    assert result.validation.passed is None and "no ST parameters" in result.validation.reason
 
 
 def test_bad_trajectory_input_is_rejected():
