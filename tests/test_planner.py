@@ -123,7 +123,7 @@ def test_library_status_is_the_expected_one(library_results, name):
     assert result.status.value == LIBRARY[name].expected["status"], f"{name}: {result.status}, {result.contact}"
     if result.status is PlanStatus.COLLISION_FREE:
         assert result.contact is None and result.min_clearance > 0.0
-        assert result.validation["passed"] is True, f"{name}: {result.validation}"
+        assert result.validation.passed is True, f"{name}: {result.validation}"
     else:
         assert result.contact.obstacle_id in {o.id for o in LIBRARY[name].obstacles} | {"road"}
         assert 0.0 <= result.contact.time <= result.trajectory[-1, 0]
@@ -415,7 +415,7 @@ def test_commonroad_scenario_plans(tmp_path):
     folder = Path(__file__).resolve().parents[1] / "data" / "commonroad"
     scenario = load_scenario(folder / "ZAM_Tutorial-1_1_T-1.xml")
     result = plan(scenario, **LIBRARY_OPTIONS)
-    assert result.status is PlanStatus.COLLISION_FREE and result.validation["passed"] is True
+    assert result.status is PlanStatus.COLLISION_FREE and result.validation.passed is True
     assert _dense_first_contact(scenario, _dense_samples(scenario, result)) is None
     start = scenario.initial_state
     assert np.allclose(result.trajectory[0, 1:5], [start.x, start.y, start.psi, start.v], atol=1e-12)
