@@ -57,8 +57,8 @@ def test_library_plans_keep_every_limit(name):
     result = plan(scenario, **{**OPTIONS, "max_expansions": 300, "validate": True})
     _check(scenario, result)
     validation = result.validation
-    assert validation["planned_peak_steering_rate"] <= scenario.vehicle.steer_rate_max * (1 + RELATIVE)
-    assert validation["steering_rate_limit"] == scenario.vehicle.steer_rate_max
+    assert validation.planned_peak_steering_rate <= scenario.vehicle.steer_rate_max * (1 + RELATIVE)
+    assert validation.steering_rate_limit == scenario.vehicle.steer_rate_max
 
 
 def test_generated_plans_keep_every_limit():
