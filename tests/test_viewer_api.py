@@ -6,6 +6,7 @@ from __future__ import annotations
 import gzip
 import json
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -152,3 +153,14 @@ def test_docs_assets_come_from_the_package(client):
         if url.startswith("/viewer/"):
             assert client.get(url).status_code == 200, url
     assert "swagger-ui-bundle.js" in page.text and "swagger-ui.css" in page.text
+
+
+def test_xml_without_the_commonroad_extra_is_a_4xx_naming_it(client, monkeypatch):
+    # commonroad-io made unimportable in this process (the parse runs in the server's thread pool, here)
+    for name in [name for name in sys.modules if name == "commonroad" or name.startswith("commonroad.")]:
+        monkeypatch.setitem(sys.modules, name, None)
+    monkeypatch.setitem(sys.modules, "commonroad", None)
+    answer = client.post("/v1/scenario/parse?format=xml", content=COMMONROAD_FILE.read_bytes())
+    assert answer.status_code == 415, answer.text
+    item = answer.json()["detail"][0]
+    assert item["field"] == "file" and "failsafe[commonroad]" in item["msg"]

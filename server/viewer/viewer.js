@@ -5,6 +5,7 @@
 
 const $ = (id) => document.getElementById(id);
 const KEY_STORAGE = "failsafe-api-key";
+const NEAR_M = 15; // [m] obstacles this close to the start and the plan are framed by the view
 const ACTION_PRESETS = {
   default: null,
   coarse: { b_values: [-1.0, -0.8], durations: [0.6] },
@@ -643,35 +644,39 @@ function toScreen([x, y], view, size) {
   return [(x - view.cx) * view.scale + size.width / 2, size.height / 2 - (y - view.cy) * view.scale];
 }
 
+// The view frames the ego's start and plan, and what is near them during the plan: a CommonRoad scene can be a
+// whole motorway, whose far end does not matter to a fail-safe stop.
 function fitView() {
   const scenario = state.scenario;
   if (!scenario) return;
-  const xs = [];
-  const ys = [];
-  const add = (x, y) => {
-    if (Number.isFinite(x) && Number.isFinite(y)) {
-      xs.push(x);
-      ys.push(y);
-    }
-  };
   const s = scenario.initial_state;
-  add(s.x - 10, s.y - 10);
-  add(s.x + 10, s.y + 10);
+  const box = { minX: s.x - 12, maxX: s.x + 12, minY: s.y - 12, maxY: s.y + 12 };
+  const add = (x, y) => {
+    if (!Number.isFinite(x) || !Number.isFinite(y)) return;
+    box.minX = Math.min(box.minX, x);
+    box.maxX = Math.max(box.maxX, x);
+    box.minY = Math.min(box.minY, y);
+    box.maxY = Math.max(box.maxY, y);
+  };
   const trajectory = state.result && state.result.trajectory;
   if (trajectory) trajectory.x.forEach((x, i) => add(x, trajectory.y[i]));
+  const near = { ...box };
+  const reach = NEAR_M + (trajectory ? 0 : 20);
+  const isNear = (x, y) =>
+    x > near.minX - reach && x < near.maxX + reach && y > near.minY - reach && y < near.maxY + reach;
   for (const obstacle of scenario.obstacles || []) {
-    for (const st of obstacle.states || []) add(st.x, st.y);
-    if (!(obstacle.states || []).length && obstacle.shape.points) obstacle.shape.points.forEach((p) => add(p[0], p[1]));
+    const states = obstacle.states || [];
+    for (const st of states) if (st.t <= state.tEnd + 0.5 && isNear(st.x, st.y)) add(st.x, st.y);
+    if (!states.length && obstacle.shape.points) {
+      for (const p of obstacle.shape.points) if (isNear(p[0], p[1])) add(p[0], p[1]);
+    }
   }
-  // the road can be a whole town (CommonRoad): it widens the view only near what moves
-  const minX = Math.min(...xs) - 8;
-  const maxX = Math.max(...xs) + 8;
-  const minY = Math.min(...ys) - 8;
-  const maxY = Math.max(...ys) + 8;
+  const margin = 6;
   const size = canvasSize();
-  state.view.cx = (minX + maxX) / 2;
-  state.view.cy = (minY + maxY) / 2;
-  state.view.scale = Math.max(0.2, Math.min(60, Math.min(size.width / (maxX - minX), size.height / (maxY - minY))));
+  state.view.cx = (box.minX + box.maxX) / 2;
+  state.view.cy = (box.minY + box.maxY) / 2;
+  const scale = Math.min(size.width / (box.maxX - box.minX + 2 * margin), size.height / (box.maxY - box.minY + 2 * margin));
+  state.view.scale = Math.max(0.2, Math.min(60, scale));
   state.fitted = true;
 }
 
