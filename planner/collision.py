@@ -12,8 +12,8 @@ path whose acceleration is bounded by the same margin; obstacles exactly as thei
   contacts the SAT cannot decide;
 * a reported collision means the true footprint came within ``CollisionReport.false_alarm_bound`` of it;
 * ``min_clearance`` is a signed lower bound of the true clearance, capped at ``clearance_horizon``;
-* ``off_road`` is exact up to the same margin (the sweep touches the drivable area's boundary, or the start is
-  outside it).
+* leaving the drivable area is not missed either: ``off_road`` when the grown sweep touches its boundary or the
+  start is outside it.
 
 One call runs the numba kernel ``planner._collision_kernels.check_batch`` on the world's packed parts
 (``planner.collision_world``) and the obstacle side of the call's time grid (``planner.collision_grids``), lets
