@@ -18,9 +18,8 @@ Control space and quantization
     up to its end, not reaching the stop, child faster than ``MIN_CHILD_SPEED``, within ``max_depth``: the
     children of the tree search's expansion) and whose child is not yet in OMPL's tree, in the action set's
     order, ``floor(u0 * n)``; u1 is unused.  Quantizing onto all (b, s) x durations instead (u0 -> (b, s),
-    u1 -> duration) spends most propagations on invalid or duplicate edges: KPIECE1 needed 339,000
-    propagations and 1.7 s to explore the 12 nodes of boxed-in-no-escape, against 700 and 90 ms this way;
-    success on the library plus 60 generated scenarios at 100 ms was the same within noise.  The propagation
+    u1 -> duration) spends most propagations on invalid or duplicate edges (hundreds of times as many to
+    explore the same nodes, docs/benchmarks.md) for the same success.  The propagation
     step size is 1 and the control duration is fixed at 1 step: one OMPL control application is one edge.
     OMPL's own control durations are therefore meaningless; the real time is the state's t.
 Propagator
@@ -54,9 +53,9 @@ Worker process
     options and the deadline (``time.monotonic``, system-wide), waits for at most the remaining budget plus
     ``HARD_TIMEOUT_MARGIN_S``, and kills a worker that does not answer; then it answers itself from the
     start's completions (``termination = timeout``, ``stats["worker_failed"] = 1``).  Calls are serialized
-    per worker.  The first call (or the first with a new seed) also pays the worker start-up (about 0.5 s),
+    per worker.  The first call (or the first with a new seed) also pays the worker start-up (interpreter and imports),
     reported as ``timing_ms["worker_start"]`` and not charged to the budget: call :func:`start_worker` ahead.
-    ``timing_ms["overhead"]`` is the transfer cost of a call (about 2 ms).
+    ``timing_ms["overhead"]`` is the transfer cost of a call.
 Seed and reproducibility
     ``ou.RNG.setSeed(seed)`` works only before the first planner exists in a process, so it is set when the
     worker starts and applies per worker: the first call on a fresh worker with a given seed is reproducible

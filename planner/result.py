@@ -67,7 +67,7 @@ class Budget:
 @contextlib.contextmanager
 def collection_paused():
     """No cyclic garbage collection inside a budget: a full collection in a long-running process takes tens of
-    milliseconds (33 ms measured in one process after 300 plans), more than any reserve kept for it.  Reference
+    milliseconds (docs/benchmarks.md), more than any reserve kept for it.  Reference
     counting still frees the search's objects at once; cycles wait for the next collection after the plan."""
     enabled = gc.isenabled()
     gc.disable()

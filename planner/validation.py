@@ -89,8 +89,7 @@ class ControllerGains:
     speed loop gain [1/s], yaw-rate damping [-] (steering of ``yaw_damping`` times the kinematic equivalent
     L (r - r_ref) / v of the yaw-rate error, against it).
 
-    The defaults were tuned on the planner's unvalidated results (generated set, seed 2026: 92.0 % -> 99.1 %
-    tracked; held-out seed 77: 89.6 % -> 98.4 %; the rest clip obstacles by a few cm).  Yaw damping is what
+    The defaults were tuned on the planner's unvalidated results (docs/benchmarks.md).  Yaw damping is what
     matters: under hard braking the ST model's load transfer makes it oversteer beyond its critical speed
     (the yaw mode is unstable above ~20 m/s at b = -0.95), and a loop on position alone lets it swing."""
 
@@ -224,7 +223,7 @@ def commonroad_vehicle(name: str):
 
 @functools.cache
 def _commonroad_vehicle(name: str):
-    """vehiclemodels' parameter object (built from YAML through omegaconf: ~0.1 s, so once per process)."""
+    """vehiclemodels' parameter object (built from YAML through omegaconf, which is slow: once per process)."""
     return _COMMONROAD_VEHICLES[name]()
 
 
@@ -539,8 +538,8 @@ _INTERPRETED = _Kernels(_track, _rk4, vehicle_dynamics_st, lambda p: p)
 @functools.cache
 def _compiled_kernels() -> _Kernels:
     """vehiclemodels' ST model (vehicle_dynamics_st, the kinematic model it switches to below 0.1 m/s and the
-    input constraints), compiled from its own code by numba, and the tracking loop around it (about 0.2 us per
-    model call against ~4 us interpreted).  Loads from numba's cache (or compiles, once per machine) on the
+    input constraints), compiled from its own code by numba, and the tracking loop around it (many times faster
+    than interpreted: docs/benchmarks.md).  Loads from numba's cache (or compiles, once per machine) on the
     first call; falls back to the interpreter, with one warning, when numba cannot compile vehiclemodels."""
     from primitives.compiled import njit
 
@@ -574,7 +573,7 @@ def _compiled_kernels() -> _Kernels:
         warnings.warn(
             f"failsafe: numba cannot compile the ST model of vehiclemodels ({type(error).__name__}: "
             f"{str(error).splitlines()[0] if str(error) else ''}); validating with the interpreted "
-            f"model (about 20x slower)",
+            f"model (much slower)",
             RuntimeWarning,
             stacklevel=2,
         )
