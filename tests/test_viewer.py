@@ -34,6 +34,9 @@ CHROMIUM_FLAGS = [
     "--disable-sync",
 ]
 WAIT_MS = 60_000  # [ms] for a plan or a page: generous, the machine may be busy
+# [ms] the service's largest: a clear stop is found and validated however busy the machine is (the searches
+# asserted on end early, optimal or exhausted)
+BUDGET_MS = 2000
 LIBRARY = {path.stem: json.loads(path.read_text()) for path in library_paths()}
 # 1.1 MB of XML: over the server's body limit, so the page must send it compressed
 COMMONROAD_FILE = Path(__file__).resolve().parents[1] / "data" / "commonroad" / "DEU_Flensburg-2_1_T-1.xml"
@@ -136,7 +139,7 @@ def centroid(ring: list[list[float]]) -> tuple[float, float]:
 
 def test_run_url_plans_the_library_scenario_and_draws_it(watched):
     name = "stopped-car-ahead-swerve-left"
-    watched.open(f"?scenario={name}&run=1&t=end")
+    watched.open(f"?scenario={name}&run=1&t=end&budget={BUDGET_MS}")
     status = watched.wait_status()
     assert status == LIBRARY[name]["expected"]["status"]
     result = watched.viewer_state("result")
@@ -210,7 +213,7 @@ def test_slider_moves_obstacles_and_ego(watched):
 
 def test_st_path_and_braking_area_layers(watched):
     name = "stopped-car-ahead-swerve-left"
-    watched.open(f"?scenario={name}&run=1&t=end&budget=2000")  # a budget that always leaves time to validate
+    watched.open(f"?scenario={name}&run=1&t=end&budget={BUDGET_MS}")
     watched.wait_status()
     result = watched.viewer_state("result")
     st = watched.items("st-path")
@@ -261,14 +264,14 @@ def test_option_errors_go_next_to_the_option(watched):
     assert watched.page.text_content("#budget-error").startswith("options.budget_ms")
     assert watched.page.get_attribute("#budget", "aria-invalid") == "true"
     assert watched.page.text_content("#library-error") == ""
-    watched.page.fill("#budget", "100")
+    watched.page.fill("#budget", str(BUDGET_MS))
     watched.page.click("#plan-button")
     assert watched.wait_status() == "collision_free"
     assert watched.page.text_content("#budget-error") == ""
 
 
 def test_pasted_json_and_commonroad_upload_are_planned(watched):
-    watched.open()
+    watched.open(f"?budget={BUDGET_MS}")
     watched.page.wait_for_function("document.getElementById('library-select').options.length > 1")
     watched.page.click("#paste-details summary")
     watched.page.fill("#paste-input", json.dumps(LIBRARY["stopped-car-ahead"]))
@@ -337,7 +340,7 @@ def test_page_asks_for_the_api_key(browser):
         page = Watched(browser, base)
         page.allowed_statuses = {401}
         try:
-            page.open("?scenario=stopped-car-ahead&run=1")
+            page.open(f"?scenario=stopped-car-ahead&run=1&budget={BUDGET_MS}")
             page.page.wait_for_selector("#api-key-row:not([hidden])", timeout=WAIT_MS)
             assert "API key" in page.page.text_content("#api-key-error")
             page.page.fill("#api-key", "open-sesame")
