@@ -351,3 +351,55 @@ def test_page_asks_for_the_api_key(browser):
             page.close()
         assert not page.errors, page.errors
         assert not page.outside, page.outside
+
+
+def test_obstacles_appear_and_vanish_as_the_scenario_says(watched):
+    """Absent before the first state, absent after the last unless hold_last, the heading the short way round."""
+    scenario = {
+        "name": "presence",
+        "vehicle": {"preset": "bmw_320i"},
+        "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 16.0, "yaw_rate": 0.0},
+        "obstacles": [
+            {
+                "id": "late",
+                "shape": {"type": "rectangle", "length": 4.0, "width": 2.0},
+                "states": [{"t": 0.6, "x": 10.0, "y": 30.0, "psi": 0.0}, {"t": 1.0, "x": 14.0, "y": 30.0, "psi": 0.0}],
+            },
+            {
+                "id": "turning",
+                "shape": {"type": "rectangle", "length": 4.0, "width": 2.0},
+                "states": [{"t": 0.0, "x": 0.0, "y": -30.0, "psi": 3.0}, {"t": 0.4, "x": 4.0, "y": -30.0, "psi": -3.0}],
+                "hold_last": True,
+            },
+            {"id": "wall", "shape": {"type": "polygon", "points": [[40.0, 20.0], [60.0, 20.0], [60.0, 21.0]]}},
+        ],
+    }
+    watched.open(f"?budget={BUDGET_MS}")
+    watched.page.wait_for_function("document.getElementById('library-select').options.length > 1")
+    watched.page.click("#paste-details summary")
+    watched.page.fill("#paste-input", json.dumps(scenario))
+    watched.page.click("#paste-load")
+    assert watched.wait_status() == "collision_free"
+
+    def at(t: float) -> dict[str, list[list[float]]]:
+        watched.page.evaluate(
+            "t => { const s = document.getElementById('time-slider'); s.value = String(t);"
+            " s.dispatchEvent(new Event('input')); }",
+            t,
+        )
+        assert watched.viewer_state("t") == pytest.approx(t)
+        items = watched.items("moving-obstacle") + watched.items("static-obstacle")
+        return {item["id"]: item["rings"][0] for item in items}
+
+    shown = at(0.2)
+    assert set(shown) == {"turning", "wall"}
+    corners = shown["turning"]
+    heading = math.atan2(corners[0][1] - corners[1][1], corners[0][0] - corners[1][0])
+    assert abs(abs(heading) - math.pi) < 1e-6  # 3.0 -> -3.0 rad passes through pi, not through 0
+    assert centroid(corners) == pytest.approx((2.0, -30.0), abs=1e-9)
+    assert shown["wall"] == [[40.0, 20.0], [60.0, 20.0], [60.0, 21.0]]
+    shown = at(0.8)
+    assert set(shown) == {"late", "turning", "wall"}
+    assert centroid(shown["late"]) == pytest.approx((12.0, 30.0), abs=1e-9)
+    assert centroid(shown["turning"]) == pytest.approx((4.0, -30.0), abs=1e-9)  # held at its last pose
+    assert set(at(1.2)) == {"turning", "wall"}  # 'late' is gone after its last state
