@@ -109,7 +109,7 @@ def _run(
         )
         sys.stdout.write("\n")
     else:
-        rule = t_rule if chords is None else f"{t_rule}, chords = {chords}"
+        rule = f"chord, chords = {chords or 1}" if t_rule == "chord" else t_rule
         typer.echo(f"{vehicle}: v0 = {v0:g} m/s, yaw rate = {yaw_rate:g} rad/s, T rule = {rule}")
         typer.echo(
             f"{'b':>6} {'s':>3} {'type':>8} {'segments':>9} {'t_stop [s]':>10} {'x_stop [m]':>10} "

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner import PlanStatus, plan
+from planner import ActionSet, PlanOptions, PlanOptionsError, PlanStatus, plan
 from scenarios import generate_scenarios, load_library
 
 RELATIVE = 1e-6  # the bound
@@ -81,3 +81,17 @@ def test_the_chord_rule_is_what_broke_the_steering_rate():
         result = plan(scenario, **{**OPTIONS, "t_rule": "chord"})
         worst = max(worst, limit_excess(scenario, result)["steering_rate"])
     assert worst > 0.1
+
+
+def test_the_exact_rule_is_the_planners_default():
+    assert (ActionSet().t_rule, ActionSet().chords) == ("exact", None)
+    assert (PlanOptions().actions.t_rule, PlanOptions().actions.chords) == ("exact", None)
+    assert (ActionSet(chords=3).t_rule, ActionSet(chords=3).chords) == ("chord", 3)  # chords alone: the chord rule
+    assert ActionSet(t_rule="chord").chords == 1
+    assert PlanOptions.from_kwargs(chords=2).actions.t_rule == "chord"
+    assert PlanOptions.from_kwargs(t_rule="chord").actions.chords == 1
+    with pytest.raises(PlanOptionsError, match="chords applies only to t_rule 'chord'") as error:
+        ActionSet(t_rule="exact", chords=2)
+    assert (error.value.field, error.value.value) == ("chords", 2)
+    with pytest.raises(PlanOptionsError, match="t_rule must be one of 'exact', 'chord', got 'fresnel'"):
+        PlanOptions.from_kwargs(t_rule="fresnel")

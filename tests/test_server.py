@@ -203,6 +203,25 @@ def test_primitive_single_and_batch(client):
     assert response.json()["primitives"][1]["stop_state"]["y"] < 0  # steering right
 
 
+def test_primitive_t_rule(client):
+    """The exact T rule is the default; the paper's chords on request (a different path), bad rules are 422."""
+    from primitives import State, VehicleParams, extended_primitive
+
+    bodies = {}
+    for rule in (None, "exact", "chord"):
+        request = {**PRIMITIVE, "dt": 0.1, **({"t_rule": rule} if rule else {})}
+        response = client.post("/v1/primitives", json=request)
+        assert response.status_code == 200, response.text
+        bodies[rule] = response.json()
+    expected = extended_primitive(State(0.0, 0.0, 0.0, 10.0, 0.0), VehicleParams.preset("bmw_320i"), -0.8, 1)
+    assert bodies[None]["stop_state"]["x"] == pytest.approx(expected.stop_state.x, abs=1e-9)
+    assert bodies[None]["stop_state"] == bodies["exact"]["stop_state"]
+    assert abs(bodies["chord"]["stop_state"]["y"] - bodies["exact"]["stop_state"]["y"]) > 0.05
+    assert "t_rule" in error_of(client.post("/v1/primitives", json={**PRIMITIVE, "t_rule": "fresnel"}))["field"]
+    error = error_of(client.post("/v1/primitives", json={**PRIMITIVE, "t_rule": "exact", "chords": 2}))
+    assert error["field"].endswith("chords")
+
+
 def test_braking_area_geojson(client):
     request = {
         "vehicle": {"preset": "bmw_320i"},
