@@ -6,13 +6,13 @@ module-level function) on the same :class:`~evaluation.work.WorkItem` objects an
 
 Worker crashes (segfault, ``os._exit``, the OOM killer: the process dies and no row comes back):
 
-- local: the pool breaks (``BrokenProcessPool``); rows that did complete are kept.  Workers flag each item
-  as started in a shared array, so the in-flight items split into *suspects* (started, unfinished: they were
-  running when a worker died) and items that never started (queued again, no blame).  Each suspect runs again
-  alone in a one-worker pool, so a second crash is its own: it becomes an error row (``WorkerCrashed``,
-  ``attempts = 2``); a suspect that succeeds keeps its row (``attempts = 2``).  Then a new pool finishes the
-  rest.  A pool that breaks twice in a row before any item started (workers die at start-up, e.g. a script
-  without the ``if __name__ == "__main__":`` guard) raises :class:`WorkerStartupError` instead.
+- local: the workers are :mod:`planner.processes` workers, each given one scenario at a time, so the
+  scenario whose worker died is known.  It runs again on a fresh worker (the other workers go on); a second
+  crash makes it an error row (``WorkerCrashed``, ``attempts = 2``); a scenario that succeeds the second time
+  keeps its row (``attempts = 2``).  Scenarios have no guard here (a plan keeps to its budget; the first plans
+  of a fresh worker load the compiled kernels, which may take long).  Workers that cannot start (twice in a
+  row), or that cannot load the work function (defined in a script's ``__main__`` that starts the batch
+  without an ``if __name__ == "__main__":`` guard), raise :class:`WorkerStartupError`.
 - dask: the scheduler reschedules a task whose worker died; with ``allowed-failures = 1`` the second death
   raises ``KilledWorker``, which becomes an error row.  For a LocalCluster started here, ``worker-saturation
   = 1.0`` keeps queued tasks on the scheduler so that only the running task is blamed for a death.  An
@@ -22,46 +22,40 @@ Worker crashes (segfault, ``os._exit``, the OOM killer: the process dies and no 
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import os
-import signal
-import threading
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
-from multiprocessing.connection import wait as wait_for_handles
 from typing import Any
+
+from planner.processes import (
+    TaskLoadError,
+    Worker,
+    WorkerCrashed,
+    WorkerSpec,
+    WorkerStartError,
+    task_message,
+    wait_any,
+)
 
 from .work import ERROR_STATUS, WorkItem, base_row, error_dict, run_item
 
 Work = Callable[[WorkItem, Any], dict[str, Any]]
 OnRow = Callable[[dict[str, Any]], None]
 
-_PRELOAD = [
-    "evaluation",
-    "planner",
-    "scenarios",
-    "primitives",
-]  # imported once in the forkserver, inherited by every worker
-
-
-class WorkerCrashed(RuntimeError):
-    """The worker process died while running a scenario (twice)."""
+SPEC = WorkerSpec(preload=("evaluation", "planner", "scenarios", "primitives"))
+MAX_ATTEMPTS = 2  # runs of a scenario whose worker dies before it becomes an error row
 
 
 class SchedulerError(ConnectionError):
     """The Dask scheduler given by address cannot be reached."""
 
 
-class WorkerStartupError(RuntimeError):
-    """Worker processes die before running any scenario: the batch cannot run at all."""
+class WorkerStartupError(WorkerStartError):
+    """Worker processes cannot start or cannot load the work: the batch cannot run at all."""
 
 
-_STARTED = None  # in a worker: the shared array of started flags, one per item index
-
-
-def crash_row(item: WorkItem, detail: str, attempts: int = 2) -> dict[str, Any]:
+def crash_row(item: WorkItem, detail: str, attempts: int = MAX_ATTEMPTS) -> dict[str, Any]:
     """The error row of a scenario whose worker died."""
     row = base_row(item)
     row["status"] = ERROR_STATUS
@@ -78,45 +72,6 @@ def _exception_row(item: WorkItem, error: BaseException) -> dict[str, Any]:
     return row
 
 
-def pool_context(start_method: str | None = None):
-    """A multiprocessing context for worker pools: forkserver (with the planner preloaded) where available,
-    else spawn.  Never plain fork: the parent may hold threads (Dask, rich) and locks."""
-    if start_method is None:
-        start_method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-    if start_method not in ("forkserver", "spawn"):
-        raise ValueError(f"start_method must be 'forkserver' or 'spawn', got {start_method!r}")
-    context = multiprocessing.get_context(start_method)
-    if start_method == "forkserver":
-        context.set_forkserver_preload(_PRELOAD)
-    return context
-
-
-def _init_worker(started=None) -> None:
-    # Ctrl-C goes to the whole process group; the parent decides, workers finish their scenario quietly.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    global _STARTED
-    _STARTED = started
-    # A worker blocks on its task queue, whose pipe it holds both ends of: without this it would outlive a
-    # parent killed with SIGKILL.  The parent's sentinel becomes ready when the parent dies.
-    parent = multiprocessing.parent_process()
-    if parent is not None:
-        threading.Thread(
-            target=_exit_with_parent, args=(parent.sentinel,), daemon=True, name="failsafe-parent-watch"
-        ).start()
-
-
-def _exit_with_parent(sentinel) -> None:
-    wait_for_handles([sentinel])
-    os._exit(1)
-
-
-def _call(work: Work, item: WorkItem, options: Any) -> dict[str, Any]:
-    """In the worker: flag ``item`` as started, then run it."""
-    if _STARTED is not None:
-        _STARTED[item.index] = 1
-    return work(item, options)
-
-
 def run_local(
     items: Sequence[WorkItem],
     options: Any,
@@ -124,93 +79,115 @@ def run_local(
     workers: int,
     on_row: OnRow,
     work: Work = run_item,
-    start_method: str | None = None,
 ) -> None:
-    """Run ``work(item, options)`` for every item on a pool of ``workers`` processes; see the module doc."""
-    context = pool_context(start_method)
-    started = context.Array("b", max(item.index for item in items) + 1, lock=False)
-    pending = deque(items)
-    idle_breaks = 0
-    while pending:
-        suspects = _run_pool(
-            pending, options, workers=workers, on_row=on_row, work=work, context=context, started=started
-        )
-        if suspects is None:
-            continue
-        blamed = [item for item in suspects if started[item.index]]
-        unstarted = [item for item in suspects if not started[item.index]]
-        pending.extendleft(reversed(unstarted))
-        idle_breaks = 0 if blamed else idle_breaks + 1
-        if idle_breaks >= 2:
-            raise WorkerStartupError(
-                "the worker processes die before running any scenario (check that a script "
-                "using the batch API has an `if __name__ == '__main__':` guard)"
-            )
-        if blamed:
-            _run_isolated(blamed, options, on_row=on_row, work=work, context=context, started=started)
+    """Run ``work(item, options)`` for every item on ``workers`` processes, one item per worker at a time.
 
-
-def _run_pool(pending: deque, options, *, workers, on_row, work, context, started) -> list[WorkItem] | None:
-    """Run items from ``pending`` until it is empty (return None) or the pool breaks (return the in-flight)."""
-    window = 2 * workers  # in flight: enough to keep every worker busy
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker, initargs=(started,))
-    in_flight: dict[Future, WorkItem] = {}
+    Raises
+    ------
+    WorkerStartupError
+        When workers cannot start or cannot load ``work`` (see the module docstring).
+    """
+    pool = _LocalPool(min(workers, len(items)))
     try:
-        while pending or in_flight:
-            while pending and len(in_flight) < window:
+        pool.run(deque(items), options, on_row=on_row, work=work)
+    finally:
+        pool.close()
+
+
+class _LocalPool:
+    """Workers that start, become idle, take one item, answer or die, and are replaced when they die."""
+
+    def __init__(self, size: int) -> None:
+        self.starting: dict[Worker, float] = {}  # worker -> time.monotonic() by which it must be ready
+        self.idle: list[Worker] = []
+        self.busy: dict[Worker, WorkItem] = {}
+        self.start_failures = 0  # in a row
+        for _ in range(size):
+            self._add()
+
+    def _add(self) -> None:
+        self.starting[Worker(SPEC)] = time.monotonic() + SPEC.start_timeout_s
+
+    def run(self, pending: deque, options: Any, *, on_row: OnRow, work: Work) -> None:
+        crashes: dict[int, int] = {}  # item.index -> times its worker died
+        while pending or self.busy:
+            while self.idle and pending:
                 item = pending.popleft()
                 try:
-                    in_flight[pool.submit(_call, work, item, options)] = item
-                except BrokenProcessPool:
-                    pending.appendleft(item)
-                    break
-            if not in_flight:
-                return []  # the pool broke before taking any item
-            done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-            if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
-                wait(in_flight)  # a broken pool fails every outstanding future at once
-                done = set(in_flight)
-            suspects = []
-            for future in sorted(done, key=lambda f: in_flight[f].index):
-                item = in_flight.pop(future)
-                error = future.exception()
-                if isinstance(error, BrokenProcessPool):
-                    suspects.append(item)
-                elif error is not None:  # e.g. an item or row that cannot be pickled
+                    message = task_message(work, (item, options))
+                except Exception as error:  # noqa: BLE001 - e.g. an item that cannot be pickled; the batch goes on
                     on_row(_exception_row(item, error))
-                else:
-                    on_row(future.result())
-            if suspects:
-                return suspects
-        return None
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _run_isolated(suspects: list[WorkItem], options, *, on_row, work, context, started) -> None:
-    """Run each suspect alone, so that a crash is attributable; a second crash makes its error row."""
-    pool = None
-    try:
-        for item in suspects:
-            if pool is None:
-                pool = ProcessPoolExecutor(
-                    max_workers=1, mp_context=context, initializer=_init_worker, initargs=(started,)
-                )
-            future = pool.submit(_call, work, item, options)
-            error = future.exception()
-            if isinstance(error, BrokenProcessPool):
-                on_row(crash_row(item, "crashed twice: once in the pool, once running alone"))
-                pool.shutdown(wait=True)
-                pool = None
-            elif error is not None:
-                on_row(_exception_row(item, error))
-            else:
-                row = future.result()
-                row["attempts"] = 2
+                    continue
+                worker = self.idle.pop()
+                try:
+                    worker.send(message)
+                except WorkerCrashed:  # died while idle: nobody's fault, the item waits for another worker
+                    pending.appendleft(item)
+                    self._replace(worker)
+                    continue
+                self.busy[worker] = item
+            if not self.busy and not self.starting:
+                break  # nothing in flight and nothing pending (or an item could not be sent)
+            timeout = max(0.0, min(self.starting.values()) - time.monotonic()) if self.starting else None
+            for worker in wait_any([*self.starting, *self.busy], timeout):
+                if worker in self.starting:
+                    self._accept(worker)
+                    continue
+                item = self.busy.pop(worker)
+                try:
+                    row = worker.receive()
+                except WorkerCrashed as crash:
+                    self._replace(worker)
+                    crashes[item.index] = crashes.get(item.index, 0) + 1
+                    if crashes[item.index] >= MAX_ATTEMPTS:
+                        on_row(crash_row(item, f"it died on each of {MAX_ATTEMPTS} runs; last: {crash}"))
+                    else:
+                        pending.appendleft(item)  # once more, on the next free worker
+                    continue
+                except TaskLoadError as error:
+                    raise WorkerStartupError(
+                        f"the worker processes cannot load the work: {error} (check that a script using the batch "
+                        "API has an `if __name__ == '__main__':` guard)"
+                    ) from None
+                except Exception as error:  # noqa: BLE001 - e.g. a row that cannot be pickled
+                    row = _exception_row(item, error)
+                if item.index in crashes:
+                    row["attempts"] = crashes[item.index] + 1
+                self.idle.append(worker)
                 on_row(row)
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True)
+            now = time.monotonic()
+            for worker in [w for w, deadline in self.starting.items() if deadline <= now]:
+                worker.kill()
+                self._start_failed(worker, f"it did not start within {SPEC.start_timeout_s:.0f} s")
+
+    def _accept(self, worker: Worker) -> None:
+        del self.starting[worker]
+        try:
+            worker.accept_ready()
+        except WorkerStartError as error:
+            self._start_failed(worker, str(error))
+            return
+        self.start_failures = 0
+        self.idle.append(worker)
+
+    def _start_failed(self, worker: Worker, why: str) -> None:
+        self.starting.pop(worker, None)
+        worker.kill(reap_s=5.0)
+        self.start_failures += 1
+        if self.start_failures >= 2:
+            raise WorkerStartupError(f"the worker processes cannot start: {why}")
+        self._add()
+
+    def _replace(self, worker: Worker) -> None:
+        worker.kill(reap_s=5.0)
+        self._add()
+
+    def close(self) -> None:
+        workers = [*self.starting, *self.idle, *self.busy]
+        for worker in workers:  # ask all, then wait: they stop in parallel
+            worker.stop()
+        for worker in workers:
+            worker.close(grace_s=5.0 if worker not in self.busy else 0.0)
 
 
 def run_dask(

@@ -89,8 +89,8 @@ class BatchConfig:
     cluster (backend "dask" only; None = a LocalCluster for the run);  budget_ms : [ms] planner budget per
     scenario;  planner : "tree" | "ompl";  seed : planner seed;  resume : finish the results already in
     ``out_dir``;  out_dir : where results go (None = nowhere, rows are only returned);  plan_options : further
-    keyword options of :func:`planner.plan` (e.g. ``{"max_expansions": 200}``);  start_method : multiprocessing
-    start method of the local pool ("forkserver" | "spawn"; None = forkserver where available).
+    keyword options of :func:`planner.plan` (e.g. ``{"max_expansions": 200}``).  The local pool's workers are
+    started as :mod:`planner.processes` starts every worker.
     """
 
     backend: str = "local"
@@ -102,7 +102,6 @@ class BatchConfig:
     resume: bool = False
     out_dir: Path | str | None = None
     plan_options: Mapping[str, Any] = field(default_factory=dict)
-    start_method: str | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -127,8 +126,6 @@ class BatchConfig:
         for name in _RESERVED_OPTIONS:
             if name in self.plan_options:
                 raise BatchConfigError(f"plan_options[{name!r}]: set {name} on BatchConfig itself")
-        if self.start_method not in (None, "forkserver", "spawn"):
-            raise BatchConfigError(f"start_method must be 'forkserver', 'spawn' or None, got {self.start_method!r}")
         self.plan()  # bad planner options fail here, in the parent, with the planner's message
 
     def plan(self) -> PlanOptions:
@@ -373,9 +370,7 @@ def evaluate(
         with reporter:
             if remaining:
                 if config.backend == "local":
-                    run_local(
-                        remaining, options, workers=workers, on_row=on_row, work=work, start_method=config.start_method
-                    )
+                    run_local(remaining, options, workers=workers, on_row=on_row, work=work)
                 else:
                     threads = run_dask(
                         remaining, options, workers=workers, scheduler=config.scheduler, on_row=on_row, work=work

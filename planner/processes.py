@@ -60,7 +60,7 @@ from typing import Any
 
 from primitives import FailsafeError
 
-START_TIMEOUT_S = 120.0  # [s] for a worker to import and warm up (a cold numba cache compiles the kernels first)
+START_TIMEOUT_S = 600.0  # [s] for a worker to import and warm up (a cold numba cache compiles the kernels: minutes)
 STOP_GRACE_S = 5.0  # [s] a worker asked to stop gets this long before it is killed
 REAP_TIMEOUT_S = 5.0  # [s] to collect the exit status of a worker that was killed or whose pipe closed
 _ROOT = str(Path(__file__).resolve().parent.parent)  # the checkout this module is in: the workers run its code

@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -66,12 +68,13 @@ def test_local_pool_survives_worker_crashes(crash_folder, tmp_path):
     )
     _check(results, out)
     rows = {Path(row.id).stem: row for row in results.rows}
-    assert rows["crash-once"].attempts == 2  # re-run alone after the crash, then fine
-    # An item still running on the other worker when one dies is re-run too (it cannot be cleared): at most one
-    # per break of the pool (crash-exit, crash-segv, crash-once: three), whichever the race makes it.
-    rerun = [name for name, row in rows.items() if name.endswith("-ok") and row.attempts == 2]
-    assert len(rerun) <= 3, rerun
-    assert all(row.attempts in (1, 2) for row in rows.values())
+    assert rows["crash-once"].attempts == 2  # re-run after the crash, then fine
+    # One scenario per worker at a time: a death is its scenario's alone, the others run once.
+    assert {name: row.attempts for name, row in rows.items() if name.endswith("-ok")} == {
+        name: 1 for name in rows if name.endswith("-ok")
+    }
+    assert "exit code 3" in rows["crash-exit"].error["message"]
+    assert "SIGSEGV" in rows["crash-segv"].error["message"]
 
 
 def test_dask_survives_worker_crashes(crash_folder, tmp_path):
@@ -84,3 +87,52 @@ def test_dask_survives_worker_crashes(crash_folder, tmp_path):
         work=crashing_work,
     )
     _check(results, out)
+
+
+SCRIPT = """
+from pathlib import Path
+
+from evaluation.batch import BatchConfig, evaluate
+from evaluation.work import run_item
+
+
+def traced_work(item, options):
+    row = run_item(item, options)
+    row["reason"] = "planned by the script's own work function"
+    return row
+
+{body}
+"""
+
+
+def _run_script(tmp_path: Path, body: str, folder: Path):
+    home = tmp_path / "script"  # not beside the "scenarios" folder, which would shadow the package
+    home.mkdir()
+    script = home / "script.py"
+    script.write_text(SCRIPT.replace("{body}", body.replace("FOLDER", repr(str(folder)))))
+    return subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=home, check=False
+    )
+
+
+def test_a_work_function_of_a_guarded_script_runs_in_the_workers(crash_folder, tmp_path):
+    body = """
+if __name__ == "__main__":
+    paths = sorted(Path(FOLDER).glob("*-ok.json"))[:2]
+    results = evaluate(paths, BatchConfig(workers=2, budget_ms=50.0, plan_options={"max_expansions": 50}),
+                       work=traced_work)
+    print(sorted(row.reason for row in results.rows))
+"""
+    done = _run_script(tmp_path, body, crash_folder)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(["planned by the script's own work function"] * 2)
+
+
+def test_a_script_without_main_guard_gets_a_startup_error(crash_folder, tmp_path):
+    body = """
+paths = sorted(Path(FOLDER).glob("*-ok.json"))[:2]
+evaluate(paths, BatchConfig(workers=1, budget_ms=50.0), work=traced_work)
+"""
+    done = _run_script(tmp_path, body, crash_folder)
+    assert done.returncode == 1
+    assert "WorkerStartupError" in done.stderr and "`if __name__ == '__main__':` guard" in done.stderr
