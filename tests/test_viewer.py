@@ -290,8 +290,14 @@ def test_pasted_json_and_commonroad_upload_are_planned(watched):
 
 
 def test_downloads(watched):
-    watched.open("?scenario=stopped-car-too-close&run=1&t=end")
+    name = "stopped-car-too-close"
+    watched.open(f"?scenario={name}&run=1&t=end")
     status = watched.wait_status()
+    # the contact point: where the ego's front meets the stopped car's rear, on the centreline (straight braking)
+    car = LIBRARY[name]["obstacles"][0]
+    point = watched.items("contact-point")[0]["at"]
+    assert point[0] == pytest.approx(car["states"][0]["x"] - car["shape"]["length"] / 2, abs=0.05)
+    assert point[1] == pytest.approx(car["states"][0]["y"], abs=1e-6)
     with watched.page.expect_download() as download:
         watched.page.click("#download-json")
     result = json.loads(Path(download.value.path()).read_text())

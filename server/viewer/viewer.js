@@ -324,6 +324,7 @@ function facts(element, entries) {
     dt.textContent = name;
     const dd = document.createElement("dd");
     dd.textContent = value;
+    if (String(value).length > 28) dd.className = "long"; // a sentence (a reason): the whole width, below its name
     element.append(dt, dd);
   }
 }
@@ -361,8 +362,9 @@ function showResult(result) {
     for (const [name, value] of Object.entries(validation)) {
       if (name === "model" || value === "") continue;
       const [digits, unit] = units[name] || [3, ""];
-      const text = typeof value === "number" && !Number.isInteger(value) ? `${fmt(value, digits)} ${unit}` : fmt(value);
-      rows.push([name.replaceAll("_", " "), text.trim()]);
+      const text =
+        typeof value !== "number" ? fmt(value) : unit ? `${fmt(value, digits)} ${unit}` : Number.isInteger(value) ? String(value) : fmt(value);
+      rows.push([name.replaceAll("_", " "), text]);
     }
   }
   facts($("validation"), rows);
@@ -495,25 +497,25 @@ function roadRings(scenario) {
   return polygons.map((polygon) => (Array.isArray(polygon[0][0]) ? polygon : [polygon]));
 }
 
-// Closest points of two polygons (vertex-to-edge in both directions): the contact point of an impact is where
-// the ego footprint and the obstacle meet at the contact time; a vertex inside the other polygon wins.
-function contactPoint(a, b) {
-  const inside = (p, poly) => {
-    let hit = false;
-    for (let i = 0, j = poly.length - 1; i < poly.length; j = i++) {
-      const [xi, yi] = poly[i];
-      const [xj, yj] = poly[j];
-      if (yi > p[1] !== yj > p[1] && p[0] < ((xj - xi) * (p[1] - yi)) / (yj - yi) + xi) hit = !hit;
-    }
-    return hit;
-  };
-  const inner = [...a.filter((p) => inside(p, b)), ...b.filter((p) => inside(p, a))];
-  if (inner.length) {
-    const sum = inner.reduce((s, p) => [s[0] + p[0], s[1] + p[1]], [0, 0]);
-    return [sum[0] / inner.length, sum[1] / inner.length];
+// The contact point of an impact: the centre of the overlap of the ego footprint (convex, counter-clockwise) and
+// the obstacle at the contact time; when they only touch or are a sample apart, the middle of their closest points.
+function contactPoint(ego, obstacle) {
+  const overlap = clipConvex(obstacle, ego);
+  if (overlap.length >= 3) {
+    let area = 0;
+    let cx = 0;
+    let cy = 0;
+    overlap.forEach(([x0, y0], i) => {
+      const [x1, y1] = overlap[(i + 1) % overlap.length];
+      const cross = x0 * y1 - x1 * y0;
+      area += cross;
+      cx += (x0 + x1) * cross;
+      cy += (y0 + y1) * cross;
+    });
+    if (Math.abs(area) > 1e-9) return [cx / (3 * area), cy / (3 * area)];
   }
-  let best = null;
-  let bestDistance = Infinity;
+  // the closest pairs (within a centimetre of the closest: parallel edges have many), averaged
+  const pairs = [];
   const consider = (p, poly) => {
     for (let i = 0; i < poly.length; i++) {
       const q = poly[i];
@@ -522,16 +524,37 @@ function contactPoint(a, b) {
       const dy = r[1] - q[1];
       const w = Math.max(0, Math.min(1, ((p[0] - q[0]) * dx + (p[1] - q[1]) * dy) / (dx * dx + dy * dy || 1)));
       const c = [q[0] + w * dx, q[1] + w * dy];
-      const d = Math.hypot(p[0] - c[0], p[1] - c[1]);
-      if (d < bestDistance) {
-        bestDistance = d;
-        best = [(p[0] + c[0]) / 2, (p[1] + c[1]) / 2];
-      }
+      pairs.push([Math.hypot(p[0] - c[0], p[1] - c[1]), (p[0] + c[0]) / 2, (p[1] + c[1]) / 2]);
     }
   };
-  for (const p of a) consider(p, b);
-  for (const p of b) consider(p, a);
-  return best;
+  for (const p of ego) consider(p, obstacle);
+  for (const p of obstacle) consider(p, ego);
+  const closest = Math.min(...pairs.map((pair) => pair[0]));
+  const near = pairs.filter((pair) => pair[0] <= closest + 0.01);
+  return [near.reduce((sum, pair) => sum + pair[1], 0) / near.length, near.reduce((sum, pair) => sum + pair[2], 0) / near.length];
+}
+
+// Sutherland-Hodgman: ``subject`` (any simple polygon) clipped by the convex counter-clockwise polygon ``clip``.
+function clipConvex(subject, clip) {
+  let out = subject;
+  for (let i = 0; i < clip.length && out.length; i++) {
+    const a = clip[i];
+    const b = clip[(i + 1) % clip.length];
+    const side = (p) => (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+    const input = out;
+    out = [];
+    input.forEach((p, j) => {
+      const q = input[(j + 1) % input.length];
+      const sp = side(p);
+      const sq = side(q);
+      if (sp >= 0) out.push(p);
+      if ((sp >= 0) !== (sq >= 0)) {
+        const w = sp / (sp - sq);
+        out.push([p[0] + w * (q[0] - p[0]), p[1] + w * (q[1] - p[1])]);
+      }
+    });
+  }
+  return out;
 }
 
 function geoRings(geometry) {
@@ -610,13 +633,24 @@ export function displayList() {
   items.push({ kind: "dot", layer: "ego", at: [egoPose.x, egoPose.y], radius: 2.5, fill: COLORS.egoEdge });
   if (result && result.contact && trajectory) {
     const contact = result.contact;
-    const egoAtContact = place(footprint, trajectoryPose(trajectory, contact.time));
-    items.push({ kind: "polygon", layer: "contact", rings: [egoAtContact], fill: null, stroke: COLORS.contact, width: 2 });
     const obstacle = (scenario.obstacles || []).find((o) => o.id === contact.obstacle_id);
-    const pose = obstacle ? obstaclePose(obstacle, contact.time) : null;
+    // contact.time starts the sample interval in which the checker found the contact: the footprints meet
+    // within it, at the first of its sub-steps where they overlap
+    const step = trajectory.t.length > 1 ? trajectory.t[1] - trajectory.t[0] : 0.05;
+    let touch = contact.time;
+    let outline = null;
+    for (let k = 0; obstacle && k <= 40; k++) {
+      const tau = contact.time + (k * step) / 20;
+      const pose = obstaclePose(obstacle, tau);
+      if (!pose) continue;
+      outline = shapeOutline(obstacle.shape, pose);
+      touch = tau;
+      if (clipConvex(outline, place(footprint, trajectoryPose(trajectory, tau))).length >= 3) break;
+    }
+    const egoAtContact = place(footprint, trajectoryPose(trajectory, touch));
+    items.push({ kind: "polygon", layer: "contact", rings: [egoAtContact], fill: null, stroke: COLORS.contact, width: 2 });
     let point = null;
-    if (pose) {
-      const outline = shapeOutline(obstacle.shape, pose);
+    if (outline) {
       items.push({ kind: "polygon", layer: "contact", rings: [outline], fill: null, stroke: COLORS.contact, width: 2, dash: [4, 2] });
       point = contactPoint(egoAtContact, outline);
     }
