@@ -15,8 +15,8 @@ worker that dies is an error row too (see :mod:`evaluation.backends`).  With an 
 row is appended to ``DIR/results.jsonl`` as it completes (flushed and fsynced), and ``resume=True`` finishes
 a previous run in the same directory without redoing or duplicating a row (error rows count as done; rows of
 scenarios that are not among the inputs stay in the file but are not reported).  At the end ``DIR/summary.md`` and
-``DIR/results.csv`` are written (:mod:`evaluation.report`); pictures are the CLI's job
-(``failsafe batch``, :mod:`failsafe_cli.commands_batch`).
+``DIR/results.csv`` are written (:mod:`evaluation.report`); the pictures are :func:`pictures.write_batch_plots`
+(``failsafe batch`` draws them).
 
 Row fields (``results.jsonl``, :class:`BatchRow`): ``id``, ``index``, ``name``, ``source`` (file path or
 null), ``class``, ``status`` (``collision_free`` | ``impact_minimized`` | ``no_solution`` | ``error``),

@@ -4,8 +4,8 @@ Rates are over all rows of the batch (error rows included) except the validation
 that carry a validation, and over the collision_free rows that carry one (an impact_minimized plan hits
 something, so its validation cannot pass; the second rate says whether the clear plans hold up).  The
 planning-time distribution is over rows that were planned (not errors), in wall-clock milliseconds of the
-``plan`` call in the worker.  Pictures are drawn elsewhere (the CLI's
-``failsafe_cli.commands_batch``): the planner package does not plot.
+``plan`` call in the worker.  The pictures are :func:`pictures.write_batch_plots` (``failsafe batch`` calls it
+and then this module again, to link them from ``summary.md``).
 """
 
 from __future__ import annotations

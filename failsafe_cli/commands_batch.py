@@ -6,7 +6,7 @@ per scenario), ``results.csv``, ``summary.md`` and ``plots/``:
 
 - ``plots/planning_time_hist.png``: the planning-time distribution by outcome, median and p95 marked;
 - ``plots/success_by_class.png``: outcome shares per scenario class (see ``summary.md`` for what a class is);
-- ``plots/failures/NNN-<name>.png``: :func:`failsafe_cli.plotting.plot_plan` of failed scenarios
+- ``plots/failures/NNN-<name>.png``: :func:`pictures.plot_plan` of failed scenarios
   (impact_minimized, no_solution, or a plan that failed the ST validation), at most ``--max-failure-plots``.
 
 Exit status: 0 when every scenario has a row (error rows included), 2 for bad options, 130 when interrupted
@@ -16,11 +16,9 @@ Exit status: 0 when every scenario has a row (error rows included), 2 for bad op
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from evaluation.batch import (
@@ -34,16 +32,10 @@ from evaluation.batch import (
     evaluate,
 )
 from evaluation.report import write_report
+from pictures import require_matplotlib, write_batch_plots
 from planner import PlanOptionsError
 
 from .app import app, fail
-
-STATUS_COLORS = {
-    "collision_free": "tab:green",
-    "impact_minimized": "tab:orange",
-    "no_solution": "tab:purple",
-    "error": "tab:red",
-}
 
 
 def _parse_options(values: list[str]) -> dict:
@@ -96,6 +88,8 @@ def batch_command(
         fail(f"--planner must be 'tree' or 'ompl', got {planner!r}")
     if max_failure_plots < 0:
         fail(f"--max-failure-plots must be >= 0, got {max_failure_plots}")
+    if plots:  # before the run, not after it
+        require_matplotlib("failsafe batch's plots (--no-plots goes without them)")
     plan_options = _parse_options(option or [])
     if max_expansions is not None:
         plan_options["max_expansions"] = max_expansions
@@ -125,7 +119,7 @@ def batch_command(
         raise typer.Exit(code=130) from None
     written: list[str] = []
     if plots:
-        written = write_plots(results, out, max_failure_plots=max_failure_plots)
+        written = write_batch_plots(results, out, max_failure_plots=max_failure_plots)
         write_report(
             results.summary, [r.to_dict() for r in results.rows], out, settings=results.settings, plots=written
         )
@@ -175,118 +169,3 @@ def print_summary(results: BatchResults) -> None:
                 str(c.errors),
             )
         console.print(by_class)
-
-
-# ------------------------------------------------------------------------------------------------ plots
-
-
-def write_plots(results: BatchResults, out_dir: Path, *, max_failure_plots: int = 20) -> list[str]:
-    """Draw the batch pictures into ``out_dir/plots``; return their paths relative to ``out_dir``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    plots_dir = Path(out_dir) / "plots"
-    plots_dir.mkdir(parents=True, exist_ok=True)
-    written = [
-        _time_histogram(results, plots_dir / "planning_time_hist.png", plt),
-        _class_bars(results, plots_dir / "success_by_class.png", plt),
-    ]
-    written += _failure_plots(results, plots_dir / "failures", max_failure_plots)
-    return [str(Path(p).relative_to(out_dir)) for p in written if p is not None]
-
-
-def _time_histogram(results: BatchResults, path: Path, plt) -> Path:
-    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
-    planned = [r for r in results.rows if not r.is_error and r.plan_ms is not None]
-    times = np.array([r.plan_ms for r in planned], float)
-    if times.size:
-        bins = np.linspace(0.0, max(float(times.max()) * 1.02, 1.0), 40)
-        groups = [
-            (s, np.array([r.plan_ms for r in planned if r.status == s], float))
-            for s in ("collision_free", "impact_minimized", "no_solution")
-        ]
-        groups = [(s, t) for s, t in groups if t.size]
-        ax.hist(
-            [t for _, t in groups],
-            bins=bins,
-            stacked=True,
-            label=[s for s, _ in groups],
-            color=[STATUS_COLORS[s] for s, _ in groups],
-        )
-        summary = results.summary
-        for value, label, style in ((summary.plan_ms_median, "median", "--"), (summary.plan_ms_p95, "p95", ":")):
-            ax.axvline(value, color="k", ls=style, lw=1, label=f"{label} {value:.1f} ms")
-        budget = results.settings.get("budget_ms")
-        if budget:
-            ax.axvline(budget, color="tab:red", lw=1, alpha=0.6, label=f"budget {budget:g} ms")
-        ax.legend(fontsize=8)
-    else:
-        ax.text(0.5, 0.5, "no planned scenarios", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlabel("planning time per scenario [ms] (wall clock of plan() in the worker)")
-    ax.set_ylabel("scenarios")
-    ax.set_title(f"planning time, {times.size} planned scenario(s)", fontsize=10)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
-def _class_bars(results: BatchResults, path: Path, plt) -> Path:
-    classes = results.summary.by_class
-    names = list(classes)
-    fig, ax = plt.subplots(figsize=(8, 1.6 + 0.45 * max(1, len(names))), dpi=110)
-    left = np.zeros(len(names))
-    for status, attribute in (
-        ("collision_free", "collision_free"),
-        ("impact_minimized", "impact_minimized"),
-        ("no_solution", "no_solution"),
-        ("error", "errors"),
-    ):
-        share = np.array([getattr(classes[n], attribute) / classes[n].count for n in names], float)
-        ax.barh(names, share, left=left, color=STATUS_COLORS[status], label=status)
-        left += share
-    for i, name in enumerate(names):
-        c = classes[name]
-        ax.text(1.01, i, f"{100 * c.success_rate:.0f} % of {c.count}", va="center", fontsize=8)
-    ax.set_xlim(0, 1.18)
-    ax.set_xlabel("share of scenarios (success rate = collision_free share)")
-    ax.invert_yaxis()
-    ax.legend(
-        fontsize=7,
-        loc="lower center",
-        bbox_to_anchor=(0.5, 1.0),
-        ncols=4,
-        frameon=False,
-        title="outcome by scenario class",
-        title_fontsize=9,
-    )
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
-def _failure_plots(results: BatchResults, folder: Path, limit: int) -> list[Path]:
-    from scenarios import ScenarioError, load_scenario
-
-    from .plotting import plot_plan
-
-    written = []
-    for row in results.failures[:limit]:
-        scenario = results.scenarios.get(row.id)
-        if scenario is None and row.source:
-            try:
-                scenario = load_scenario(row.source)
-            except (ScenarioError, OSError):
-                continue
-        if scenario is None:
-            continue
-        folder.mkdir(parents=True, exist_ok=True)
-        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", row.name or Path(row.id).stem)[:80]
-        path = folder / f"{row.index:04d}-{name}.png"
-        plot_plan(scenario, row.plan_result(), path)
-        written.append(path)
-    return written

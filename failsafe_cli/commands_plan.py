@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from pictures import plot_plan, require_matplotlib
 from planner import PlanOptionsError, plan
 from primitives import PrimitiveError
 from scenarios import ScenarioError, library_paths, load_scenario
@@ -33,6 +34,8 @@ def run_plan(
     scenario_path: Path, *, planner: str, budget_ms: float, out: str, plot: Path | None, options: dict | None = None
 ) -> None:
     """Load, plan, write the JSON to ``out`` ("-" = stdout) and optionally a picture; one-line errors."""
+    if plot is not None:
+        require_matplotlib("--plot")  # before planning: a missing extra is said at once
     try:
         scenario = load_scenario(scenario_path)
     except (ScenarioError, OSError) as error:
@@ -41,7 +44,7 @@ def run_plan(
         result = plan(scenario, **{"planner": planner, "budget_ms": budget_ms, **(options or {})})
     except (PlanOptionsError, PrimitiveError, TypeError) as error:
         fail(str(error))
-    text = json.dumps(result.to_dict(), indent=2)
+    text = json.dumps(result.to_dict(), indent=2, allow_nan=False)
     if out == "-":
         sys.stdout.write(text + "\n")
     else:
@@ -53,8 +56,6 @@ def run_plan(
         summary += f": {result.reason}"
     typer.echo(summary, err=True)
     if plot is not None:
-        from .plotting import plot_plan
-
         plot_plan(scenario, result, plot)
         typer.echo(f"wrote {plot}", err=True)
 

@@ -6,16 +6,15 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import typer
 
+from pictures import plot_primitive_fan, require_matplotlib
 from primitives import (
     PRESET_NAMES,
     InadmissibleStartError,
     PrimitiveError,
     State,
     VehicleParams,
-    braking_area,
     extended_primitive,
 )
 
@@ -34,40 +33,6 @@ def _fan(start: State, params: VehicleParams, b_values: list[float], chords: int
     return fan, skipped
 
 
-def _plot(path: Path, start: State, params: VehicleParams, fan) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    area = braking_area(params, State(start.x, start.y, start.psi, start.v, 0.0), b_max=-0.3, n_b=40)
-    fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
-    colors = plt.get_cmap("viridis")
-    for p in fan:
-        path_states = p.states(np.linspace(0.0, p.t_stop, 200))
-        color = colors((p.b + 1.0) / 0.9)
-        ax.plot(path_states[:, 0], path_states[:, 1], color=color, lw=1.2)
-        ax.plot(*path_states[-1, :2], "o", color=color, ms=3)
-    for geom in getattr(area.union, "geoms", [area.union]):
-        ax.fill(*geom.exterior.xy, color="tab:orange", alpha=0.15, lw=0, label="braking area (Basic Model)")
-    ax.plot(start.x, start.y, "k^", ms=8, label="start")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(
-        f"Extended-Model primitives, v0 = {start.v:g} m/s, yaw rate {start.yaw_rate:g} rad/s "
-        "(colour: b from -1 dark to -0.2 light)",
-        fontsize=9,
-    )
-    handles, labels = ax.get_legend_handles_labels()
-    unique = dict(zip(labels, handles, strict=False))
-    ax.legend(unique.values(), unique.keys(), loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
 def _run(
     vehicle: str,
     v0: float,
@@ -82,6 +47,8 @@ def _run(
         fail(f"--vehicle must be one of {', '.join(PRESET_NAMES)}, got {vehicle!r}")
     if not v0 > 0.0:
         fail(f"--v0 must be > 0 m/s, got {v0!r}")
+    if plot is not None:
+        require_matplotlib("--plot")
     try:
         params = VehicleParams.preset(vehicle)
         start = State(0.0, 0.0, 0.0, v0, yaw_rate)
@@ -125,7 +92,7 @@ def _run(
     for line in skipped:
         typer.echo(f"skipped (inadmissible start): {line}", err=True)
     if plot is not None:
-        _plot(plot, start, params, fan)
+        plot_primitive_fan(plot, start, params, fan)
         typer.echo(f"wrote {plot}", err=True)
 
 

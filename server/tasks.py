@@ -9,20 +9,20 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import orjson
 import shapely
 
+from pictures import plan_picture
 from planner import PlanOptionsError, ValidationReport, plan
 from primitives import (
     PRESET_NAMES,
     FailsafeError,
+    MissingExtraError,
     PrimitiveError,
     State,
     VehicleParams,
@@ -194,12 +194,10 @@ def plan_task(
         inadmissible = FailsafeError(f"{path}: {reason}", field=path, limit="admissible for some action", value=value)
         return TaskResult(failure=domain_error(inadmissible, kind="inadmissible_start"), timing_ms=timing)
     if picture is not None:
-        from failsafe_cli.plotting import plot_plan
-
-        with tempfile.TemporaryDirectory(prefix="failsafe-plot-") as folder:
-            path = Path(folder) / f"plan.{picture}"
-            plot_plan(scenario, result, path)
-            data = path.read_bytes()
+        try:
+            data = plan_picture(scenario, result, picture)
+        except MissingExtraError as error:  # the server can answer in JSON, not in the picture asked for
+            return TaskResult(failure=domain_error(error, kind="missing_extra", status_code=406), timing_ms=timing)
         timing["picture"] = (time.monotonic() - started) * 1000.0 - planning_ms
         return TaskResult(value=data, timing_ms=timing)
     return TaskResult(value=json_bytes(response) if encode else response, timing_ms=timing)

@@ -1,32 +1,59 @@
-"""Pictures of a scenario and a plan: road, obstacles over time, the chosen trajectory, the tree, the braking area.
-
-Plotting stays out of the model and planner modules; matplotlib (the ``plot`` extra) is imported lazily.
-"""
+"""The plan picture: road, obstacles over time, the chosen trajectory, the explored tree, the braking area."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-import shapely
+import shapely.affinity
 
+from planner import PlanResult
 from primitives import State, braking_area
+
+from .figure import colormap, new_figure, save
+
+FEATURE = "the plan picture"
+PLAN_COLORS = {"collision_free": "tab:blue", "impact_minimized": "tab:red"}  # others: black
+
+
+def plot_plan(scenario, result: PlanResult, path: Path | str, *, snapshots: int = 4) -> None:
+    """Write the picture of ``scenario`` and the plan ``result`` to ``path`` (PNG or SVG, by the suffix).
+
+    Parameters
+    ----------
+    scenario : scenarios.Scenario
+        The planned scenario.
+    result : planner.PlanResult
+        Its plan (``PlanResult.from_dict`` of a plan-result JSON will do; the tree is drawn when it has one).
+    path : path
+        The file to write.
+    snapshots : int
+        Obstacle poses drawn at this many times from 0 to the stop.
+
+    Raises
+    ------
+    primitives.MissingExtraError
+        Without matplotlib (the ``plot`` extra).
+    """
+    save(_draw(scenario, result, snapshots), path)
+
+
+def plan_picture(scenario, result: PlanResult, format: str = "png", *, snapshots: int = 4) -> bytes:
+    """The picture of :func:`plot_plan` as bytes of ``format`` ("png" or "svg")."""
+    return save(_draw(scenario, result, snapshots), None, format=format)
 
 
 def _rectangle(x: float, y: float, psi: float, length: float, width: float) -> np.ndarray:
+    """The closed outline (5, 2) [m] of a length x width rectangle centred on (x, y), heading psi [rad]."""
     corners = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5], [0.5, 0.5]]) * [length, width]
     rotation = np.array([[np.cos(psi), -np.sin(psi)], [np.sin(psi), np.cos(psi)]])
     return corners @ rotation.T + [x, y]
 
 
-def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None:
-    """Write a PNG (or SVG, by the suffix) of ``scenario`` and the plan ``result`` to ``path``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(10, 6), dpi=120)
+def _draw(scenario, result: PlanResult, snapshots: int) -> Any:
+    fig = new_figure(FEATURE, figsize=(10, 6), dpi=120)
+    ax = fig.subplots()
     if scenario.road is not None:
         for polygon in getattr(scenario.road.geometry, "geoms", [scenario.road.geometry]):
             ax.fill(*polygon.exterior.xy, color="0.92", zorder=0)
@@ -35,7 +62,7 @@ def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None
     trajectory = result.trajectory
     t_end = float(trajectory[-1, 0]) if trajectory.size else 3.0
     times = np.linspace(0.0, max(t_end, 1e-3), snapshots)
-    cmap = plt.get_cmap("autumn")
+    cmap = colormap("autumn", FEATURE)
     for obstacle in scenario.obstacles:
         poses, present = obstacle.poses_at(times)
         local = obstacle.shape.local_polygon()
@@ -62,7 +89,7 @@ def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None
             if polygon.geom_type == "Polygon":
                 ax.plot(*polygon.exterior.xy, color="tab:green", lw=0.8, ls="--", zorder=3)
     if trajectory.size:
-        color = {"collision_free": "tab:blue", "impact_minimized": "tab:red"}.get(result.status.value, "k")
+        color = PLAN_COLORS.get(result.status.value, "k")
         ax.plot(trajectory[:, 1], trajectory[:, 2], color=color, lw=2, zorder=4, label=f"plan: {result.status.value}")
         for t in times:
             row = trajectory[min(np.searchsorted(trajectory[:, 0], t), len(trajectory) - 1)]
@@ -97,6 +124,4 @@ def plot_plan(scenario, result, path: Path | str, *, snapshots: int = 4) -> None
     )
     ax.legend(loc="best", fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    return fig

@@ -1,0 +1,112 @@
+"""The pictures package: the plan picture as a file and as bytes, the primitive fan, the one-way imports, and a
+missing matplotlib (the ``plot`` extra) said in one line by the API and the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pictures import plan_picture, plot_plan, plot_primitive_fan
+from planner import PlanResult, plan
+from primitives import FailsafeError, State, VehicleParams, extended_primitive
+from scenarios import library_paths, load_library
+
+LIBRARY = load_library()
+ROOT = Path(__file__).resolve().parents[1]
+# a Python without matplotlib: an entry of None in sys.modules makes every import of it raise ImportError
+WITHOUT_MATPLOTLIB = "import sys; sys.modules['matplotlib'] = None; "
+
+
+@pytest.fixture(scope="module")
+def impact():
+    scenario = LIBRARY["stopped-car-too-close"]
+    return scenario, plan(scenario, budget_ms=1000, max_expansions=300)
+
+
+def test_the_plan_picture_as_png_svg_and_file(impact, tmp_path):
+    scenario, result = impact
+    png = plan_picture(scenario, result, "png")
+    svg = plan_picture(scenario, result, "svg")
+    assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
+    assert b"<svg" in svg[:1000] and b"first contact" in svg  # the impact is marked in the legend
+    path = tmp_path / "plan.png"
+    plot_plan(scenario, PlanResult.from_dict(result.to_dict()), path)  # a result read back from its JSON
+    assert path.read_bytes().startswith(b"\x89PNG") and path.stat().st_size > 10_000
+    with pytest.raises(FailsafeError) as caught:
+        plan_picture(scenario, result, "gif")
+    assert caught.value.field == "format" and caught.value.value == "gif"
+
+
+def test_the_primitive_fan_picture(tmp_path):
+    params = VehicleParams.preset("bmw_320i")
+    start = State(0.0, 0.0, 0.0, 16.0, 0.0)
+    fan = [extended_primitive(start, params, b, s) for b in (-1.0, -0.6) for s in (1, -1)]
+    path = tmp_path / "fan.svg"
+    plot_primitive_fan(path, start, params, fan)
+    assert "<svg" in path.read_text()[:1000]
+
+
+def test_imports_point_one_way():
+    """pictures uses planner, scenarios and primitives, never the CLI, the server or evaluation; the server does
+    not import the CLI."""
+    code = (
+        "import sys, pictures, server.app, server.tasks; "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'failsafe_cli', 'evaluation', 'matplotlib'}))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"  # matplotlib too: it is imported when a picture is drawn, not before
+
+
+def test_a_missing_plot_extra_raises_missing_extra_error():
+    code = WITHOUT_MATPLOTLIB + (
+        "from primitives import MissingExtraError; from pictures import plan_picture; "
+        "from planner import plan; from scenarios import load_library; "
+        "scenario = load_library()['stopped-car-ahead']; result = plan(scenario, budget_ms=100, validate=False)\n"
+        "try:\n    plan_picture(scenario, result)\n"
+        "except MissingExtraError as error:\n    print(error.extra, '|', error)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    extra, message = done.stdout.strip().split(" | ")
+    assert extra == "plot" and "pip install 'failsafe[plot]'" in message and "plan picture" in message
+
+
+@pytest.mark.parametrize(
+    "arguments",
+    [
+        ["plan", "{scenario}", "--plot", "{tmp}/plan.png", "--out", "{tmp}/plan.json"],
+        ["primitives", "--plot", "{tmp}/fan.png"],
+        ["batch", "{scenario}", "--out", "{tmp}/batch", "--workers", "1"],
+    ],
+    ids=["plan", "primitives", "batch"],
+)
+def test_the_cli_says_which_extra_is_missing_in_one_line_before_any_work(arguments, tmp_path):
+    scenario = next(p for p in library_paths() if p.stem == "stopped-car-ahead")
+    argv = [a.format(scenario=scenario, tmp=tmp_path) for a in arguments]
+    code = (
+        WITHOUT_MATPLOTLIB + f"sys.argv = ['failsafe', *{json.dumps(argv)}]; from failsafe_cli.main import app; app()"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and done.stderr.startswith("error: ") and "failsafe[plot]" in done.stderr
+    assert list(tmp_path.iterdir()) == []  # said before planning: nothing was written
+
+
+def test_the_server_answers_a_picture_without_the_plot_extra_with_406():
+    code = WITHOUT_MATPLOTLIB + (
+        "import json; from server import tasks; from server.settings import Settings; "
+        "document = json.load(open('scenarios/library/stopped-car-ahead.json')); "
+        "out = tasks.plan_task(document, {'budget_ms': 100.0, 'validate': False}, Settings(workers=1), picture='png'); "
+        "print(json.dumps(out.failure.to_dict()), out.failure.status_code)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    body, status = done.stdout.strip().rsplit(" ", 1)
+    body = json.loads(body)
+    assert status == "406" and "failsafe[plot]" in body["message"]
+    assert body["detail"][0]["type"] == "missing_extra" and body["detail"][0]["limit"] == "plot"
