@@ -108,7 +108,7 @@ def test_fail_safe_validation_report_values(client):
     response = client.post("/v1/fail-safe", json=document)
     assert response.status_code == 200, response.text
     validation = response.json()["validation"]
-    expected = plan(load_scenario(LIBRARY["stopped-car-ahead-swerve-left"]), budget_ms=60_000.0).validation
+    expected = plan(load_scenario(LIBRARY["stopped-car-ahead-swerve-left"]), budget_ms=60_000.0).validation.to_dict()
     assert "skipped" not in validation
     assert validation["model"] == "ST" and validation["passed"] is True and validation["reason"] == ""
     assert validation["collision_free"] is True and validation["on_road"] is True
