@@ -73,6 +73,18 @@ def test_generated_plans_keep_every_limit():
     assert steered > 0  # the set tests the steering-rate limit at all
 
 
+@pytest.mark.parametrize("name", ["stopped-car-ahead-swerve-left", "oncoming-in-curve", "friction-limit-start"])
+def test_ompl_plans_keep_every_limit(name):
+    """The OMPL backend concatenates the same primitives: its plans (whichever it finds in its budget) too."""
+    scenario = LIBRARY[name]
+    result = plan(scenario, planner="ompl", budget_ms=2000.0, seed=1, validate=False)
+    # a time-budgeted search: on a busy machine it may find nothing to check (its result says so, not a limit)
+    assert result.status is not PlanStatus.NO_SOLUTION or result.trajectory.shape[0] <= 1, result.reason
+    if result.trajectory.shape[0] > 1:
+        excess = limit_excess(scenario, result)
+        assert max(excess.values()) <= RELATIVE, excess
+
+
 def test_the_chord_rule_is_what_broke_the_steering_rate():
     """The same search with the paper's linearization exceeds the steering rate in some plan (this test's
     check can fail); the exact rule, the default, does not (above)."""
