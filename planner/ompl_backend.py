@@ -46,16 +46,17 @@ Termination
     longest expansion so far (``timeout``), after ``max_expansions`` expansions (``expansion_limit``), or when
     every node of the finite graph is in the tree (``exhausted``).
 Worker process
-    ``solve`` never releases the GIL, so planning runs in a persistent worker process: a fresh interpreter
-    (``python -m planner.ompl_backend``, talking pickles over two pipes; not a fork after FCL/OMPL were
-    initialised, and not multiprocessing's "spawn", which re-imports the caller's ``__main__``), started
+    ``solve`` never releases the GIL, so planning runs in a persistent worker process of
+    :mod:`planner.processes` (a fresh interpreter: not a fork after FCL/OMPL were initialised, and the caller's
+    ``__main__`` is not re-run, so scripts without an ``if __name__ == "__main__"`` guard work), started
     lazily, one per seed (at most ``MAX_WORKERS``), shut down at exit.  The parent passes the scenario, the
-    options and the deadline (``time.monotonic``, system-wide), waits for at most the remaining budget plus
-    ``HARD_TIMEOUT_MARGIN_S``, and kills a worker that does not answer; then it answers itself from the
-    start's completions (``termination = timeout``, ``stats["worker_failed"] = 1``).  Calls are serialized
-    per worker.  The first call (or the first with a new seed) also pays the worker start-up (interpreter and imports),
-    reported as ``timing_ms["worker_start"]`` and not charged to the budget: call :func:`start_worker` ahead.
-    ``timing_ms["overhead"]`` is the transfer cost of a call.
+    options and the deadline (``time.monotonic``, system-wide); the task's guard is the remaining budget plus
+    ``HARD_TIMEOUT_MARGIN_S``, and a worker that overruns it is killed; then the parent answers itself from
+    the start's completions (``termination = timeout``, ``stats["worker_failed"] = 1``), as it does when the
+    worker dies.  Calls are serialized per worker.  The first call (or the first with a new seed) also pays
+    the worker start-up (about a second), reported as ``timing_ms["worker_start"]`` and not charged to the
+    budget: call :func:`start_worker` ahead.  ``timing_ms["overhead"]`` is the transfer cost of a call (about
+    2 ms).
 Seed and reproducibility
     ``ou.RNG.setSeed(seed)`` works only before the first planner exists in a process, so it is set when the
     worker starts and applies per worker: the first call on a fresh worker with a given seed is reproducible
@@ -67,28 +68,21 @@ from __future__ import annotations
 
 import atexit
 import math
-import os
-import pickle
-import subprocess
-import sys
 import threading
 import time
-import traceback
 from dataclasses import dataclass, field, replace
-from multiprocessing.connection import Connection
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .options import PlanOptions
+from .processes import Worker, WorkerCrashed, WorkerSpec, WorkerStartError, WorkerTimeout
 from .result import Budget, PlanResult, PlanStatus, Termination, collection_paused
 from .tree import COST_TIE, TreePlanner, impact_key
 
 HARD_TIMEOUT_MARGIN_S = 0.25
 """Extra wait [s] beyond the remaining budget before the parent gives the worker up and kills it."""
 
-WORKER_START_TIMEOUT_S = 60.0  # [s]: importing numpy, fcl, shapely and ompl in a fresh interpreter
 ASSEMBLY_RESERVE_S = 0.003  # [s]: kept free at the end of the budget for building and sending the result
 MAX_WORKERS = 2  # persistent workers kept at once (one per recently used seed)
 
@@ -124,9 +118,10 @@ def solve_with_ompl(scenario, options: PlanOptions, budget: Budget) -> PlanResul
     budget.start()
     with worker.lock:
         deadline = time.monotonic() + budget.remaining_s()
+        guard_s = budget.remaining_s() + HARD_TIMEOUT_MARGIN_S
         try:
-            reply = worker.request((scenario, options, deadline), budget.remaining_s() + HARD_TIMEOUT_MARGIN_S)
-        except _WorkerTimeout:
+            result: PlanResult = worker.call(_solve_in_worker, scenario, options, deadline, guard_s=guard_s)
+        except WorkerTimeout:
             _discard(worker)
             return _fallback(
                 scenario,
@@ -136,16 +131,13 @@ def solve_with_ompl(scenario, options: PlanOptions, budget: Budget) -> PlanResul
                 f"the OMPL worker did not answer within {budget.milliseconds:.0f} ms + "
                 f"{HARD_TIMEOUT_MARGIN_S * 1000:.0f} ms and was stopped",
             )
-        except _WorkerDied as error:
+        except WorkerCrashed as error:
             _discard(worker)
             return _fallback(scenario, options, budget, start_ms, f"the OMPL worker died: {error}")
-        except BaseException:  # e.g. KeyboardInterrupt while waiting: its late reply must not answer the next call
-            _discard(worker)
-            raise
-    kind, payload = reply
-    if kind == "error":
-        raise payload
-    result: PlanResult = payload
+        except BaseException:
+            if worker.busy:  # e.g. KeyboardInterrupt while waiting: its late reply must not answer the next call
+                _discard(worker)
+            raise  # else the search's own error (the worker goes on)
     total = budget.elapsed_ms()
     timing = dict(result.timing_ms)  # the worker's: search, validation, total
     timing["overhead"] = max(0.0, total - timing.pop("total", 0.0))  # transfer and waiting, [ms]
@@ -168,99 +160,54 @@ def shutdown_workers() -> None:
         _WORKERS.clear()
     for worker in workers:
         worker.stop()
+    for worker in workers:
+        worker.close(grace_s=2.0)
 
 
-class _WorkerTimeout(Exception):
-    pass
-
-
-class _WorkerDied(Exception):
-    pass
-
-
-class _Worker:
-    """One worker process (``python -m planner.ompl_backend``) with a request and a reply pipe.
-
-    A fresh interpreter is started rather than ``multiprocessing``'s "spawn", which re-imports the caller's
-    ``__main__`` (and so breaks scripts without an ``if __name__ == "__main__"`` guard); no fork happens after
-    OMPL or FCL have been initialised in the parent."""
+class _OmplWorker(Worker):
+    """The worker of one seed: OMPL's generator seeded before any planner exists, warmed up; one call at a time."""
 
     def __init__(self, seed: int) -> None:
+        super().__init__(
+            WorkerSpec(
+                preload=("planner.ompl_backend",),
+                initializer=_init_worker,
+                initargs=(seed,),
+            )
+        )
         self.seed = seed
         self.lock = threading.Lock()
-        started = time.perf_counter()
-        request_read, request_write = os.pipe()
-        reply_read, reply_write = os.pipe()
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parent.parent)
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
-        try:
-            self.process = subprocess.Popen(
-                [sys.executable, "-m", "planner.ompl_backend", str(request_read), str(reply_write), str(seed)],
-                pass_fds=(request_read, reply_write),
-                stdin=subprocess.DEVNULL,
-                env=env,
-                stdout=2,
-            )  # OMPL's and nanobind's messages must not mix into the caller's stdout (``--out -``)
-        finally:
-            os.close(request_read)
-            os.close(reply_write)
-        self.requests = Connection(request_write, readable=False)
-        self.replies = Connection(reply_read, writable=False)
-        try:
-            ready = self.replies.recv() if self.replies.poll(WORKER_START_TIMEOUT_S) else "no answer"
-        except (EOFError, OSError) as error:
-            ready = repr(error)
-        if ready != "ready":
-            self.stop()
-            raise RuntimeError(f"the OMPL worker failed to start: {ready}")
-        self.start_ms = (time.perf_counter() - started) * 1000.0
-
-    def alive(self) -> bool:
-        return self.process.poll() is None
-
-    def request(self, message: Any, timeout_s: float) -> Any:
-        try:
-            self.requests.send(message)
-            if not self.replies.poll(timeout_s):
-                raise _WorkerTimeout
-            return self.replies.recv()
-        except (EOFError, OSError) as error:
-            raise _WorkerDied(repr(error)) from None
-
-    def stop(self) -> None:
-        for connection in (self.requests, self.replies) if hasattr(self, "requests") else ():
-            connection.close()
-        if self.process.poll() is None:
-            self.process.kill()
-        self.process.wait(timeout=5.0)
 
 
-_WORKERS: dict[int, _Worker] = {}
+_WORKERS: dict[int, _OmplWorker] = {}
 _WORKERS_LOCK = threading.Lock()
 
 
-def _worker_for(seed: int) -> tuple[_Worker, float]:
+def _worker_for(seed: int) -> tuple[_OmplWorker, float]:
     """The running worker for ``seed`` and its start-up time [ms] if it was started by this call, else 0."""
     with _WORKERS_LOCK:
         worker = _WORKERS.get(seed)
-        if worker is not None and worker.alive():
+        if worker is not None and worker.alive:
             _WORKERS[seed] = _WORKERS.pop(seed)  # most recently used last
             return worker, 0.0
         if worker is not None:
-            _WORKERS.pop(seed).stop()
+            _WORKERS.pop(seed).kill(reap_s=5.0)
         while len(_WORKERS) >= MAX_WORKERS:
-            _WORKERS.pop(next(iter(_WORKERS))).stop()
-        worker = _Worker(seed)
+            _WORKERS.pop(next(iter(_WORKERS))).close(grace_s=2.0)
+        worker = _OmplWorker(seed)
+        try:
+            start_ms = worker.wait_ready()
+        except WorkerStartError as error:
+            raise WorkerStartError(f"the OMPL worker failed to start: {error}") from None
         _WORKERS[seed] = worker
-        return worker, worker.start_ms
+        return worker, start_ms
 
 
-def _discard(worker: _Worker) -> None:
+def _discard(worker: _OmplWorker) -> None:
     with _WORKERS_LOCK:
         if _WORKERS.get(worker.seed) is worker:
             del _WORKERS[worker.seed]
-    worker.stop()
+    worker.kill(reap_s=5.0)
 
 
 def _fallback(scenario, options: PlanOptions, budget: Budget, start_ms: float, reason: str) -> PlanResult:
@@ -288,40 +235,22 @@ atexit.register(shutdown_workers)
 # ============================================================================================ worker side
 
 
-def _worker_main(requests: Connection, replies: Connection, seed: int) -> None:
-    """Worker process: seed OMPL's generator before anything else of OMPL exists, then serve requests."""
-    try:
-        from ompl import util as ou
+def _init_worker(seed: int) -> None:
+    """Worker start-up: seed OMPL's generator before anything else of OMPL exists, then warm up."""
+    from ompl import util as ou
 
-        ou.RNG.setSeed(int(seed) + 1)  # OMPL rejects 0
-        ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    except Exception as error:  # pragma: no cover - a broken installation
-        replies.send(f"{type(error).__name__}: {error}")
-        return
+    ou.RNG.setSeed(int(seed) + 1)  # OMPL rejects 0
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
     _warm_up()
-    replies.send("ready")
-    while True:
-        try:
-            scenario, options, deadline = requests.recv()
-        except (EOFError, OSError):
-            return
-        try:
-            with collection_paused():
-                result = _OmplSearch(scenario, options).solve(deadline)
-            if "validation" in result.timing_ms and result.validation is not None:
-                _VALIDATION_SECONDS.add(result.timing_ms["validation"] / 1000.0)
-            reply = ("ok", result)
-        except Exception as error:
-            error.add_note("in the OMPL worker:\n" + traceback.format_exc())
-            try:
-                pickle.dumps(error)
-            except Exception:
-                error = RuntimeError(f"{type(error).__name__}: {error}\n{traceback.format_exc()}")
-            reply = ("error", error)
-        try:
-            replies.send(reply)
-        except OSError:
-            return
+
+
+def _solve_in_worker(scenario, options: PlanOptions, deadline: float) -> PlanResult:
+    """The task: one OMPL search that ends by ``deadline`` (``time.monotonic()``)."""
+    with collection_paused():
+        result = _OmplSearch(scenario, options).solve(deadline)
+    if "validation" in result.timing_ms and result.validation is not None:
+        _VALIDATION_SECONDS.add(result.timing_ms["validation"] / 1000.0)
+    return result
 
 
 def _warm_up() -> None:
@@ -601,9 +530,3 @@ class _OmplSearch:
         }
         result = self.tree.validated_result(ranked, status, termination, budget, stats, tuple(counters.edges))
         return replace(result, planner="ompl")
-
-
-if __name__ == "__main__":  # the worker process: python -m planner.ompl_backend REQUEST_FD REPLY_FD SEED
-    _worker_main(
-        Connection(int(sys.argv[1]), writable=False), Connection(int(sys.argv[2]), readable=False), int(sys.argv[3])
-    )

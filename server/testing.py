@@ -23,7 +23,7 @@ import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
-STARTUP_TIMEOUT_S = 60.0  # [s] for /healthz to answer (a cold numba cache compiles the kernels first)
+STARTUP_TIMEOUT_S = 600.0  # [s] for /healthz to answer (a cold numba cache compiles the kernels: minutes when busy)
 
 
 def free_port() -> int:
