@@ -23,12 +23,14 @@ from fastapi import APIRouter, FastAPI, Query, Request
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, Field
 from starlette.concurrency import run_in_threadpool
 
 from primitives import PRESET_NAMES, MissingExtraError, VehicleParams
 from scenarios import ScenarioError, library_paths, load_scenario, scenario_from_dict, scenario_to_dict
 
 from .errors import ApiError, Failure, FieldError, error_kind, parse_path
+from .schemas import ErrorResponse
 
 VIEWER_DIR = Path(__file__).with_name("viewer")
 SWAGGER_DIR = "/viewer/swagger"
@@ -105,6 +107,8 @@ def parse_scenario(data: bytes, kind: str, filename: str) -> dict[str, Any]:
         if kind == "json":
             try:
                 document = json.loads(data.decode("utf-8"))
+            except RecursionError:
+                raise _file_error(f"file: {name} is nested too deeply to be a scenario") from None
             except (UnicodeDecodeError, json.JSONDecodeError) as error:
                 where = f" at line {error.lineno} column {error.colno}" if hasattr(error, "lineno") else ""
                 raise _file_error(f"file: {name} is not valid JSON: {getattr(error, 'msg', error)}{where}") from None
@@ -144,19 +148,56 @@ def _scenario_failure(error: ScenarioError, text: str) -> Failure:
     return Failure(422, text, (FieldError(loc, field, text, error_kind(error), error.limit, error.value),))
 
 
-def _router() -> APIRouter:
+class LibraryItemOut(BaseModel):
+    name: str = Field(description="The file name without .json; GET /v1/library/{name} returns the file")
+    description: str
+    expected: dict[str, Any] | None = Field(description="What a good answer looks like (status, swerve)")
+
+
+class LibraryOut(BaseModel):
+    """The scenario library and the vehicle presets' parameters (a preset vehicle's footprint for drawing)."""
+
+    scenarios: list[LibraryItemOut]
+    vehicle_presets: dict[str, dict[str, float]] = Field(description="VehicleParams of each preset [m, m/s^2, rad/s]")
+
+
+def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    texts = {
+        401: "Missing or wrong API key",
+        404: "No library scenario of that name",
+        413: "Request body (or its inflated form) too large",
+        415: "The file needs an optional extra the server lacks (commonroad)",
+        422: "Bad file: field, limit, value",
+    }
+    return {code: {"model": ErrorResponse, "description": texts[code]} for code in codes}
+
+
+def _router(keyed: bool) -> APIRouter:
+    auth = (401,) if keyed else ()
     router = APIRouter(prefix="/v1", tags=["viewer"])
 
-    @router.get("/library", summary="The built-in scenario library (names, descriptions, vehicle presets)")
+    @router.get(
+        "/library",
+        response_model=LibraryOut,
+        summary="The built-in scenario library (names, descriptions, vehicle presets)",
+        responses=_errors(*auth),
+    )
     async def library() -> Any:
         return JSONResponse(library_index())
 
-    @router.get("/library/{name}", summary="One library scenario file (format_version 1)")
+    @router.get(
+        "/library/{name}",
+        response_model=dict[str, Any],
+        summary="One library scenario file (format_version 1)",
+        responses=_errors(*auth, 404),
+    )
     async def library_item(name: str) -> Any:
         return JSONResponse(library_document(name))
 
     @router.post(
         "/scenario/parse",
+        response_model=dict[str, Any],
+        responses=_errors(*auth, 413, 415, 422),
         summary="Read a scenario file (JSON or CommonRoad XML) into the scenario JSON",
         description=(
             "The body is the file as it is. Its kind comes from `?format=json|xml`, else the Content-Type "
@@ -199,7 +240,7 @@ def install(app: FastAPI, auth: list[Any]) -> None:
     auth : list
         The API key dependencies of the API routes (empty when the server has no key).
     """
-    app.include_router(_router(), dependencies=auth)
+    app.include_router(_router(bool(auth)), dependencies=auth)
     app.mount("/viewer", StaticFiles(directory=VIEWER_DIR), name="viewer")
 
     @app.get("/", include_in_schema=False)
