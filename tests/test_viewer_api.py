@@ -106,6 +106,7 @@ def test_parse_takes_gzip_and_bounds_the_inflated_size(client):
             "-1",
         ),
         (b"<commonroad><broken", "xml", "file", "upload.xml"),
+        (b"[" * 100_000 + b"]" * 100_000, "json", "file", "nested too deeply"),
     ],
 )
 def test_parse_errors_name_the_field(client, content, kind, field, words):
