@@ -256,6 +256,7 @@ async function planCurrent() {
   if (!state.scenario) return;
   clearErrors();
   setBusy("planning");
+  $("plan-button").disabled = true;
   $("status").textContent = "";
   $("status").className = "";
   const body = { ...state.scenario, options: planOptions() };
@@ -281,9 +282,12 @@ async function planCurrent() {
     loadBrakingArea();
     if (wanted === null) play(true);
   } catch (failure) {
-    showFailure(failure, state.source);
-    $("plan-error").textContent = failure.status && failure.status !== 422 ? failure.message : "";
+    // bad input (422, 413) goes next to its input; a server in trouble (503, 504, unreachable) under the result
+    if ([401, 413, 422].includes(failure.status)) showFailure(failure, state.source);
+    else $("plan-error").textContent = failure.message;
     setBusy("error");
+  } finally {
+    $("plan-button").disabled = false;
   }
 }
 
@@ -1013,6 +1017,7 @@ function wireControls() {
   document.addEventListener("keydown", (event) => {
     const tag = (event.target.tagName || "").toLowerCase();
     if (["input", "textarea", "select"].includes(tag) && event.target.id !== "time-slider") return;
+    if (tag === "button" && (event.key === " " || event.key === "Enter")) return; // the button's own press
     const size = canvasSize();
     const step = 60;
     const actions = {
