@@ -37,7 +37,6 @@ from .schemas import BrakingAreaRequest, PrimitiveBatchRequest, PrimitiveRequest
 from .settings import Settings
 
 MIN_BUDGET_MS = 1.0  # the planner's smallest budget: a request whose time is up still gets a (quick) answer
-PICTURE_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 COST_SMOOTHING = 0.2  # weight of the newest plan in the running cost estimates below
 VALIDATION_SAFETY = 1.25  # validation is run only when the budget left covers this many times its estimated cost
 
