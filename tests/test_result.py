@@ -36,8 +36,8 @@ def results():
     """One plan of each status: collision_free (validated), impact_minimized (contact), no_solution (reason)."""
     spinning = replace(LIBRARY["stopped-car-ahead"], initial_state=State(0.0, 0.0, 0.0, 16.0, 1.5))
     return {
-        "clear": plan(LIBRARY["stopped-car-ahead-swerve-left"], budget_ms=1000, max_expansions=300),
-        "impact": plan(LIBRARY["stopped-car-too-close"], budget_ms=1000, max_expansions=300),
+        "clear": plan(LIBRARY["stopped-car-ahead-swerve-left"], budget_ms=60_000, max_expansions=300),
+        "impact": plan(LIBRARY["stopped-car-too-close"], budget_ms=60_000, max_expansions=300),
         "none": plan(spinning, budget_ms=100),
     }
 
@@ -200,3 +200,21 @@ def test_contact_and_steps_read_back():
     assert Contact.from_dict(contact.to_dict()) == contact
     step = PrimitiveStep(-0.8, -1, 0.3, "B")
     assert PrimitiveStep.from_dict(step.to_dict()) == step
+
+
+def test_a_batch_row_holds_the_plan_result_json_and_gives_the_result_back(results):
+    from evaluation.batch import BatchRow
+    from evaluation.work import WorkItem, run_item
+    from planner import PlanOptions
+
+    scenario = LIBRARY["stopped-car-too-close"]
+    options = PlanOptions.from_kwargs(budget_ms=60_000, max_expansions=300)
+    row = json.loads(_strict_json(run_item(WorkItem("too-close", scenario=scenario), options)))
+    expected = results["impact"].to_dict()
+    for key in ("status", "primitives", "stop_state", "contact", "validation", "trajectory"):
+        assert row[key] == expected[key], key  # the same plan (node-limited search), the same JSON
+    typed = BatchRow.from_dict(row)
+    assert isinstance(typed.validation, ValidationReport) and typed.to_dict() == row
+    back = typed.plan_result()
+    assert back.status is PlanStatus.IMPACT_MINIMIZED and back.contact == results["impact"].contact
+    assert np.array_equal(back.trajectory, results["impact"].trajectory)
