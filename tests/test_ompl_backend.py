@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dense_reference import dense_first_contact, dense_samples
 
 from planner import PlanOptions, PlanStatus, Termination, check_trajectories, ompl_backend, plan
 from primitives import State, extended_primitive
@@ -72,7 +73,7 @@ def _timed_ompl(scenario, **options):
 
 def _assert_well_formed(result, scenario, options: PlanOptions) -> None:
     """Same format as the tree's result; starts at the initial state, ends at rest; primitives in the action set;
-    a collision_free trajectory is clear under an independent call of the checker."""
+    a collision_free trajectory is clear under the checker and under the independent dense check."""
     assert result.planner == "ompl"
     traj = result.trajectory
     assert traj.shape[1] == 6
@@ -94,6 +95,8 @@ def _assert_well_formed(result, scenario, options: PlanOptions) -> None:
     if result.status == PlanStatus.COLLISION_FREE:
         report = check_trajectories(scenario, traj[:, 0], traj[None, :, 1:4])
         assert report.valid[0], (report.obstacle_ids, report.first_collision_time, report.off_road)
+        # and under the independent dense shapely check of the plan rebuilt from its primitives
+        assert dense_first_contact(scenario, dense_samples(scenario, result)) is None
         assert result.contact is None
         assert result.min_clearance <= report.min_clearance[0] + 1e-9
 

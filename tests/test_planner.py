@@ -11,16 +11,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import shapely
+from dense_reference import dense_first_contact, dense_samples, reconstruct
 
 from planner import ActionSet, PlanOptionsError, PlanStatus, Termination, plan
-from primitives import State, extended_primitive
-from scenarios import follower_ids, library_paths, load_library, load_scenario
+from primitives import State
+from scenarios import library_paths, load_library, load_scenario
 
 LIBRARY = load_library()
 # A node limit and no effective time budget: the library's plans depend on the input only, not on the machine.
 LIBRARY_OPTIONS = {"budget_ms": 60_000.0, "max_expansions": 300}
-FINE_STEPS = 10  # sub-steps per trajectory sample in the dense re-check
 SIDE_MARGIN = 0.2  # [m] lateral offset of the stop beyond which a plan counts as a swerve
 # What a description says a good answer is, beyond its expected block (see each file's "description").
 STRAIGHT_BRAKING_HITS = {  # "Straight braking hits it": the swerve is needed
@@ -50,57 +49,6 @@ def _straight_braking(scenario):
     return plan(scenario, b_values=(-1.0,), steering=(1,), max_depth=0, budget_ms=60_000.0)
 
 
-def _reconstruct(scenario, result, times):
-    """The plan's trajectory rebuilt from its primitives alone at ``times`` [s]: (M, 6) t, state."""
-    state = scenario.initial_state
-    out = np.empty((len(times), 6))
-    out[:, 0] = times
-    t0 = 0.0
-    for i, step in enumerate(result.primitives):
-        primitive = extended_primitive(state, scenario.vehicle, step.b, step.s)
-        duration = min(step.duration, primitive.t_stop)
-        last = i == len(result.primitives) - 1
-        inside = (times >= t0) & ((times <= t0 + duration) if last else (times < t0 + duration))
-        out[inside, 1:] = primitive.states(times[inside] - t0)
-        end = primitive.state_at(duration)
-        state = end if end.v > 0 else None
-        t0 += duration
-    return out
-
-
-def _dense_first_contact(scenario, trajectory, excluded=None):
-    """Independent check with shapely at the trajectory's (fine) samples: the first contact with an obstacle or
-    the road's edge until the stop, as (time [s], obstacle id or "road"), or None when clear.
-
-    ``excluded``: obstacle ids to skip (default: the followers, as the planner's default policy does)."""
-    length, width = scenario.vehicle.length, scenario.vehicle.width
-    t = trajectory[:, 0]
-    corners = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]) * [length, width]
-    cos, sin = np.cos(trajectory[:, 3]), np.sin(trajectory[:, 3])
-    xs = trajectory[:, 1, None] + corners[None, :, 0] * cos[:, None] - corners[None, :, 1] * sin[:, None]
-    ys = trajectory[:, 2, None] + corners[None, :, 0] * sin[:, None] + corners[None, :, 1] * cos[:, None]
-    footprints = shapely.polygons(np.stack([xs, ys], axis=-1))
-    excluded = follower_ids(scenario) if excluded is None else excluded
-    contacts = []
-    for obstacle in scenario.obstacles:
-        if obstacle.id in excluded:
-            continue
-        poses, present = obstacle.poses_at(t)
-        local = obstacle.shape.local_polygon()
-        for i in np.flatnonzero(present):
-            moved = shapely.affinity.translate(
-                shapely.affinity.rotate(local, poses[i, 2], origin=(0, 0), use_radians=True), poses[i, 0], poses[i, 1]
-            )
-            if moved.intersects(footprints[i]):
-                contacts.append((float(t[i]), obstacle.id))
-                break
-    if scenario.road is not None:
-        outside = ~shapely.covers(scenario.road.geometry, footprints)
-        if outside.any():
-            contacts.append((float(t[np.argmax(outside)]), "road"))
-    return min(contacts, default=None)
-
-
 def _frame(scenario, trajectory):
     """Along-track and lateral (to the left) offsets [m] of trajectory samples from the start, in its heading."""
     start = scenario.initial_state
@@ -108,13 +56,6 @@ def _frame(scenario, trajectory):
     along = np.cos(start.psi) * dx + np.sin(start.psi) * dy
     lateral = -np.sin(start.psi) * dx + np.cos(start.psi) * dy
     return along, lateral
-
-
-def _dense_samples(scenario, result):
-    """The plan rebuilt from its primitives at FINE_STEPS sub-steps per trajectory sample: (M, 6)."""
-    t = result.trajectory[:, 0]
-    fine_t = np.append(np.linspace(t[:-1], t[1:], FINE_STEPS, endpoint=False, axis=1).ravel(), t[-1])
-    return _reconstruct(scenario, result, fine_t)
 
 
 @pytest.mark.parametrize("name", sorted(LIBRARY))
@@ -180,8 +121,8 @@ def test_library_plans_pass_an_independent_dense_check(library_results, name):
     """Collision-free plans are clear under shapely at fine steps; impact plans hit the reported obstacle, no
     earlier than reported (the checker may report a contact early, never late) and at most two steps later."""
     scenario, result = LIBRARY[name], library_results[name]
-    dense = _dense_samples(scenario, result)
-    contact = _dense_first_contact(scenario, dense)
+    dense = dense_samples(scenario, result)
+    contact = dense_first_contact(scenario, dense)
     if result.status is PlanStatus.COLLISION_FREE:
         assert contact is None, f"{name}: {contact}"
     else:
@@ -191,7 +132,7 @@ def test_library_plans_pass_an_independent_dense_check(library_results, name):
         assert result.contact.time - 1e-9 <= time <= result.contact.time + 2 * 0.05
     # the reported samples lie on the primitives' trajectory
     t = result.trajectory[:, 0]
-    assert np.allclose(_reconstruct(scenario, result, t)[:, 1:4], result.trajectory[:, 1:4], atol=1e-6)
+    assert np.allclose(reconstruct(scenario, result, t)[:, 1:4], result.trajectory[:, 1:4], atol=1e-6)
 
 
 def test_follower_policy_count_makes_the_planner_swerve_out_of_the_followers_path():
@@ -201,7 +142,7 @@ def test_follower_policy_count_makes_the_planner_swerve_out_of_the_followers_pat
     # the swerve takes more search than the library's default: within the steering-rate limit it is slower
     counted = plan(scenario, count_followers=True, **{**LIBRARY_OPTIONS, "max_expansions": 2000})
     assert counted.status is PlanStatus.COLLISION_FREE
-    assert _dense_first_contact(scenario, _dense_samples(scenario, counted), excluded=frozenset()) is None
+    assert dense_first_contact(scenario, dense_samples(scenario, counted), excluded=frozenset()) is None
     assert abs(_frame(scenario, counted.trajectory)[1][-1]) > SIDE_MARGIN
 
 
@@ -416,7 +357,7 @@ def test_commonroad_scenario_plans(tmp_path):
     scenario = load_scenario(folder / "ZAM_Tutorial-1_1_T-1.xml")
     result = plan(scenario, **LIBRARY_OPTIONS)
     assert result.status is PlanStatus.COLLISION_FREE and result.validation.passed is True
-    assert _dense_first_contact(scenario, _dense_samples(scenario, result)) is None
+    assert dense_first_contact(scenario, dense_samples(scenario, result)) is None
     start = scenario.initial_state
     assert np.allclose(result.trajectory[0, 1:5], [start.x, start.y, start.psi, start.v], atol=1e-12)
     assert result.trajectory[-1, 4] == 0.0
