@@ -107,9 +107,10 @@ def _assert_well_formed(result, scenario, options: PlanOptions) -> None:
 @pytest.mark.parametrize("name", EASY)
 def test_easy_library_scenarios_are_solved_in_the_tree_format(library, name):
     scenario = library[name]
-    tree = plan(scenario, budget_ms=100)
+    # budgets that do not run out, busy machine or not (the budget itself: test_the_budget_is_honoured)
+    tree = plan(scenario, budget_ms=30_000)
     assert tree.status == PlanStatus.COLLISION_FREE
-    result, worker_ms, parent_ms = _timed_ompl(scenario, budget_ms=100)
+    result = _ompl(scenario, budget_ms=30_000)
     assert result.status == PlanStatus.COLLISION_FREE
     assert result.to_dict().keys() == tree.to_dict().keys()
     assert result.to_dict()["planner"] == "ompl"
@@ -118,7 +119,6 @@ def test_easy_library_scenarios_are_solved_in_the_tree_format(library, name):
         assert result.termination == Termination.OPTIMAL
         assert math.isclose(result.cost, tree.cost, rel_tol=1e-12)
         np.testing.assert_allclose(result.trajectory, tree.trajectory, atol=1e-12)
-    assert worker_ms <= 100.0 + OVERHEAD_MARGIN_MS and parent_ms <= OVERHEAD_MARGIN_MS
 
 
 @pytest.mark.parametrize("planner_name", ["KPIECE1", "RRT", "EST"])
