@@ -37,6 +37,7 @@ from planner.processes import (
     task_message,
     wait_any,
 )
+from primitives import import_extra
 
 from .work import ERROR_STATUS, WorkItem, base_row, error_dict, run_item
 
@@ -205,7 +206,8 @@ def run_dask(
     address (``tcp://HOST:PORT``) connects to an existing cluster, whose workers must be able to import this
     project and read the scenario paths (same file system).
     """
-    import dask
+    dask = import_extra("dask", "dask", "the Dask backend")
+    import_extra("distributed", "dask", "the Dask backend")
     from dask.distributed import Client, LocalCluster, as_completed
     from distributed import KilledWorker
 

@@ -34,6 +34,7 @@ from evaluation.batch import (
 from evaluation.report import write_report
 from pictures import require_matplotlib, write_batch_plots
 from planner import PlanOptionsError
+from primitives import import_extra
 
 from .app import app, fail
 
@@ -80,6 +81,8 @@ def batch_command(
         fail(f"--backend must be 'local' or 'dask', got {backend!r}")
     if scheduler is not None and backend != "dask":
         fail("--scheduler needs --backend dask")
+    if backend == "dask":  # before the progress bar: a missing extra is said at once, in one line
+        import_extra("distributed", "dask", "the Dask backend")
     if scheduler is not None and workers is not None:
         fail("--workers sizes the local pool or a LocalCluster; an existing cluster (--scheduler) has its own")
     if workers is not None and workers < 1:

@@ -10,8 +10,8 @@ import typer
 
 from pictures import plot_plan, require_matplotlib
 from planner import PlanOptionsError, plan
-from primitives import PrimitiveError
-from scenarios import ScenarioError, library_paths, load_scenario
+from primitives import FailsafeError, PrimitiveError
+from scenarios import library_paths, load_scenario
 
 from .app import app, fail
 
@@ -38,7 +38,7 @@ def run_plan(
         require_matplotlib("--plot")  # before planning: a missing extra is said at once
     try:
         scenario = load_scenario(scenario_path)
-    except (ScenarioError, OSError) as error:
+    except (FailsafeError, OSError) as error:
         fail(f"cannot load scenario {scenario_path}: {error}")
     try:
         result = plan(scenario, **{"planner": planner, "budget_ms": budget_ms, **(options or {})})

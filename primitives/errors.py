@@ -42,6 +42,11 @@ class FailsafeError(ValueError):
         self.limit = limit
         self.value = value
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Rebuilt from the message and the attributes, whatever the subclass's constructor takes: errors cross
+        # process boundaries (worker pools) intact.
+        return (_restore, (type(self), str(self), dict(self.__dict__)))
+
     @property
     def path(self) -> str:
         """The field path (an alias of :attr:`field`)."""
@@ -64,6 +69,13 @@ class FailsafeError(ValueError):
         error = type(self).__new__(type(self))
         FailsafeError.__init__(error, message, field=field, limit=self.limit, value=self.value)
         return error
+
+
+def _restore(kind: type[FailsafeError], message: str, state: dict[str, Any]) -> FailsafeError:
+    error = kind.__new__(kind)
+    ValueError.__init__(error, message)
+    error.__dict__.update(state)
+    return error
 
 
 class MissingExtraError(FailsafeError):

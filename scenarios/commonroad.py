@@ -37,7 +37,7 @@ import numpy as np
 import shapely
 import shapely.affinity
 
-from primitives import State, VehicleParams
+from primitives import State, VehicleParams, import_extra
 
 from .errors import FileFormatError, InvalidValueError, ScenarioError
 from .model import CIRCLE_VERTICES, Circle, Obstacle, ObstacleState, Polygon, Rectangle, Road, Scenario, Shape
@@ -77,12 +77,8 @@ def load_commonroad(
         Which planning problem gives the ego start; default the one with the smallest id.
     """
     path = Path(path)
-    try:
-        from commonroad.common.file_reader import CommonRoadFileReader
-    except ImportError:
-        raise FileFormatError(
-            f"{path}: reading CommonRoad XML needs commonroad-io; install failsafe[commonroad]"
-        ) from None
+    reader = import_extra("commonroad.common.file_reader", "commonroad", "reading CommonRoad XML")
+    CommonRoadFileReader = reader.CommonRoadFileReader  # noqa: N806 - the class, as commonroad-io names it
     if not path.is_file():
         raise FileFormatError(f"{path}: no such file")
     try:

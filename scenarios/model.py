@@ -251,6 +251,9 @@ class ObstacleState:
     psi: float
 
     def __post_init__(self) -> None:
+        t, x, y, psi = self.t, self.x, self.y, self.psi
+        if type(t) is type(x) is type(y) is type(psi) is float and math.isfinite(t + x + y + psi):
+            return  # the common case (a file's floats), checked in one go: scenarios hold many states
         for name, unit in (("t", "s"), ("x", "m"), ("y", "m"), ("psi", "rad")):
             object.__setattr__(self, name, _finite(name, getattr(self, name), unit))
 

@@ -24,9 +24,11 @@ from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from primitives import FailsafeError
+
 from . import convert, tasks, viewer
 from .convert import Rejected
-from .errors import ApiError, Failure, FieldError, from_validation_errors
+from .errors import ApiError, Failure, FieldError, failure_of, from_validation_errors
 from .middleware import BodyLimitMiddleware, RequestContextMiddleware, configure_logging
 from .schemas import (
     BatchRequest,
@@ -35,11 +37,11 @@ from .schemas import (
     BrakingAreaRequest,
     ErrorResponse,
     HealthResponse,
+    PlanRequest,
     PlanResponse,
     PrimitiveBatchOut,
     PrimitiveOut,
     PrimitivesBody,
-    ScenarioIn,
 )
 from .settings import Settings, get_settings
 from .workers import WorkerPool, WorkerTimeout, WorkerUnavailable
@@ -61,6 +63,7 @@ def _version() -> str:
 def _error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     texts = {
         401: "Missing or wrong API key",
+        406: "The picture needs an optional extra this server lacks (plot)",
         413: "Request body too large",
         422: "Bad input: field, limit, value",
         503: "Worker pool unavailable",
@@ -88,6 +91,8 @@ async def _run(
         ) from None
     except WorkerUnavailable as error:
         raise ApiError(Failure(503, str(error))) from None
+    except FailsafeError as error:  # raised in the worker past the task's own mapping (e.g. a missing extra)
+        raise ApiError(failure_of(error)) from None
     return _record(request, result)
 
 
@@ -174,13 +179,13 @@ def _build_router(settings: Settings) -> APIRouter:
                 },
                 "description": "The plan result (JSON), or a picture",
             },
-            **_error_responses(413, 422, 503, 504),
+            **_error_responses(406, 413, 422, 503, 504),
         },
     )
     async def fail_safe(
         request: Request,
         settings: SettingsDep,
-        body: Annotated[ScenarioIn, Body(openapi_examples={"stopped car": {"value": convert_example()}})],
+        body: Annotated[PlanRequest, Body(openapi_examples={"stopped car": {"value": convert_example()}})],
         format: Annotated[
             Literal["json", "png", "svg"] | None, Query(description="Answer with JSON (default) or a picture")
         ] = None,
@@ -321,9 +326,9 @@ def _batch_error(index: int, failure: Failure) -> bytes:
 
 
 def convert_example() -> dict[str, Any]:
-    from .schemas import SCENARIO_EXAMPLE
+    from scenarios.format import SCENARIO_EXAMPLE
 
-    return SCENARIO_EXAMPLE
+    return {**SCENARIO_EXAMPLE, "options": {"budget_ms": 100.0}}
 
 
 # ------------------------------------------------------------------------------------------------- openapi
@@ -342,10 +347,10 @@ def _publish_limits(document: dict[str, Any], settings: Settings) -> None:
     """Put the settings' count limits and the budget cap into the OpenAPI schemas (maxItems, maximum)."""
     components = document.get("components", {}).get("schemas", {})
     limits = [
-        ("ScenarioIn", "obstacles", settings.max_obstacles),
-        ("ObstacleIn", "states", settings.max_states),
-        ("PolygonIn", "points", settings.max_points),
-        ("RoadIn", "drivable_area", settings.max_polygons),
+        ("PlanRequest", "obstacles", settings.max_obstacles),
+        ("ObstacleSpec", "states", settings.max_states),
+        ("PolygonSpec", "points", settings.max_points),
+        ("RoadSpec", "drivable_area", settings.max_polygons),
         ("BatchRequest", "scenarios", settings.max_batch_items),
         ("PrimitiveBatchRequest", "actions", settings.max_actions),
     ]
@@ -444,13 +449,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
+def _body_type(request: Request) -> Any:
+    """The model (or annotation) of the body of the route that refused the request, for the error messages."""
+    body_field = getattr(request.scope.get("route"), "body_field", None)
+    return getattr(getattr(body_field, "field_info", None), "annotation", None)
+
+
 def _install_error_handlers(app: FastAPI) -> None:
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-        failure = from_validation_errors(list(exc.errors()), exc.body)
+        failure = from_validation_errors(list(exc.errors()), _body_type(request))
         return JSONResponse(failure.to_dict(), status_code=422)
 
     async def api_error(request: Request, exc: ApiError) -> JSONResponse:
         return JSONResponse(exc.failure.to_dict(), status_code=exc.failure.status_code)
+
+    async def domain(request: Request, exc: FailsafeError) -> JSONResponse:
+        # Bad input that no handler placed itself still names its field, limit and value (never a 500).
+        failure = failure_of(exc)
+        return JSONResponse(failure.to_dict(), status_code=failure.status_code)
 
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         if exc.status_code == 400:  # FastAPI's "error parsing the body" (e.g. not UTF-8): bad input -> 422
@@ -471,5 +487,6 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     app.add_exception_handler(RequestValidationError, validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(ApiError, api_error)  # type: ignore[arg-type]
+    app.add_exception_handler(FailsafeError, domain)  # type: ignore[arg-type]
     app.add_exception_handler(StarletteHTTPException, http_error)  # type: ignore[arg-type]
     app.add_exception_handler(Exception, unexpected)

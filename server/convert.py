@@ -1,6 +1,7 @@
 """The one place where request models become domain objects and domain results become response dicts.
 
-Requests: :class:`~server.schemas.ScenarioIn` -> the scenario file dict -> :func:`scenarios.scenario_from_dict`;
+Requests: :class:`~server.schemas.PlanRequest` (validated by FastAPI against the scenario format) -> the scenario
+file dict -> :func:`scenarios.format.build_scenario` in the worker (no second check of the format);
 vehicles -> :class:`primitives.VehicleParams`; states -> :class:`primitives.State`; options ->
 :class:`planner.PlanOptions` keyword arguments.  Service limits (counts, budget, samples) are checked here too.
 Responses: :class:`planner.PlanResult`, :class:`primitives.Primitive` and braking areas -> JSON-ready dicts with
@@ -17,7 +18,9 @@ import shapely
 
 from planner import PlanOptions, PlanOptionsError, PlanResult
 from primitives import FailsafeError, PrimitiveError, State, VehicleParams
-from scenarios import Scenario, scenario_from_dict
+from primitives.params import VEHICLE_RANGES
+from scenarios import Scenario
+from scenarios.format import build_scenario
 
 from .errors import Failure, domain_error, limit_error
 from .layers import split_includes
@@ -25,15 +28,13 @@ from .schemas import (
     BatchRequest,
     BrakingAreaRequest,
     PlanOptionsIn,
+    PlanRequest,
     PrimitiveBatchRequest,
     PrimitiveRequest,
-    ScenarioIn,
 )
 from .settings import Settings
 
 TRAJECTORY_COLUMNS = ("t", "x", "y", "psi", "v", "yaw_rate")
-ACTION_FIELDS = ("b_values", "steering", "durations", "chords", "t_rule")
-VEHICLE_FIELDS = ("a_max", "r_turn", "wheelbase", "steer_rate_max", "length", "width")
 
 
 class Rejected(Exception):
@@ -47,11 +48,9 @@ class Rejected(Exception):
 # ------------------------------------------------------------------------------------------------ requests
 
 
-def scenario_document(body: ScenarioIn) -> dict[str, Any]:
-    """The scenario file dict of a request (options removed, absent fields left out)."""
-    document = body.model_dump(exclude_none=True, by_alias=True)
-    document.pop("options", None)
-    return document
+def scenario_document(body: PlanRequest) -> dict[str, Any]:
+    """The scenario file dict of a validated request (options removed, absent fields left out)."""
+    return body.model_dump(exclude={"options"}, exclude_unset=True)
 
 
 def check_scenario_limits(document: dict[str, Any], settings: Settings, prefix: str = "") -> None:
@@ -186,9 +185,10 @@ def check_samples(scenario: Scenario, options: dict[str, Any], settings: Setting
 
 
 def scenario_from_document(document: dict[str, Any], prefix: str = "") -> Scenario:
-    """:func:`scenarios.scenario_from_dict`, its errors as :class:`Rejected` with the field path."""
+    """The domain scenario of a document the request model validated (:func:`scenarios.format.build_scenario`:
+    only what a schema cannot check runs, e.g. time order); its errors as :class:`Rejected` with the field path."""
     try:
-        return scenario_from_dict(document)
+        return build_scenario(document)
     except FailsafeError as error:
         raise Rejected(domain_error(error, prefix=prefix)) from None
 
@@ -199,8 +199,10 @@ def initial_state_failure(error: PrimitiveError, prefix: str = "") -> Failure:
     field = "initial_state" + name[len("state") :] if name == "state" or name.startswith("state.") else name
     if field == error.field and not field.startswith("initial_state"):
         field = f"initial_state.{field}" if field else "initial_state"
+    message = str(error)
+    message = field + message[len(name) :] if name and message.startswith(name) else f"{field}: {message}"
     located = type(error).__new__(type(error))
-    FailsafeError.__init__(located, str(error), field=field, limit=error.limit, value=error.value)
+    FailsafeError.__init__(located, message, field=field, limit=error.limit, value=error.value)
     return domain_error(located, prefix=prefix)
 
 
@@ -229,7 +231,7 @@ def primitive_failure(error: PrimitiveError, action_prefix: str = "") -> Failure
         failure = domain_error(error)
     elif name in ("b", "s"):
         failure = domain_error(error, prefix=action_prefix.rstrip("."))
-    elif name in VEHICLE_FIELDS:
+    elif name in VEHICLE_RANGES:
         failure = domain_error(error, prefix="vehicle")
     else:
         failure = domain_error(error)

@@ -13,7 +13,8 @@ import re
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from primitives import FailsafeError
+from primitives import FailsafeError, MissingExtraError
+from scenarios.format import describe_error, dotted
 
 VALUE_TEXT_MAX = 200  # characters of an offending value echoed back
 
@@ -88,17 +89,6 @@ def json_safe(value: Any, depth: int = 0) -> Any:
     return text if len(text) <= VALUE_TEXT_MAX else text[:VALUE_TEXT_MAX] + "..."
 
 
-def dotted(loc: tuple[str | int, ...] | list[str | int]) -> str:
-    """``("obstacles", 2, "shape", "radius")`` -> ``"obstacles[2].shape.radius"``."""
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += f".{part}" if out else str(part)
-    return out
-
-
 def parse_path(path: str) -> tuple[str | int, ...]:
     """``"obstacles[2].shape.radius"`` -> ``("obstacles", 2, "shape", "radius")``."""
     parts: list[str | int] = []
@@ -144,6 +134,15 @@ def domain_error(error: FailsafeError, *, prefix: str = "", kind: str | None = N
     return Failure(status_code, msg, (item,))
 
 
+def failure_of(error: FailsafeError) -> Failure:
+    """The answer to a :class:`FailsafeError` no handler placed itself: a 422 from its attributes, or a 406 naming
+    the extra for a :class:`~primitives.MissingExtraError` (a feature this installation lacks, e.g. pictures)."""
+    if isinstance(error, MissingExtraError):
+        item = FieldError(("query", "format"), "format", str(error), "missing_extra", error.extra, error.value)
+        return Failure(406, str(error), (item,))
+    return domain_error(error)
+
+
 def _snake(name: str) -> str:
     return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
 
@@ -154,70 +153,38 @@ def error_kind(exc: Exception) -> str:
 
 # ---------------------------------------------------------------------------------------- pydantic errors
 
-_CTX_LIMITS = ("gt", "ge", "lt", "le", "min_length", "max_length", "expected", "multiple_of", "pattern")
-_SYMBOLS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
 
+def from_validation_errors(errors: list[dict[str, Any]], body_type: Any = None) -> Failure:
+    """pydantic / FastAPI validation errors -> one 422 failure with every problem.
 
-def _clean_loc(loc: tuple[Any, ...], body: Any) -> tuple[str | int, ...]:
-    """Drop union tags pydantic puts into ``loc`` (``shape.circle.radius`` -> ``shape.radius``)."""
-    if not loc or loc[0] != "body":
-        return tuple(loc)
-    out: list[str | int] = ["body"]
-    value = body
-    rest = list(loc[1:])
-    for index, part in enumerate(rest):
-        last = index == len(rest) - 1
-        if isinstance(value, dict):
-            if isinstance(part, str) and (part in value or last):
-                out.append(part)
-                value = value.get(part)
-            continue  # a tag: not a key of the object
-        if isinstance(value, list):
-            if isinstance(part, int):
-                out.append(part)
-                value = value[part] if -len(value) <= part < len(value) else None
-            continue
-        # Below a scalar: a union tag or a constraint name, not a place in the document.
-    return tuple(out)
-
-
-def from_validation_errors(errors: list[dict[str, Any]], body: Any) -> Failure:
-    """pydantic / FastAPI validation errors -> one 422 failure with every problem."""
+    Body errors are described by :func:`scenarios.format.describe_error` (the same words, limits and values as
+    a bad scenario file), following ``loc`` through ``body_type`` (the route's body model) for units and ranges.
+    """
     items = []
     seen = set()
     for error in errors:
-        loc = _clean_loc(tuple(error.get("loc", ())), body)
-        where = dotted(loc[1:]) if loc and loc[0] == "body" else dotted(loc)
-        where = where or (str(loc[0]) if loc else "body")
+        loc = tuple(error.get("loc", ()))
+        kind = str(error.get("type", "value_error"))
         ctx = error.get("ctx") or {}
-        limit = None
-        for key in _CTX_LIMITS:
-            if key in ctx:
-                limit = (
-                    f"{_SYMBOLS[key]} {ctx[key]}"
-                    if key in _SYMBOLS
-                    else (f"{key} {ctx[key]}" if key in ("min_length", "max_length") else ctx[key])
-                )
-                break
-        kind = error.get("type", "value_error")
-        value = error.get("input")
-        if kind == "missing":
-            value = None
-            msg = f"{where}: field required"
-        elif kind == "extra_forbidden":
-            msg = f"{where}: unknown field (not part of the format; scenarios are inline JSON, no file paths)"
-        elif kind == "json_invalid":
+        if kind == "json_invalid":
             msg = f"body: invalid JSON ({ctx.get('error', 'decode error')}) at position {loc[-1] if loc else 0}"
-        else:
-            base = str(error.get("msg", "invalid value"))
-            msg = f"{where}: {base}, got {json_safe(value)!r}"
-            if kind == "finite_number":
-                msg = f"{where}: must be a finite number (NaN and Infinity are not allowed), got {json_safe(value)!r}"
-        key = (tuple(loc), kind)
+            item = FieldError(("body",), "body", msg, kind)
+        elif loc and loc[0] == "body":
+            problem = describe_error({**error, "loc": loc[1:]}, body_type, whole="body")
+            msg = problem.message
+            if kind == "extra_forbidden":
+                msg += " (scenarios are inline JSON, no file paths)"
+            item = FieldError(("body", *problem.loc), problem.field or "body", msg, kind, problem.limit, problem.value)
+        else:  # query, header, path parameters
+            where = dotted(loc)
+            value = error.get("input")
+            msg = f"{where}: {error.get('msg', 'invalid value')}, got {json_safe(value)!r}"
+            item = FieldError(loc, where, msg, kind, ctx.get("expected"), value)
+        key = (item.loc, kind)
         if key in seen:
             continue
         seen.add(key)
-        items.append(FieldError(tuple(loc), where, msg, kind, limit, value))
+        items.append(item)
     items = _prefer_specific(items)
     return Failure(422, items[0].msg if items else "invalid request", tuple(items))
 

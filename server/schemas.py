@@ -1,11 +1,11 @@
 """Request and response models of the HTTP API (pydantic at the edge; the domain lives in planner/primitives).
 
-Every number carries its unit (``x-unit`` and the description) and its range; the ranges are the domain's
-(``scenarios/schema/scenario.schema.json``, :class:`planner.PlanOptions`) plus the service's own bounds that keep
-one request's work finite (coordinates within 1e6 m, speeds up to 100 m/s, ...).  Models are strict (a number
-is a JSON number, not a string) and closed (unknown fields are rejected, which is also how file-system paths
-are kept out: there is no field that takes one).  Count limits (obstacles, states, batch items) come from the
-settings; they are checked in :mod:`server.convert` and published in the OpenAPI document by the app factory.
+The scenario part of a request IS the scenario file format, :class:`scenarios.format.ScenarioSpec` (one model:
+the published JSON Schema, the file reader and this API share it, with its units, ranges and names); the
+planner options and the other endpoints' bodies are defined here.  Models are strict (a number is a JSON number,
+not a string) and closed (unknown fields are rejected, which is also how file-system paths are kept out: there is
+no field that takes one).  Count limits (obstacles, states, batch items) come from the settings; they are checked
+in :mod:`server.convert` and published in the OpenAPI document by the app factory.
 """
 
 from __future__ import annotations
@@ -15,16 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from planner import PlanStatus, Termination
-
-COORDINATE_MAX = 1e6  # [m] |x|, |y| of any point
-ANGLE_MAX = 1e3  # [rad] |psi|
-TIME_MAX = 1e4  # [s] |t| of obstacle states
-SPEED_MAX = 100.0  # [m/s] ego speed (360 km/h)
-YAW_RATE_MAX = 10.0  # [rad/s]
-SIZE_MAX = 1e4  # [m] obstacle sizes
-
-PRESETS = ("ford_escort", "bmw_320i", "vw_vanagon")
-
+from scenarios.format import COORDINATE_MAX, SCENARIO_EXAMPLE, ScenarioSpec, StateSpec, VehicleSpec
 
 _T_RULE_DESCRIPTION = (
     "How the Extended Model's T stretches are evaluated: 'exact' (default; steering at exactly the steering-rate "
@@ -43,161 +34,10 @@ def _number(description: str, unit: str, *, default: Any = ..., examples: list[A
     return Field(default, description=text, examples=examples, json_schema_extra=extra, **limits)
 
 
-def _coordinate(description: str, examples: list[float] | None = None):
-    return _number(description, "m", ge=-COORDINATE_MAX, le=COORDINATE_MAX, examples=examples)
-
-
-Point = Annotated[
-    list[Annotated[float, Field(ge=-COORDINATE_MAX, le=COORDINATE_MAX)]],
-    Field(
-        min_length=2,
-        max_length=2,
-        description="A point [x, y] [m].",
-        examples=[[10.0, 4.0]],
-        json_schema_extra={"x-unit": "m"},
-    ),
-]
-Ring = Annotated[list[Point], Field(min_length=3, description="A ring of >= 3 points; closing it is optional.")]
-
-
-# ------------------------------------------------------------------------------------------------- vehicle
-
-
-class _VehicleFields(_Model):
-    a_max: float = _number(
-        "Friction circle radius: the largest admissible acceleration magnitude",
-        "m/s^2",
-        ge=0.1,
-        le=30.0,
-        examples=[10.29],
-    )
-    r_turn: float = _number("Minimum turning radius of the reference point", "m", ge=0.5, le=1000.0, examples=[5.0])
-    wheelbase: float = _number("Wheelbase L (curvature = steering angle / L)", "m", ge=0.1, le=20.0, examples=[2.58])
-    steer_rate_max: float = _number("Largest steering-angle rate", "rad/s", ge=0.01, le=10.0, examples=[0.4])
-    length: float = _number(
-        "Body length (rectangle centred on the reference point)", "m", gt=0.0, le=50.0, examples=[4.5]
-    )
-    width: float = _number("Body width", "m", gt=0.0, le=20.0, examples=[1.8])
-
-
-class PresetVehicle(_Model):
-    """A CommonRoad vehicle preset, optionally with field overrides."""
-
-    preset: Literal["ford_escort", "bmw_320i", "vw_vanagon"] = Field(
-        description="CommonRoad vehicle 1, 2 or 3 (see primitives/params.py for the values).", examples=["bmw_320i"]
-    )
-    a_max: float | None = _number("Override: friction circle radius", "m/s^2", default=None, ge=0.1, le=30.0)
-    r_turn: float | None = _number("Override: minimum turning radius", "m", default=None, ge=0.5, le=1000.0)
-    wheelbase: float | None = _number("Override: wheelbase", "m", default=None, ge=0.1, le=20.0)
-    steer_rate_max: float | None = _number(
-        "Override: steering-angle rate limit", "rad/s", default=None, ge=0.01, le=10.0
-    )
-    length: float | None = _number("Override: body length", "m", default=None, gt=0.0, le=50.0)
-    width: float | None = _number("Override: body width", "m", default=None, gt=0.0, le=20.0)
-
-
-class CustomVehicle(_VehicleFields):
-    """All six VehicleParams fields, no preset."""
-
-
-def _vehicle_kind(value: Any) -> str:
-    if isinstance(value, dict):
-        return "preset" if "preset" in value else "custom"
-    return "preset" if getattr(value, "preset", None) is not None else "custom"
-
-
-Vehicle = Annotated[
-    Annotated[PresetVehicle, Tag("preset")] | Annotated[CustomVehicle, Tag("custom")],
-    Discriminator(
-        _vehicle_kind,
-        custom_error_type="vehicle_type",
-        custom_error_message="vehicle must be an object: a preset or all VehicleParams fields",
-    ),
-    Field(
-        description="A preset name (plus optional overrides) or the full VehicleParams fields.",
-        examples=[{"preset": "bmw_320i"}],
-    ),
-]
-
-
-# --------------------------------------------------------------------------------------------------- states
-
-
-class StateIn(_Model):
-    """The ego reference point (vehicle centre)."""
-
-    x: float = _coordinate("Position x", [0.0])
-    y: float = _coordinate("Position y", [0.0])
-    psi: float = _number(
-        "Heading, counter-clockwise from the x axis", "rad", ge=-ANGLE_MAX, le=ANGLE_MAX, examples=[0.0]
-    )
-    v: float = _number("Speed", "m/s", ge=0.0, le=SPEED_MAX, examples=[16.0])
-    yaw_rate: float = _number(
-        "Yaw rate, positive to the left", "rad/s", ge=-YAW_RATE_MAX, le=YAW_RATE_MAX, examples=[0.0]
-    )
-
-
-class MovingStateIn(StateIn):
+class MovingStateIn(StateSpec):
     """A start state of a braking primitive: the speed must be > 0."""
 
-    v: float = _number("Speed (> 0: a primitive brakes to the stop)", "m/s", ge=0.001, le=SPEED_MAX, examples=[16.0])
-
-
-class ObstacleStateIn(_Model):
-    t: float = _number("Time relative to the scenario start", "s", ge=-TIME_MAX, le=TIME_MAX, examples=[0.0])
-    x: float = _coordinate("Position x of the shape's local origin", [30.0])
-    y: float = _coordinate("Position y", [0.0])
-    psi: float = _number("Heading", "rad", ge=-ANGLE_MAX, le=ANGLE_MAX, examples=[0.0])
-
-
-# --------------------------------------------------------------------------------------------------- shapes
-
-
-class RectangleIn(_Model):
-    type: Literal["rectangle"]
-    length: float = _number("Along the local x axis", "m", gt=0.0, le=SIZE_MAX, examples=[4.5])
-    width: float = _number("Along the local y axis", "m", gt=0.0, le=SIZE_MAX, examples=[1.8])
-
-
-class CircleIn(_Model):
-    type: Literal["circle"]
-    radius: float = _number("Radius about the local origin", "m", gt=0.0, le=SIZE_MAX, examples=[0.4])
-
-
-class PolygonIn(_Model):
-    type: Literal["polygon"]
-    points: Ring = Field(
-        description="Simple polygon, local frame with states, world frame without [m].",
-        examples=[[[10.0, 4.0], [40.0, 4.0], [40.0, 5.0], [10.0, 5.0]]],
-    )
-
-
-Shape = Annotated[RectangleIn | CircleIn | PolygonIn, Field(discriminator="type")]
-
-
-class ObstacleIn(_Model):
-    """With states: moves (linear interpolation), absent before the first and after the last state unless
-    hold_last; one state: static.  A polygon without states is static in world coordinates."""
-
-    id: str = Field(min_length=1, max_length=200, description="Unique within the scenario.", examples=["car-1"])
-    shape: Shape
-    states: list[ObstacleStateIn] | None = Field(None, description="Strictly increasing in t.")
-    hold_last: bool | None = Field(None, description="Stay at the last pose after the last state.")
-
-
-class RoadIn(_Model):
-    drivable_area: list[Ring | list[Ring]] = Field(
-        min_length=1,
-        description="Polygons whose union is drivable; each a ring of points or a list of rings (exterior first, "
-        "then holes).",
-        examples=[[[[-10.0, -5.0], [100.0, -5.0], [100.0, 5.0], [-10.0, 5.0]]]],
-    )
-
-
-class ExpectedIn(_Model):
-    status: Literal["collision_free", "impact_minimized", "no_solution"]
-    swerve: Literal["left", "right", "straight", "any"] | None = None
-    note: str | None = Field(None, max_length=10_000)
+    v: float = _number("Speed (> 0: a primitive brakes to the stop)", "m/s", ge=0.001, le=100.0, examples=[16.0])
 
 
 # -------------------------------------------------------------------------------------------------- options
@@ -280,46 +120,18 @@ class PlanOptionsIn(_Model):
 # ------------------------------------------------------------------------------------------------- scenario
 
 
-SCENARIO_EXAMPLE: dict[str, Any] = {
-    "format_version": 1,
-    "name": "stopped-car-ahead",
-    "vehicle": {"preset": "bmw_320i"},
-    "initial_state": {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 16.0, "yaw_rate": 0.0},
-    "obstacles": [
-        {
-            "id": "car-1",
-            "shape": {"type": "rectangle", "length": 4.5, "width": 1.8},
-            "states": [{"t": 0.0, "x": 30.0, "y": 0.0, "psi": 0.0}],
-        }
-    ],
-    "road": {"drivable_area": [[[-10.0, -5.0], [100.0, -5.0], [100.0, 5.0], [-10.0, 5.0]]]},
-    "options": {"budget_ms": 100.0},
-}
-
-
-class ScenarioIn(_Model):
+class PlanRequest(ScenarioSpec):
     """A scenario file (format_version 1, CONTRACTS.md) as it is, plus optional planner options."""
 
-    model_config = ConfigDict(
-        extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"examples": [SCENARIO_EXAMPLE]}
-    )
+    model_config = ConfigDict(json_schema_extra={"examples": [{**SCENARIO_EXAMPLE, "options": {"budget_ms": 100.0}}]})
 
-    format_version: Literal[1] | None = Field(None, description="File format version; 1 when absent.")
-    name: str = Field(min_length=1, max_length=200, examples=["stopped-car-ahead"])
-    description: str | None = Field(None, max_length=10_000)
-    expected: ExpectedIn | None = None
-    source: str | None = Field(None, max_length=1_000, description="Origin label (library, generator:...).")
-    vehicle: Vehicle
-    initial_state: StateIn
-    obstacles: list[ObstacleIn] | None = None
-    road: RoadIn | None = None
     options: PlanOptionsIn | None = None
 
 
 class BatchRequest(_Model):
     """Several scenarios planned in one request; ``options`` apply to items without their own."""
 
-    scenarios: list[ScenarioIn] = Field(min_length=1)
+    scenarios: list[PlanRequest] = Field(min_length=1)
     options: PlanOptionsIn | None = None
 
 
@@ -329,7 +141,7 @@ class BatchRequest(_Model):
 class PrimitiveRequest(_Model):
     """One Extended-Model primitive from ``state`` to the stop, sampled every ``dt``."""
 
-    vehicle: Vehicle
+    vehicle: VehicleSpec
     state: MovingStateIn
     b: float = _number(
         "Braking factor: longitudinal acceleration b * a_max; -1 brakes straight", "", ge=-1.0, lt=0.0, examples=[-0.8]
@@ -350,7 +162,7 @@ class ActionIn(_Model):
 class PrimitiveBatchRequest(_Model):
     """Several primitives from the same start: one per action."""
 
-    vehicle: Vehicle
+    vehicle: VehicleSpec
     state: MovingStateIn
     actions: list[ActionIn] = Field(min_length=1)
     chords: int | None = Field(
@@ -412,7 +224,7 @@ class IntervalsIn(_Model):
 class BrakingAreaRequest(_Model):
     """The Basic Model's braking area (paper III-C) under interval uncertainty, sampled."""
 
-    vehicle: Vehicle
+    vehicle: VehicleSpec
     state: MovingStateIn
     intervals: IntervalsIn | None = None
     samples: int = Field(3, ge=1, le=10, description="Values sampled per interval.")

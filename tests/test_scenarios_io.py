@@ -5,13 +5,16 @@ from __future__ import annotations
 import copy
 import json
 import math
+import subprocess
+import sys
 
 import jsonschema
 import pytest
 import shapely
 import shapely.affinity
 
-from primitives import FailsafeError, VehicleParams
+from primitives import PRESET_NAMES, FailsafeError, VehicleParams
+from primitives.params import VEHICLE_RANGES
 from scenarios import (
     library_paths,
     load_library,
@@ -32,6 +35,7 @@ from scenarios.errors import (
     UnknownPresetError,
     UnknownShapeError,
 )
+from scenarios.format import scenario_json_schema, schema_text
 from scenarios.io import SCHEMA_PATH
 
 CONTRACTS_EXAMPLE = {
@@ -156,7 +160,7 @@ def test_full_vehicle_fields_and_holes_round_trip(tmp_path):
 
 def test_floats_survive_the_file_round_trip(tmp_path):
     document = copy.deepcopy(CONTRACTS_EXAMPLE)
-    awkward = [0.1 + 0.2, 1e-300, 123456789.123456789, -2.0 / 3.0, math.pi]
+    awkward = [0.1 + 0.2, 1e-300, 12.3456789123456789, -2.0 / 3.0, math.pi]
     document["initial_state"].update(x=awkward[0], y=awkward[1], psi=awkward[4], v=awkward[2], yaw_rate=awkward[3])
     path = save_scenario(scenario_from_dict(document), tmp_path / "floats.json")
     state = load_scenario(path).initial_state
@@ -202,19 +206,19 @@ BAD_DOCUMENTS = [
         "negative-radius",
         lambda d: d["obstacles"][2]["shape"].update(radius=-1.0),
         InvalidValueError,
-        r"^obstacles\[2\]\.shape\.radius must be > 0 m, got -1\.0$",
+        r"^obstacles\[2\]\.shape\.radius must be in \(0, 10000\] m, got -1\.0$",
     ),
     (
         "zero-width",
         lambda d: d["obstacles"][0]["shape"].update(width=0),
         InvalidValueError,
-        r"^obstacles\[0\]\.shape\.width must be > 0 m, got 0$",
+        r"^obstacles\[0\]\.shape\.width must be in \(0, 10000\] m, got 0$",
     ),
     (
         "negative-speed",
         lambda d: d["initial_state"].update(v=-3.0),
         InvalidValueError,
-        r"^initial_state\.v must be >= 0 m/s, got -3\.0$",
+        r"^initial_state\.v must be in \[0, 100\] m/s, got -3\.0$",
     ),
     (
         "unknown-shape",
@@ -245,7 +249,7 @@ BAD_DOCUMENTS = [
         "typo-field",
         lambda d: d["obstacles"][1].update(hold=True),
         UnknownFieldError,
-        r"^obstacles\[1\]: unknown field\(s\) \['hold'\]; valid fields: id, shape, states, hold_last$",
+        r"^obstacles\[1\]\.hold: unknown field \(not part of the format\); valid fields: id, shape, states, hold_last$",
     ),
     ("wrong-version", lambda d: d.update(format_version=2), FormatVersionError, r"^format_version must be 1, got 2$"),
     (
@@ -279,6 +283,80 @@ BAD_DOCUMENTS = [
         r"^obstacles\[0\]\.states: a rectangle obstacle needs at least one state",
     ),
     (
+        "wheelbase-below-the-vehicle-range",
+        lambda d: d.update(vehicle={"preset": "bmw_320i", "wheelbase": 0.2}),
+        InvalidValueError,
+        r"^vehicle\.wheelbase must be in \[0\.3, 20\] m, got 0\.2$",
+    ),
+    (
+        "turning-radius-above-the-vehicle-range",
+        lambda d: d.update(
+            vehicle={"a_max": 9.0, "r_turn": 1000.0, "wheelbase": 2.5, "steer_rate_max": 0.4, "length": 4, "width": 2}
+        ),
+        InvalidValueError,
+        r"^vehicle\.r_turn must be in \[0\.5, 100\] m, got 1000\.0$",
+    ),
+    (
+        "unknown-vehicle-field",
+        lambda d: d["vehicle"].update(mass=1500),
+        UnknownFieldError,
+        r"^vehicle\.mass: unknown field \(not part of the format\); valid fields: preset, a_max, r_turn, ",
+    ),
+    (
+        "shape-without-type",
+        lambda d: d["obstacles"][0]["shape"].pop("type"),
+        MissingFieldError,
+        r"^obstacles\[0\]\.shape\.type is missing \(required field\)$",
+    ),
+    (
+        "field-of-another-shape",
+        lambda d: d["obstacles"][2]["shape"].update(length=3.0),
+        UnknownFieldError,
+        r"^obstacles\[2\]\.shape\.length: unknown field \(not part of the format\); valid fields: type, radius$",
+    ),
+    (
+        "point-with-three-numbers",
+        lambda d: d["obstacles"][1]["shape"].update(points=[[0, 0], [1, 0, 5], [1, 1]]),
+        InvalidValueError,
+        r"^obstacles\[1\]\.shape\.points\[1\] must be an \[x, y\] pair of numbers, got \[1, 0, 5\]$",
+    ),
+    (
+        "coordinate-out-of-range",
+        lambda d: d["obstacles"][1]["shape"].update(points=[[0, 0], [1e7, 0], [1, 1]]),
+        InvalidValueError,
+        r"^obstacles\[1\]\.shape\.points\[1\]\[0\] must be in \[-1e\+06, 1e\+06\] m, got 10000000\.0$",
+    ),
+    (
+        "road-polygon-not-a-list",
+        lambda d: d["road"].update(drivable_area=[5]),
+        InvalidValueError,
+        r"^road\.drivable_area\[0\] must be a polygon: a list of \[x, y\] points or a list of rings$",
+    ),
+    (
+        "road-hole-too-short",
+        lambda d: d["road"].update(drivable_area=[[[[0, 0], [9, 0], [9, 9]], [[1, 1], [2, 2]]]]),
+        InvalidValueError,
+        r"^road\.drivable_area\[0\]\[1\] must have at least 3 points, got 2$",
+    ),
+    (
+        "bool-as-number",
+        lambda d: d["initial_state"].update(x=True),
+        InvalidValueError,
+        r"^initial_state\.x must be of type number \[m\], got True$",
+    ),
+    (
+        "null-for-an-optional-field",
+        lambda d: d.update(description=None),
+        InvalidValueError,
+        r"^description must be of type string, got None$",
+    ),
+    (
+        "bad-expected-status",
+        lambda d: d.update(expected={"status": "fine"}),
+        InvalidValueError,
+        r"^expected\.status must be one of 'collision_free', 'impact_minimized', 'no_solution', got 'fine'$",
+    ),
+    (
         "self-intersecting-road",
         lambda d: d["road"].update(drivable_area=[[[0, 0], [1, 1], [1, 0], [0, 1]]]),
         InvalidGeometryError,
@@ -298,6 +376,72 @@ def test_bad_file_gives_one_clear_error(tmp_path, change, error, message):
         load_scenario(path)
     assert isinstance(raised.value, FailsafeError) and isinstance(raised.value, ValueError)
     assert "\n" not in str(raised.value)
+
+
+# Problems that need more than a JSON Schema (the dataclasses check them when the scenario is built).
+BEYOND_THE_SCHEMA = {
+    "nan-position",
+    "infinite-speed",
+    "non-monotone-times",
+    "collinear-polygon",
+    "duplicate-id",
+    "rectangle-without-states",
+    "self-intersecting-road",
+}
+
+
+def test_errors_carry_field_limit_and_value():
+    document = mutate(lambda d: d["obstacles"][2]["shape"].update(radius=-1.0))
+    with pytest.raises(InvalidValueError) as raised:
+        scenario_from_dict(document)
+    error = raised.value
+    assert (error.field, error.limit, error.value) == ("obstacles[2].shape.radius", "(0, 10000]", -1.0)
+    document = mutate(lambda d: d["obstacles"][0]["states"][1].update(t=0.0))
+    with pytest.raises(TimeOrderError) as raised:
+        scenario_from_dict(document)
+    assert (raised.value.field, raised.value.limit, raised.value.value) == ("obstacles[0].states[1].t", "> 0.0", 0.0)
+
+
+# ------------------------------------------------------------------------------------------------- schema
+
+
+def test_committed_schema_is_the_generated_one():
+    """scenarios/schema/scenario.schema.json is generated from scenarios/format.py: python -m scenarios.schema."""
+    assert SCHEMA_PATH.read_text(encoding="utf-8") == schema_text()
+
+
+def test_schema_limits_come_from_the_vehicle_ranges_and_presets():
+    definitions = scenario_json_schema()["$defs"]
+    for model in ("VehicleFieldsSpec", "PresetVehicleSpec"):
+        properties = definitions[model]["properties"]
+        for name, (lo, hi) in VEHICLE_RANGES.items():
+            assert (properties[name]["minimum"], properties[name]["maximum"]) == (lo, hi), (model, name)
+    assert definitions["PresetVehicleSpec"]["properties"]["preset"]["enum"] == list(PRESET_NAMES)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [b[1] for b in BAD_DOCUMENTS if b[0] not in BEYOND_THE_SCHEMA],
+    ids=[b[0] for b in BAD_DOCUMENTS if b[0] not in BEYOND_THE_SCHEMA],
+)
+def test_independent_json_schema_check_rejects_what_the_format_rejects(schema_validator, change):
+    """jsonschema (a test dependency only) reads the generated schema and agrees with the format's check."""
+    document = mutate(change)
+    assert not schema_validator.is_valid(document)
+
+
+def test_contracts_example_is_valid_for_the_json_schema(schema_validator):
+    schema_validator.validate(CONTRACTS_EXAMPLE)
+
+
+def test_reading_scenarios_does_not_import_jsonschema():
+    code = (
+        "import sys, scenarios, planner, server, evaluation; "
+        "scenarios.load_library(); "
+        "assert 'jsonschema' not in sys.modules, 'jsonschema imported at runtime'"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
 
 
 def test_unreadable_files(tmp_path):

@@ -70,11 +70,11 @@ def test_healthz_and_request_id(client):
 def test_openapi_documents_units_ranges_examples_and_limits(client):
     document = client.get("/openapi.json").json()
     schemas = document["components"]["schemas"]
-    radius = schemas["CircleIn"]["properties"]["radius"]
+    radius = schemas["CircleSpec"]["properties"]["radius"]
     assert radius["x-unit"] == "m" and radius["exclusiveMinimum"] == 0.0 and "[m]" in radius["description"]
-    assert schemas["StateIn"]["properties"]["v"]["examples"] == [16.0]
-    obstacles = schemas["ScenarioIn"]["properties"]["obstacles"]
-    assert any(branch.get("maxItems") == 50 for branch in obstacles["anyOf"])
+    assert schemas["StateSpec"]["properties"]["v"]["examples"] == [16.0]
+    obstacles = schemas["PlanRequest"]["properties"]["obstacles"]
+    assert obstacles["type"] == "array" and obstacles["maxItems"] == 50
     budget = schemas["PlanOptionsIn"]["properties"]["budget_ms"]
     assert any(branch.get("maximum") == 60000.0 for branch in budget["anyOf"])
     paths = document["paths"]
@@ -283,13 +283,15 @@ def test_negative_size_names_field_and_limit(client):
     document["obstacles"][0]["shape"]["length"] = -4.5
     item = error_of(client.post("/v1/fail-safe", json=document))
     assert item["field"] == "obstacles[0].shape.length"
-    assert item["limit"] == "> 0.0" and item["value"] == -4.5 and "greater than 0" in item["msg"]
+    assert item["limit"] == "(0, 10000]" and item["value"] == -4.5
+    assert item["msg"] == "obstacles[0].shape.length must be in (0, 10000] m, got -4.5"
 
 
-@pytest.mark.parametrize(("b", "limit"), [(0.2, "< 0.0"), (-1.5, ">= -1.0")])
-def test_b_out_of_range(client, b, limit):
+@pytest.mark.parametrize("b", [0.2, -1.5])
+def test_b_out_of_range(client, b):
     item = error_of(client.post("/v1/primitives", json={**PRIMITIVE, "b": b}))
-    assert item["field"] == "b" and item["limit"] == limit and item["value"] == b
+    assert item["field"] == "b" and item["limit"] == "[-1, 0)" and item["value"] == b
+    assert item["msg"] == f"b must be in [-1, 0), got {b!r}"
 
 
 def test_inadmissible_start_yaw_rate(client):
@@ -343,7 +345,7 @@ def test_empty_drivable_area(client):
     document = library_document()
     document["road"] = {"drivable_area": []}
     item = error_of(client.post("/v1/fail-safe", json=document))
-    assert item["field"] == "road.drivable_area" and item["limit"] == "min_length 1"
+    assert item["field"] == "road.drivable_area" and item["limit"] == ">= 1 polygons" and item["type"] == "too_short"
 
 
 def test_non_monotone_obstacle_times(client):
@@ -360,7 +362,7 @@ def test_non_monotone_obstacle_times(client):
 def test_budget_above_maximum(client):
     document = {**library_document(), "options": {"budget_ms": 60001.0}}
     item = error_of(client.post("/v1/fail-safe", json=document))
-    assert item["field"] == "options.budget_ms" and item["limit"] == "<= 60000.0"
+    assert item["field"] == "options.budget_ms" and item["limit"] == "[1, 60000]" and "in [1, 60000] ms" in item["msg"]
     capped = Settings(workers=1, max_budget_ms=500.0)
     with TestClient(create_app(capped)) as small:
         item = error_of(small.post("/v1/fail-safe", json={**library_document(), "options": {"budget_ms": 600.0}}))
