@@ -11,6 +11,7 @@ from .options import ActionSet, CostWeights, PlanOptions, PlanOptionsError
 from .result import Budget, Contact, PlanResult, PlanResultError, PlanStatus, PrimitiveStep, Termination
 from .tree import TreePlanner
 from .validation import TrajectoryInputError, ValidationReport, validate_trajectory
+from .verify import VerifyInputError, VerifyResult, verify
 
 __all__ = [
     "FailsafeError",
@@ -33,4 +34,7 @@ __all__ = [
     "check_trajectories",
     "plan",
     "validate_trajectory",
+    "verify",
+    "VerifyInputError",
+    "VerifyResult",
 ]
