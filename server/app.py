@@ -26,7 +26,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from primitives import FailsafeError
 
-from . import convert, tasks, viewer
+from . import convert, tasks, verify_routes, viewer
 from .convert import Rejected
 from .errors import ApiError, Failure, FieldError, failure_of, from_validation_errors
 from .middleware import BodyLimitMiddleware, RequestContextMiddleware, configure_logging
@@ -407,6 +407,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.pool = None
     auth = [Depends(_require_api_key)] if settings.api_key is not None else []
     app.include_router(_build_router(settings), dependencies=auth, responses=_error_responses(401) if auth else None)
+    app.include_router(
+        verify_routes.build_router(settings, _run),
+        dependencies=auth,
+        responses=_error_responses(*((401,) if auth else ()), 413, 422, 503, 504),
+    )
 
     @app.get("/healthz", response_model=HealthResponse, tags=["service"], summary="Liveness and worker pool state")
     async def healthz(request: Request, settings: SettingsDep) -> Any:

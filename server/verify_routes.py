@@ -1,0 +1,210 @@
+"""``POST /v1/verify``: online verification of an intended trajectory (:func:`planner.verify`).
+
+The route registers itself on its own router (:func:`build_router`); the app factory includes it.  The work runs
+in the worker pool like a plan (:func:`verify_task`); bad input is a 422 naming the field (``scenario.*``,
+``intended.*``, ``cycle_s``, ``prediction``, ``options.*``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Awaitable, Callable
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Body, Request
+from fastapi.responses import Response
+from pydantic import BaseModel, ConfigDict, Field
+
+from planner import PlanOptionsError, verify
+from primitives import FailsafeError
+from scenarios.format import (
+    ANGLE_MAX,
+    COORDINATE_MAX,
+    SCENARIO_EXAMPLE,
+    SPEED_MAX,
+    TIME_MAX,
+    YAW_RATE_MAX,
+    ScenarioSpec,
+)
+
+from . import convert
+from .convert import Rejected
+from .errors import ApiError, domain_error, limit_error
+from .layers import split_includes
+from .schemas import PlanOptionsIn
+from .settings import Settings
+from .tasks import TaskResult, json_bytes
+
+TRAJECTORY_KEYS = ("t", "x", "y", "psi", "v", "yaw_rate")
+
+
+class IntendedIn(BaseModel):
+    """The intended trajectory in the plan-result trajectory format: equal-length columns."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    t: list[Annotated[float, Field(ge=0.0, le=TIME_MAX)]] = Field(
+        min_length=2, description="[s] sample times, strictly increasing, t[0] = 0"
+    )
+    x: list[Annotated[float, Field(ge=-COORDINATE_MAX, le=COORDINATE_MAX)]] = Field(min_length=2, description="[m]")
+    y: list[Annotated[float, Field(ge=-COORDINATE_MAX, le=COORDINATE_MAX)]] = Field(min_length=2, description="[m]")
+    psi: list[Annotated[float, Field(ge=-ANGLE_MAX, le=ANGLE_MAX)]] = Field(min_length=2, description="[rad]")
+    v: list[Annotated[float, Field(ge=0.0, le=SPEED_MAX)]] = Field(min_length=2, description="[m/s]")
+    yaw_rate: list[Annotated[float, Field(ge=-YAW_RATE_MAX, le=YAW_RATE_MAX)]] = Field(
+        min_length=2, description="[rad/s]"
+    )
+    acceleration: list[Annotated[float, Field(ge=-1e3, le=1e3)]] | None = Field(
+        None, description="[m/s^2] longitudinal, optional"
+    )
+
+
+class VerifyRequest(BaseModel):
+    """A scenario, the intended trajectory from its initial state, the cycle and the planner options."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    scenario: ScenarioSpec
+    intended: IntendedIn
+    cycle_s: float = Field(
+        0.2, gt=0.0, le=TIME_MAX, description="[s] the cycle to verify; the fail-safe branches off at its end"
+    )
+    latest_branch: bool = Field(False, description="Also search the latest branch time (several plans)")
+    prediction: Literal["recorded", "set_based"] = Field("recorded", description="What other road users do")
+    options: PlanOptionsIn | None = None
+
+
+def _example() -> dict[str, Any]:
+    state = SCENARIO_EXAMPLE["initial_state"]
+    times = [round(0.05 * k, 2) for k in range(41)]
+    return {
+        "scenario": SCENARIO_EXAMPLE,
+        "intended": {
+            "t": times,
+            "x": [state["x"] + state["v"] * t for t in times],
+            "y": [state["y"]] * len(times),
+            "psi": [state["psi"]] * len(times),
+            "v": [state["v"]] * len(times),
+            "yaw_rate": [0.0] * len(times),
+        },
+        "cycle_s": 0.2,
+    }
+
+
+def verify_task(
+    document: dict[str, Any],
+    intended: dict[str, Any],
+    cycle_s: float,
+    latest_branch: bool,
+    prediction: str,
+    options: dict[str, Any],
+    settings: Settings,
+    *,
+    deadline: float | None = None,
+    submitted: float | None = None,
+) -> TaskResult:
+    """Verify in a worker process; failures are 422s naming the request's field."""
+    started = time.monotonic()
+    queue_ms = (started - submitted) * 1000.0 if submitted is not None else 0.0
+    budget = float(options["budget_ms"])
+    if deadline is not None:
+        budget = max(1.0, min(budget, (deadline - started) * 1000.0))
+    try:
+        scenario = convert.scenario_from_document(document, "scenario")
+        convert.check_samples(scenario, options, settings)
+        result = verify(
+            scenario,
+            intended,
+            cycle_s=cycle_s,
+            prediction=prediction,
+            latest_branch=latest_branch,
+            **{**options, "budget_ms": budget},
+        )
+    except Rejected as rejected:
+        return TaskResult(failure=rejected.failure)
+    except PlanOptionsError as error:
+        return TaskResult(failure=convert.options_failure(error))
+    except FailsafeError as error:
+        return TaskResult(failure=domain_error(error))
+    response = result.to_dict()
+    response["timing_ms"]["queue"] = queue_ms
+    planning_ms = (time.monotonic() - started) * 1000.0
+    return TaskResult(value=json_bytes(response), timing_ms={"planning": planning_ms, "queue": queue_ms})
+
+
+def build_router(settings: Settings, run: Callable[..., Awaitable[TaskResult]]) -> APIRouter:
+    """The ``/v1/verify`` route; ``run(request, fn, *args, guard_s=, wait_s=, **kwargs)`` is the app's pool call."""
+    router = APIRouter(prefix="/v1", tags=["verification"])
+
+    @router.post(
+        "/verify",
+        summary="Verify an intended trajectory for one cycle (online verification)",
+        description=(
+            "Checks the intended trajectory against the obstacles and the vehicle's limits up to `cycle_s`, then "
+            "plans a fail-safe from the state at `cycle_s`. The answer: `verified`, `branch_time`, `branch_state`, "
+            "`fail_safe` (the plan-result JSON, times from the branch), `intended_collision`, `limit_violation`, "
+            "`latest_branch_time` (with `latest_branch: true`), `prediction`, `timing_ms`. A branch state beyond "
+            "the friction or turning-radius limit is an answer (`limit_violation`), not an error. "
+            f"options.budget_ms <= {settings.max_budget_ms:g} ms; the intended trajectory has at most "
+            f"{settings.max_samples} samples."
+        ),
+    )
+    async def verify_route(
+        request: Request,
+        body: Annotated[VerifyRequest, Body(openapi_examples={"straight on": {"value": _example()}})],
+    ) -> Any:
+        try:
+            document = body.scenario.model_dump(exclude_unset=True)
+            convert.check_scenario_limits(document, settings, prefix="scenario")
+            options, _ = split_includes(convert.plan_options(body.options, settings))
+            intended = body.intended.model_dump(exclude_none=True)
+            lengths = {len(values) for values in intended.values()}
+            if len(lengths) > 1:
+                raise Rejected(
+                    domain_error(
+                        FailsafeError(
+                            "intended: the columns t, x, y, psi, v, yaw_rate (and acceleration) must have one length, "
+                            f"got {', '.join(f'{k}: {len(v)}' for k, v in intended.items())}",
+                            field="intended",
+                            limit="equal lengths",
+                        )
+                    )
+                )
+            samples = len(intended["t"])
+            if samples > settings.max_samples:
+                raise Rejected(
+                    limit_error(
+                        "intended.t",
+                        settings.max_samples,
+                        samples,
+                        f"has {samples} samples; the limit is {settings.max_samples} (max_samples)",
+                    )
+                )
+        except Rejected as rejected:
+            raise ApiError(rejected.failure) from None
+        arrived = request.state._state.get("arrived", time.monotonic())
+        budget_s = options["budget_ms"] / 1000.0
+        # the latest-branch search plans O(log N) times (doubling, then bisecting): its guard grows with that
+        plans = 1 + (2 * math.ceil(math.log2(max(2, samples))) + 2 if body.latest_branch else 0)
+        margin_s = settings.hard_timeout_margin_ms / 1000.0
+        guard_s = plans * budget_s + margin_s
+        deadline = arrived + budget_s
+        wait_s = max(0.0, arrived + guard_s - time.monotonic())
+        result = await run(
+            request,
+            verify_task,
+            document,
+            intended,
+            body.cycle_s,
+            body.latest_branch,
+            body.prediction,
+            options,
+            settings,
+            deadline=deadline,
+            submitted=time.monotonic(),
+            guard_s=guard_s,
+            wait_s=wait_s,
+        )
+        return Response(content=result.value, media_type="application/json")
+
+    return router

@@ -1,0 +1,128 @@
+"""POST /v1/verify (a real worker pool) and ``failsafe verify`` (the venv's console script): the same answer as
+planner.verify, 422s / one-line errors naming the field."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from planner import verify
+from scenarios import load_scenario
+from server import Settings, create_app
+
+SCENARIO = Path("scenarios/library/stopped-car-ahead.json")
+FAILSAFE = str(Path(sys.executable).parent / "failsafe")
+DETERMINISTIC = {"max_expansions": 400, "budget_ms": 30000.0}
+COLUMNS = ("t", "x", "y", "psi", "v", "yaw_rate")
+
+
+def intended_columns(scenario, duration=3.0, dt=0.05) -> dict:
+    state = scenario.initial_state
+    t = np.arange(0.0, duration + 1e-9, dt)
+    rows = np.column_stack(
+        [
+            t,
+            state.x + math.cos(state.psi) * state.v * t,
+            state.y + math.sin(state.psi) * state.v * t,
+            np.full_like(t, state.psi),
+            np.full_like(t, state.v),
+            np.zeros_like(t),
+        ]
+    )
+    return {name: rows[:, i].tolist() for i, name in enumerate(COLUMNS)}
+
+
+@pytest.fixture(scope="module")
+def client():
+    settings = Settings(workers=1, max_budget_ms=60000.0, default_budget_ms=100.0)
+    with TestClient(create_app(settings)) as test_client:
+        yield test_client
+
+
+def test_http_verify_matches_the_library_call(client):
+    document = json.loads(SCENARIO.read_text())
+    scenario = load_scenario(SCENARIO)
+    columns = intended_columns(scenario)
+    body = {"scenario": document, "intended": columns, "cycle_s": 0.3, "options": DETERMINISTIC}
+    response = client.post("/v1/verify", json=body)
+    assert response.status_code == 200, response.text
+    answer = response.json()
+    local = verify(scenario, {"trajectory": columns}, cycle_s=0.3, **DETERMINISTIC).to_dict()
+    assert answer["verified"] is local["verified"] is True
+    assert answer["branch_state"] == local["branch_state"]
+    assert answer["fail_safe"]["trajectory"] == local["fail_safe"]["trajectory"]
+    assert answer["intended_collision"] == local["intended_collision"]
+    assert answer["prediction"] == "recorded"
+
+
+def test_http_verify_latest_branch(client):
+    document = json.loads(SCENARIO.read_text())
+    columns = intended_columns(load_scenario(SCENARIO))
+    body = {"scenario": document, "intended": columns, "latest_branch": True, "options": DETERMINISTIC}
+    answer = client.post("/v1/verify", json=body).json()
+    assert answer["latest_branch_time"] is not None and answer["latest_branch_time"] >= 0.2
+    assert answer["latest_branch_search"]["oracle_calls"] >= 1
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        (lambda b: b["intended"]["x"].__setitem__(0, 5.0), "intended.x[0]"),
+        (lambda b: b.__setitem__("cycle_s", 30.0), "cycle_s"),
+        (lambda b: b["intended"]["v"].pop(), "intended"),
+        (lambda b: b["scenario"]["initial_state"].__setitem__("v", -1.0), "scenario.initial_state.v"),
+        (lambda b: b.__setitem__("options", {"budget_ms": 1e9}), "options.budget_ms"),
+        (lambda b: b.__setitem__("prediction", "psychic"), "prediction"),
+    ],
+)
+def test_http_verify_bad_input_is_422_with_the_field(client, change, field):
+    document = json.loads(SCENARIO.read_text())
+    body = {"scenario": document, "intended": intended_columns(load_scenario(SCENARIO)), "cycle_s": 0.2}
+    change(body)
+    response = client.post("/v1/verify", json=body)
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"][0]
+    assert detail["field"] == field, detail
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run(
+        [FAILSAFE, *args], capture_output=True, text=True, timeout=timeout, env={**os.environ, "NO_COLOR": "1"}
+    )
+
+
+def test_cli_verify_writes_the_answer(tmp_path):
+    scenario = load_scenario(SCENARIO)
+    trajectory = tmp_path / "intended.json"
+    trajectory.write_text(json.dumps({"trajectory": intended_columns(scenario)}))
+    out = tmp_path / "verify.json"
+    done = run_cli("verify", str(SCENARIO), "--trajectory", str(trajectory), "--cycle", "0.2", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    answer = json.loads(out.read_text())
+    assert answer["verified"] is True
+    assert answer["branch_time"] == pytest.approx(0.2)
+    assert "verified at t = 0.2 s" in done.stderr
+
+
+def test_cli_verify_errors_are_one_line(tmp_path):
+    scenario = load_scenario(SCENARIO)
+    columns = intended_columns(scenario)
+    columns["t"][4] = columns["t"][3]
+    trajectory = tmp_path / "bad.json"
+    trajectory.write_text(json.dumps(columns))
+    done = run_cli("verify", str(SCENARIO), "--trajectory", str(trajectory))
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "t[4]" in lines[0], done.stderr
+    done = run_cli("verify", str(SCENARIO), "--trajectory", str(tmp_path / "missing.json"))
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    done = run_cli("verify", str(SCENARIO), "--trajectory", str(trajectory), "--cycle", "-1")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
