@@ -8,6 +8,18 @@ from typing import Any
 
 from primitives import T_RULES, FailsafeError
 
+# The options' ranges, in one place: PlanOptions and ActionSet check them, the HTTP API's options model
+# (server/schemas.py) publishes and checks the same.
+OPTION_RANGES: dict[str, tuple[float, float]] = {
+    "budget_ms": (1.0, 60_000.0),  # [ms]
+    "dt": (0.005, 0.5),  # [s]
+    "max_depth": (0, 8),
+    "max_expansions": (1, 100_000),
+    "seed": (0, 2**31 - 1),
+    "chords": (1, 64),
+}
+DURATION_MAX = 10.0  # [s] an edge duration is in (0, DURATION_MAX]
+
 
 class PlanOptionsError(FailsafeError):
     """A planner option is out of range; the message names the option, the limit and the value.
@@ -85,9 +97,12 @@ class ActionSet:
         object.__setattr__(self, "steering", tuple(sorted({int(s) for s in steering}, reverse=True)))
         durations = _number_tuple("durations", self.durations)
         for i, d in enumerate(durations):
-            if not 0.0 < d <= 10.0:
+            if not 0.0 < d <= DURATION_MAX:
                 raise PlanOptionsError(
-                    f"durations[{i}] must be in (0, 10] s, got {d!r}", field=f"durations[{i}]", limit="(0, 10]", value=d
+                    f"durations[{i}] must be in (0, {DURATION_MAX:g}] s, got {d!r}",
+                    field=f"durations[{i}]",
+                    limit=f"(0, {DURATION_MAX:g}]",
+                    value=d,
                 )
         object.__setattr__(self, "durations", tuple(sorted(set(durations))))
         t_rule = self.t_rule if self.t_rule is not None else ("exact" if self.chords is None else "chord")
@@ -110,11 +125,12 @@ class ActionSet:
                 )
             return
         chords = 1 if self.chords is None else self.chords
-        if isinstance(chords, bool) or not isinstance(chords, int) or not 1 <= chords <= 64:
+        lo, hi = OPTION_RANGES["chords"]
+        if isinstance(chords, bool) or not isinstance(chords, int) or not lo <= chords <= hi:
             raise PlanOptionsError(
-                f"chords must be an integer in [1, 64], got {chords!r}",
+                f"chords must be an integer in [{lo}, {hi}], got {chords!r}",
                 field="chords",
-                limit="[1, 64]",
+                limit=f"[{lo}, {hi}]",
                 value=chords,
             )
         object.__setattr__(self, "chords", chords)
@@ -206,22 +222,20 @@ class PlanOptions:
                 limit=["tree", "ompl"],
                 value=self.planner,
             )
-        budget = _finite("budget_ms", self.budget_ms)
-        if not 1.0 <= budget <= 60_000.0:
-            raise PlanOptionsError(
-                f"budget_ms must be in [1, 60000] ms, got {budget!r}",
-                field="budget_ms",
-                limit="[1, 60000]",
-                value=budget,
-            )
-        object.__setattr__(self, "budget_ms", budget)
-        dt = _finite("dt", self.dt)
-        if not 0.005 <= dt <= 0.5:
-            raise PlanOptionsError(
-                f"dt must be in [0.005, 0.5] s, got {dt!r}", field="dt", limit="[0.005, 0.5]", value=dt
-            )
-        object.__setattr__(self, "dt", dt)
-        for name, lo, hi in (("max_depth", 0, 8), ("max_expansions", 1, 100_000), ("seed", 0, 2**31 - 1)):
+        for name, unit in (("budget_ms", "ms"), ("dt", "s")):
+            value = _finite(name, getattr(self, name))
+            lo, hi = OPTION_RANGES[name]
+            if not lo <= value <= hi:
+                raise PlanOptionsError(
+                    f"{name} must be in [{lo:g}, {hi:g}] {unit}, got {value!r}",
+                    field=name,
+                    limit=f"[{lo:g}, {hi:g}]",
+                    value=value,
+                )
+            object.__setattr__(self, name, value)
+        dt = self.dt
+        for name in ("max_depth", "max_expansions", "seed"):
+            lo, hi = OPTION_RANGES[name]
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
                 raise PlanOptionsError(

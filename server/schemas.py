@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from planner import PlanStatus, Termination
+from planner.options import DURATION_MAX, OPTION_RANGES
 from scenarios.format import COORDINATE_MAX, SCENARIO_EXAMPLE, ScenarioSpec, StateSpec, VehicleSpec
 
 _T_RULE_DESCRIPTION = (
@@ -52,7 +53,7 @@ class ActionsIn(_Model):
     steering: list[Literal[1, -1]] | None = Field(
         None, min_length=1, max_length=2, description="Steering directions: +1 left, -1 right."
     )
-    durations: list[Annotated[float, Field(gt=0.0, le=10.0)]] | None = Field(
+    durations: list[Annotated[float, Field(gt=0.0, le=DURATION_MAX)]] | None = Field(
         None,
         min_length=1,
         max_length=16,
@@ -61,7 +62,10 @@ class ActionsIn(_Model):
         examples=[[0.3, 0.6]],
     )
     chords: int | None = Field(
-        None, ge=1, le=64, description="Chords per T stretch part under t_rule 'chord' (1 = the paper's)."
+        None,
+        ge=OPTION_RANGES["chords"][0],
+        le=OPTION_RANGES["chords"][1],
+        description="Chords per T stretch part under t_rule 'chord' (1 = the paper's).",
     )
     t_rule: Literal["exact", "chord"] | None = Field(None, description=_T_RULE_DESCRIPTION)
 
@@ -84,16 +88,36 @@ class PlanOptionsIn(_Model):
         "result so far is returned with termination 'timeout'. Default and maximum: service settings",
         "ms",
         default=None,
-        ge=1.0,
-        le=60_000.0,
+        ge=OPTION_RANGES["budget_ms"][0],
+        le=OPTION_RANGES["budget_ms"][1],
         examples=[100.0],
     )
     dt: float | None = _number(
-        "Sample step of the trajectory and the collision check", "s", default=None, ge=0.005, le=0.5, examples=[0.05]
+        "Sample step of the trajectory and the collision check",
+        "s",
+        default=None,
+        ge=OPTION_RANGES["dt"][0],
+        le=OPTION_RANGES["dt"][1],
+        examples=[0.05],
     )
-    max_depth: int | None = Field(None, ge=0, le=8, description="Primitives before the final to-stop completion.")
-    max_expansions: int | None = Field(None, ge=1, le=100_000, description="Deterministic limit on expansions.")
-    seed: int | None = Field(None, ge=0, le=2**31 - 1, description="Seed of the randomized (OMPL) backend.")
+    max_depth: int | None = Field(
+        None,
+        ge=OPTION_RANGES["max_depth"][0],
+        le=OPTION_RANGES["max_depth"][1],
+        description="Primitives before the final to-stop completion.",
+    )
+    max_expansions: int | None = Field(
+        None,
+        ge=OPTION_RANGES["max_expansions"][0],
+        le=OPTION_RANGES["max_expansions"][1],
+        description="Deterministic limit on expansions.",
+    )
+    seed: int | None = Field(
+        None,
+        ge=OPTION_RANGES["seed"][0],
+        le=OPTION_RANGES["seed"][1],
+        description="Seed of the randomized (OMPL) backend.",
+    )
     validate_: bool | None = Field(None, alias="validate", description="Run the ST-model validation.")
     count_followers: bool | None = Field(None, description="Count collisions with vehicles behind the ego.")
     count_after_stop: bool | None = Field(None, description="Count collisions while the ego stands still.")

@@ -531,3 +531,19 @@ def test_batch_items_are_spliced_as_valid_json(client):
     results = response.json()["results"]
     assert [item["index"] for item in results] == [0, 1] and results[0]["ok"] and not results[1]["ok"]
     assert results[0]["result"]["validation"]["passed"] is True
+
+
+def test_option_limits_are_the_planners():
+    """The API's options model takes its ranges from planner.options (one place), so the two cannot disagree."""
+    from planner.options import DURATION_MAX, OPTION_RANGES
+    from server.schemas import ActionsIn, PlanOptionsIn
+
+    properties = PlanOptionsIn.model_json_schema()["properties"]
+    for name in ("budget_ms", "dt", "max_depth", "max_expansions", "seed"):
+        branch = next(b for b in properties[name]["anyOf"] if b.get("type") in ("number", "integer"))
+        assert (branch["minimum"], branch["maximum"]) == OPTION_RANGES[name], name
+    actions = ActionsIn.model_json_schema()["properties"]
+    chords = next(b for b in actions["chords"]["anyOf"] if b.get("type") == "integer")
+    assert (chords["minimum"], chords["maximum"]) == OPTION_RANGES["chords"]
+    durations = next(b for b in actions["durations"]["anyOf"] if b.get("type") == "array")
+    assert durations["items"]["maximum"] == DURATION_MAX
