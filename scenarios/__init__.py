@@ -16,6 +16,7 @@ from .generator import generate_scenarios
 from .io import load_scenario, save_scenario, scenario_from_dict, scenario_to_dict
 from .library import library_paths, load_library
 from .model import Circle, Obstacle, ObstacleState, Polygon, Rectangle, Road, Scenario
+from .prediction import OccupancyPrediction, predict_occupancy
 
 __all__ = [
     "FailsafeError",
@@ -23,6 +24,7 @@ __all__ = [
     "FollowerPolicy",
     "Obstacle",
     "ObstacleState",
+    "OccupancyPrediction",
     "Polygon",
     "Rectangle",
     "Road",
@@ -34,6 +36,7 @@ __all__ = [
     "library_paths",
     "load_library",
     "load_scenario",
+    "predict_occupancy",
     "save_scenario",
     "scenario_from_dict",
     "scenario_to_dict",

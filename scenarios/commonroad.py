@@ -21,6 +21,13 @@ Mapping:
   between adjacent lanelets of recorded maps do not become holes.  Remaining holes smaller than
   :data:`MIN_HOLE_AREA` (1 m^2) are dropped too: the NGSIM maps have slivers of 0.01-0.17 m^2 between lanes
   that would otherwise flag a lane change as leaving the road; real islands are far larger.
+- **Types**: CommonRoad obstacle types map onto :data:`~scenarios.model.OBSTACLE_TYPES` by
+  :data:`TYPE_MAP` (motorcycles count as unknown: faster and more agile than the car defaults allow).
+- **Lanes**: the lanelets (bounds, successors, neighbours with their direction) become a
+  :class:`~scenarios.prediction.LaneNetwork` in :attr:`Scenario.lanes`, for set-based prediction.
+- **Uncertain states** (2018b/2020a allow a position shape and orientation/velocity intervals): the recorded
+  pose uses the shape's centre and the intervals' midpoints; the first state's whole sets are kept as the
+  obstacle's :class:`~scenarios.prediction.StateUncertainty` for set-based prediction.
 - **Vehicle**: CommonRoad files do not name the ego vehicle; the default is the ``bmw_320i`` preset
   (CommonRoad vehicle 2, the vehicle of most CommonRoad benchmark cost functions).  ``vehicle=`` changes it.
 """
@@ -43,6 +50,17 @@ from .errors import FileFormatError, InvalidValueError, ScenarioError
 from .model import CIRCLE_VERTICES, Circle, Obstacle, ObstacleState, Polygon, Rectangle, Road, Scenario, Shape
 
 DEFAULT_VEHICLE = "bmw_320i"
+TYPE_MAP = {
+    "car": "car",
+    "taxi": "car",
+    "parkedVehicle": "car",
+    "priorityVehicle": "car",
+    "truck": "truck",
+    "bus": "truck",
+    "bicycle": "bicycle",
+    "pedestrian": "pedestrian",
+}
+"""CommonRoad obstacle type -> :attr:`Obstacle.type`; every other type is ``"unknown"``."""
 GAP_CLOSING = 0.01  # [m], morphological closing radius applied to the lanelet union
 MIN_HOLE_AREA = 1.0  # [m^2], smaller holes in the lanelet union are dropped (slivers between lanelets)
 _OFFSET_TOLERANCE = 1e-9  # [m] / [rad], a shape offset below this counts as none
@@ -105,7 +123,7 @@ def load_commonroad(
         yaw_rate = _xml_yaw_rate(path, planning_problem_id)
     x, y = _point(initial.position)
     try:
-        initial_state = State(x, y, float(initial.orientation), max(0.0, float(initial.velocity)), yaw_rate)
+        initial_state = State(x, y, _value(initial.orientation), max(0.0, _value(initial.velocity)), yaw_rate)
     except ValueError as error:
         raise InvalidValueError(f"{path}: initial_state.{error}", "initial_state") from None
 
@@ -124,6 +142,7 @@ def load_commonroad(
         initial_state=initial_state,
         obstacles=tuple(obstacles),
         road=_road(cr_scenario.lanelet_network.lanelets),
+        lanes=_lanes(cr_scenario.lanelet_network.lanelets),
         description=(
             f"CommonRoad {version} scenario {path.stem}, planning problem {planning_problem_id}, "
             f"dt = {dt} s; ego vehicle: {vehicle if isinstance(vehicle, str) else 'custom'}."
@@ -152,7 +171,43 @@ def _point(position) -> tuple[float, float]:
     """An exact position (ndarray) or a shape (its centre), [m]."""
     if hasattr(position, "center"):
         position = position.center
+    if hasattr(position, "x") and hasattr(position, "y"):  # a shapely Point (some commonroad-io versions)
+        return float(position.x), float(position.y)
     return float(position[0]), float(position[1])
+
+
+def _is_interval(value) -> bool:
+    return hasattr(value, "start") and hasattr(value, "end")
+
+
+def _value(value) -> float:
+    """An exact value or an interval's midpoint."""
+    return 0.5 * (float(value.start) + float(value.end)) if _is_interval(value) else float(value)
+
+
+def _uncertainty(state):
+    """The uncertain parts of a CommonRoad state as a StateUncertainty, or None when it is exact."""
+    from .prediction import StateUncertainty
+
+    position = getattr(state, "position", None)
+    shape = None
+    if position is not None and not isinstance(position, np.ndarray) and hasattr(position, "center"):
+        # World coordinates: CommonRoad position sets are placed shapes (2026.x: occupancies with a shapely
+        # object; 2024.x: shapes); a composite set is replaced by its convex hull (conservative).
+        geometry = getattr(position, "shapely_object", None)
+        shape = _shape(position).local_polygon() if geometry is None else shapely.convex_hull(geometry)
+    orientation = getattr(state, "orientation", None)
+    velocity = getattr(state, "velocity", None)
+    psi = (float(orientation.start), float(orientation.end)) if _is_interval(orientation) else None
+    speed = None
+    if _is_interval(velocity):
+        speed = (max(0.0, float(velocity.start)), max(0.0, float(velocity.end)))
+    elif velocity is not None and (shape is not None or psi is not None):
+        # With an uncertain pose the recording's velocity is not enough: use the stated speed.
+        speed = (max(0.0, float(velocity)), max(0.0, float(velocity)))
+    if shape is None and psi is None and speed is None:
+        return None
+    return StateUncertainty(shape, psi, speed)
 
 
 def _xml_yaw_rate(path: Path, planning_problem_id: int) -> float:
@@ -179,7 +234,7 @@ def _xml_yaw_rate(path: Path, planning_problem_id: int) -> float:
 def _shape(cr_shape) -> Shape:
     """Map a commonroad-io shape (2024.x ``geometry.shape`` or 2026.x ``obstacle_shapes``) onto ours."""
     name = type(cr_shape).__name__
-    center = np.asarray(getattr(cr_shape, "center", (0.0, 0.0)), dtype=float)
+    center = np.asarray(_point(getattr(cr_shape, "center", (0.0, 0.0))), dtype=float)
     shift = float(getattr(cr_shape, "origin_x_shift", 0.0) or 0.0)
     orientation = float(getattr(cr_shape, "orientation", 0.0) or 0.0)
     centred = (
@@ -230,10 +285,40 @@ def _obstacle(cr_obstacle, t0: float, dt: float) -> Obstacle:
     # Some files repeat the initial state as the first trajectory state; keep strictly increasing times.
     keep = np.concatenate([[True], np.diff(times) > 0])
     obstacle_states = tuple(
-        ObstacleState((times[i] - t0) * dt, *_point(states[i].position), float(states[i].orientation))
+        ObstacleState((times[i] - t0) * dt, *_point(states[i].position), _value(states[i].orientation))
         for i in np.flatnonzero(keep)
     )
-    return Obstacle(str(cr_obstacle.obstacle_id), _shape(cr_obstacle.obstacle_shape), obstacle_states)
+    kind = getattr(getattr(cr_obstacle, "obstacle_type", None), "value", "unknown")
+    return Obstacle(
+        str(cr_obstacle.obstacle_id),
+        _shape(cr_obstacle.obstacle_shape),
+        obstacle_states,
+        type=TYPE_MAP.get(kind, "unknown"),
+        uncertainty=_uncertainty(states[0]),
+    )
+
+
+def _lanes(lanelets):
+    """The lanelets as a LaneNetwork (bounds, successors, neighbours), or None for a file without lanelets."""
+    from .prediction import Lane, LaneNetwork
+
+    lanes = []
+    for lanelet in lanelets:
+        left_same = bool(getattr(lanelet, "adj_left_same_direction", False))
+        right_same = bool(getattr(lanelet, "adj_right_same_direction", False))
+        lanes.append(
+            Lane(
+                str(lanelet.lanelet_id),
+                np.asarray(lanelet.left_vertices, float),
+                np.asarray(lanelet.right_vertices, float),
+                tuple(str(i) for i in (lanelet.successor or ())),
+                None if lanelet.adj_left is None else str(lanelet.adj_left),
+                None if lanelet.adj_right is None else str(lanelet.adj_right),
+                left_same,
+                right_same,
+            )
+        )
+    return LaneNetwork(tuple(lanes)) if lanes else None
 
 
 def _road(lanelets) -> Road | None:

@@ -46,6 +46,7 @@ from .errors import (
 from .model import (
     EXPECTED_STATUSES,
     EXPECTED_SWERVES,
+    OBSTACLE_TYPES,
     Circle,
     Obstacle,
     ObstacleState,
@@ -265,6 +266,9 @@ class ObstacleSpec(_Spec):
     shape: ShapeSpec
     states: list[ObstacleStateSpec] = _field("Strictly increasing in t.", optional=True, items="states")
     hold_last: bool = _field("Stay at the last pose after the last state.", optional=True)
+    type: Literal[OBSTACLE_TYPES] = _field(  # type: ignore[valid-type]
+        "Road-user type (default unknown); set-based prediction's defaults depend on it.", optional=True
+    )
 
 
 # ----------------------------------------------------------------------------------------------------- road
@@ -696,7 +700,9 @@ def _obstacle(values: Mapping[str, Any]) -> Obstacle:
             states.append(ObstacleState(item["t"], item["x"], item["y"], item["psi"]))
         except FailsafeError as error:
             raise error.under(f"states[{index}]") from None
-    return Obstacle(values["id"], shape, tuple(states), bool(values.get("hold_last", False)))
+    return Obstacle(
+        values["id"], shape, tuple(states), bool(values.get("hold_last", False)), values.get("type", "unknown")
+    )
 
 
 # ------------------------------------------------------------------------------------------------ writing
@@ -746,6 +752,8 @@ def _obstacle_to_dict(obstacle: Obstacle) -> dict[str, Any]:
         item["states"] = [{"t": s.t, "x": s.x, "y": s.y, "psi": s.psi} for s in obstacle.states]
     if obstacle.hold_last:
         item["hold_last"] = True
+    if obstacle.type != "unknown":
+        item["type"] = obstacle.type
     return item
 
 

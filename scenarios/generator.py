@@ -219,10 +219,17 @@ def _random_obstacle(
         if kind == "car":
             # Parked in the lane or half on its edge (as in a narrow street).
             lateral = lane + float(rng.choice([0.0, -0.9, 0.9]))
-            return Obstacle(obstacle_id, Rectangle(*CAR_SIZE), _states(centreline.pose(s, lateral), times[:1]))
+            return Obstacle(
+                obstacle_id, Rectangle(*CAR_SIZE), _states(centreline.pose(s, lateral), times[:1]), type="car"
+            )
         if kind == "pedestrian":
             lateral = float(rng.uniform(-width / 2, width / 2))
-            return Obstacle(obstacle_id, Circle(PEDESTRIAN_RADIUS), _states(centreline.pose(s, lateral), times[:1]))
+            return Obstacle(
+                obstacle_id,
+                Circle(PEDESTRIAN_RADIUS),
+                _states(centreline.pose(s, lateral), times[:1]),
+                type="pedestrian",
+            )
         x, y, heading = centreline.pose(s, float(rng.uniform(-width / 2, width / 2)))[0]
         vertex_count = int(rng.integers(3, 7))
         angles = np.sort(rng.uniform(0.0, 2.0 * np.pi, vertex_count))
@@ -242,7 +249,9 @@ def _random_obstacle(
         lateral = side * (width / 2 + 1.0) - side * walking * times
         poses = centreline.pose(np.full(times.shape, s), lateral)
         poses[:, 2] -= side * np.pi / 2  # facing across the road
-        return Obstacle(obstacle_id, Circle(PEDESTRIAN_RADIUS), _states(poses, times), hold_last=True)
+        return Obstacle(
+            obstacle_id, Circle(PEDESTRIAN_RADIUS), _states(poses, times), hold_last=True, type="pedestrian"
+        )
     if kind == "oncoming":
         # Oncoming traffic uses another lane than the ego's (a head-on wrong-way driver is not the point).
         lane = float(rng.choice(lane_offsets[np.abs(lane_offsets - ego_offset) > 1e-9]))
@@ -252,4 +261,4 @@ def _random_obstacle(
     else:
         speed = float(rng.uniform(0.0, 0.8) * ego_speed)
         poses = centreline.pose(s + speed * times, lane)
-    return Obstacle(obstacle_id, Rectangle(*CAR_SIZE), _states(poses, times))
+    return Obstacle(obstacle_id, Rectangle(*CAR_SIZE), _states(poses, times), type="car")

@@ -54,6 +54,8 @@ MIN_POLYGON_AREA = 1e-6
 EXPECTED_STATUSES: tuple[str, ...] = ("collision_free", "impact_minimized", "no_solution")
 EXPECTED_SWERVES: tuple[str, ...] = ("left", "right", "straight", "any")
 EXPECTED_KEYS: tuple[str, ...] = ("status", "swerve", "note")
+OBSTACLE_TYPES: tuple[str, ...] = ("car", "truck", "bicycle", "pedestrian", "unknown")
+"""Road-user types of :attr:`Obstacle.type`; set-based prediction has defaults per type."""
 
 
 def _finite(path: str, value: Any, unit: str = "") -> float:
@@ -272,12 +274,19 @@ class Obstacle:
         Strictly increasing in ``t``.  Empty only for polygons (a world-fixed polygon).
     hold_last : bool
         Stay at the last pose after the last state instead of disappearing.
+    type : str
+        One of :data:`OBSTACLE_TYPES` (default ``"unknown"``); picks the defaults of set-based prediction.
+    uncertainty : object or None
+        Uncertain first state (a :class:`scenarios.prediction.StateUncertainty`, from CommonRoad files whose
+        state gives a position shape or intervals); only set-based prediction reads it.  Not part of equality.
     """
 
     id: str
     shape: Shape
     states: tuple[ObstacleState, ...] = ()
     hold_last: bool = False
+    type: str = "unknown"
+    uncertainty: Any = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.id, str) or not self.id:
@@ -294,6 +303,13 @@ class Obstacle:
         if not isinstance(self.hold_last, bool):
             raise InvalidValueError(
                 f"hold_last must be true or false, got {self.hold_last!r}", "hold_last", value=self.hold_last
+            )
+        if self.type not in OBSTACLE_TYPES:
+            raise InvalidValueError(
+                f"type must be one of {', '.join(OBSTACLE_TYPES)}, got {self.type!r}",
+                "type",
+                limit=OBSTACLE_TYPES,
+                value=self.type,
             )
         states = tuple(self.states)
         for index, state in enumerate(states):
@@ -514,6 +530,9 @@ class Scenario:
         - ``swerve`` (optional): the side a good answer turns to relative to the start heading: ``"left"``,
           ``"right"``, ``"straight"`` (braking in lane suffices or is the only safe answer) or ``"any"``.
         - ``note`` (optional): free text for the reviewer.
+    lanes : object or None
+        The lanes (a :class:`scenarios.prediction.LaneNetwork`, read from CommonRoad lanelets), used by
+        set-based prediction's lane following.  Not part of equality.
     source : str
         Where the scenario comes from (``"library"``, ``"commonroad:<file>"``, ``"generator:seed=..."``).
     vehicle_preset : str or None
@@ -530,6 +549,7 @@ class Scenario:
     expected: dict | None = None
     source: str = ""
     vehicle_preset: str | None = field(default=None, compare=False)
+    lanes: Any = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -595,6 +615,7 @@ __all__ = [
     "EXPECTED_KEYS",
     "EXPECTED_STATUSES",
     "EXPECTED_SWERVES",
+    "OBSTACLE_TYPES",
     "SHAPE_TYPES",
     "Circle",
     "Obstacle",

@@ -1,0 +1,527 @@
+"""Set-based occupancy prediction: every position another road user's body can reach under stated assumptions.
+
+The construction (the soundness argument is in ``docs/prediction.md``):
+
+- **Acceleration circle** (SPOT's abstraction M1): a point mass with ``|a| <= a_max`` starting at ``p0`` with
+  velocity ``v0`` is at ``p0 + v0 t + d`` with ``|d| <= a_max t^2 / 2`` at time t.  Over an interval
+  ``[t0, t1]`` the disc centres move on a line and the radius is convex in t, so the convex hull of the end
+  discs contains every disc in between.  Uncertain starts (position and velocity sets) enter as Minkowski sums
+  (convex hull of sums of vertices).  The body of any heading lies in a disc of its bounding radius about the
+  reference point; discs are replaced by circumscribed polygons, so the polygons contain them.
+- **Speed bound**: the path length by time t is at most ``s_max(t) = int_0^t min(v_max, |v0| + a_max s) ds``,
+  so the reference point stays within ``s_max(t1)`` of its start over the interval.
+- **No reversing**: the velocity's component along the initial heading stays >= 0 and can fall at most at
+  ``a_max``, so the progress along that heading is at least the full-braking distance ``d_min(t0)``.
+- **On road, lane following**: intersection with the drivable area or with the lanes the obstacle may use,
+  each grown by as much as the body sticks out of it at the start (so the start itself always satisfies it).
+
+All obstacles and intervals are computed together with shapely 2's vectorized operations.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+import shapely.affinity
+import shapely.geometry
+
+from ..model import Obstacle, Scenario
+from ._kernels import clipped_supports, half_plane_vertices
+from .assumptions import AssumptionError, parse_overrides, resolve
+from .regions import PIECE_DIRECTION_COUNT, PIECE_NORMALS, piece_polygons, polygon_pieces
+from .state import StartSet, start_set
+
+DISC_VERTICES = 20
+"""Vertices of the polygons that replace discs; circumscribed (vertex radius ``r / cos(pi / 20)``, 1.2 % out)."""
+_CIRCUMSCRIBE = 1.0 / math.cos(math.pi / DISC_VERTICES)
+_DIRECTIONS = np.column_stack(
+    [
+        np.cos(np.arange(DISC_VERTICES) * 2 * np.pi / DISC_VERTICES),
+        np.sin(np.arange(DISC_VERTICES) * 2 * np.pi / DISC_VERTICES),
+    ]
+)
+_MAX_SPREAD_FOR_CUT = math.pi / 4  # [rad], a heading less certain than this gives no reversing cut
+_ROUNDING = 1e-6  # [m], every occupancy is grown by this to cover floating-point rounding
+_NO_REVERSING_TOLERANCE = 0.1  # [m/s], a recorded backward speed up to this counts as standing (noise)
+
+
+@dataclass(frozen=True)
+class ObstacleOccupancy:
+    """The predicted occupancy of one obstacle.
+
+    Attributes
+    ----------
+    id, type : str
+        The obstacle's id and type.
+    assumptions : dict
+        Every assumption of :data:`~scenarios.prediction.assumptions.ASSUMPTION_NAMES` with the value used
+        (``False`` / ``None`` where it is off or was dropped).
+    dropped : dict
+        Assumptions of the defaults that this obstacle's start already violates, with the reason; they are off.
+    t0, t1 : (K,) ndarray, [s]
+        The intervals, covering ``[0, horizon_s]``.
+    geometries : (K,) ndarray of shapely geometries
+        For each interval a (Multi)Polygon containing every point of the body at any time of the interval;
+        empty while the obstacle is not present (before it enters, after it left).
+    static : bool
+        True for a static obstacle (the same shape in every interval).
+    """
+
+    id: str
+    type: str
+    assumptions: dict[str, Any]
+    dropped: dict[str, str]
+    t0: np.ndarray
+    t1: np.ndarray
+    geometries: np.ndarray
+    static: bool = False
+
+    def at(self, t: float) -> Any:
+        """The occupancy of the interval containing time ``t`` [s] (the later one on a shared edge)."""
+        index = int(np.clip(np.searchsorted(self.t0, t, side="right") - 1, 0, len(self.t0) - 1))
+        return self.geometries[index]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: id, type, assumptions, dropped and the intervals with GeoJSON geometries."""
+        return {
+            "id": self.id,
+            "type": self.type,
+            "static": self.static,
+            "assumptions": dict(self.assumptions),
+            "dropped": dict(self.dropped),
+            "intervals": [
+                {"t0": float(t0), "t1": float(t1), "geometry": _geojson(geometry)}
+                for t0, t1, geometry in zip(self.t0, self.t1, self.geometries, strict=True)
+            ],
+        }
+
+
+@dataclass(frozen=True)
+class OccupancyPrediction:
+    """Occupancies of all obstacles of a scenario over ``[0, horizon_s]``.
+
+    Attributes
+    ----------
+    horizon_s, dt : float, [s]
+    obstacles : tuple of ObstacleOccupancy
+        In the scenario's obstacle order.
+    """
+
+    horizon_s: float
+    dt: float
+    obstacles: tuple[ObstacleOccupancy, ...] = field(default=())
+
+    def __getitem__(self, obstacle_id: str) -> ObstacleOccupancy:
+        for occupancy in self.obstacles:
+            if occupancy.id == obstacle_id:
+                return occupancy
+        raise KeyError(obstacle_id)
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"horizon_s", "dt", "obstacles": [...]}`` with GeoJSON geometries in the scenario's coordinates."""
+        return {
+            "horizon_s": self.horizon_s,
+            "dt": self.dt,
+            "obstacles": [occupancy.to_dict() for occupancy in self.obstacles],
+        }
+
+
+def _geojson(geometry) -> dict[str, Any]:
+    if geometry is None or geometry.is_empty:
+        return {"type": "Polygon", "coordinates": []}
+    if not isinstance(geometry, shapely.Polygon | shapely.MultiPolygon):
+        parts = [g for g in getattr(geometry, "geoms", [geometry]) if isinstance(g, shapely.Polygon) and g.area > 0]
+        geometry = shapely.MultiPolygon(parts) if len(parts) != 1 else parts[0]
+    return shapely.geometry.mapping(geometry)
+
+
+def _check_horizon(horizon_s: Any, dt: Any) -> tuple[float, float]:
+    for name, value in (("horizon_s", horizon_s), ("dt", dt)):
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+            raise AssumptionError(
+                f"{name} must be a finite number > 0 s, got {value!r}", name, limit="> 0", value=value
+            )
+    if horizon_s / dt > 10_000:
+        raise AssumptionError(
+            f"dt must be >= horizon_s / 10000 = {horizon_s / 10_000!r} s, got {dt!r}",
+            "dt",
+            limit=horizon_s / 10_000,
+            value=dt,
+        )
+    return float(horizon_s), float(dt)
+
+
+def predict_occupancy(
+    scenario: Scenario,
+    horizon_s: float,
+    dt: float = 0.1,
+    assumptions: Mapping[str, Any] | None = None,
+) -> OccupancyPrediction:
+    """Predict the occupancy of every obstacle of ``scenario`` over ``[0, horizon_s]``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    horizon_s : float, [s]
+        > 0.
+    dt : float, [s]
+        Interval length (> 0); the last interval ends at ``horizon_s`` (shorter when dt does not divide it).
+    assumptions : mapping, optional
+        Overrides of the defaults per type (:data:`~scenarios.prediction.assumptions.DEFAULTS`): assumption
+        names to values for every obstacle, or obstacle types to such mappings.
+
+    Returns
+    -------
+    OccupancyPrediction
+
+    Raises
+    ------
+    AssumptionError
+        Bad overrides, or an override the obstacle's start violates (``v_max`` below its current speed,
+        ``no_reversing`` while it drives backwards); its field names the obstacle and the assumption.
+    """
+    horizon_s, dt = _check_horizon(horizon_s, dt)
+    overrides = parse_overrides(assumptions)
+    count = math.ceil(horizon_s / dt - 1e-9)
+    edges = np.minimum(np.arange(count + 1) * dt, horizon_s)
+    t0, t1 = edges[:-1], edges[1:]
+    context = _Context(scenario)
+
+    results: list[ObstacleOccupancy | None] = [None] * len(scenario.obstacles)
+    moving: list[tuple[int, Obstacle, StartSet, dict[str, Any], dict[str, str]]] = []
+    for index, obstacle in enumerate(scenario.obstacles):
+        values, explicit = resolve(obstacle.type, overrides)
+        if obstacle.is_static:
+            geometry = _static_geometry(obstacle)
+            geometries = np.empty(count, dtype=object)
+            geometries[:] = geometry
+            results[index] = ObstacleOccupancy(obstacle.id, obstacle.type, values, {}, t0, t1, geometries, True)
+            continue
+        start = start_set(obstacle)
+        if start is None:
+            geometries = np.empty(count, dtype=object)
+            geometries[:] = shapely.Polygon()
+            results[index] = ObstacleOccupancy(obstacle.id, obstacle.type, values, {}, t0, t1, geometries)
+            continue
+        dropped = _check_start(obstacle, start, values, explicit)
+        moving.append((index, obstacle, start, values, dropped))
+
+    if moving:
+        geometries = _moving_geometries(context, moving, t0, t1)
+        for row, (index, obstacle, _start, values, dropped) in enumerate(moving):
+            results[index] = ObstacleOccupancy(obstacle.id, obstacle.type, values, dropped, t0, t1, geometries[row])
+    return OccupancyPrediction(horizon_s, dt, tuple(results))
+
+
+def _check_start(obstacle: Obstacle, start: StartSet, values: dict, explicit: set[str]) -> dict[str, str]:
+    """Check the assumptions against the start; raise for violated overrides, drop violated defaults."""
+    dropped: dict[str, str] = {}
+    speed = start.speed_max
+    if values["v_max"] is not None and speed > values["v_max"]:
+        if "v_max" in explicit:
+            field_path = f"assumptions.v_max (obstacle {obstacle.id})"
+            raise AssumptionError(
+                f"{field_path} must be >= the obstacle's current speed {speed!r} m/s, got {values['v_max']!r}",
+                field_path,
+                limit=speed,
+                value=values["v_max"],
+            )
+        dropped["v_max"] = f"the current speed {speed:.3f} m/s exceeds the default {values['v_max']} m/s"
+        values["v_max"] = None
+    if values["no_reversing"]:
+        heading = np.array([math.cos(start.psi), math.sin(start.psi)])
+        backward = float(np.min(start.velocity @ heading))
+        reason = None
+        if backward < -_NO_REVERSING_TOLERANCE:
+            reason = f"the obstacle moves backwards ({backward:.3f} m/s along its heading)"
+        elif start.psi_spread > _MAX_SPREAD_FOR_CUT:
+            reason = "its heading is too uncertain to say what backwards is"
+        if reason is not None:
+            if "no_reversing" in explicit:
+                field_path = f"assumptions.no_reversing (obstacle {obstacle.id})"
+                raise AssumptionError(f"{field_path}: {reason}", field_path, limit=True, value=True)
+            dropped["no_reversing"] = reason
+            values["no_reversing"] = False
+    return dropped
+
+
+def _static_geometry(obstacle: Obstacle):
+    polygon = obstacle.world_polygon_at(0.0) if obstacle.states else obstacle.shape.local_polygon()
+    uncertainty = getattr(obstacle.uncertainty, "position", None)
+    if uncertainty is not None and obstacle.states:
+        # Every position of the set: the hull of the body moved to each vertex of the (convex) position set.
+        offsets = np.asarray(shapely.convex_hull(uncertainty).exterior.coords)[:-1] - (
+            obstacle.states[0].x,
+            obstacle.states[0].y,
+        )
+        corners = np.asarray(polygon.exterior.coords)[:-1]
+        polygon = shapely.MultiPoint((corners[None] + offsets[:, None]).reshape(-1, 2)).convex_hull
+    return polygon
+
+
+class _Context:
+    """Per-call state: the scenario, its road, and the convex pieces of road and lanes (one table)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.road = scenario.road.geometry if scenario.road is not None else None
+        tables = []
+        self.road_indices = np.zeros(0, dtype=np.int64)
+        if self.road is not None:
+            road_pieces = _road_pieces(scenario.road)
+            self.road_indices = np.arange(len(road_pieces))
+            tables.append(road_pieces)
+        self.lane_offset = sum(len(t) for t in tables)
+        if scenario.lanes is not None:
+            tables.append(scenario.lanes.piece_limits)
+            if self.road is not None and len(scenario.lanes.open_ends):
+                # The drivable area goes on where the map's lanes end: their open-end pieces count as road.
+                self.road_indices = np.concatenate(
+                    [
+                        self.road_indices,
+                        self.lane_offset + len(scenario.lanes.piece_limits) + np.arange(len(scenario.lanes.open_ends)),
+                    ]
+                )
+                tables.append(scenario.lanes.open_ends)
+        self.pieces_limits = np.vstack(tables) if tables else np.zeros((0, PIECE_DIRECTION_COUNT))
+        self.piece_polygons = piece_polygons(self.pieces_limits)
+        bounds = shapely.bounds(self.piece_polygons) if len(self.piece_polygons) else np.zeros((0, 4))
+        self.pieces_box, self.pieces_box_hi = bounds[:, :2], bounds[:, 2:]
+
+
+def _road_pieces(road) -> np.ndarray:
+    """The drivable area's triangles as pieces, computed once per Road (cached on it)."""
+    cached = getattr(road, "_prediction_pieces", None)
+    if cached is None:
+        cached = polygon_pieces(road.geometry)
+        object.__setattr__(road, "_prediction_pieces", cached)
+    return cached
+
+
+def _s_max(speed: np.ndarray, a_max: np.ndarray, v_max: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Largest path length [m] after ``tau`` [s] from ``speed`` with |a| <= a_max and speed <= v_max (inf ok)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_acc = np.where(a_max > 0, (v_max - speed) / a_max, np.inf)
+    t_acc = np.maximum(t_acc, 0.0)
+    accelerating = speed * tau + 0.5 * a_max * tau**2
+    capped_tau = np.minimum(tau, t_acc)
+    with np.errstate(invalid="ignore"):
+        capped = speed * capped_tau + 0.5 * a_max * capped_tau**2 + np.where(tau > t_acc, v_max * (tau - t_acc), 0.0)
+    return np.where(tau <= t_acc, accelerating, capped)
+
+
+def _d_min(speed_along: np.ndarray, a_max: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Smallest progress [m] along the initial heading after ``tau`` [s] without reversing (full braking)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_stop = np.where(a_max > 0, speed_along / a_max, np.inf)
+    braking = speed_along * np.minimum(tau, t_stop) - 0.5 * a_max * np.minimum(tau, t_stop) ** 2
+    return np.maximum(braking, 0.0)
+
+
+def _moving_geometries(context: _Context, moving: list, t0: np.ndarray, t1: np.ndarray) -> list[np.ndarray]:
+    """Occupancy polygons ``(O, K)`` of the moving obstacles, all computed in a few vectorized calls.
+
+    Every occupancy is a convex polygon given by its support values in :data:`DISC_VERTICES` directions per
+    obstacle (rotated so that direction 0 points backwards along the obstacle's heading): each assumption
+    lowers some support values (a half-plane or a convex set intersected), and the region clip replaces them by
+    those of the hull of the clipped pieces.
+    """
+    count_o, count_k = len(moving), len(t0)
+    starts = [item[2] for item in moving]
+    values = [item[3] for item in moving]
+    radius = np.array([item[1].shape.bounding_radius for item in moving])
+    a_max = np.array([v["a_max"] for v in values])
+    v_max = np.array([np.inf if v["v_max"] is None else v["v_max"] for v in values])
+    start_t = np.array([s.t for s in starts])
+    speed = np.array([s.speed_max for s in starts])
+    psi = np.array([s.psi for s in starts])
+    angles = psi[:, None] + np.pi + np.arange(DISC_VERTICES) * (2.0 * np.pi / DISC_VERTICES)
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (O, D, 2)
+
+    # Base points P0 + tau V0 (Minkowski sum of the start sets), padded to one count by repeating points.
+    sizes = [len(s.position) * len(s.velocity) for s in starts]
+    width = max(sizes)
+    pos = np.empty((count_o, width, 2))
+    vel = np.empty((count_o, width, 2))
+    for row, s in enumerate(starts):
+        p = np.repeat(s.position, len(s.velocity), axis=0)
+        v = np.tile(s.velocity, (len(s.position), 1))
+        pick = np.arange(width) % len(p)
+        pos[row], vel[row] = p[pick], v[pick]
+    pos_proj = np.einsum("owc,odc->owd", pos, directions)  # (O, W, D)
+    vel_proj = np.einsum("owc,odc->owd", vel, directions)
+
+    tau_a = np.clip(t0[None, :] - start_t[:, None], 0.0, None)  # (O, K)
+    tau_b = np.clip(t1[None, :] - start_t[:, None], 0.0, None)
+    present = t1[None, :] > start_t[:, None]
+
+    # Acceleration circle: support of the hull of the discs at both ends of every interval.
+    support = np.full((count_o, count_k, DISC_VERTICES), -np.inf)
+    for tau in (tau_a, tau_b):
+        disc_r = 0.5 * a_max[:, None] * tau**2 + radius[:, None]  # (O, K)
+        proj = pos_proj[:, None] + tau[:, :, None, None] * vel_proj[:, None]  # (O, K, W, D)
+        support = np.maximum(support, np.max(proj, axis=2) + disc_r[..., None])
+
+    # Speed bound: the start set grown by the largest path length (only where v_max can be reached).
+    reach = _s_max(speed[:, None], a_max[:, None], v_max[:, None], tau_b)  # (O, K)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_acc = np.where(a_max > 0, (v_max - speed) / a_max, np.inf)
+    capped = np.isfinite(v_max)[:, None] & (tau_b > t_acc[:, None])
+    start_proj = np.max(pos_proj, axis=1)  # (O, D)
+    speed_support = start_proj[:, None] + (reach + radius[:, None])[..., None]
+    support = np.where(capped[..., None], np.minimum(support, speed_support), support)
+
+    # No reversing: progress along the initial heading at least the full-braking distance (direction 0).
+    for row, vals in enumerate(values):
+        if not vals["no_reversing"]:
+            continue
+        start = starts[row]
+        heading = -directions[row, 0]
+        slack = 2.0 * math.sin(start.psi_spread / 2.0)  # |h(psi') - h(psi)| for psi' within the spread
+        along = max(float(np.min(start.velocity @ heading)) - start.speed_max * slack, 0.0)
+        centre = start.reference
+        extent = float(np.max(np.hypot(*(start.position - centre).T)))
+        back = float(np.min((start.position - centre) @ heading))
+        far = reach[row] + radius[row] + extent  # (K,) bound on |q - centre| over the interval
+        d_min = _d_min(np.array(along), np.array(a_max[row]), tau_a[row])
+        # The cut's coordinate along the heading relative to the centre; slack terms cover heading uncertainty.
+        cut = back - extent * slack + d_min - radius[row] - far * slack
+        support[row, :, 0] = np.minimum(support[row, :, 0], -(cut + float(centre @ heading)))
+
+    # Road, then lanes: the hull of each occupancy clipped to the region's pieces (each pass can only shrink it).
+    regions = [_regions(context, item[1], item[2], item[3], item[4]) for item in moving]
+    for kind in ("on_road", "lane_following"):
+        picked = [(row, r[kind]) for row, r in enumerate(regions) if kind in r]
+        if picked:
+            support = _clip_to_regions(context, support, directions, picked, count_k)
+
+    empty = ~present | ~np.all(np.isfinite(support), axis=2)
+    # One micrometre outwards covers the rounding of the vertices; points closer than a tenth of it merge
+    # (vertices where dropped lines meet coincide only up to rounding and would make tiny self-intersections).
+    support = np.where(empty[..., None], 1.0, support + _ROUNDING)  # a unit polygon where empty (replaced)
+    vertices = _vertices(support, directions)
+    polygons = shapely.polygons(vertices.reshape(-1, DISC_VERTICES, 2))
+    polygons = shapely.remove_repeated_points(polygons, _ROUNDING / 10).reshape(count_o, count_k)
+    polygons[empty] = shapely.Polygon()
+    return list(polygons)
+
+
+def _clip_to_regions(context: _Context, support, directions, picked, count_k: int) -> np.ndarray:
+    """Replace the supports of the rows in ``picked`` (``(row, (piece indices, margin))``) by those of the hull
+    of the occupancy clipped to the region's pieces (compiled kernel; candidates by bounding boxes)."""
+    rows = np.array([row for row, _ in picked])
+    vertices = _vertices(support[rows], directions[rows])  # (R, K, D, 2)
+    lows, highs = vertices.min(axis=2), vertices.max(axis=2)  # (R, K, 2)
+    counts, candidates, margins = [], [], []
+    for j, (_row, (indices, margin)) in enumerate(picked):
+        box_lo, box_hi = context.pieces_box[indices] - margin, context.pieces_box_hi[indices] + margin
+        overlap = np.all(lows[j][:, None] <= box_hi[None], axis=2) & np.all(highs[j][:, None] >= box_lo[None], axis=2)
+        counts.append(overlap.sum(axis=1))
+        candidates.append(np.broadcast_to(indices, overlap.shape)[overlap])  # row-major: per interval
+        margins.append(np.full(count_k, margin))
+    starts = np.concatenate([[0], np.cumsum(np.concatenate(counts))]).astype(np.int64)
+    clipped = clipped_supports(
+        vertices.reshape(-1, DISC_VERTICES, 2),
+        np.repeat(directions[rows], count_k, axis=0),
+        starts,
+        np.concatenate(candidates).astype(np.int64),
+        np.concatenate(margins),
+        PIECE_NORMALS,
+        context.pieces_limits,
+    ).reshape(len(rows), count_k, DISC_VERTICES)
+    support = support.copy()
+    # Where the hull meets no piece at all the region says nothing (the assumption cannot hold): keep the hull.
+    support[rows] = np.where(np.isfinite(clipped), np.minimum(support[rows], clipped), support[rows])
+    return support
+
+
+def _vertices(support: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """``(O, K, D, 2)`` vertices of the half-plane polygons ``support (O, K, D)`` in ``directions (O, D, 2)``."""
+    count_o, count_k, count_d = support.shape
+    flat_dirs = np.ascontiguousarray(np.repeat(directions, count_k, axis=0))
+    flat = half_plane_vertices(np.ascontiguousarray(support.reshape(-1, count_d)), flat_dirs)
+    return flat.reshape(count_o, count_k, count_d, 2)
+
+
+def _regions(context: _Context, obstacle: Obstacle, start: StartSet, values: dict, dropped: dict) -> dict:
+    """``{assumption: (piece indices, margin [m])}`` of the regions the body stays in under on_road and
+    lane_following; the margin is how far the body sticks out of the region at the start.  An assumption that
+    cannot apply (no road, no lanes, no lane under the obstacle runs its way, far from it) is dropped."""
+    body = _start_body(obstacle, start)
+    regions = {}
+    if values["on_road"]:
+        margin = math.inf if context.road is None else _protrusion(body, context, context.road_indices)
+        if math.isfinite(margin):
+            regions["on_road"] = (context.road_indices, margin)
+        else:
+            reason = "the scenario has no drivable area" if context.road is None else "it is far from the road"
+            dropped["on_road"] = reason
+            values["on_road"] = False
+    if values["lane_following"]:
+        lanes = context.scenario.lanes
+        lane_ids = None if lanes is None else lanes.corridor(start.reference, start.psi, body)
+        margin = math.inf
+        if lane_ids is not None:
+            indices = context.lane_offset + lanes.piece_indices(lane_ids)
+            margin = _protrusion(body, context, indices)
+        if math.isfinite(margin):
+            regions["lane_following"] = (indices, margin)
+        else:
+            if lanes is None:
+                reason = "the scenario has no lanes"
+            elif lane_ids is None:
+                reason = "no lane under the obstacle runs its way"
+            else:
+                reason = "it is far from its lanes"
+            dropped["lane_following"] = reason
+            values["lane_following"] = False
+    return regions
+
+
+def _start_body(obstacle: Obstacle, start: StartSet):
+    """The body at the start time over the whole start set (hull of the body at every position vertex)."""
+    body = obstacle.world_polygon_at(start.t)
+    if body is None:
+        body = shapely.affinity.translate(obstacle.shape.local_polygon(), *start.reference)
+    if len(start.position) > 1 or start.psi_spread > 0:
+        # Uncertain pose: all headings are possible within the body's bounding disc around every position.
+        r = obstacle.shape.bounding_radius * _CIRCUMSCRIBE
+        pts = start.position[:, None, :] + r * _DIRECTIONS
+        return shapely.MultiPoint(pts.reshape(-1, 2)).convex_hull
+    return body
+
+
+def _protrusion(body, context: _Context, indices: np.ndarray) -> float:
+    """An upper bound [m] of how far the body reaches outside the union of the pieces ``indices``.
+
+    The distance to a region is 1-Lipschitz, so its largest value over the body's bounding box is at most the
+    largest value on a grid of spacing h plus h / sqrt(2); the distance to some of the pieces bounds the
+    distance to all from above, so only pieces near the body take part (infinite when none is near).  When every
+    grid point lies in a piece the body counts as inside (pieces are grown over hair-line gaps).
+    """
+    x0, y0, x1, y1 = body.bounds
+    slack = 1.0
+    near = indices[
+        np.all(context.pieces_box[indices] <= (x1 + slack, y1 + slack), axis=1)
+        & np.all(context.pieces_box_hi[indices] >= (x0 - slack, y0 - slack), axis=1)
+    ]
+    if len(near) == 0:
+        return math.inf
+    spacing = 0.2
+    xs = np.arange(x0, x1 + spacing, spacing)
+    ys = np.arange(y0, y1 + spacing, spacing)
+    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    inside = np.all((grid @ PIECE_NORMALS.T)[:, None, :] <= context.pieces_limits[near][None], axis=2).any(axis=1)
+    if inside.all():
+        return 0.0
+    outside = shapely.points(grid[~inside])
+    distances = np.min(shapely.distance(context.piece_polygons[near][None, :], outside[:, None]), axis=1)
+    return float(np.max(distances)) + spacing * math.sqrt(0.5) + 1e-6
+
+
+__all__ = ["DISC_VERTICES", "ObstacleOccupancy", "OccupancyPrediction", "predict_occupancy"]

@@ -1,0 +1,132 @@
+"""The start of a prediction: each obstacle's set of possible positions and velocities.
+
+A recorded obstacle gives poses only; its velocity is that of the recording's linear interpolation, which jumps
+at the recorded states, so at a state's time both adjacent segments' velocities are possible and the velocity
+set is the segment between them (its convex hull).  CommonRoad states may be uncertain (a position shape,
+orientation and velocity intervals); :class:`StateUncertainty` keeps those sets and the prediction starts from
+all of them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from ..model import Obstacle
+
+_ARC_STEP = 0.1  # [rad], angular step of the outer arc of an uncertain velocity set
+
+
+@dataclass(frozen=True)
+class StateUncertainty:
+    """An uncertain first state (CommonRoad 2018b/2020a allow shapes and intervals).
+
+    Attributes
+    ----------
+    position : shapely.Polygon or None
+        Every possible position of the reference point, world frame, [m]; None: exact.
+    psi : (float, float) or None
+        Orientation interval, [rad]; None: exact.
+    speed : (float, float) or None
+        Speed interval, [m/s] (>= 0); None: take the speed from the recording.
+    """
+
+    position: shapely.Polygon | None = None
+    psi: tuple[float, float] | None = None
+    speed: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class StartSet:
+    """Where a moving obstacle's prediction starts.
+
+    Attributes
+    ----------
+    t : float, [s]
+        Start time: 0, or the first recorded state's time when the obstacle enters later.
+    position : (M, 2) ndarray, [m]
+        Vertices of the convex set of reference-point positions (M = 1 for an exact position).
+    velocity : (K, 2) ndarray, [m/s]
+        Vertices of the convex set of velocities.
+    psi : float, [rad]
+        Nominal heading (the middle of the interval).
+    psi_spread : float, [rad]
+        Half width of the heading interval (0 for an exact heading).
+    """
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    psi: float
+    psi_spread: float
+
+    @property
+    def speed_max(self) -> float:
+        """Largest speed of the velocity set, [m/s]."""
+        return float(np.max(np.hypot(*self.velocity.T)))
+
+    @property
+    def reference(self) -> np.ndarray:
+        """``(2,)`` the centroid of the position vertices, [m]."""
+        return self.position.mean(axis=0)
+
+
+def start_set(obstacle: Obstacle) -> StartSet | None:
+    """The start set of a moving obstacle, or None when it left the scene before t = 0.
+
+    Parameters
+    ----------
+    obstacle : Obstacle
+        With two or more states.
+    """
+    times, poses = obstacle._tracks
+    if times[-1] < 0.0 and not obstacle.hold_last:
+        return None
+    t = max(0.0, float(times[0]))
+    pose = obstacle.poses_at(np.array([t]))[0][0]
+    segment_v = np.diff(poses[:, :2], axis=0) / np.diff(times)[:, None]
+    if t >= times[-1]:
+        velocities = np.zeros((1, 2)) if obstacle.hold_last and t > times[-1] else segment_v[-1:]
+    else:
+        after = int(np.searchsorted(times, t, side="right")) - 1  # the segment [times[after], times[after + 1])
+        velocities = segment_v[after : after + 1]
+        if times[after] == t and after > 0:
+            velocities = segment_v[after - 1 : after + 1]
+    position = pose[None, :2].copy()
+    psi, spread = float(pose[2]), 0.0
+    uncertainty = obstacle.uncertainty
+    if isinstance(uncertainty, StateUncertainty):
+        if uncertainty.position is not None:
+            # The set is given around the first state; shift it with the recording to the start time.
+            shift = pose[:2] - np.array([obstacle.states[0].x, obstacle.states[0].y])
+            hull = shapely.convex_hull(uncertainty.position)
+            position = np.asarray(hull.exterior.coords)[:-1] + shift
+        if uncertainty.psi is not None:
+            low, high = uncertainty.psi
+            psi, spread = 0.5 * (low + high), 0.5 * (high - low)
+        if uncertainty.speed is not None:
+            velocities = _velocity_set(uncertainty.speed, psi, spread)
+    return StartSet(t, position, np.asarray(velocities, float), psi, spread)
+
+
+def _velocity_set(speed: tuple[float, float], psi: float, spread: float) -> np.ndarray:
+    """Vertices of a convex polygon containing every velocity of speed in ``speed`` and heading in
+    ``psi +- spread``: the inner arc's chord ends and the outer arc circumscribed."""
+    low, high = speed
+    count = max(1, math.ceil(2.0 * spread / _ARC_STEP))
+    step = 2.0 * spread / count
+    # Vertices at high / cos(step / 2) put the polygon's edges tangent to the outer arc (they contain it).
+    angles = psi - spread + step * np.arange(count + 1)
+    outer_radius = high / math.cos(step / 2) if count > 1 or spread > 0 else high
+    outer = outer_radius * np.column_stack([np.cos(angles), np.sin(angles)])
+    ends = np.array([psi - spread, psi + spread])
+    inner = low * np.column_stack([np.cos(ends), np.sin(ends)])
+    # The outer vertices at the ends sit beyond the arc's end directions; add the exact ends too.
+    exact_ends = high * np.column_stack([np.cos(ends), np.sin(ends)])
+    return np.vstack([outer, exact_ends, inner])
+
+
+__all__ = ["StartSet", "StateUncertainty", "start_set"]
