@@ -249,7 +249,8 @@ BAD_DOCUMENTS = [
         "typo-field",
         lambda d: d["obstacles"][1].update(hold=True),
         UnknownFieldError,
-        r"^obstacles\[1\]\.hold: unknown field \(not part of the format\); valid fields: id, shape, states, hold_last, type$",
+        r"^obstacles\[1\]\.hold: unknown field \(not part of the format\); valid fields: id, shape, states, "
+        r"hold_last, type$",
     ),
     ("wrong-version", lambda d: d.update(format_version=2), FormatVersionError, r"^format_version must be 1, got 2$"),
     (
