@@ -121,14 +121,11 @@ def task_message(fn: Callable[..., Any], args: tuple = (), kwargs: Mapping[str, 
     return pickle.dumps((fn, tuple(args), dict(kwargs or {})), protocol=pickle.HIGHEST_PROTOCOL)
 
 
-def check_guard(guard_s: float | None) -> None:
-    """Refuse a negative or NaN guard [s] (None means no guard)."""
-    if guard_s is not None and not guard_s >= 0.0:
+def check_guard(seconds: float | None, name: str = "guard_s") -> None:
+    """Refuse a negative or NaN time limit [s] (None means no limit)."""
+    if seconds is not None and not seconds >= 0.0:
         raise FailsafeError(
-            f"guard_s must be >= 0 s (or None for no guard), got {guard_s!r}",
-            field="guard_s",
-            limit=">= 0",
-            value=guard_s,
+            f"{name} must be >= 0 s (or None for no limit), got {seconds!r}", field=name, limit=">= 0", value=seconds
         )
 
 

@@ -185,7 +185,7 @@ class WorkerPool:
             The pool is not running, or the worker died.
         """
         check_guard(guard_s)
-        check_guard(wait_s)
+        check_guard(wait_s, "wait_s")
         if not self._running or self._loop is None:
             raise WorkerUnavailable("the worker pool is not running")
         task = _Task(self._loop.create_future(), task_message(fn, args, kwargs), guard_s)
@@ -288,9 +288,9 @@ class WorkerPool:
         self._slots.remove(slot)
         if slot in self._idle:
             self._idle.remove(slot)
-        slot.worker.kill()
+        slot.worker.kill()  # SIGKILL at once; collecting its exit status may take a moment: off the loop
         assert self._loop is not None
-        self._loop.run_in_executor(None, slot.worker.kill, 5.0)  # reap it off the loop
+        self._loop.run_in_executor(None, slot.worker.kill, 5.0)
         self.replaced += 1
         log.warning("replacing a worker process: %s", why)
         if self._running:

@@ -279,7 +279,7 @@ def test_pool_wait_limit_does_not_kill_a_worker_within_its_guard():
             await pool.run(time.sleep, 2.0, guard_s=120.0, wait_s=0.1)
         assert await pool.run(os.getpid, guard_s=60.0) in pids  # the same worker, after its task
         assert pool.replaced == 0
-        with pytest.raises(FailsafeError, match="must be >= 0"):
+        with pytest.raises(FailsafeError, match="wait_s must be >= 0"):
             await pool.run(os.getpid, guard_s=60.0, wait_s=-0.4)
 
     _pool_run(body)
