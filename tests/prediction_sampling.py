@@ -234,10 +234,15 @@ def main() -> None:
     parser.add_argument("--per-obstacle", type=int, default=10_000)
     parser.add_argument("--horizon", type=float, default=5.0)
     parser.add_argument("--generated", type=int, default=10)
+    parser.add_argument("--files", nargs="*", default=None, help="CommonRoad file stems (default: all)")
+    parser.add_argument("--physics-only", action="store_true", help="also with on_road and lane_following off")
     args = parser.parse_args()
     grand = {"obstacles": 0, "behaviours": 0, "admissible": 0, "points": 0, "escapes": 0}
-    for scenario in scenario_set(None, args.generated):
-        for variant, assumptions in (("defaults", None), ("physics only", {"on_road": False, "lane_following": False})):
+    variants = [("defaults", None)]
+    if args.physics_only:
+        variants.append(("physics only", {"on_road": False, "lane_following": False}))
+    for scenario in scenario_set(args.files, args.generated):
+        for variant, assumptions in variants:
             results = check_scenario(scenario, None, args.per_obstacle, args.horizon, 1, assumptions)
             escapes = sum(r.escapes for r in results)
             print(

@@ -147,6 +147,7 @@ def test_intervals_cover_the_horizon_and_json_states_every_assumption():
         ({"car": {"vmax": 3.0}}, "assumptions.car.vmax", ASSUMPTION_NAMES, "vmax"),
         ({"on_road": "yes"}, "assumptions.on_road", "bool", "yes"),
         ({"v_max": 5.0}, "assumptions.v_max (obstacle 42)", 23.0, 5.0),
+        ({"emergency_braking": True}, "assumptions.emergency_braking (obstacle 42)", False, True),
     ],
 )
 def test_bad_assumptions_name_field_limit_and_value(assumptions, field, limit, value):

@@ -221,6 +221,14 @@ def predict_occupancy(
 def _check_start(obstacle: Obstacle, start: StartSet, values: dict, explicit: set[str]) -> dict[str, str]:
     """Check the assumptions against the start; raise for violated overrides, drop violated defaults."""
     dropped: dict[str, str] = {}
+    if values["emergency_braking"]:
+        field_path = f"assumptions.emergency_braking (obstacle {obstacle.id})"
+        raise AssumptionError(
+            f"{field_path}: emergency braking is not implemented yet (only false is accepted)",
+            field_path,
+            limit=False,
+            value=True,
+        )
     speed = start.speed_max
     if values["v_max"] is not None and speed > values["v_max"]:
         if "v_max" in explicit:
@@ -512,6 +520,10 @@ def _protrusion(body, context: _Context, indices: np.ndarray) -> float:
     ]
     if len(near) == 0:
         return math.inf
+    # Fast path: one convex piece holding every corner holds the body's hull.
+    corners = np.asarray(shapely.convex_hull(body).exterior.coords)
+    if np.all((corners @ PIECE_NORMALS.T)[None] <= context.pieces_limits[near][:, None], axis=(1, 2)).any():
+        return 0.0
     spacing = 0.2
     xs = np.arange(x0, x1 + spacing, spacing)
     ys = np.arange(y0, y1 + spacing, spacing)
