@@ -1,0 +1,139 @@
+"""The closed loop (simulation/): verified runs against the baseline, the dense check, the intended planners,
+the batch report, the animation and ``failsafe simulate``."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.verify import _first_limit_violation, read_intended
+from scenarios import generate_scenarios, load_scenario
+from simulation import RoadFollower, dense_collisions, intended_planner, simulate
+from simulation.batch import SimulationConfig, run_batch
+
+LIBRARY = Path("scenarios/library")
+FAILSAFE = str(Path(sys.executable).parent / "failsafe")
+BUDGET_MS = 2000.0  # verifications end early; a budget no machine load exhausts keeps runs reproducible
+
+
+def test_verified_run_avoids_the_collision_the_baseline_has():
+    scenario = load_scenario(LIBRARY / "stopped-car-ahead.json")
+    verified = simulate(
+        scenario, intended_planner("constant-speed", scenario), mode="verified", budget_ms=BUDGET_MS, max_time_s=4.0
+    )
+    baseline = simulate(scenario, intended_planner("constant-speed", scenario), mode="baseline", max_time_s=4.0)
+    assert verified.first_cycle_verified
+    assert verified.ego_collisions == 0, verified.collisions
+    assert verified.engagements and verified.engagements[0] > 0.0
+    assert verified.peak_deceleration <= scenario.vehicle.a_max * 1.01
+    assert baseline.ego_collisions == 1
+    assert baseline.collisions[0]["obstacle_id"] == "car-ahead"
+    # the baseline drives on at 16 m/s: the dense check's contact time is the analytic one within its step
+    car = scenario.obstacle("car-ahead")
+    gap = car.states[0].x - car.shape.length / 2 - scenario.vehicle.length / 2
+    assert baseline.collisions[0]["time"] == pytest.approx(gap / 16.0, abs=0.011)
+    data = verified.to_dict()
+    json.dumps(data, allow_nan=False)
+    assert data["mode"] == "verified" and data["cycles"] == verified.cycles
+
+
+def test_dense_check_counts_only_a_moving_ego_and_not_rear_ends():
+    scenario = load_scenario(LIBRARY / "follower-behind.json")
+    state = scenario.initial_state
+    t = np.arange(0.0, 3.0 + 1e-9, 0.05)
+    stop = state.v / 8.0
+    tm = np.minimum(t, stop)
+    v = state.v - 8.0 * tm
+    x = state.x + state.v * tm - 4.0 * tm**2
+    braking = np.column_stack([t, x, np.zeros_like(t), np.zeros_like(t), v, np.zeros_like(t)])
+    collisions, _ = dense_collisions(scenario, braking)
+    by_id = {c["obstacle_id"]: c for c in collisions}
+    assert "follower" in by_id
+    assert by_id["follower"]["rear_end"] or by_id["follower"]["ego_speed"] <= 0.01
+    assert not by_id["follower"]["counted"]
+
+
+def test_road_follower_keeps_the_limits_and_the_road():
+    for scenario in generate_scenarios(seed=3, count=6, curve_fraction=1.0, density=0.0):
+        intended = RoadFollower(scenario)(0.0, scenario.initial_state)
+        track = read_intended(intended)
+        assert _first_limit_violation(scenario.vehicle, track) is None
+        collisions, off_road = dense_collisions(scenario, intended[: int(2.0 / 0.05)])
+        assert off_road is None, scenario.name
+        assert intended[0, 1:6] == pytest.approx(scenario.initial_state.as_array())
+        # the curvature follows the road: psi integrates the yaw rate
+        psi = intended[0, 3] + np.concatenate(
+            [[0.0], np.cumsum(0.5 * (intended[1:, 5] + intended[:-1, 5]) * np.diff(intended[:, 0]))]
+        )
+        assert np.max(np.abs(psi - intended[:, 3])) < 0.05
+
+
+def test_recorded_intended_stops_proposing_once_the_ego_left_it(tmp_path):
+    scenario = load_scenario(LIBRARY / "stopped-car-ahead.json")
+    intended = RoadFollower(scenario, horizon_s=6.0)(0.0, scenario.initial_state)
+    columns = {name: intended[:, i].tolist() for i, name in enumerate(("t", "x", "y", "psi", "v", "yaw_rate"))}
+    path = tmp_path / "intended.json"
+    path.write_text(json.dumps({"trajectory": columns}))
+    planner = intended_planner(f"file:{path}", scenario)
+    later = read_intended(intended).state_at(1.0)
+    proposal = planner(1.0, later)
+    assert proposal is not None and proposal[0, 0] == 0.0 and proposal[0, 1] == pytest.approx(later.x)
+    assert planner(1.0, scenario.initial_state) is None
+    run = simulate(scenario, planner, mode="verified", budget_ms=BUDGET_MS, max_time_s=4.0)
+    assert run.ego_collisions == 0 and run.engagements
+
+
+def test_batch_report_and_animation(tmp_path):
+    pytest.importorskip("matplotlib")
+    from simulation.animation import write_animation
+
+    config = SimulationConfig(budget_ms=BUDGET_MS, max_time_s=2.0)
+    rows = run_batch([str(LIBRARY / "cut-in-close.json")], config, tmp_path, workers=1)
+    assert len(rows) == 1 and rows[0]["error"] is None
+    summary = (tmp_path / "summary.md").read_text()
+    assert "| library | verified |" in summary and "| library | baseline |" in summary
+    lines = (tmp_path / "results.jsonl").read_text().splitlines()
+    assert [run["mode"] for run in json.loads(lines[0])["runs"]] == ["verified", "baseline"]
+    scenario = load_scenario(LIBRARY / "cut-in-close.json")
+    run = simulate(scenario, intended_planner("constant-speed", scenario), budget_ms=BUDGET_MS, max_time_s=1.0)
+    gif = write_animation(scenario, run, tmp_path / "run.gif", frame_png=tmp_path / "frame.png")
+    assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert (tmp_path / "frame.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_simulate(tmp_path):
+    env = {**os.environ, "NO_COLOR": "1"}
+    done = subprocess.run(
+        [FAILSAFE, "simulate", str(LIBRARY / "stopped-car-ahead.json"), "--max-time", "2", "--workers", "1"]
+        + ["--budget-ms", str(BUDGET_MS), "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "summary.md").is_file()
+    assert "stopped-car-ahead: verified: 0 ego collisions" in done.stderr
+    bad = subprocess.run(
+        [
+            FAILSAFE,
+            "simulate",
+            str(LIBRARY / "stopped-car-ahead.json"),
+            "--intended",
+            "psychic",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+    assert bad.returncode == 2
+    assert bad.stderr.strip().count("\n") == 0 and "constant-speed" in bad.stderr
