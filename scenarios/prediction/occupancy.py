@@ -402,7 +402,7 @@ def _moving_geometries(context: _Context, moving: list, t0: np.ndarray, t1: np.n
         support[row, :, 0] = np.minimum(support[row, :, 0], -(cut + float(centre @ heading)))
 
     # Road, then lanes: the hull of each occupancy clipped to the region's pieces (each pass can only shrink it).
-    regions = [_regions(context, item[1], item[2], item[3], item[4]) for item in moving]
+    regions = [_cached_regions(context, item[1], item[2], item[3], item[4]) for item in moving]
     for kind in ("on_road", "lane_following"):
         picked = [(row, r[kind]) for row, r in enumerate(regions) if kind in r]
         if picked:
@@ -454,6 +454,23 @@ def _vertices(support: np.ndarray, directions: np.ndarray) -> np.ndarray:
     flat_dirs = np.ascontiguousarray(np.repeat(directions, count_k, axis=0))
     flat = half_plane_vertices(np.ascontiguousarray(support.reshape(-1, count_d)), flat_dirs)
     return flat.reshape(count_o, count_k, count_d, 2)
+
+
+def _cached_regions(context: _Context, obstacle: Obstacle, start: StartSet, values: dict, dropped: dict) -> dict:
+    """:func:`_regions`, remembered on the (immutable) obstacle for the same road and lanes objects: matching an
+    obstacle to its lanes and measuring its protrusion is map work that repeated predictions need not redo."""
+    cache = obstacle.__dict__.setdefault("_prediction_regions", {})
+    key = (id(context.scenario.road), id(context.scenario.lanes), values["on_road"], values["lane_following"])
+    if key not in cache:
+        trial_values, trial_dropped = dict(values), {}
+        cache[key] = (_regions(context, obstacle, start, trial_values, trial_dropped), trial_values, trial_dropped)
+        # Keep the road and lanes alive with the entry, so that their ids are not reused by other objects.
+        cache[key] = (*cache[key], context.scenario.road, context.scenario.lanes)
+    regions, trial_values, trial_dropped, _road, _lanes = cache[key]
+    for name in ("on_road", "lane_following"):
+        values[name] = trial_values[name]
+    dropped.update(trial_dropped)
+    return regions
 
 
 def _regions(context: _Context, obstacle: Obstacle, start: StartSet, values: dict, dropped: dict) -> dict:
