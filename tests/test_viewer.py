@@ -409,3 +409,41 @@ def test_obstacles_appear_and_vanish_as_the_scenario_says(watched):
     assert centroid(shown["late"]) == pytest.approx((12.0, 30.0), abs=1e-9)
     assert centroid(shown["turning"]) == pytest.approx((4.0, -30.0), abs=1e-9)  # held at its last pose
     assert set(at(1.2)) == {"turning", "wall"}  # 'late' is gone after its last state
+
+
+def test_verify_an_intended_trajectory(watched):
+    name = "stopped-car-ahead"
+    watched.open(f"?scenario={name}&budget={BUDGET_MS}")
+    watched.page.wait_for_function("!document.getElementById('verify-button').disabled", timeout=WAIT_MS)
+    start = LIBRARY[name]["initial_state"]
+    times = [round(0.05 * k, 2) for k in range(41)]  # on at constant speed for 2 s: it would hit the car
+    intended = {
+        "t": times,
+        "x": [start["x"] + start["v"] * t for t in times],
+        "y": [start["y"]] * len(times),
+        "psi": [start["psi"]] * len(times),
+        "v": [start["v"]] * len(times),
+        "yaw_rate": [0.0] * len(times),
+    }
+    watched.page.click("#verify-details summary")
+    upload = {"name": "intended.json", "mimeType": "application/json", "buffer": json.dumps(intended).encode()}
+    watched.page.set_input_files("#intended-input", files=[upload])
+    watched.page.fill("#cycle", "0.2")
+    watched.page.click("#verify-button")
+    watched.page.wait_for_function(
+        "document.getElementById('verify-result').dataset.verified !== undefined", timeout=WAIT_MS
+    )
+    assert watched.page.get_attribute("#verify-result", "data-verified") == "true"
+    assert watched.page.text_content("#status") == "collision_free"  # the fail-safe from the cycle's end
+    assert len(watched.items("intended")) == 1
+    trajectory = watched.viewer_state("result")["trajectory"]
+    # the shown plan: the intended trajectory up to the branch, then the fail-safe with its times shifted
+    assert trajectory["t"][:4] == pytest.approx([0.0, 0.05, 0.1, 0.15])
+    assert trajectory["x"][4] == pytest.approx(start["v"] * 0.2, abs=1e-6)
+    assert trajectory["v"][-1] == pytest.approx(0.0, abs=1e-9)
+
+    watched.allowed_statuses = {422}
+    watched.page.fill("#cycle", "0")
+    watched.page.click("#verify-button")
+    watched.page.wait_for_function("document.getElementById('cycle-error').textContent !== ''", timeout=WAIT_MS)
+    assert watched.page.text_content("#cycle-error").startswith("cycle_s")

@@ -31,6 +31,7 @@ const COLORS = {
   braking: "rgba(27,158,75,0.16)",
   brakingEdge: "rgba(27,158,75,0.8)",
   contact: "#d7261e",
+  intended: "#f2c14e",
   label: "#1d2430",
 };
 
@@ -49,6 +50,7 @@ const state = {
   view: { cx: 0, cy: 0, scale: 8 }, // world point at the canvas centre [m], pixels per metre
   fitted: false,
   pendingTime: null, // slider time from the URL, applied after the plan arrives
+  intended: null, // the intended trajectory being verified, when there is one
 };
 
 // ------------------------------------------------------------------------------------------------ API access
@@ -91,6 +93,9 @@ async function api(path, { method = "GET", body, contentType, encoding } = {}) {
 
 const ERROR_TARGETS = [
   // [field prefix, input id, error element id]
+  ["intended", "intended-input", "intended-error"],
+  ["cycle_s", "cycle", "cycle-error"],
+  ["prediction", "prediction", "prediction-error"],
   ["options.budget_ms", "budget", "budget-error"],
   ["options.actions", "actions-preset", "actions-error"],
   ["options.validate", "validate", "validate-error"],
@@ -110,6 +115,7 @@ function clearErrors() {
 }
 
 function targetOf(field, source) {
+  if (field.startsWith("scenario.")) field = field.slice("scenario.".length);
   for (const [prefix, input, error] of ERROR_TARGETS) {
     if (field === prefix || field.startsWith(prefix + ".") || field.startsWith(prefix + "[")) return [input, error];
   }
@@ -212,7 +218,10 @@ function setScenario(document_, name, source) {
   state.source = source;
   state.result = null;
   state.braking = null;
+  state.intended = null;
   state.fitted = false;
+  $("verify-button").disabled = false;
+  $("verify-result").replaceChildren();
   $("scenario-description").textContent = document_.description || "";
   $("plan-button").disabled = false;
   showResult(null);
@@ -267,6 +276,8 @@ async function planCurrent() {
       contentType: "application/json",
     });
     state.result = result;
+    state.intended = null;
+    $("verify-result").replaceChildren();
     const trajectory = result.trajectory || { t: [] };
     const planEnd = trajectory.t.length ? trajectory.t[trajectory.t.length - 1] : 0;
     const stEnd = result.st_path && result.st_path.t ? result.st_path.t[result.st_path.t.length - 1] : 0;
@@ -308,6 +319,84 @@ async function loadBrakingArea() {
   } catch (failure) {
     $("plan-error").textContent = `braking area: ${failure.message}`;
   }
+}
+
+// --------------------------------------------------------------------------------------------------- verify
+
+async function verifyIntended() {
+  if (!state.scenario) return;
+  clearErrors();
+  const file = $("intended-input").files[0];
+  if (!file) {
+    $("intended-error").textContent = "choose the intended trajectory's JSON file first";
+    return;
+  }
+  let intended;
+  try {
+    const document_ = JSON.parse(await file.text());
+    intended = document_ && document_.trajectory ? document_.trajectory : document_;
+  } catch (error) {
+    $("intended-error").textContent = `intended: ${file.name} is not valid JSON (${error.message})`;
+    $("intended-input").setAttribute("aria-invalid", "true");
+    return;
+  }
+  const options = planOptions();
+  delete options.include_tree;
+  delete options.include_st_path;
+  const body = {
+    scenario: state.scenario,
+    intended,
+    cycle_s: Number($("cycle").value),
+    prediction: $("prediction").value,
+    options,
+  };
+  setBusy("planning");
+  $("verify-button").disabled = true;
+  try {
+    const answer = await api("/v1/verify", { method: "POST", body: JSON.stringify(body), contentType: "application/json" });
+    showVerification(answer, intended);
+    setBusy("done");
+  } catch (failure) {
+    if ([401, 413, 422].includes(failure.status)) showFailure(failure, state.source);
+    else $("plan-error").textContent = failure.message;
+    setBusy("error");
+  } finally {
+    $("verify-button").disabled = false;
+  }
+}
+
+// The intended trajectory up to the branch, then the fail-safe (its times count from the branch), as one plan:
+// the slider, the ego and the obstacles then show the whole of it.
+function showVerification(answer, intended) {
+  const branch = answer.branch_time || 0;
+  const plan = answer.fail_safe;
+  const columns = ["t", "x", "y", "psi", "v", "yaw_rate"];
+  const trajectory = Object.fromEntries(columns.map((c) => [c, []]));
+  intended.t.forEach((t, i) => {
+    if (t < branch - 1e-9) for (const c of columns) trajectory[c].push(intended[c][i]);
+  });
+  if (plan && plan.trajectory) {
+    plan.trajectory.t.forEach((t, i) => {
+      for (const c of columns) trajectory[c].push(c === "t" ? t + branch : plan.trajectory[c][i]);
+    });
+  }
+  const contact = plan && plan.contact ? { ...plan.contact, time: plan.contact.time + branch } : undefined;
+  state.result = { ...(plan || { status: "no_solution", primitives: [], timing_ms: {}, validation: null }), trajectory, contact };
+  state.intended = intended;
+  state.tEnd = trajectory.t.length ? trajectory.t[trajectory.t.length - 1] : state.tEnd;
+  showResult(state.result);
+  const rows = [
+    ["verified", fmt(answer.verified)],
+    ["branch time", `${fmt(answer.branch_time, 2)} s`],
+    ["fail-safe", plan ? plan.status : "–"],
+  ];
+  if (answer.intended_collision) rows.push(["intended hits", `${answer.intended_collision.obstacle_id} at t = ${fmt(answer.intended_collision.time, 2)} s`]);
+  if (answer.limit_violation) rows.push(["limit violation", fmt(answer.limit_violation)]);
+  if (answer.prediction) rows.push(["prediction", fmt(answer.prediction)]);
+  facts($("verify-result"), rows);
+  $("verify-result").dataset.verified = String(answer.verified);
+  setTime(0);
+  draw();
 }
 
 // ------------------------------------------------------------------------------------------------ side panel
@@ -619,6 +708,10 @@ export function displayList() {
   }
   const vehicle = vehicleOf(scenario);
   const footprint = rectangle(vehicle.length || 4.5, vehicle.width || 1.8);
+  if (state.intended) {
+    const intended = state.intended;
+    items.push({ kind: "line", layer: "intended", points: intended.x.map((x, i) => [x, intended.y[i]]), stroke: COLORS.intended, width: 2, dash: [2, 4] });
+  }
   const trajectory = result && result.trajectory && result.trajectory.t.length ? result.trajectory : null;
   if (trajectory) {
     const points = trajectory.x.map((x, i) => [x, trajectory.y[i]]);
@@ -962,6 +1055,7 @@ function wireControls() {
     parseAndShow($("paste-input").value, "application/json", "pasted.json", "paste"),
   );
   $("plan-button").addEventListener("click", () => planCurrent());
+  $("verify-button").addEventListener("click", () => verifyIntended());
   $("api-key-form").addEventListener("submit", async (event) => {
     event.preventDefault();
     sessionStorage.setItem(KEY_STORAGE, $("api-key").value);
