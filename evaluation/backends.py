@@ -57,7 +57,7 @@ class WorkerStartupError(WorkerStartError):
 
 
 def crash_row(item: WorkItem, detail: str, attempts: int = MAX_ATTEMPTS) -> dict[str, Any]:
-    """The error row of a scenario whose worker died."""
+    """Return the error row of a scenario whose worker died."""
     row = base_row(item)
     row["status"] = ERROR_STATUS
     row["attempts"] = attempts

@@ -129,7 +129,7 @@ class BatchConfig:
         self.plan()  # bad planner options fail here, in the parent, with the planner's message
 
     def plan(self) -> PlanOptions:
-        """The :class:`PlanOptions` every scenario is planned with (raises PlanOptionsError)."""
+        """Return the :class:`PlanOptions` every scenario is planned with (raises PlanOptionsError)."""
         return PlanOptions.from_kwargs(
             planner=self.planner, budget_ms=self.budget_ms, seed=self.seed, **dict(self.plan_options)
         )
@@ -174,7 +174,7 @@ class BatchRow:
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
-        """The row's line of ``results.jsonl`` (JSON-ready)."""
+        """Return the row's line of ``results.jsonl`` (JSON-ready)."""
         out = asdict(self)
         out["class"] = out.pop("scenario_class")
         out["primitives"] = list(self.primitives)
@@ -182,8 +182,9 @@ class BatchRow:
         return out
 
     def plan_result(self) -> PlanResult:
-        """The row's plan as a :class:`~planner.PlanResult` (with the trajectory a failure row keeps; empty
-        otherwise), e.g. for its picture.  Raises :class:`~planner.PlanResultError` for an error row."""
+        """Return the row's plan as a :class:`~planner.PlanResult` (with the trajectory a failure row keeps; empty
+        otherwise), e.g. for its picture.  Raises :class:`~planner.PlanResultError` for an error row.
+        """
         data = self.to_dict()
         data["trajectory"] = self.trajectory or {name: [] for name in TRAJECTORY_COLUMNS}
         data["timing_ms"] = {}  # the row's timings are the batch's, not the planner's
@@ -487,7 +488,7 @@ def _progress_reporter(progress, *, total: int, already: int):
 
 
 def load_rows(out_dir: str | Path) -> list[BatchRow]:
-    """The rows of ``out_dir/results.jsonl`` in file order (a cut-off last line is ignored)."""
+    """Return the rows of ``out_dir/results.jsonl`` in file order (a cut-off last line is ignored)."""
     from .store import read_rows
 
     rows, _ = read_rows(Path(out_dir) / RESULTS_NAME)

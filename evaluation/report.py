@@ -161,14 +161,14 @@ class BatchSummary:
 
 
 def is_failure(row: dict[str, Any]) -> bool:
-    """A planned row that did not find a clear stop, or whose plan failed the ST validation."""
+    """Return a planned row that did not find a clear stop, or whose plan failed the ST validation."""
     validation = row.get("validation")
     failed_validation = isinstance(validation, dict) and validation.get("passed") is False
     return row["status"] in ("impact_minimized", "no_solution") or (row["status"] != "error" and failed_validation)
 
 
 def summarize(rows: Sequence[dict[str, Any]], *, wall_s: float = 0.0, scenarios_run: int = 0) -> BatchSummary:
-    """The :class:`BatchSummary` of row dicts."""
+    """Return the :class:`BatchSummary` of row dicts."""
     statuses = [r["status"] for r in rows]
     validations = [r.get("validation") for r in rows if isinstance(r.get("validation"), dict)]
     validations_free = [
@@ -217,7 +217,7 @@ def summarize(rows: Sequence[dict[str, Any]], *, wall_s: float = 0.0, scenarios_
 
 
 def csv_record(row: dict[str, Any]) -> dict[str, Any]:
-    """The flat CSV record of a row."""
+    """Return the flat CSV record of a row."""
     stop = row.get("stop_state") or {}
     contact = row.get("contact") or {}
     validation = row.get("validation") or {}
@@ -282,7 +282,7 @@ def summary_markdown(
     plots: Sequence[str] = (),
     max_listed: int = 50,
 ) -> str:
-    """The text of ``summary.md``: settings, the summary table, success by class, failures and errors, plots."""
+    """Return the text of ``summary.md``: settings, the summary table, success by class, failures and errors, plots."""
     lines = ["# Batch evaluation", ""]
     lines += [f"- {key}: `{value}`" for key, value in settings.items()]
     lines += ["", "## Summary", ""]

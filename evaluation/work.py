@@ -86,7 +86,7 @@ def run_item(item: WorkItem, options: PlanOptions) -> dict[str, Any]:
 
 
 def base_row(item: WorkItem) -> dict[str, Any]:
-    """The row fields known before planning (also the start of an error row made by a backend)."""
+    """Return the row fields known before planning (also the start of an error row made by a backend)."""
     return {
         "id": item.id,
         "index": item.index,
@@ -111,9 +111,10 @@ def base_row(item: WorkItem) -> dict[str, Any]:
 
 
 def summarize_result(result: PlanResult) -> dict[str, Any]:
-    """The row fields of a plan result (its JSON, :meth:`PlanResult.to_dict`): the plan summary, the validation,
+    """Return the row fields of a plan result (its JSON, :meth:`PlanResult.to_dict`): the plan summary, the validation,
     the planner's timings as ``timing_ms.planner_<key>``, and the trajectory of a failure only (for the failure
-    pictures; successful rows stay small)."""
+    pictures; successful rows stay small).
+    """
     data = result.to_dict()
     out = {key: data.get(key) for key in _RESULT_KEYS}
     out["reason"] = out["reason"] or None

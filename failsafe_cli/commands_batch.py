@@ -147,7 +147,7 @@ def _cli_names(message: str) -> str:
 
 
 def print_summary(results: BatchResults) -> None:
-    """The summary table (and outcome by class) on stdout."""
+    """Print the summary table (and outcome by class) on stdout."""
     from rich.console import Console
     from rich.table import Table
 

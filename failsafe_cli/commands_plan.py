@@ -84,6 +84,6 @@ def demo_command(
     plot: Path = typer.Option(Path("demo.png"), help="where to write the picture"),
     out: str = typer.Option("demo.json", help="where to write the result JSON ('-' = stdout)"),
 ) -> None:
-    """The built-in example: plan the library scenario 'stopped-car-ahead-swerve-left' and draw it."""
+    """Plan the built-in example, the library scenario 'stopped-car-ahead-swerve-left', and draw it."""
     path = next(p for p in library_paths() if p.stem == DEMO_SCENARIO)
     run_plan(path, planner="tree", budget_ms=100.0, out=out, plot=plot)

@@ -27,7 +27,7 @@ def verify_command(
     prediction: str = typer.Option("recorded", help="what the other road users do: recorded"),
     out: str = typer.Option("-", help="where to write the verify result JSON ('-' = stdout)"),
 ) -> None:
-    """Verify SCENARIO's intended trajectory for one cycle: is it clear, and is there a fail-safe from its end?
+    """Verify SCENARIO's intended trajectory for one cycle: is it clear, is there a fail-safe from its end.
 
     Prints the verify result JSON (docs/verification.md) and a one-line summary on stderr; exit status 0 whether
     or not the cycle is verified (the answer says), 2 for bad input.

@@ -54,7 +54,7 @@ def write_batch_plots(results: BatchResults, out_dir: Path | str, *, max_failure
 
 
 def _time_histogram(results: BatchResults, path: Path) -> Path:
-    """The planning-time distribution by outcome, median, p95 and the budget marked."""
+    """Return the planning-time distribution by outcome, median, p95 and the budget marked."""
     fig = new_figure(FEATURE, figsize=(8, 4.5), dpi=110)
     ax = fig.subplots()
     planned = [r for r in results.rows if not r.is_error and r.plan_ms is not None]

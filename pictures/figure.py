@@ -30,19 +30,21 @@ def require_matplotlib(feature: str) -> Any:
 
 
 def new_figure(feature: str, *, figsize: tuple[float, float], dpi: int) -> Any:
-    """A :class:`matplotlib.figure.Figure` of ``figsize`` [inch] at ``dpi`` (no pyplot, no global state)."""
+    """Return a :class:`matplotlib.figure.Figure` of ``figsize`` [inch] at ``dpi`` (no pyplot, no global state)."""
     figure = import_extra("matplotlib.figure", "plot", feature)
     return figure.Figure(figsize=figsize, dpi=dpi)
 
 
 def colormap(name: str, feature: str) -> Any:
-    """The matplotlib colormap ``name``."""
+    """Return the matplotlib colormap ``name``."""
     return require_matplotlib(feature).colormaps[name]
 
 
 def save(fig: Any, target: Path | str | None, *, format: str | None = None) -> bytes | None:
-    """Write ``fig`` to the file ``target`` (format by its suffix unless given), or return its bytes when
-    ``target`` is None (``format`` then required: "png" or "svg")."""
+    """Write ``fig`` to the file ``target``, or return its bytes when ``target`` is None.
+
+    The format is the file's suffix unless given (required without a file: "png" or "svg").
+    """
     fig.tight_layout()
     if target is None:
         if format not in PICTURE_FORMATS:

@@ -40,12 +40,12 @@ def plot_plan(scenario, result: PlanResult, path: Path | str, *, snapshots: int 
 
 
 def plan_picture(scenario, result: PlanResult, format: str = "png", *, snapshots: int = 4) -> bytes:
-    """The picture of :func:`plot_plan` as bytes of ``format`` ("png" or "svg")."""
+    """Return the picture of :func:`plot_plan` as bytes of ``format`` ("png" or "svg")."""
     return save(_draw(scenario, result, snapshots), None, format=format)
 
 
 def _rectangle(x: float, y: float, psi: float, length: float, width: float) -> np.ndarray:
-    """The closed outline (5, 2) [m] of a length x width rectangle centred on (x, y), heading psi [rad]."""
+    """Return the closed outline (5, 2) [m] of a length x width rectangle centred on (x, y), heading psi [rad]."""
     corners = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5], [0.5, 0.5]]) * [length, width]
     rotation = np.array([[np.cos(psi), -np.sin(psi)], [np.sin(psi), np.cos(psi)]])
     return corners @ rotation.T + [x, y]

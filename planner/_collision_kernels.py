@@ -73,7 +73,8 @@ def ego_axes(q: np.ndarray, all_bridges: bool, ax: np.ndarray, ay: np.ndarray) -
 
     The 4 footprint edge normals and either all 16 corner-to-corner bridge normals or only the 8 that can be
     hull edges: q0[a] -> q1[b] with b = a - kk (mod 4), kk in {floor(theta / 90 deg), that + 1}, theta the
-    rotation from the start to the end footprint (docs/collision.md)."""
+    rotation from the start to the end footprint (docs/collision.md).
+    """
     n = 0
     for base in (0, 4):
         for v in range(2):
@@ -120,7 +121,8 @@ def sat_gap(
     Box parts and road segments: max(``lower`` (their pre-filter separation, whose axes are the part's edge
     normals), separation along the ego axes) with the part projected in closed form (centre +- half extent).
     Other parts: the largest separation along the ego axes and the part's edge normals, or for discs the
-    centre-to-corner directions (``lower`` unused).  ``ax``/``ay`` are scratch arrays of >= 28 entries."""
+    centre-to-corner directions (``lower`` unused).  ``ax``/``ay`` are scratch arrays of >= 28 entries.
+    """
     n = ego_axes(q, all_bridges, ax, ay)
     kind = part_int[p, 1]
     if kind != KIND_OTHER:
@@ -169,7 +171,8 @@ def sat_gap(
 @_inline
 def prefilter(q: np.ndarray, p: int, part_int: np.ndarray, part_float: np.ndarray) -> tuple[float, bool]:
     """Separation [m] of the relative sweep q (8, 2) and obstacle part p along the part's two pre-filter axes (a
-    lower bound of the SAT gap), and whether an overlap is certain: a corner of q inside a box part."""
+    lower bound of the SAT gap), and whether an overlap is certain: a corner of q inside a box part.
+    """
     result = -np.inf
     inside = 255  # bit v: corner v within the extents along the axes so far
     for a in range(2):
@@ -194,7 +197,8 @@ def road_prefilter(
     of ``samples``) and road segment p, in closed form (a footprint's projection on a unit axis a is
     centre . a +- (length |a . u| + width |a . v|) / 2), and whether an overlap is certain: the sweep
     straddles the segment's line with its whole extent along the segment within the segment, or a segment end
-    lies inside a footprint."""
+    lies inside a footprint.
+    """
     result = -np.inf
     e = F_EXTENT
     certain = True
@@ -228,7 +232,8 @@ def _footprint(
     x: float, y: float, c: float, s: float, half_length: float, half_width: float, q: np.ndarray, row: int
 ) -> None:
     """Counter-clockwise corners (front-left first) of the footprint at (x, y) with heading (c, s) into
-    q[row:row + 4] (the formula of planner.collision_geometry.footprint_corners)."""
+    q[row:row + 4] (the formula of planner.collision_geometry.footprint_corners).
+    """
     a, b, e, f = half_length * c, half_width * s, half_length * s, half_width * c
     q[row, 0], q[row, 1] = x + a - b, y + e + f
     q[row + 1, 0], q[row + 1, 1] = x - a - b, y - e + f
@@ -251,7 +256,8 @@ def relative_sweep(
 ) -> tuple[float, float]:
     """Relative corners q (8, 2) of the ego footprint in the frame of obstacle j at both ends of interval i
     (``samples`` rows x, y, cos, sin; ``intervals`` rows arc, |dpsi|, A, signed dpsi), and the sweep margin [m]
-    and |dpsi_rel| [rad] (docs/collision.md)."""
+    and |dpsi_rel| [rad] (docs/collision.md).
+    """
     for end in range(2):
         s = i + end
         dx, dy = samples[s, 0] - obs_grid[j, s, 0], samples[s, 1] - obs_grid[j, s, 1]
@@ -290,7 +296,8 @@ def relative_sweep(
 def ego_tables(poses: np.ndarray, half_diagonal: float, samples: np.ndarray, intervals: np.ndarray) -> None:
     """Per sample x, y, cos psi, sin psi (T, 4) and per interval arc length ell [m], |dpsi| [rad], the corner
     acceleration bound A = ell |dpsi| + d dpsi^2 [m] and the signed dpsi (T-1, 4) of one trajectory (T, 3);
-    dpsi is the shortest signed angle from psi_i to psi_i+1."""
+    dpsi is the shortest signed angle from psi_i to psi_i+1.
+    """
     n_samples = poses.shape[0]
     for s in range(n_samples):
         samples[s, 0], samples[s, 1] = poses[s, 0], poses[s, 1]
@@ -311,7 +318,8 @@ def ego_tables(poses: np.ndarray, half_diagonal: float, samples: np.ndarray, int
 @_inline
 def _separation(x0: float, y0: float, x1: float, y1: float, u0: float, v0: float, u1: float, v1: float) -> float:
     """Separation [m] of the AABBs (x0, y0, x1, y1) and (u0, v0, u1, v1): <= 0 when they overlap (inf for an
-    empty second box).  Scalars only: array arguments would cost reference-count updates per call."""
+    empty second box).  Scalars only: array arguments would cost reference-count updates per call.
+    """
     return max(max(u0 - x1, x0 - u1), max(v0 - y1, y0 - v1))
 
 

@@ -52,7 +52,7 @@ _WORLD_CACHE: OrderedDict[int, tuple[Any, frozenset[str], CollisionWorld]] = Ord
 
 
 def _world_for(scenario: Any, exclude_ids: frozenset[str]) -> CollisionWorld:
-    """The world of ``scenario`` (cached by identity: the planner checks one scenario thousands of times)."""
+    """Return the world of ``scenario`` (cached by identity: the planner checks one scenario thousands of times)."""
     entry = _WORLD_CACHE.get(id(scenario))
     if entry is not None and entry[0] is scenario and entry[1] == exclude_ids:
         _WORLD_CACHE.move_to_end(id(scenario))
@@ -134,14 +134,16 @@ def check_planned(
     clearance_horizon: float,
     t_offset: float = 0.0,
 ) -> CollisionReport:
-    """:func:`check_trajectories` on a world for arrays that are valid by construction, without the input checks
-    (for the planner's own calls, which check thousands of batches of its model's states).
+    """Run :func:`check_trajectories` on a world without the input checks, for arrays valid by construction.
+
+    For the planner's own calls, which check thousands of batches of its model's states.
 
     The caller guarantees what :func:`check_trajectories` would check: ``t`` (T,) a float ndarray, T >= 2,
     finite, strictly increasing from t[0] = 0 [s]; ``poses`` (K, T, 3) finite float x [m], y [m], psi [rad];
     ``vehicle_size`` two sizes > 0 [m]; ``clearance_horizon`` finite >= 0 [m]; ``t_offset`` finite [s].  The
     report is that of ``check_trajectories(world, t, poses, vehicle_size=..., clearance_horizon=...,
-    t_offset=...)``, bit for bit."""
+    t_offset=...)``, bit for bit.
+    """
     if len(t) < 2:  # the single-sample special case lives in check_trajectories
         return check_trajectories(
             world, t, poses, vehicle_size=vehicle_size, clearance_horizon=clearance_horizon, t_offset=t_offset
@@ -162,8 +164,10 @@ def check_planned(
 
 
 class _Checker:
-    """One call of :func:`check_trajectories`: the kernel, FCL on its near contacts, the report (holds the per-call
-    arrays; not part of the API)."""
+    """One call of :func:`check_trajectories`: the kernel, FCL on its near contacts, the report.
+
+    It holds the per-call arrays; not part of the API.
+    """
 
     def __init__(
         self,
@@ -280,12 +284,14 @@ class _Checker:
         )
 
     def _obstacle_tables(self) -> tuple[np.ndarray, np.ndarray]:
-        """The kernel's obstacle tables of this call's grid (for a slice: its base grid's; the kernel slices)."""
+        """Return the kernel's obstacle tables of this call's grid (for a slice: its base grid's; the kernel slices)."""
         return grid_tables(self.grid.root)
 
     def _part_boxes(self) -> tuple[np.ndarray, np.ndarray, int]:
-        """The kernel's part boxes and chunks of this call's grid and active obstacles (for a slice: its base
-        grid's), with the grid's first interval in them (the kernel slices the boxes itself)."""
+        """Return the kernel's part boxes and chunks of this call's grid and active obstacles.
+
+        For a slice: its base grid's, with the grid's first interval in them (the kernel slices the boxes itself).
+        """
         boxes, chunks = grid_boxes(self.world, self.grid.root, self.active_obstacle)
         return boxes, chunks, self.grid.first_sample()
 

@@ -75,7 +75,7 @@ def _obstacle_geometries(obstacle: Any, parts: list[tuple[np.ndarray, float]]) -
 
 
 def _wall_mesh(segments: list[tuple[np.ndarray, np.ndarray]]) -> fcl.CollisionObject:
-    """A BVH mesh of vertical walls on the road boundary (2 triangles per segment)."""
+    """Return a BVH mesh of vertical walls on the road boundary (2 triangles per segment)."""
     h = OBSTACLE_HALF_HEIGHT
     vertices = np.array([[*p, z] for a, b in segments for p, z in ((a, -h), (b, -h), (b, h), (a, h))])
     base = 4 * np.arange(len(segments))[:, None]
@@ -150,7 +150,8 @@ class FclScene:
         ``poses`` (K, T, 3) are the ego's, ``size`` its (length, width) [m]; ``obstacle_poses`` (N, T, 3) the
         obstacles' on the call's grid; ``part_obstacle`` (P,) each part's obstacle; ``active`` (N,) the obstacles
         that count; ``near_int`` rows (k, i, part) and ``near_float`` rows (gap, margin, the relative sweep's 8
-        corners in the obstacle frame at t_i) are the kernel's near contacts."""
+        corners in the obstacle frame at t_i) are the kernel's near contacts.
+        """
         cand_k, cand_i, cand_p = near_int.T
         near = np.flatnonzero(cand_i < first_hit[cand_k])
         if near.size == 0:
@@ -220,7 +221,8 @@ class FclScene:
         first_off: np.ndarray,
     ) -> None:
         """FCL distance of the near sweeps (rows k, i / gap, margin) to the road's wall mesh, in time order per
-        trajectory, before each trajectory's first off-road interval found so far (``first_off`` in place)."""
+        trajectory, before each trajectory's first off-road interval found so far (``first_off`` in place).
+        """
         cand_k, cand_i = road_int.T
         near = np.flatnonzero(cand_i < first_off[cand_k])
         if near.size == 0:

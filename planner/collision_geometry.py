@@ -84,7 +84,8 @@ def convex_parts(polygon: shapely.Polygon) -> list[np.ndarray]:
 
 def obstacle_parts(obstacle: Any) -> list[tuple[np.ndarray, float]]:
     """Convex parts of an obstacle's shape in its local frame: (vertices (n, 2) [m], radius [m]); a disc is one
-    vertex at the origin with its radius, a rectangle its four corners, a polygon its convex pieces."""
+    vertex at the origin with its radius, a rectangle its four corners, a polygon its convex pieces.
+    """
     shape = obstacle.shape
     if hasattr(shape, "radius"):
         return [(np.zeros((1, 2)), float(shape.radius))]
@@ -103,7 +104,7 @@ def static_pose(obstacle: Any) -> np.ndarray:
 
 
 def road_segments(geometry: Any) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The boundary segments (a, b) [m] of a drivable area (exterior and hole rings; zero-length ones dropped)."""
+    """Return the boundary segments (a, b) [m] of a drivable area (exterior and hole rings, no zero-length ones)."""
     segments = []
     for polygon in shapely.get_parts(geometry):
         for ring in [polygon.exterior, *polygon.interiors]:

@@ -57,7 +57,7 @@ class TimeGrid:
         return self.base if self.base is not None else self
 
     def first_sample(self) -> int:
-        """The index of this grid's first sample in :attr:`root`'s arrays."""
+        """Return the index of this grid's first sample in :attr:`root`'s arrays."""
         return 0 if self.base is None else self.offset
 
 
@@ -70,8 +70,9 @@ class TimeGrids:
         self.base_grids: dict[float, TimeGrid] = {}  # per step: the uniform grid from t = 0
 
     def get(self, t: np.ndarray) -> TimeGrid:
-        """The grid ``t`` (T,) [s]: cached, a slice of a base grid when uniform (up to rounding of t the arrays
-        of the grid computed itself)."""
+        """Return the grid ``t`` (T,) [s]: cached, a slice of a base grid when uniform (up to rounding of t the arrays
+        of the grid computed itself).
+        """
         key = t.tobytes()
         cached = self.cache.get(key)
         if cached is not None:
@@ -96,7 +97,8 @@ class TimeGrids:
 
     def prepare(self, dt: float, duration: float) -> None:
         """Build the base grid of step ``dt`` up to ``duration`` [s] with the kernel's tables and boxes for all
-        obstacles active."""
+        obstacles active.
+        """
         grid = self.get(np.arange(int(math.ceil(duration / dt)) + 2) * dt)
         base = grid.root
         grid_tables(base)
@@ -104,7 +106,7 @@ class TimeGrids:
 
 
 def compute_grid(world: CollisionWorld, t: np.ndarray) -> TimeGrid:
-    """The grid ``t`` (T,) [s] computed from the world's obstacle states (not cached)."""
+    """Return the grid ``t`` (T,) [s] computed from the world's obstacle states (not cached)."""
     n_obstacles, n_times = len(world.obstacles), len(t)
     poses = np.zeros((n_obstacles, n_times, 3))
     interval_present = np.ones((n_obstacles, n_times - 1), dtype=bool)
@@ -167,7 +169,8 @@ def compute_grid(world: CollisionWorld, t: np.ndarray) -> TimeGrid:
 def uniform_grid(t: np.ndarray, max_samples: int) -> tuple[float, int] | None:
     """(step [s], m0) when ``t`` is (m0 + k) * step for k = 0..T-1 with an integer m0 >= 0 (to 1e-9 of a step)
     and m0 + T <= ``max_samples``, else None.  The step is rounded to 1e-12 s so that grids of the same dt share
-    one base grid."""
+    one base grid.
+    """
     if len(t) < 2:
         return None
     step = round(float(t[1] - t[0]), 12)
@@ -183,7 +186,7 @@ def uniform_grid(t: np.ndarray, max_samples: int) -> tuple[float, int] | None:
 
 
 def slice_grid(base: TimeGrid, first: int, n_times: int) -> TimeGrid:
-    """The samples first .. first + n_times - 1 of a base grid and the intervals between them (views)."""
+    """Return the samples first .. first + n_times - 1 of a base grid and the intervals between them (views)."""
     samples, intervals = slice(first, first + n_times), slice(first, first + n_times - 1)
     return TimeGrid(
         base.poses[:, samples],
@@ -198,7 +201,7 @@ def slice_grid(base: TimeGrid, first: int, n_times: int) -> TimeGrid:
 
 
 def first_pose_grid(grid: TimeGrid, part_obstacle: np.ndarray) -> TimeGrid:
-    """A one-interval grid holding only ``grid``'s first poses (a single-sample check: a zero-length interval)."""
+    """Return a one-interval grid of ``grid``'s first poses (a single-sample check: a zero-length interval)."""
     return TimeGrid(
         grid.poses[:, :1].repeat(2, axis=1),
         grid.interval_present[:, :1],
@@ -211,7 +214,8 @@ def first_pose_grid(grid: TimeGrid, part_obstacle: np.ndarray) -> TimeGrid:
 
 def grid_tables(grid: TimeGrid) -> tuple[np.ndarray, np.ndarray]:
     """Obstacle poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi) of a grid for the
-    kernel (cached on the grid)."""
+    kernel (cached on the grid).
+    """
     tables = grid.derived.get("tables")
     if tables is None:
         poses = grid.poses
@@ -230,7 +234,8 @@ def grid_boxes(world: CollisionWorld, grid: TimeGrid, active: np.ndarray) -> tup
     """World AABBs of the parts (xmin, ymin, xmax, ymax) on a grid, empty (+inf, +inf, -inf, -inf) where the
     obstacle is absent or not ``active``: per interval (P, T-1, 4) and per time chunk of ``CHUNK`` intervals
     (P, C, 4).  Not grown by the clearance horizon (the kernel compares the separation with it).  Cached on the
-    grid per set of active obstacles."""
+    grid per set of active obstacles.
+    """
     key = active.tobytes()
     cached = grid.derived.get(key)
     if cached is None:

@@ -74,7 +74,7 @@ class CollisionReport:
 
 
 def empty_report(horizon: float) -> CollisionReport:
-    """The report of zero trajectories."""
+    """Return the report of zero trajectories."""
     empty = np.zeros(0)
     return CollisionReport(
         np.zeros(0, dtype=bool), empty, [], empty, np.zeros(0, dtype=bool), empty, empty, empty, True, horizon

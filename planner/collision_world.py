@@ -173,7 +173,8 @@ class CollisionWorld:
     def prepare(self, dt: float, duration: float) -> None:
         """Build the obstacle side of every uniform grid k * dt up to ``duration`` [s] now (the base grid that
         their checks slice, see :meth:`time_grid`, with the kernel's tables and boxes for all obstacles
-        active), e.g. before a time budget starts."""
+        active), e.g. before a time budget starts.
+        """
         self.grids.prepare(dt, duration)
 
     def time_grid(self, t: np.ndarray) -> TimeGrid:
@@ -181,5 +182,6 @@ class CollisionWorld:
 
         A uniform grid t = (m0 + k) * step (the planner's: every node at a multiple of its dt) is a slice of one
         base grid per step, computed once for as long as needed, so a new time offset costs a slice, not a
-        recomputation (the sliced arrays are the ones the grid itself would give, up to rounding of t)."""
+        recomputation (the sliced arrays are the ones the grid itself would give, up to rounding of t).
+        """
         return self.grids.get(t)

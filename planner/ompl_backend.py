@@ -149,7 +149,8 @@ def solve_with_ompl(scenario, options: PlanOptions, budget: Budget) -> PlanResul
 
 def start_worker(seed: int = 0) -> float:
     """Start (if needed) the worker for ``seed`` and wait until it is ready; returns the start-up time [ms]
-    (0 when it was running already).  Servers and benchmarks call this before the first timed request."""
+    (0 when it was running already).  Servers and benchmarks call this before the first timed request.
+    """
     return _worker_for(seed)[1]
 
 
@@ -184,7 +185,7 @@ _WORKERS_LOCK = threading.Lock()
 
 
 def _worker_for(seed: int) -> tuple[_OmplWorker, float]:
-    """The running worker for ``seed`` and its start-up time [ms] if it was started by this call, else 0."""
+    """Return the running worker for ``seed`` and its start-up time [ms] if it was started by this call, else 0."""
     with _WORKERS_LOCK:
         worker = _WORKERS.get(seed)
         if worker is not None and worker.alive:
@@ -211,7 +212,7 @@ def _discard(worker: _OmplWorker) -> None:
 
 
 def _fallback(scenario, options: PlanOptions, budget: Budget, start_ms: float, reason: str) -> PlanResult:
-    """The answer when the worker fails: the start's completions only (straight braking included)."""
+    """Return the answer when the worker fails: the start's completions only (straight braking included)."""
     root_only = TreePlanner(scenario, replace(options, max_expansions=1)).solve(Budget(options.budget_ms))
     total = budget.elapsed_ms()
     timing = {"search": 0.0, "overhead": total, "total": total}
@@ -245,7 +246,7 @@ def _init_worker(seed: int) -> None:
 
 
 def _solve_in_worker(scenario, options: PlanOptions, deadline: float) -> PlanResult:
-    """The task: one OMPL search that ends by ``deadline`` (``time.monotonic()``)."""
+    """Return the task: one OMPL search that ends by ``deadline`` (``time.monotonic()``)."""
     with collection_paused():
         result = _OmplSearch(scenario, options).solve(deadline)
     if "validation" in result.timing_ms and result.validation is not None:
@@ -256,7 +257,8 @@ def _solve_in_worker(scenario, options: PlanOptions, deadline: float) -> PlanRes
 def _warm_up() -> None:
     """Plan once on an empty road before the first request: the first ST validation in a process is slow
     (imports, caches).  Only the start's completions are evaluated, so no OMPL planner or sampler is created
-    and the seed still applies to the first request."""
+    and the seed still applies to the first request.
+    """
     from primitives import State, VehicleParams
     from scenarios import Scenario
 
@@ -358,7 +360,8 @@ class _OmplSearch:
         """OMPL propagator: one edge of the quantized (b, s, duration); reads everything before writing.
 
         The child is not yet in OMPL's tree (KPIECE1 keeps only "interesting" motions): the goal check, which
-        OMPL runs on every state it adds, records that."""
+        OMPL runs on every state it adds, records that.
+        """
         self.counters.propagations += 1
         key = tuple(start[i] for i in range(6))
         u0 = control[0]
@@ -380,7 +383,7 @@ class _OmplSearch:
         return bool(state[3] >= 0.0)
 
     def goal_satisfied(self, state) -> bool:
-        """A clear to-stop completion exists from ``state``."""
+        """Return a clear to-stop completion exists from ``state``."""
         self.counters.goal_checks += 1
         key = tuple(state[i] for i in range(6))
         if key not in self.nodes:
@@ -413,7 +416,7 @@ class _OmplSearch:
         return self._result(budget, ompl_status, ompl_states)
 
     def _root_node(self, start):
-        """The tree search's root node, or None for an inadmissible start."""
+        """Return the tree search's root node, or None for an inadmissible start."""
         from primitives import is_admissible
 
         if not is_admissible(start, self.params, self.tree.action_b, self.tree.action_s).any():
@@ -475,7 +478,8 @@ class _OmplSearch:
 
     def _reserve(self) -> float:
         """Time [s] kept free at the end: the longest expansion so far (one is not interruptible), the ST
-        validation of the result (recent worst case) and the result assembly."""
+        validation of the result (recent worst case) and the result assembly.
+        """
         validation = _VALIDATION_SECONDS.estimate() if self.options.validate else 0.0
         return ASSEMBLY_RESERVE_S + self.expansion_seconds + validation
 
@@ -500,7 +504,7 @@ class _OmplSearch:
         ]
 
     def _result(self, budget: Budget, ompl_status: str, ompl_states: int) -> PlanResult:
-        """The tree's result construction (ST validation of the best candidates included), planner = "ompl"."""
+        """Return the tree's result construction (ST validation of the best candidates included), planner = "ompl"."""
         counters = self.counters
         if self.best is not None:
             ranked, status = sorted(self.solutions, key=lambda c: c.cost), PlanStatus.COLLISION_FREE

@@ -136,8 +136,11 @@ class ActionSet:
         object.__setattr__(self, "chords", chords)
 
     def refined(self, dt: float) -> ActionSet | None:
-        """The set of a second, finer search: two thirds of each duration (on the dt grid, at least dt) and the
-        longest one, for shorter edges and so finer manoeuvres; None when that is no finer."""
+        """Return the action set of a second, finer search, or None when that is no finer.
+
+        Two thirds of each duration (on the dt grid, at least dt) and the longest one: shorter edges and so finer
+        manoeuvres.
+        """
         finer = {max(1, round(2.0 * d / (3.0 * dt))) * dt for d in self.durations} | {max(self.durations)}
         durations = tuple(sorted(round(d, 9) for d in finer))
         if set(durations) <= set(self.durations):
@@ -271,8 +274,11 @@ class PlanOptions:
 
     @classmethod
     def from_kwargs(cls, **options: Any) -> PlanOptions:
-        """Options from keyword arguments; ``actions`` and ``weights`` may be dicts; flat action keys
-        (b_values, steering, durations, chords, t_rule) are accepted too."""
+        """Build options from keyword arguments.
+
+        ``actions`` and ``weights`` may be dicts; the flat action keys (b_values, steering, durations, chords,
+        t_rule) are accepted too.
+        """
         known = {f.name for f in fields(cls)}
         action_keys = {f.name for f in fields(ActionSet)}
         actions = options.pop("actions", None)

@@ -117,7 +117,7 @@ class WorkerSpec:
 
 
 def task_message(fn: Callable[..., Any], args: tuple = (), kwargs: Mapping[str, Any] | None = None) -> bytes:
-    """The pickled task ``fn(*args, **kwargs)`` as a worker receives it (pickling errors surface here)."""
+    """Return the pickled task ``fn(*args, **kwargs)`` as a worker receives it (pickling errors surface here)."""
     return pickle.dumps((fn, tuple(args), dict(kwargs or {})), protocol=pickle.HIGHEST_PROTOCOL)
 
 
@@ -218,11 +218,11 @@ class Worker:
         return self.task_deadline is not None
 
     def fileno(self) -> int:
-        """The descriptor that becomes readable when an answer (or the ready message, or end-of-file) is there."""
+        """Return the descriptor that becomes readable when an answer (or the ready message, or EOF) is there."""
         return self._replies.fileno()
 
     def overran(self, now: float | None = None) -> bool:
-        """The running task is past its guard."""
+        """Return the running task is past its guard."""
         return self.task_deadline is not None and (time.monotonic() if now is None else now) >= self.task_deadline
 
     # ---------------------------------------------------------------------------------------------- start-up
@@ -401,7 +401,7 @@ class Worker:
 
 
 def wait_any(workers: list[Worker], timeout_s: float | None) -> list[Worker]:
-    """The workers among ``workers`` whose :meth:`Worker.fileno` became readable within ``timeout_s`` [s]."""
+    """Return the workers among ``workers`` whose :meth:`Worker.fileno` became readable within ``timeout_s`` [s]."""
     ready = set(wait_for_connections([w._replies for w in workers], timeout_s))
     return [w for w in workers if w._replies in ready]
 
@@ -481,7 +481,7 @@ def _exit_with_parent(lifeline: int) -> None:
 
 
 def _serve() -> None:
-    """The worker process: read the set-up, import, warm up, say ready, then answer tasks until told to stop."""
+    """Return the worker process: read the set-up, import, warm up, say ready, then answer tasks until told to stop."""
     requests = Connection(int(sys.argv[1]), writable=False)
     replies = Connection(int(sys.argv[2]), readable=False)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the process group; the parent decides

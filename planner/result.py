@@ -49,26 +49,32 @@ class Budget:
     _started: float = field(default=math.nan, init=False, repr=False)
 
     def start(self) -> Budget:
+        """Start the clock now (``solve`` does) and return the budget."""
         self._started = time.perf_counter()
         self._deadline = self._started + self.milliseconds / 1000.0
         return self
 
     def expired(self, reserve_ms: float = 0.0) -> bool:
-        """True once the budget, less ``reserve_ms`` kept for later work, is spent."""
+        """Tell whether the budget, less ``reserve_ms`` [ms] kept for later work, is spent."""
         return time.perf_counter() >= self._deadline - reserve_ms / 1000.0
 
     def remaining_s(self) -> float:
+        """Return the time left [s] (0 once expired)."""
         return max(0.0, self._deadline - time.perf_counter())
 
     def elapsed_ms(self) -> float:
+        """Return the time since :meth:`start` [ms]."""
         return (time.perf_counter() - self._started) * 1000.0
 
 
 @contextlib.contextmanager
 def collection_paused():
-    """No cyclic garbage collection inside a budget: a full collection in a long-running process takes tens of
-    milliseconds (docs/benchmarks.md), more than any reserve kept for it.  Reference
-    counting still frees the search's objects at once; cycles wait for the next collection after the plan."""
+    """Pause the cyclic garbage collection inside a budget.
+
+    A full collection in a long-running process takes tens of milliseconds (docs/benchmarks.md), more than any
+    reserve kept for it.  Reference
+    counting still frees the search's objects at once; cycles wait for the next collection after the plan.
+    """
     enabled = gc.isenabled()
     gc.disable()
     try:
@@ -96,10 +102,12 @@ class PrimitiveStep:
     kind: str
 
     def to_dict(self) -> dict[str, Any]:
+        """Return the step's JSON form ``{"b", "s", "duration", "kind"}``."""
         return {"b": float(self.b), "s": int(self.s), "duration": float(self.duration), "kind": str(self.kind)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "primitives[0]") -> PrimitiveStep:
+        """Return the step of its JSON form; errors name the field under ``where``."""
         item = _object(data, where)
         return cls(
             b=_number(item, "b", where),
@@ -118,10 +126,12 @@ class Contact:
     speed: float
 
     def to_dict(self) -> dict[str, Any]:
+        """Return the contact's JSON form ``{"time", "obstacle_id", "speed"}``."""
         return {"time": _finite(self.time), "obstacle_id": str(self.obstacle_id), "speed": _finite(self.speed)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "contact") -> Contact:
+        """Return the contact of its JSON form; errors name the field under ``where``."""
         item = _object(data, where)
         return cls(
             time=_number(item, "time", where),
@@ -161,7 +171,7 @@ class PlanResult:
         return dict(zip(STOP_STATE_KEYS, (_finite(value) for value in self.trajectory[-1, 1:]), strict=True))
 
     def to_dict(self) -> dict[str, Any]:
-        """The plan-result JSON of CONTRACTS.md (and the README's "Contract extensions").
+        """Return the plan-result JSON of CONTRACTS.md (and the README's "Contract extensions").
 
         Plain Python values only (ready for ``json.dumps(..., allow_nan=False)``): non-finite numbers become
         None (null).  ``contact`` is present for an impact, ``reason`` when not empty.  The tree's edges, the ST
@@ -193,7 +203,7 @@ class PlanResult:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> PlanResult:
-        """The result of its JSON form (:meth:`to_dict`, ``failsafe plan --out``, the server's reply).
+        """Return the result of its JSON form (:meth:`to_dict`, ``failsafe plan --out``, the server's reply).
 
         ``from_dict(r.to_dict()).to_dict() == r.to_dict()``; nulls among numbers come back as NaN.  Only
         ``status`` and ``trajectory`` are required; ``stop_state`` is derived from the trajectory, and keys
@@ -250,8 +260,10 @@ class PlanResult:
 
 
 def trajectory_from_dict(columns: Any, where: str = "trajectory") -> np.ndarray:
-    """The ``(N, 6)`` array t, x, y, psi, v, yaw_rate of the trajectory JSON ``{"t": [...], ..., "yaw_rate": [...]}``
-    (nulls become NaN); raises :class:`PlanResultError` for a missing column or columns of unequal length."""
+    """Return the ``(N, 6)`` array t, x, y, psi, v, yaw_rate of a trajectory JSON ``{"t": [...], ...}``.
+
+    Nulls become NaN; a missing column or columns of unequal length raise :class:`PlanResultError`.
+    """
     columns = _object(columns, where)
     arrays = []
     for name in TRAJECTORY_COLUMNS:
@@ -285,7 +297,7 @@ def _finite(value: Any) -> float | None:
 
 
 def _plain_number(value: Any) -> int | float | None:
-    """An int stays an int (numpy's too); a float is :func:`_finite`."""
+    """Return an int stays an int (numpy's too); a float is :func:`_finite`."""
     if isinstance(value, bool | np.bool_):
         return int(value)
     if isinstance(value, int | np.integer):

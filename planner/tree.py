@@ -269,7 +269,8 @@ class TreePlanner:
         """Make the cheapest of a batch's clear solutions the best when it improves; True when this is the first
         best of the search.  With validation on, the first best must be one the ST model can follow: the search
         goes on for one when it cannot (the rejected ones stay fallbacks).  Later improvements are validated at
-        the end, best first, down to this trackable one."""
+        the end, best first, down to this trackable one.
+        """
         first_solution = search.best is None and bool(solutions)
         for candidate in sorted(solutions, key=lambda c: c.cost):
             search.solutions_seen.append(candidate)
@@ -289,7 +290,7 @@ class TreePlanner:
         return first_solution and search.best is not None
 
     def _search_result(self, search: _Search, budget: Budget) -> PlanResult:
-        """The plan result of a finished search: its best clear plan, else its best impact, validated."""
+        """Return the plan result of a finished search: its best clear plan, else its best impact, validated."""
         termination, best, solutions_seen = search.termination, search.best, search.solutions_seen
         edges = tuple(search.edges)
         stats = {
@@ -344,8 +345,9 @@ class TreePlanner:
         self._duration_steps = [int(round(d / self.options.dt)) for d in durations]
 
     def _pop_batch(self, open_nodes: list, size: int) -> list[Node]:
-        """The best open node and, expanded with it, the next best ones that share its time offset (among the
-        EXPANSION_SCAN best, at most ``size`` in all).  Deterministic: heap order breaks every tie."""
+        """Return the best open node and, expanded with it, the next best ones that share its time offset (among the
+        EXPANSION_SCAN best, at most ``size`` in all).  Deterministic: heap order breaks every tie.
+        """
         _, _, first = heapq.heappop(open_nodes)
         if size == 1 or not open_nodes:
             return [first]
@@ -366,7 +368,7 @@ class TreePlanner:
         return float(report.min_clearance[0])
 
     def _grid(self, n: int) -> np.ndarray:
-        """The sample times k * dt, k = 0 .. n - 1 [s] (cached: every batch uses a few of them)."""
+        """Return the sample times k * dt, k = 0 .. n - 1 [s] (cached: every batch uses a few of them)."""
         grid = self._grids.get(n)
         if grid is None:  # shared by every call: never written to (kept writable, the type the kernels load)
             grid = self._grids[n] = np.arange(n) * self.options.dt
@@ -375,7 +377,8 @@ class TreePlanner:
     def _reserve_ms(self, slowest_expansion_ms: float, best: Candidate | None) -> float:
         """Time kept back from the search so that the result is ready within the budget: one more expansion
         (the slowest so far) and, when validating, an ST validation of the best trajectory (simulation at about
-        VALIDATION_MS_PER_S per second of trajectory plus one collision check, as long as an expansion's)."""
+        VALIDATION_MS_PER_S per second of trajectory plus one collision check, as long as an expansion's).
+        """
         reserve = RESERVE_FACTOR * slowest_expansion_ms + RESULT_ASSEMBLY_MS
         if self.options.validate and best is not None and not self._st_validation:
             reserve += slowest_expansion_ms + VALIDATION_MS_PER_S * (best.node.steps * self.options.dt + best.t_stop)
@@ -383,7 +386,8 @@ class TreePlanner:
 
     def expand(self, node: Node, best_cost: float):
         """Completions of ``node`` for every admissible (b, s), checked in one batch; returns
-        (clear solutions, [the best colliding candidate] or [], children with their edge paths)."""
+        (clear solutions, [the best colliding candidate] or [], children with their edge paths).
+        """
         return self.expand_batch([node], best_cost)
 
     def expand_batch(self, nodes: list[Node], best_cost: float):
@@ -395,7 +399,8 @@ class TreePlanner:
         A clear completion that cannot improve is dropped: until a first solution is accepted every clear one is
         a solution, and afterwards the validated first solution ends the ranking.  Nodes are the root (checked
         by ``solve``) or states the model produced, so the model's and the checker's input checks are not
-        repeated here."""
+        repeated here.
+        """
         steps0 = nodes[0].steps
         if any(node.steps != steps0 for node in nodes):
             raise ValueError("expand_batch needs nodes with the same time offset")
@@ -408,8 +413,9 @@ class TreePlanner:
         return solutions, impacts, children
 
     def _completions(self, nodes: list[Node]) -> _Completions | None:
-        """The to-stop completions of every admissible (node, action) pair of a batch, collision-checked from t0
-        on, with their first contact times and costs (None when no action is admissible)."""
+        """Return the to-stop completions of every admissible (node, action) pair of a batch, collision-checked from t0
+        on, with their first contact times and costs (None when no action is admissible).
+        """
         opts = self.options
         dt = opts.dt
         node_states = np.array([node.state for node in nodes])
@@ -462,7 +468,7 @@ class TreePlanner:
         )
 
     def _solutions(self, batch: _Completions, best_cost: float) -> list[Candidate]:
-        """The batch's clear completions that improve on ``best_cost`` with their exact cost."""
+        """Return the batch's clear completions that improve on ``best_cost`` with their exact cost."""
         weights = self.options.weights
         report, cost = batch.report, batch.cost
         solutions = []
@@ -491,8 +497,9 @@ class TreePlanner:
         return solutions
 
     def _impact(self, batch: _Completions) -> tuple[np.ndarray, list[Candidate]]:
-        """The first-contact speed of each completion (0 = clear; at the sample nearest to the contact) and the
-        batch's best colliding candidate by :func:`impact_key` as a list of at most one."""
+        """Return the first-contact speed of each completion (0 = clear; at the sample nearest to the contact) and the
+        batch's best colliding candidate by :func:`impact_key` as a list of at most one.
+        """
         promise = np.zeros(batch.b.size)
         impacts = []
         hit = np.flatnonzero(~batch.clear)
@@ -523,9 +530,10 @@ class TreePlanner:
         return promise, impacts
 
     def _children(self, batch: _Completions, promise: np.ndarray, best_cost: float) -> list[tuple[Node, np.ndarray]]:
-        """The children of the batch's nodes, with their edge paths (N, 2) [m]: each completion truncated after
+        """Return the children of the batch's nodes, with their edge paths (N, 2) [m]: each completion truncated after
         each edge duration that ends before the stop and before its first contact, faster than MIN_CHILD_SPEED,
-        within the depth, and with a lower bound that may improve on ``best_cost``."""
+        within the depth, and with a lower bound that may improve on ``best_cost``.
+        """
         opts = self.options
         dt, weights, nodes, completion = opts.dt, opts.weights, batch.nodes, batch.completion
         children = []
@@ -602,8 +610,9 @@ class TreePlanner:
         stats: dict[str, int],
         edges: tuple[np.ndarray, ...],
     ) -> PlanResult:
-        """The first candidate (by cost) whose ST validation passes, trying the next ones while the budget
-        lasts; without validation, or when none passes, the best one (its validation says so)."""
+        """Return the first candidate (by cost) whose ST validation passes, trying the next ones while the budget
+        lasts; without validation, or when none passes, the best one (its validation says so).
+        """
         search_ms = budget.elapsed_ms()
         chosen, validation, tried = ranked[0], None, 0
         if self.options.validate:
@@ -657,7 +666,8 @@ class TreePlanner:
 
     def _kinds(self, start_rows: np.ndarray, b: list[float], s: list[int]) -> list[str]:
         """Paper types of the primitives started at ``start_rows`` (one batched evaluation; "?" for a start
-        that rounding made inadmissible)."""
+        that rounding made inadmissible).
+        """
         try:
             return [str(kind) for kind in extended_kinds(start_rows, self.params, np.array(b), np.array(s))]
         except PrimitiveError:
@@ -712,7 +722,8 @@ _KERNELS_LOADED = False
 
 def _load_kernels(world: CollisionWorld, params, dt: float) -> None:
     """Load the compiled kernels (primitives, collision) once per process, in the setup: numba loads (or
-    compiles) them on their first call, which must not fall into the first budget."""
+    compiles) them on their first call, which must not fall into the first budget.
+    """
     global _KERNELS_LOADED
     if _KERNELS_LOADED:
         return

@@ -73,8 +73,11 @@ class TrajectoryInputError(FailsafeError):
 
 @dataclass(frozen=True)
 class ValidationThresholds:
-    """Pass criteria: ST lateral error [m]; the plan's combined acceleration, steering rate and curvature as
-    multiples of mu g, steer_rate_max and 1 / r_turn [-]; a collision-free, on-road ST path."""
+    """Pass criteria of the ST validation.
+
+    ST lateral error [m]; the plan's combined acceleration, steering rate and curvature as multiples of mu g,
+    steer_rate_max and 1 / r_turn [-]; a collision-free, on-road ST path.
+    """
 
     max_lateral_error: float = 0.5
     max_acceleration_ratio: float = 1.01  # the plan's combined acceleration over mu g (rounding slack only)
@@ -85,13 +88,16 @@ class ValidationThresholds:
 
 @dataclass(frozen=True)
 class ControllerGains:
-    """Tracking controller: preview time [s], shortest look-ahead [m], steering-angle loop gain [1/s],
-    speed loop gain [1/s], yaw-rate damping [-] (steering of ``yaw_damping`` times the kinematic equivalent
+    """Gains of the tracking controller.
+
+    Preview time [s], shortest look-ahead [m], steering-angle loop gain [1/s], speed loop gain [1/s], yaw-rate
+    damping [-] (steering of ``yaw_damping`` times the kinematic equivalent
     L (r - r_ref) / v of the yaw-rate error, against it).
 
     The defaults were tuned on the planner's unvalidated results (docs/benchmarks.md).  Yaw damping is what
     matters: under hard braking the ST model's load transfer makes it oversteer beyond its critical speed
-    (the yaw mode is unstable above ~20 m/s at b = -0.95), and a loop on position alone lets it swing."""
+    (the yaw mode is unstable above ~20 m/s at b = -0.95), and a loop on position alone lets it swing.
+    """
 
     preview: float = 0.3
     min_look_ahead: float = 2.0
@@ -105,8 +111,10 @@ _NOT_IN_JSON = {"json": False}  # dataclass field metadata: kept on the object, 
 
 @dataclass(frozen=True)
 class ValidationReport:
-    """Outcome of :func:`validate_trajectory`, or of a validation that did not run (``passed`` None, see
-    :meth:`not_validated`).  All lengths [m], angles [rad], accelerations [m/s^2].
+    """Outcome of :func:`validate_trajectory`, or of a validation that did not run.
+
+    ``passed`` is None for one that did not run (see :meth:`not_validated`).  All lengths [m], angles [rad],
+    accelerations [m/s^2].
 
     The JSON form (:meth:`to_dict`, the plan result's ``validation``) holds every field whose value is not None,
     except ``duration_ms`` (machine-dependent) and ``st_path``; :meth:`from_dict` reads it back (absent = None).
@@ -135,12 +143,14 @@ class ValidationReport:
 
     @classmethod
     def not_validated(cls, reason: str, **fields_: Any) -> ValidationReport:
-        """A report for a validation that did not run: ``passed`` None, ``reason`` saying why."""
+        """Return a report for a validation that did not run: ``passed`` None, ``reason`` saying why."""
         return cls(passed=None, reason=reason, **fields_)
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON form: plain Python values, non-finite numbers as None, None-valued fields left out (``model``,
-        ``passed`` and ``reason`` always present)."""
+        """Return the JSON form: plain Python values, non-finite numbers as None, None-valued fields left out.
+
+        ``model``, ``passed`` and ``reason`` are always present.
+        """
         out: dict[str, Any] = {}
         for item in fields(self):
             if not item.metadata.get("json", True):
@@ -152,7 +162,7 @@ class ValidationReport:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ValidationReport:
-        """The report of its JSON form (:meth:`to_dict`); unknown keys raise :class:`TrajectoryInputError`."""
+        """Return the report of its JSON form (:meth:`to_dict`); unknown keys raise :class:`TrajectoryInputError`."""
         if not isinstance(data, Mapping):
             raise TrajectoryInputError(
                 f"validation must be an object, got {type(data).__name__}", field="validation", value=data
@@ -179,8 +189,10 @@ class ValidationReport:
 
 
 def _check_json_type(item, value: Any) -> None:
-    """Raise :class:`TrajectoryInputError` when ``value`` does not fit the report field ``item`` (read from its
-    annotation: a bool, an int, a number or a text)."""
+    """Raise :class:`TrajectoryInputError` when ``value`` does not fit the report field ``item``.
+
+    The type is read from the field's annotation: a bool, an int, a number or a text.
+    """
     annotation = str(item.type)
     if "bool" in annotation:
         ok, expected = isinstance(value, bool), "true, false or null"
@@ -200,7 +212,7 @@ def _check_json_type(item, value: Any) -> None:
 
 
 def _plain(value: Any) -> Any:
-    """A report value as plain Python: numpy scalars as Python, non-finite floats as None."""
+    """Return a report value as plain Python: numpy scalars as Python, non-finite floats as None."""
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
@@ -212,24 +224,26 @@ def _plain(value: Any) -> Any:
 
 
 def st_dynamics(x, u, p) -> list[float]:
-    """The CommonRoad ST model's right-hand side (``vehiclemodels.vehicle_dynamics_st``), for independent checks."""
+    """Return the CommonRoad ST model's right-hand side (``vehicle_dynamics_st``), for independent checks."""
     return vehicle_dynamics_st(x, u, p)
 
 
 def commonroad_vehicle(name: str):
-    """vehiclemodels' parameter object of a preset ("ford_escort", "bmw_320i", "vw_vanagon"); shared, read-only."""
+    """Vehiclemodels' parameter object of a preset ("ford_escort", "bmw_320i", "vw_vanagon"); shared, read-only."""
     return _commonroad_vehicle(name)
 
 
 @functools.cache
 def _commonroad_vehicle(name: str):
-    """vehiclemodels' parameter object (built from YAML through omegaconf, which is slow: once per process)."""
+    """Vehiclemodels' parameter object (built from YAML through omegaconf, which is slow: once per process)."""
     return _COMMONROAD_VEHICLES[name]()
 
 
 def st_parameters_for(vehicle: VehicleParams, preset: str | None = None):
-    """The CommonRoad ST parameter object for ``vehicle`` (matched by preset name or geometry); shared, do not
-    modify it."""
+    """Return the CommonRoad ST parameter object for ``vehicle`` (matched by preset name or geometry).
+
+    The object is shared: do not modify it.
+    """
     if preset in _COMMONROAD_VEHICLES:
         return _commonroad_vehicle(preset)
     for name in _COMMONROAD_VEHICLES:
@@ -278,9 +292,11 @@ def _rk4(x: np.ndarray, u: np.ndarray, p, h: float) -> np.ndarray:
 
 
 def simulate_st(x0, inputs, duration: float, p, *, step: float = 0.01, compiled: bool = True) -> np.ndarray:
-    """Integrate ``vehicle_dynamics_st`` from ``x0`` with constant ``inputs`` [steer rate, acceleration] for
-    ``duration`` [s]; returns the ``(7,)`` end state.  (The bare model, without the controller or the cut at
-    v = 0: for reproducing vehiclemodels' own examples.)"""
+    """Integrate ``vehicle_dynamics_st`` from ``x0`` with constant ``inputs`` for ``duration`` [s].
+
+    ``inputs`` are [steer rate, acceleration]; returns the ``(7,)`` end state.  The bare model, without the
+    controller or the cut at v = 0: for reproducing vehiclemodels' own examples.
+    """
     kernels = _kernels(compiled)
     x = np.array(x0, dtype=float)
     u = np.array(inputs, dtype=float)
@@ -297,7 +313,7 @@ def simulate_st(x0, inputs, duration: float, p, *, step: float = 0.01, compiled:
 
 
 def _reference(trajectory: np.ndarray, wheelbase: float):
-    """Reference arrays t, x, y, psi, v, steering angle delta_ref = L kappa_ref from a (N, 6) trajectory."""
+    """Return the reference arrays t, x, y, psi, v, steering angle delta_ref = L kappa_ref of an (N, 6) plan."""
     t, x, y, psi, v, yaw = (trajectory[:, i] for i in range(6))
     moving = v > 1e-6
     kappa = np.zeros_like(v)
@@ -309,8 +325,11 @@ def _reference(trajectory: np.ndarray, wheelbase: float):
 
 
 def _initial_steering(v: float, yaw_rate: float, accel: float, p, wheelbase: float) -> float:
-    """Steering angle [rad] at which the ST slip angle does not move at the start (d beta/dt = 0 with beta = 0),
-    so that the ST vehicle starts on the planned course; kinematic L kappa below the ST's 0.1 m/s switch."""
+    """Return the steering angle [rad] at which the ST slip angle does not move at the start.
+
+    d beta/dt = 0 with beta = 0, so that the ST vehicle starts on the planned course; kinematic L kappa below
+    the ST's 0.1 m/s switch.
+    """
     if v < 0.1:
         return wheelbase * (yaw_rate / v if v > 0 else 0.0)
     mu = p.tire.p_dy1
@@ -323,9 +342,12 @@ def _initial_steering(v: float, yaw_rate: float, accel: float, p, wheelbase: flo
 
 
 def _steady_state_steering(v: np.ndarray, kappa: np.ndarray, accel: np.ndarray, p, wheelbase: float) -> np.ndarray:
-    """Steering angle [rad] at which the ST model drives steadily on curvature ``kappa`` [1/m] at speed ``v``
-    [m/s] under longitudinal acceleration ``accel`` [m/s^2] (yaw and slip rates zero; load transfer included, so
-    understeer, and oversteer under hard braking, are compensated).  Kinematic L kappa below 1 m/s."""
+    """Return the steering angle [rad] at which the ST model drives steadily on curvature ``kappa`` [1/m].
+
+    At speed ``v`` [m/s] under longitudinal acceleration ``accel`` [m/s^2] (yaw and slip rates zero; load
+    transfer included, so understeer, and oversteer under hard braking, are compensated).  Kinematic L kappa
+    below 1 m/s.
+    """
     mu = p.tire.p_dy1
     c_sf = c_sr = -p.tire.p_ky1 / p.tire.p_dy1
     lf, lr, h, wb = p.a, p.b, p.h_s, p.a + p.b
@@ -349,7 +371,8 @@ def _straight_tracking(trajectory: np.ndarray) -> np.ndarray:
 
     The ST model started with steering, yaw rate and slip angle 0 has no lateral excitation (its equations are
     odd in delta, yaw rate and beta), so it drives the plan's line exactly, and its speed follows the planned
-    acceleration exactly (v' = u2): the simulated path is the plan.  Rows as :func:`simulate_tracking`."""
+    acceleration exactly (v' = u2): the simulated path is the plan.  Rows as :func:`simulate_tracking`.
+    """
     n = len(trajectory)
     rows = np.zeros((n, 9))
     rows[:, :5] = trajectory[:, :5]
@@ -362,8 +385,11 @@ def _wrap_angle(angle: float) -> float:
 
 
 def _ref_at(t: float, ref: np.ndarray, dt_ref: float):
-    """The plan at time ``t`` [s], linear between its samples (rows of ``ref``: t, x, y, psi, v, delta_ref, a,
-    yaw_rate; uniform samples except a shorter last interval that ends exactly at the stop)."""
+    """Return the plan at time ``t`` [s], linear between its samples.
+
+    Rows of ``ref``: t, x, y, psi, v, delta_ref, a, yaw_rate; uniform samples except a shorter last interval
+    that ends exactly at the stop.
+    """
     n = ref.shape[1]
     i = min(max(int((t - ref[0, 0]) / dt_ref), 0), n - 2)
     if t > ref[0, i + 1]:
@@ -393,8 +419,10 @@ def _track(
     rate: float,
     abort_lateral: float,
 ) -> np.ndarray:
-    """The tracking loop of :func:`simulate_tracking` (rows as there); ``gains`` = preview, min_look_ahead,
-    steering, speed, yaw_damping of :class:`ControllerGains`."""
+    """Run the tracking loop of :func:`simulate_tracking` (rows as there).
+
+    ``gains`` = preview, min_look_ahead, steering, speed, yaw_damping of :class:`ControllerGains`.
+    """
     preview, min_look_ahead, k_steering, k_speed, k_yaw = gains[0], gains[1], gains[2], gains[3], gains[4]
     n = ref.shape[1]
     t_end = ref[0, n - 1]
@@ -458,12 +486,15 @@ def simulate_tracking(
     abort_lateral: float = math.inf,
     compiled: bool = True,
 ) -> np.ndarray:
-    """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model; returns (M, 9) rows of
-    t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the vehicle stands still
-    (or at the first step whose lateral error exceeds ``abort_lateral`` [m]: a plan that fails needs no more).
+    """Track ``trajectory`` ((N, 6): t, x, y, psi, v, yaw_rate) with the ST model.
+
+    Returns (M, 9) rows of t, x, y, psi, v, yaw_rate, beta, e_lat, e_psi at every control step, ending when the
+    vehicle stands still (or at the first step whose lateral error exceeds ``abort_lateral`` [m]: a plan that
+    fails needs no more).
 
     ``compiled=False`` runs the same loop in the interpreter with vehiclemodels' functions as they are (the
-    check of the compiled run, and the baseline of bench.validation)."""
+    check of the compiled run, and the baseline of bench.validation).
+    """
     if not np.any(trajectory[:, 5]):
         return _straight_tracking(trajectory)
     kernels = _kernels(compiled)
@@ -505,7 +536,7 @@ _STRecord = namedtuple("_STRecord", "a b h_s m I_z tire steering longitudinal")
 
 
 def _st_record(p) -> _STRecord:
-    """The fields of a vehiclemodels parameter object that the ST model reads, as a record numba can pass."""
+    """Return the fields of a vehiclemodels parameter object that the ST model reads, as a record numba can pass."""
     return _STRecord(
         float(p.a),
         float(p.b),
@@ -537,10 +568,13 @@ _INTERPRETED = _Kernels(_track, _rk4, vehicle_dynamics_st, lambda p: p)
 
 @functools.cache
 def _compiled_kernels() -> _Kernels:
-    """vehiclemodels' ST model (vehicle_dynamics_st, the kinematic model it switches to below 0.1 m/s and the
-    input constraints), compiled from its own code by numba, and the tracking loop around it (many times faster
-    than interpreted: docs/benchmarks.md).  Loads from numba's cache (or compiles, once per machine) on the
-    first call; falls back to the interpreter, with one warning, when numba cannot compile vehiclemodels."""
+    """Return vehiclemodels' ST model compiled by numba, and the tracking loop around it.
+
+    The model is vehicle_dynamics_st, the kinematic model it switches to below 0.1 m/s and the input
+    constraints, compiled from its own code (many times faster than interpreted: docs/benchmarks.md).  Loads
+    from numba's cache (or compiles, once per machine) on the first call; falls back to the interpreter, with
+    one warning, when numba cannot compile vehiclemodels.
+    """
     from primitives.compiled import njit
 
     try:
@@ -604,15 +638,18 @@ _PLANNED_CURVATURE_MIN_SPEED = 0.05
 
 
 def _planned_curvature(trajectory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Times [s] and curvatures yaw_rate / v [1/m] of the samples moving faster than a rounding residue."""
+    """Return the times [s] and curvatures yaw_rate / v [1/m] of the samples moving faster than rounding."""
     moving = trajectory[:, 4] > _PLANNED_CURVATURE_MIN_SPEED
     return trajectory[moving, 0], trajectory[moving, 5] / trajectory[moving, 4]
 
 
 def planned_peak_steering_rate(trajectory: np.ndarray, wheelbase: float) -> float:
-    """Largest |d delta / dt| [rad/s] of the kinematic steering angle delta = atan(wheelbase * kappa) of a plan
-    (``(N, 6)`` t, x, y, psi, v, yaw_rate; kappa = yaw_rate / v [1/m]), by differences between successive
-    moving samples (a lower bound of the true peak, exact where the rate is constant, as on T stretches)."""
+    """Return the largest |d delta / dt| [rad/s] of the kinematic steering angle of a plan.
+
+    delta = atan(wheelbase * kappa) of an ``(N, 6)`` plan t, x, y, psi, v, yaw_rate (kappa = yaw_rate / v
+    [1/m]), by differences between successive
+    moving samples (a lower bound of the true peak, exact where the rate is constant, as on T stretches).
+    """
     t, kappa = _planned_curvature(trajectory)
     if t.size < 2:
         return 0.0
@@ -621,7 +658,7 @@ def planned_peak_steering_rate(trajectory: np.ndarray, wheelbase: float) -> floa
 
 
 def _trajectory_of(result_or_trajectory: Any) -> np.ndarray:
-    """The (N, 6) float array of a PlanResult, a plan-result or trajectory JSON dict, or an array-like."""
+    """Return the (N, 6) float array of a PlanResult, a plan-result or trajectory JSON dict, or an array-like."""
     if isinstance(result_or_trajectory, Mapping):
         from .result import PlanResultError, trajectory_from_dict
 

@@ -49,7 +49,8 @@ class VerifyInputError(FailsafeError):
 @dataclass(frozen=True)
 class IntendedCollision:
     """The intended trajectory's first contact: time [s] (start of the first touching sample interval), the
-    obstacle's id ("road": it leaves the drivable area), and whether it lies within the verified cycle."""
+    obstacle's id ("road": it leaves the drivable area), and whether it lies within the verified cycle.
+    """
 
     time: float
     obstacle_id: str
@@ -147,7 +148,7 @@ class VerifyResult:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON of issue 16 (plain values, non-finite numbers as null)."""
+        """Return the JSON of issue 16 (plain values, non-finite numbers as null)."""
         state = self.branch_state
         return {
             "verified": bool(self.verified),
@@ -165,8 +166,9 @@ class VerifyResult:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> VerifyResult:
-        """The result of its JSON form; ``from_dict(d).to_dict() == d``.  Raises :class:`PlanResultError`
-        naming the field."""
+        """Return the result of its JSON form; ``from_dict(d).to_dict() == d``.  Raises :class:`PlanResultError`
+        naming the field.
+        """
         data = _object(data, "")
         state_data = _object(_required(data, "branch_state", ""), "branch_state")
         state = State(*(_number(state_data, key, "branch_state") for key in _STATE_KEYS))
@@ -200,13 +202,14 @@ class VerifyResult:
 @dataclass(frozen=True)
 class Intended:
     """An intended trajectory: ``trajectory`` (N, 6) t, x, y, psi, v, yaw_rate and optionally
-    ``acceleration`` (N,) [m/s^2] (the longitudinal one; otherwise the speed's differences are used)."""
+    ``acceleration`` (N,) [m/s^2] (the longitudinal one; otherwise the speed's differences are used).
+    """
 
     trajectory: np.ndarray
     acceleration: np.ndarray | None = None
 
     def state_at(self, t: float) -> State:
-        """The state at time ``t`` [s], linear between samples (the heading the short way round)."""
+        """Return the state at time ``t`` [s], linear between samples (the heading the short way round)."""
         tr = self.trajectory
         values = [float(np.interp(t, tr[:, 0], column)) for column in _columns_for_interp(tr)]
         values[2] = math.remainder(values[2], 2.0 * math.pi)
@@ -214,7 +217,7 @@ class Intended:
         return State(*values)
 
     def until(self, t_end: float) -> np.ndarray:
-        """The samples with t < t_end and the interpolated sample at ``t_end``, ``(M, 6)``."""
+        """Return the samples with t < t_end and the interpolated sample at ``t_end``, ``(M, 6)``."""
         tr = self.trajectory
         head = tr[tr[:, 0] < t_end - 1e-12]
         end = np.array([t_end, *(np.interp(t_end, tr[:, 0], c) for c in _columns_for_interp(tr))])
@@ -227,7 +230,7 @@ def _columns_for_interp(trajectory: np.ndarray) -> list[np.ndarray]:
 
 
 def read_intended(intended: Any, field_name: str = "intended") -> Intended:
-    """The intended trajectory of any accepted form.
+    """Return the intended trajectory of any accepted form.
 
     Parameters
     ----------
@@ -361,7 +364,7 @@ def _checked(intended: Intended, field_name: str) -> Intended:
 
 
 def _check_start(intended: Intended, scenario, field_name: str) -> None:
-    """The intended trajectory starts at t = 0 in the scenario's initial state (within START_TOLERANCE)."""
+    """Return the intended trajectory starts at t = 0 in the scenario's initial state (within START_TOLERANCE)."""
     first = intended.trajectory[0]
     if abs(first[0]) > 1e-9:
         raise VerifyInputError(
@@ -390,10 +393,11 @@ def _check_start(intended: Intended, scenario, field_name: str) -> None:
 
 
 def branched_scenario(scenario, branch_time: float, state: State):
-    """The scenario as seen from ``state`` at ``branch_time`` [s]: the same road and vehicle, the moving
+    """Return the scenario as seen from ``state`` at ``branch_time`` [s]: the same road and vehicle, the moving
     obstacles' states shifted by ``-branch_time`` (so that the planner's t = 0 is the branch time and its
     collision world sees every obstacle at absolute time ``branch_time + t``); static obstacles (one state or a
-    world polygon) are static at every time and stay as they are."""
+    world polygon) are static at every time and stay as they are.
+    """
     from scenarios.model import Obstacle, ObstacleState
 
     obstacles = []
@@ -456,8 +460,9 @@ def _check_intended(scenario, intended: Intended, options: PlanOptions, cycle_s:
 
 
 def _first_limit_violation(vehicle, intended: Intended) -> LimitViolation | None:
-    """The earliest sample at which the intended trajectory breaks the friction circle, the turning radius or
-    the steering-rate limit (the same thresholds as the plan validation's, ``ValidationThresholds``)."""
+    """Return the earliest sample at which the intended trajectory breaks the friction circle, the turning radius or
+    the steering-rate limit (the same thresholds as the plan validation's, ``ValidationThresholds``).
+    """
     thresholds = ValidationThresholds()
     tr = intended.trajectory
     t, v, yaw_rate = tr[:, 0], tr[:, 4], tr[:, 5]
@@ -491,8 +496,9 @@ def _first_limit_violation(vehicle, intended: Intended) -> LimitViolation | None
 
 
 def _branch_violation(vehicle, state: State, options: PlanOptions, branch_time: float) -> LimitViolation | None:
-    """The branch state outside the Extended Model's admissible starts for every braking factor of the action
-    set (|yaw_rate| v <= a_max sqrt(1 - b^2) for the weakest b, |yaw_rate| / v <= 1 / r_turn)."""
+    """Return the branch state outside the Extended Model's admissible starts for every braking factor of the action
+    set (|yaw_rate| v <= a_max sqrt(1 - b^2) for the weakest b, |yaw_rate| / v <= 1 / r_turn).
+    """
     if state.v <= 0.0:
         return None
     weakest = max(options.actions.b_values)
@@ -507,7 +513,7 @@ def _branch_violation(vehicle, state: State, options: PlanOptions, branch_time: 
 
 
 def _clear_fail_safe(result: PlanResult) -> bool:
-    """A clear stop whose validation did not fail (``passed`` None: not validated, e.g. a custom vehicle)."""
+    """Return a clear stop whose validation did not fail (``passed`` None: not validated, e.g. a custom vehicle)."""
     validation = result.validation
     return result.status is PlanStatus.COLLISION_FREE and (validation is None or validation.passed is not False)
 
@@ -639,7 +645,7 @@ class _Branch:
 
 
 def _branch(scenario, track, findings, branch_time, state, options, started=None) -> _Branch:
-    """The verdict at ``branch_time``: the intended prefix, its limits, the branch state, the fail-safe."""
+    """Return the verdict at ``branch_time``: the intended prefix, its limits, the branch state, the fail-safe."""
     violation = findings.violation if findings.limits_until <= branch_time else None
     if violation is None:
         violation = _branch_violation(scenario.vehicle, state, options, branch_time)
@@ -687,7 +693,7 @@ def latest_branch_time(
     findings: _IntendedCheck | None = None,
     known: Mapping[float, bool] | None = None,
 ) -> tuple[float | None, dict[str, Any]]:
-    """The last sample time of ``intended`` from which a clear fail-safe still exists, by a galloping search
+    """Return the last sample time of ``intended`` from which a clear fail-safe still exists, by a galloping search
     with the planner as the oracle (not by planning from every sample).
 
     The oracle ``ok(t)``: the intended trajectory is clear and within the limits on [0, t], the state at t is an

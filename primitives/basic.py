@@ -66,7 +66,7 @@ def _validate_basic(state, params, b, s):
 
 
 def basic_primitive(state: State, params: VehicleParams, b: float, s: int = 1) -> Primitive:
-    """The Basic Model's primitive from ``state`` (yaw_rate must be 0) to the stop.
+    """Return the Basic Model's primitive from ``state`` (yaw_rate must be 0) to the stop.
 
     Parameters: ``b`` in [-1, 0) [-], ``s`` = +1 (left) or -1 (right).  ``params.steer_rate_max`` is not used
     (the Basic Model assumes an unlimited steering rate).  kind is "E" (F then R), "F" (R only: slow enough
@@ -109,7 +109,7 @@ def basic_stop_states(state, params: VehicleParams, b, s=1) -> np.ndarray:
 
 
 def basic_trajectories(state, params: VehicleParams, b, s=1, n_samples: int = 250) -> np.ndarray:
-    """Basic Model trajectories ``(N, n_samples, 5)``, each sampled evenly on [0, its t_stop]."""
+    """Sample Basic Model trajectories ``(N, n_samples, 5)``, each evenly on [0, its t_stop]."""
     if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
         raise InvalidParameterError(
             f"n_samples must be an integer >= 2, got {n_samples!r}", field="n_samples", limit=">= 2", value=n_samples

@@ -77,7 +77,7 @@ def braking_area(
     b_max: float = -0.1,
     n_b: int = 60,
 ) -> BrakingArea:
-    """Sampled braking area of the Basic Model under interval uncertainty.
+    """Sample the braking area of the Basic Model under interval uncertainty.
 
     Parameters
     ----------

@@ -74,7 +74,7 @@ def ctra_trajectories(state, params: VehicleParams, b, dt: float, s=1) -> np.nda
 
 @njit(error_model="numpy")
 def _ctra_stop_kernel(starts, b, s, a_max, r_turn, dt):
-    """The loop of :func:`_ctra_run` compiled, one row at a time (the same step rule, the same last step)."""
+    """Return the loop of :func:`_ctra_run` compiled, one row at a time (the same step rule, the same last step)."""
     n = starts.shape[0]
     out = np.zeros((n, 5))
     for i in range(n):

@@ -79,8 +79,10 @@ def _restore(kind: type[FailsafeError], message: str, state: dict[str, Any]) -> 
 
 
 class MissingExtraError(FailsafeError):
-    """A feature needs an optional extra that is not installed; ``field`` names the feature, ``limit`` the
-    extra (``pip install 'failsafe[<extra>]'``)."""
+    """A feature needs an optional extra that is not installed.
+
+    ``field`` names the feature, ``limit`` the extra (``pip install 'failsafe[<extra>]'``).
+    """
 
     def __init__(self, feature: str, extra: str, module: str) -> None:
         super().__init__(

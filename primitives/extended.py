@@ -80,7 +80,7 @@ def _check_params(params) -> None:
 
 
 def _checked_actions(b, s) -> tuple[np.ndarray, np.ndarray]:
-    """b and s as float arrays, checked: b in [-1, 0), s in {+1, -1}."""
+    """B and s as float arrays, checked: b in [-1, 0), s in {+1, -1}."""
     b = np.asarray(b, dtype=float)
     s = np.asarray(s, dtype=float)
     bad = ~np.isfinite(b) | (b < -1.0) | (b >= 0.0)
@@ -426,7 +426,7 @@ def _table_kernel(starts, b, s, a_max, rho, r_turn, fractions):
 
 
 def _run_table_kernel(starts, b, s, kernel_params: tuple[float, float, float], fractions: np.ndarray | None):
-    """The exact rule's table kernel (``fractions`` None) or the chord rule's (chord node fractions)."""
+    """Return the exact rule's table kernel (``fractions`` None) or the chord rule's (chord node fractions)."""
     if fractions is None:
         return _exact_table_kernel(starts, b, s, *kernel_params)
     return _table_kernel(starts, b, s, *kernel_params, fractions)
@@ -489,7 +489,7 @@ def type_name(code: int) -> str:
 def extended_primitive(
     state: State, params: VehicleParams, b: float, s: int, chords: int | None = None, *, t_rule: str | None = None
 ) -> Primitive:
-    """The Extended Model's primitive from ``state`` to the stop.
+    """Return the Extended Model's primitive from ``state`` to the stop.
 
     Parameters
     ----------
@@ -673,8 +673,11 @@ class ExtendedActions:
         return self._stable(rows[:, 3, None], np.abs(rows[:, 4, None]), self._friction, self._straight)
 
     def _stable(self, v, yaw_rate, friction, straight) -> np.ndarray:
-        """The test of :func:`is_admissible` on broadcastable arrays: speed v [m/s], |yaw rate| [rad/s], the
-        actions' friction limits [m/s^2] (inf where straight) and whether they are straight (b = -1)."""
+        """Return the test of :func:`is_admissible` on broadcastable arrays.
+
+        The arrays: speed v [m/s], |yaw rate| [rad/s], the actions' friction limits [m/s^2] (inf where straight)
+        and whether they are straight (b = -1).
+        """
         lateral = yaw_rate * v  # [m/s^2]
         return (
             (lateral / friction - 1.0 <= LIMIT_TOLERANCE)
@@ -683,9 +686,11 @@ class ExtendedActions:
         )
 
     def states(self, starts, actions: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """States ``(N, M, 5)`` of the primitives of ``actions`` (N,) (indices into b, s) from ``starts``
-        (N, 5), at the common times ``t`` (M,) [s] (clipped to each primitive's stop), as
-        :func:`extended_states`; a start inadmissible for its action raises InadmissibleStartError as there."""
+        """Return the states ``(N, M, 5)`` of the primitives of ``actions`` (N,) from ``starts`` (N, 5).
+
+        ``actions`` index into b, s; the times ``t`` (M,) [s] are common (clipped to each primitive's stop), as in
+        :func:`extended_states`; a start inadmissible for its action raises InadmissibleStartError as there.
+        """
         rows = np.ascontiguousarray(self._check_starts(starts))
         times = np.asarray(t, dtype=float)
         if times.ndim != 1 or not np.isfinite(times).all():

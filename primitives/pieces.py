@@ -75,6 +75,7 @@ class PieceTable:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(primitives, pieces) of the table."""
         return self.kind.shape
 
     @cached_property
@@ -117,9 +118,11 @@ class PieceTable:
 def columns_states(
     rows: tuple[np.ndarray, ...], kind: np.ndarray, table: tuple[np.ndarray, ...], times: np.ndarray
 ) -> np.ndarray:
-    """:meth:`PieceTable.states` on arrays already in the kernels' layout (``rows`` and ``table`` as below,
-    each C-contiguous float64, ``kind`` C-contiguous int8, ``times`` C-contiguous (1, M) or (N, M) [s]),
-    without building a table: for callers that made them so (``ExtendedActions``)."""
+    """Evaluate :meth:`PieceTable.states` on arrays already in the kernels' layout.
+
+    ``rows`` and ``table`` as below, each C-contiguous float64, ``kind`` C-contiguous int8, ``times``
+    C-contiguous (1, M) or (N, M) [s]; no table is built: for callers that made them so (``ExtendedActions``).
+    """
     heading, position = _start_poses_kernel(rows, kind, table)
     return _states_kernel(rows, kind, table, heading, position, times)
 

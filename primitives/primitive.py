@@ -63,7 +63,7 @@ class Primitive:
         return self._table.states(np.minimum(t, self.t_end)[None, :])[0]
 
     def state_at(self, t: float) -> State:
-        """The state at time ``t`` [s] (clipped to [0, t_end])."""
+        """Return the state at time ``t`` [s] (clipped to [0, t_end])."""
         return State.from_array(self.states([require_finite("t", t)])[0])
 
     @property
@@ -77,7 +77,7 @@ class Primitive:
         return self.state_at(self.t_end)
 
     def truncated(self, t_end: float) -> Primitive:
-        """This primitive ending at ``t_end`` [s] (0 < t_end <= t_stop); its ``end_state`` starts the next one."""
+        """Return this primitive ending at ``t_end`` [s] (0 < t_end <= t_stop); its ``end_state`` starts the next."""
         t_end = require_finite("t_end", t_end)
         if not 0.0 < t_end <= self.t_stop:
             raise InvalidParameterError(

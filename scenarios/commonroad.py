@@ -153,7 +153,7 @@ def load_commonroad(
 
 
 def _format_version(path: Path) -> str:
-    """The root element's ``commonRoadVersion`` (2018b, 2020a), read without parsing the whole file."""
+    """Return the root element's ``commonRoadVersion`` (2018b, 2020a), read without parsing the whole file."""
     with path.open("rb") as handle:
         for _event, element in ElementTree.iterparse(handle, events=("start",)):
             return element.get("commonRoadVersion", "?")
@@ -161,14 +161,14 @@ def _format_version(path: Path) -> str:
 
 
 def _time_step(value) -> int | float:
-    """A CommonRoad time step: an int, or an interval (uncertain time) whose midpoint is used."""
+    """Return a CommonRoad time step: an int, or an interval (uncertain time) whose midpoint is used."""
     if hasattr(value, "start") and hasattr(value, "end"):
         return 0.5 * (value.start + value.end)
     return value
 
 
 def _point(position) -> tuple[float, float]:
-    """An exact position (ndarray) or a shape (its centre), [m]."""
+    """Return an exact position (ndarray) or a shape (its centre), [m]."""
     if hasattr(position, "center"):
         position = position.center
     if hasattr(position, "x") and hasattr(position, "y"):  # a shapely Point (some commonroad-io versions)
@@ -211,7 +211,7 @@ def _uncertainty(state):
 
 
 def _xml_yaw_rate(path: Path, planning_problem_id: int) -> float:
-    """The ``initialState/yawRate`` of one planning problem, read from the XML text; 0.0 when absent.
+    """Return the ``initialState/yawRate`` of one planning problem, read from the XML text; 0.0 when absent.
 
     Only the ``<planningProblem>`` element is parsed (it sits at the end of the file and does not nest), which
     costs microseconds instead of a second full parse of a multi-megabyte file.
@@ -265,7 +265,7 @@ def _shape(cr_shape) -> Shape:
 
 
 def _polygon_shape(polygon) -> Polygon:
-    """A Polygon from shapely geometry; composite results are replaced by their convex hull (conservative)."""
+    """Return a Polygon from shapely geometry; composite results are replaced by their convex hull (conservative)."""
     if not isinstance(polygon, shapely.Polygon) or polygon.interiors:
         polygon = polygon.convex_hull
     return Polygon(tuple(map(tuple, np.asarray(polygon.exterior.coords)[:-1])))
@@ -322,7 +322,7 @@ def _lanes(lanelets):
 
 
 def _road(lanelets) -> Road | None:
-    """The union of the lanelet polygons, or None for a file without lanelets."""
+    """Return the union of the lanelet polygons, or None for a file without lanelets."""
     polygons = []
     for lanelet in lanelets:
         ring = np.vstack([np.asarray(lanelet.left_vertices, float), np.asarray(lanelet.right_vertices, float)[::-1]])

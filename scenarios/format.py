@@ -106,7 +106,7 @@ class _Extra:
 
 
 def _field(description: str = "", unit: str = "", *, optional: bool = False, items: str = "", **keywords: Any):
-    """A field with its description, unit and limits; an ``optional`` field may be absent (not null)."""
+    """Return a field with its description, unit and limits; an ``optional`` field may be absent (not null)."""
     text = f"{description} [{unit}]" if unit and description else description
     return Field(
         None if optional else ...,
@@ -260,7 +260,8 @@ ShapeSpec = Annotated[
 
 class ObstacleSpec(_Spec):
     """With states: moves (linear interpolation), absent before the first and after the last state unless
-    hold_last; one state: static for all t.  A polygon without states is static in world coordinates."""
+    hold_last; one state: static for all t.  A polygon without states is static in world coordinates.
+    """
 
     id: str = Field(min_length=1, max_length=NAME_MAX, description="Unique within the scenario.", examples=["car-1"])
     shape: ShapeSpec
@@ -340,7 +341,7 @@ class ScenarioSpec(_Spec):
 
 
 def scenario_json_schema() -> dict[str, Any]:
-    """The published JSON Schema (draft 2020-12) of the scenario file, generated from :class:`ScenarioSpec`."""
+    """Return the published JSON Schema (draft 2020-12) of the scenario file, generated from :class:`ScenarioSpec`."""
     schema = ScenarioSpec.model_json_schema()
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -356,7 +357,7 @@ def scenario_json_schema() -> dict[str, Any]:
 
 
 def schema_text() -> str:
-    """The text of :data:`SCHEMA_PATH` as :func:`scenario_json_schema` generates it."""
+    """Return the text of :data:`SCHEMA_PATH` as :func:`scenario_json_schema` generates it."""
     return json.dumps(scenario_json_schema(), indent=2, ensure_ascii=False) + "\n"
 
 
@@ -365,8 +366,11 @@ def schema_text() -> str:
 
 @dataclass(frozen=True)
 class Problem:
-    """One validation problem of a document: its ``loc`` (keys and indices), dotted ``field``, message, limit,
-    value, the pydantic error ``type`` and the :class:`FailsafeError` class that stands for it."""
+    """One validation problem of a document.
+
+    Its ``loc`` (keys and indices), dotted ``field``, message, limit, value, the pydantic error ``type`` and the
+    :class:`FailsafeError` class that stands for it.
+    """
 
     loc: tuple[str | int, ...]
     field: str
@@ -377,6 +381,7 @@ class Problem:
     error: type[FailsafeError]
 
     def as_error(self) -> FailsafeError:
+        """Return the problem as its :class:`FailsafeError` (field, limit and value set)."""
         if issubclass(self.error, ScenarioError):
             return self.error(self.message, self.field, limit=self.limit, value=self.value)
         return self.error(self.message, field=self.field, limit=self.limit, value=self.value)
@@ -630,7 +635,7 @@ def scenario_from_dict(document: Mapping[str, Any]) -> Scenario:
 
 
 def build_scenario(document: Mapping[str, Any]) -> Scenario:
-    """The domain :class:`Scenario` of a document that is already known to match :class:`ScenarioSpec`.
+    """Return the domain :class:`Scenario` of a document that is already known to match :class:`ScenarioSpec`.
 
     Only the checks a schema cannot express run here (in the dataclasses: time order, polygon validity, unique
     ids); their errors carry the full field path.
@@ -709,7 +714,7 @@ def _obstacle(values: Mapping[str, Any]) -> Obstacle:
 
 
 def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
-    """The canonical JSON-ready dict of ``scenario`` (format_version 1; defaults left out)."""
+    """Return the canonical JSON-ready dict of ``scenario`` (format_version 1; defaults left out)."""
     document: dict[str, Any] = {"format_version": FORMAT_VERSION, "name": scenario.name}
     if scenario.description:
         document["description"] = scenario.description

@@ -389,7 +389,7 @@ class Obstacle:
         return poses, present
 
     def world_polygon_at(self, t: float) -> shapely.Polygon | None:
-        """The footprint in world coordinates at time ``t`` [s], or None when the obstacle is absent."""
+        """Return the footprint in world coordinates at time ``t`` [s], or None when the obstacle is absent."""
         poses, present = self.poses_at(np.array([t], dtype=float))
         if not present[0]:
             return None

@@ -370,7 +370,7 @@ def _publish_limits(document: dict[str, Any], settings: Settings) -> None:
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
-    """The application for ``settings`` (default: read from the FAILSAFE_* environment now)."""
+    """Return the application for ``settings`` (default: read from the FAILSAFE_* environment now)."""
     settings = settings if settings is not None else Settings()
     configure_logging(settings.log_level)
 
@@ -455,7 +455,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def _body_type(request: Request) -> Any:
-    """The model (or annotation) of the body of the route that refused the request, for the error messages."""
+    """Return the model (or annotation) of the body of the route that refused the request, for the error messages."""
     body_field = getattr(request.scope.get("route"), "body_field", None)
     return getattr(getattr(body_field, "field_info", None), "annotation", None)
 

@@ -49,7 +49,7 @@ class Rejected(Exception):
 
 
 def scenario_document(body: PlanRequest) -> dict[str, Any]:
-    """The scenario file dict of a validated request (options removed, absent fields left out)."""
+    """Return the scenario file dict of a validated request (options removed, absent fields left out)."""
     return body.model_dump(exclude={"options"}, exclude_unset=True)
 
 
@@ -159,7 +159,7 @@ def plan_options(options: PlanOptionsIn | None, settings: Settings, prefix: str 
 
 
 def options_failure(error: PlanOptionsError, prefix: str = "options") -> Failure:
-    """A :class:`PlanOptionsError` (its field is relative to the options) as a 422 under ``prefix``."""
+    """Return a :class:`PlanOptionsError` (its field is relative to the options) as a 422 under ``prefix``."""
     return domain_error(error, prefix=prefix)
 
 
@@ -185,8 +185,9 @@ def check_samples(scenario: Scenario, options: dict[str, Any], settings: Setting
 
 
 def scenario_from_document(document: dict[str, Any], prefix: str = "") -> Scenario:
-    """The domain scenario of a document the request model validated (:func:`scenarios.format.build_scenario`:
-    only what a schema cannot check runs, e.g. time order); its errors as :class:`Rejected` with the field path."""
+    """Return the domain scenario of a document the request model validated (:func:`scenarios.format.build_scenario`:
+    only what a schema cannot check runs, e.g. time order); its errors as :class:`Rejected` with the field path.
+    """
     try:
         return build_scenario(document)
     except FailsafeError as error:
@@ -194,7 +195,7 @@ def scenario_from_document(document: dict[str, Any], prefix: str = "") -> Scenar
 
 
 def initial_state_failure(error: PrimitiveError, prefix: str = "") -> Failure:
-    """A primitive error raised while planning: its ``state.*`` field is the scenario's ``initial_state.*``."""
+    """Return a primitive error raised while planning: its ``state.*`` field is the scenario's ``initial_state.*``."""
     name = error.field
     field = "initial_state" + name[len("state") :] if name == "state" or name.startswith("state.") else name
     if field == error.field and not field.startswith("initial_state"):
@@ -263,7 +264,7 @@ def braking_area_arguments(body: BrakingAreaRequest) -> dict[str, Any]:
 
 
 def count(value: float) -> int | str:
-    """A sample count for a message: an int, or "Infinity"."""
+    """Return a sample count for a message: an int, or "Infinity"."""
     return round(value) if math.isfinite(value) else "Infinity"
 
 
@@ -285,8 +286,10 @@ def trajectory_dict(rows: np.ndarray) -> dict[str, list[float]]:
 
 
 def plan_response(result: PlanResult, extra_timing: dict[str, float] | None = None, prefix: str = "") -> dict[str, Any]:
-    """The plan-result JSON (:meth:`PlanResult.to_dict`) with the server's timings added; a trajectory that is not
-    finite (numerically degenerate input) is refused, not sent with nulls in it."""
+    """Return the plan-result JSON (:meth:`PlanResult.to_dict`) with the server's timings added.
+
+    A trajectory that is not finite (numerically degenerate input) is refused, not sent with nulls in it.
+    """
     if result.trajectory.size and not np.all(np.isfinite(result.trajectory)):
         raise _degenerate(f"{prefix}.initial_state" if prefix else "initial_state", "the planned trajectory")
     out = result.to_dict()
@@ -295,7 +298,7 @@ def plan_response(result: PlanResult, extra_timing: dict[str, float] | None = No
 
 
 def primitive_response(primitive: Any, dt: float, prefix: str = "") -> dict[str, Any]:
-    """A primitive sampled every ``dt`` [s] (always including the stop)."""
+    """Return a primitive sampled every ``dt`` [s] (always including the stop)."""
     states = primitive.sample(dt)
     t = np.append(np.arange(0.0, primitive.t_end, dt), primitive.t_end)[: states.shape[0]]
     rows = np.column_stack([t, states])
@@ -329,7 +332,7 @@ def _ring(coords: Any) -> list[list[float]]:
 
 
 def geojson(geometry: Any) -> dict[str, Any]:
-    """A GeoJSON Polygon (one part) or MultiPolygon (several, or none) of the polygonal parts of ``geometry``."""
+    """Return a GeoJSON Polygon (one part) or MultiPolygon (several, or none) of the polygonal parts of ``geometry``."""
     polygons = _polygons(geometry)
     rings = [[_ring(p.exterior.coords), *(_ring(h.coords) for h in p.interiors)] for p in polygons]
     if len(rings) == 1:

@@ -22,7 +22,8 @@ VALUE_TEXT_MAX = 200  # characters of an offending value echoed back
 @dataclass(frozen=True)
 class FieldError:
     """One problem: ``loc`` (``["body", "obstacles", 0, ...]``), the dotted ``field``, a message naming the field
-    and the limit, a machine-readable ``type``, the ``limit`` and the offending ``value`` (abridged)."""
+    and the limit, a machine-readable ``type``, the ``limit`` and the offending ``value`` (abridged).
+    """
 
     loc: tuple[str | int, ...]
     field: str
@@ -98,7 +99,7 @@ def parse_path(path: str) -> tuple[str | int, ...]:
 
 
 def lookup(document: Any, loc: tuple[str | int, ...]) -> Any:
-    """The value at ``loc`` in ``document``, or None when the path does not exist."""
+    """Return the value at ``loc`` in ``document``, or None when the path does not exist."""
     value = document
     for part in loc:
         if isinstance(part, int) and isinstance(value, list) and -len(value) <= part < len(value):
@@ -111,14 +112,14 @@ def lookup(document: Any, loc: tuple[str | int, ...]) -> Any:
 
 
 def limit_error(path: str, limit: Any, value: Any, what: str, *, status_code: int = 422) -> Failure:
-    """A service limit was exceeded: ``obstacles has 300 items; the limit is 200 (max_obstacles)``."""
+    """Return a service limit was exceeded: ``obstacles has 300 items; the limit is 200 (max_obstacles)``."""
     msg = f"{path}: {what}"
     item = FieldError(("body", *parse_path(path)), path, msg, "limit_exceeded", limit, value)
     return Failure(status_code, msg, (item,))
 
 
 def domain_error(error: FailsafeError, *, prefix: str = "", kind: str | None = None, status_code: int = 422) -> Failure:
-    """A domain error as a failure, built from its ``field``, ``limit`` and ``value`` attributes.
+    """Return a domain error as a failure, built from its ``field``, ``limit`` and ``value`` attributes.
 
     ``prefix`` is where the domain object sits in the request (``"vehicle"``, ``"scenarios[2]"``); the field
     path and the message get it prepended (:meth:`~primitives.FailsafeError.under`).
@@ -135,8 +136,11 @@ def domain_error(error: FailsafeError, *, prefix: str = "", kind: str | None = N
 
 
 def failure_of(error: FailsafeError) -> Failure:
-    """The answer to a :class:`FailsafeError` no handler placed itself: a 422 from its attributes, or a 406 naming
-    the extra for a :class:`~primitives.MissingExtraError` (a feature this installation lacks, e.g. pictures)."""
+    """Return the answer to a :class:`FailsafeError` no handler placed itself.
+
+    A 422 from its attributes, or a 406 naming the extra for a :class:`~primitives.MissingExtraError` (a feature
+    this installation lacks, e.g. pictures).
+    """
     if isinstance(error, MissingExtraError):
         item = FieldError(("query", "format"), "format", str(error), "missing_extra", error.extra, error.value)
         return Failure(406, str(error), (item,))
@@ -155,7 +159,7 @@ def error_kind(exc: Exception) -> str:
 
 
 def from_validation_errors(errors: list[dict[str, Any]], body_type: Any = None) -> Failure:
-    """pydantic / FastAPI validation errors -> one 422 failure with every problem.
+    """Pydantic / FastAPI validation errors -> one 422 failure with every problem.
 
     Body errors are described by :func:`scenarios.format.describe_error` (the same words, limits and values as
     a bad scenario file), following ``loc`` through ``body_type`` (the route's body model) for units and ranges.

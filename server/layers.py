@@ -40,12 +40,12 @@ def split_includes(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, b
 
 
 def tree_edges(result: Any) -> list[list[list[float]]]:
-    """The explored edges of ``result`` (a :class:`planner.PlanResult`) as lists of ``[x, y]`` points [m]."""
+    """Return the explored edges of ``result`` (a :class:`planner.PlanResult`) as lists of ``[x, y]`` points [m]."""
     return [np.round(np.asarray(edge, dtype=float)[:, :2], DECIMALS).tolist() for edge in result.tree_edges]
 
 
 def st_path(scenario: Any, result: Any) -> dict[str, Any]:
-    """The ST vehicle tracking ``result.trajectory`` as the validation simulates it.
+    """Return the ST vehicle tracking ``result.trajectory`` as the validation simulates it.
 
     Parameters
     ----------

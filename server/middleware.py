@@ -48,7 +48,8 @@ def configure_logging(level: str = "INFO") -> None:
 class RequestContextMiddleware:
     """Give every request an id (``X-Request-ID`` from the client when well-formed, else a new one), echo it in
     the response, record the arrival time (the budget counts from it) and log one JSON line at the end:
-    request id, method, path, status, duration [ms] and planning [ms] (set by handlers in ``request.state``)."""
+    request id, method, path, status, duration [ms] and planning [ms] (set by handlers in ``request.state``).
+    """
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app

@@ -1,5 +1,6 @@
 """Service settings from the environment (prefix ``FAILSAFE_``), handed to the app factory and to handlers
-through a dependency (:func:`get_settings`), never read at import time."""
+through a dependency (:func:`get_settings`), never read at import time.
+"""
 
 from __future__ import annotations
 
@@ -63,6 +64,7 @@ class Settings(BaseSettings):
 
 
 async def get_settings(request: Request) -> Settings:
-    """The dependency handlers use: the settings the app was created with (async: FastAPI would run a plain
-    function in its thread pool, a thread hop per request)."""
+    """Return the dependency handlers use: the settings the app was created with (async: FastAPI would run a plain
+    function in its thread pool, a thread hop per request).
+    """
     return request.app.state.settings

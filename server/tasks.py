@@ -44,7 +44,8 @@ VALIDATION_SAFETY = 1.25  # validation is run only when the budget left covers t
 class CostEstimate:
     """Running estimates [ms] of a plan's search (setup included) and of its ST validation in this worker process:
     :func:`plan_task` skips the validation of a request whose budget left cannot cover both (a request that queued
-    for most of its budget), so that its answer still arrives about when the budget ends."""
+    for most of its budget), so that its answer still arrives about when the budget ends.
+    """
 
     def __init__(self) -> None:
         self.search_ms = 3.0
@@ -78,7 +79,7 @@ class TaskResult:
 
 
 def json_bytes(value: Any) -> bytes:
-    """The response body, serialized in the worker by orjson (several times faster than json on trajectories).
+    """Return the response body, serialized in the worker by orjson (several times faster than json on trajectories).
 
     ``value`` holds finite numbers only (``PlanResult.to_dict`` and convert made sure); numpy scalars are allowed.
     """
@@ -94,8 +95,9 @@ def init_worker() -> None:
 
 
 def warm_up(sleep_s: float = 0.0) -> int:
-    """A tiny plan, validated (the ST model's parameters are loaded once per process), and one primitive, so that
-    the first request does not pay for lazy imports and caches; returns the worker's pid."""
+    """Return a tiny plan, validated (the ST model's parameters are loaded once per process), and one primitive, so that
+    the first request does not pay for lazy imports and caches; returns the worker's pid.
+    """
     document = {
         "name": "warm-up",
         "vehicle": {"preset": "bmw_320i"},

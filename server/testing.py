@@ -27,7 +27,7 @@ STARTUP_TIMEOUT_S = 600.0  # [s] for /healthz to answer (a cold numba cache comp
 
 
 def free_port() -> int:
-    """A port the OS picks on 127.0.0.1 (free at the time of the call)."""
+    """Return a port the OS picks on 127.0.0.1 (free at the time of the call)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
@@ -49,7 +49,8 @@ def running_server(
 
     ``env`` is added to this process's environment (e.g. ``FAILSAFE_*`` settings); ``log_path`` receives the
     server's output (discarded otherwise); ``cwd`` is where ``python -m failsafe_cli.main`` runs, so another
-    checkout's code is served when it is given (the benchmark's baseline)."""
+    checkout's code is served when it is given (the benchmark's baseline).
+    """
     port = free_port()
     environment = {**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"}
     command = [

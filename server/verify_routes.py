@@ -133,7 +133,7 @@ def verify_task(
 
 
 def build_router(settings: Settings, run: Callable[..., Awaitable[TaskResult]]) -> APIRouter:
-    """The ``/v1/verify`` route; ``run(request, fn, *args, guard_s=, wait_s=, **kwargs)`` is the app's pool call."""
+    """Return the ``/v1/verify`` route; ``run(request, fn, *args, guard_s=, wait_s=, **kwargs)`` calls the pool."""
     router = APIRouter(prefix="/v1", tags=["verification"])
 
     @router.post(

@@ -39,7 +39,7 @@ _SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
 
 
 def library_index() -> dict[str, Any]:
-    """The library listing: ``{"scenarios": [{name, description, expected}], "vehicle_presets": {name: params}}``."""
+    """Return the library: ``{"scenarios": [{name, description, expected}], "vehicle_presets": {name: params}}``."""
     items = []
     for path in library_paths():
         document = json.loads(path.read_text(encoding="utf-8"))
@@ -55,7 +55,7 @@ def library_index() -> dict[str, Any]:
 
 
 def library_document(name: str) -> dict[str, Any]:
-    """The library file ``name`` (without ``.json``) as it is; an unknown name is a 404 naming the known ones."""
+    """Return the library file ``name`` (without ``.json``) as it is; an unknown name is a 404 naming the known ones."""
     paths = {path.stem: path for path in library_paths()}
     if name not in paths:
         known = ", ".join(sorted(paths))
@@ -65,9 +65,10 @@ def library_document(name: str) -> dict[str, Any]:
 
 
 def _inflate(data: bytes, request: Request) -> bytes:
-    """The body as sent, or inflated when it came gzip-compressed (the page compresses uploads: a CommonRoad file
+    """Return the body as sent, or inflated when it came gzip-compressed (the page compresses uploads: a CommonRoad file
     is XML, ~10x its information, and often larger than max_body_bytes), at most INFLATE_FACTOR times
-    max_body_bytes inflated."""
+    max_body_bytes inflated.
+    """
     if request.headers.get("content-encoding", "").strip().lower() != "gzip":
         return data
     limit = INFLATE_FACTOR * request.app.state.settings.max_body_bytes
@@ -95,7 +96,7 @@ def _file_kind(kind: str | None, content_type: str, text: bytes) -> str:
 
 
 def parse_scenario(data: bytes, kind: str, filename: str) -> dict[str, Any]:
-    """The canonical scenario JSON of an uploaded file (``kind`` "json" or "xml").
+    """Return the canonical scenario JSON of an uploaded file (``kind`` "json" or "xml").
 
     Bad content is a 422 naming the field (``file`` for an unreadable file); a CommonRoad file on a server
     without the ``commonroad`` extra is a 415 naming the extra.

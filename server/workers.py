@@ -203,7 +203,7 @@ class WorkerPool:
             raise
 
     def _abandon(self, task: _Task, group: Hashable) -> None:
-        """The caller gave up: drop the task if it is queued; if it runs, its answer is dropped."""
+        """Return the caller gave up: drop the task if it is queued; if it runs, its answer is dropped."""
         queue = self._queues.get(group)
         if queue is not None and task in queue:
             queue.remove(task)
