@@ -181,12 +181,12 @@ def _is_interval(value) -> bool:
 
 
 def _value(value) -> float:
-    """An exact value or an interval's midpoint."""
+    """Return an exact value or an interval's midpoint."""
     return 0.5 * (float(value.start) + float(value.end)) if _is_interval(value) else float(value)
 
 
 def _uncertainty(state):
-    """The uncertain parts of a CommonRoad state as a StateUncertainty, or None when it is exact."""
+    """Return the uncertain parts of a CommonRoad state as a StateUncertainty, or None when it is exact."""
     from .prediction import StateUncertainty
 
     position = getattr(state, "position", None)
@@ -299,7 +299,7 @@ def _obstacle(cr_obstacle, t0: float, dt: float) -> Obstacle:
 
 
 def _lanes(lanelets):
-    """The lanelets as a LaneNetwork (bounds, successors, neighbours), or None for a file without lanelets."""
+    """Return the lanelets as a LaneNetwork (bounds, successors, neighbours), or None for a file without lanelets."""
     from .prediction import Lane, LaneNetwork
 
     lanes = []
