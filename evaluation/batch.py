@@ -163,6 +163,7 @@ class BatchRow:
 
     @classmethod
     def from_dict(cls, row: Mapping[str, Any]) -> BatchRow:
+        """Return the row of its ``results.jsonl`` line (unknown keys ignored)."""
         known = {f.name for f in fields(cls)}
         values = {k: v for k, v in row.items() if k in known}
         values["scenario_class"] = row.get("class") or ""
@@ -182,8 +183,10 @@ class BatchRow:
         return out
 
     def plan_result(self) -> PlanResult:
-        """Return the row's plan as a :class:`~planner.PlanResult` (with the trajectory a failure row keeps; empty
-        otherwise), e.g. for its picture.  Raises :class:`~planner.PlanResultError` for an error row.
+        """Return the row's plan as a :class:`~planner.PlanResult`, e.g. for its picture.
+
+        With the trajectory a failure row keeps (empty otherwise); raises :class:`~planner.PlanResultError` for an
+        error row.
         """
         data = self.to_dict()
         data["trajectory"] = self.trajectory or {name: [] for name in TRAJECTORY_COLUMNS}
@@ -192,6 +195,7 @@ class BatchRow:
 
     @property
     def is_error(self) -> bool:
+        """Whether the scenario could not be planned (a load or worker error, not a plan)."""
         return self.status == ERROR_STATUS
 
     @property
@@ -201,6 +205,7 @@ class BatchRow:
 
     @property
     def plan_ms(self) -> float | None:
+        """Planning time [ms], None for an error row."""
         return self.timing_ms.get("plan")
 
 
@@ -216,10 +221,12 @@ class BatchResults:
 
     @property
     def failures(self) -> list[BatchRow]:
+        """Rows without a clear stop, or whose plan failed the ST validation."""
         return [row for row in self.rows if row.is_failure]
 
     @property
     def errors(self) -> list[BatchRow]:
+        """Rows of scenarios that could not be planned."""
         return [row for row in self.rows if row.is_error]
 
 

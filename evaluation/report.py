@@ -63,6 +63,7 @@ class ClassSummary:
 
     @property
     def success_rate(self) -> float:
+        """Share of collision-free plans [-] (NaN without rows)."""
         return self.collision_free / self.count if self.count else float("nan")
 
 
@@ -94,6 +95,7 @@ class BatchSummary:
 
     @property
     def impact_minimized_rate(self) -> float:
+        """Share of impact-minimizing plans [-] (NaN without rows)."""
         return self.impact_minimized / self.count if self.count else float("nan")
 
     @property
@@ -112,6 +114,7 @@ class BatchSummary:
         return self.scenarios_run / self.wall_s if self.scenarios_run and self.wall_s > 0 else None
 
     def to_dict(self) -> dict[str, Any]:
+        """Return the summary as a JSON-ready dict."""
         out = asdict(self)
         out.update(
             success_rate=self.success_rate,

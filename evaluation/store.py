@@ -113,6 +113,7 @@ class ResultsStore:
         os.fsync(self._file.fileno())
 
     def close(self) -> None:
+        """Close the file (again: nothing)."""
         if self._file is not None:
             self._file.close()
             self._file = None

@@ -111,9 +111,10 @@ def base_row(item: WorkItem) -> dict[str, Any]:
 
 
 def summarize_result(result: PlanResult) -> dict[str, Any]:
-    """Return the row fields of a plan result (its JSON, :meth:`PlanResult.to_dict`): the plan summary, the validation,
-    the planner's timings as ``timing_ms.planner_<key>``, and the trajectory of a failure only (for the failure
-    pictures; successful rows stay small).
+    """Return the row fields of a plan result (its JSON, :meth:`PlanResult.to_dict`).
+
+    The plan summary, the validation, the planner's timings as ``timing_ms.planner_<key>``, and the trajectory of
+    a failure only (for the failure pictures; successful rows stay small).
     """
     data = result.to_dict()
     out = {key: data.get(key) for key in _RESULT_KEYS}
