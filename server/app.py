@@ -231,9 +231,8 @@ def _build_router(settings: Settings) -> APIRouter:
         responses=_error_responses(413, 422, 503, 504),
     )
     async def primitives(request: Request, settings: SettingsDep, body: Annotated[PrimitivesBody, Body()]) -> Any:
-        # In the pool like the plans: a primitive is ~1 ms of numpy that holds the GIL, and in a thread of this
-        # process it competed with the event loop (measured with bench/server.py on 2 cores: 2.9 ms of server CPU
-        # per request and ~370 requests/s, against 0.8 ms + 1.4 ms in the workers and ~600-750 requests/s).
+        # In the pool like the plans: a primitive is numpy work that holds the GIL, and in a thread of this process
+        # it competed with the event loop (bench/server.py measured fewer requests/s that way).
         result = await _run(request, tasks.primitives_task, body, settings, guard_s=SAMPLE_MARGIN_S)
         return Response(content=result.value, media_type="application/json")
 

@@ -113,7 +113,7 @@ def warm_up(sleep_s: float = 0.0) -> int:
     plan(convert.scenario_from_document(document), budget_ms=50.0, validate=True)
     from planner.validation import TrajectoryInputError, st_parameters_for
 
-    for name in PRESET_NAMES:  # the ST parameters of every preset (vehiclemodels loads them lazily, ~0.1 s each)
+    for name in PRESET_NAMES:  # the ST parameters of every preset (vehiclemodels loads them lazily and slowly)
         try:
             st_parameters_for(VehicleParams.preset(name), name)
         except TrajectoryInputError:

@@ -66,7 +66,7 @@ def library_document(name: str) -> dict[str, Any]:
 
 def _inflate(data: bytes, request: Request) -> bytes:
     """Return the body as sent, or inflated when it came gzip-compressed (the page compresses uploads: a CommonRoad file
-    is XML, ~10x its information, and often larger than max_body_bytes), at most INFLATE_FACTOR times
+    is verbose XML, and often larger than max_body_bytes), at most INFLATE_FACTOR times
     max_body_bytes inflated.
     """
     if request.headers.get("content-encoding", "").strip().lower() != "gzip":
