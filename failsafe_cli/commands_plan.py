@@ -31,7 +31,14 @@ def _parse_options(text: str | None) -> dict:
 
 
 def run_plan(
-    scenario_path: Path, *, planner: str, budget_ms: float, out: str, plot: Path | None, options: dict | None = None
+    scenario_path: Path,
+    *,
+    planner: str,
+    budget_ms: float,
+    out: str,
+    plot: Path | None,
+    options: dict | None = None,
+    solution_out: Path | None = None,
 ) -> None:
     """Load, plan, write the JSON to ``out`` ("-" = stdout) and optionally a picture; one-line errors."""
     if plot is not None:
@@ -55,9 +62,21 @@ def run_plan(
     if result.reason:
         summary += f": {result.reason}"
     typer.echo(summary, err=True)
+    if solution_out is not None:
+        _write_solution(scenario_path, scenario, result, solution_out)
     if plot is not None:
         plot_plan(scenario, result, plot)
         typer.echo(f"wrote {plot}", err=True)
+
+
+def _write_solution(scenario_path: Path, scenario, result, solution_out: Path) -> None:
+    """The plan as a CommonRoad solution (vehicle model ST, the scenario's vehicle type)."""
+    if result.trajectory.size == 0:
+        fail(f"--solution-out: the plan has no trajectory ({result.status.value}: {result.reason})")
+    from scenarios.commonroad import write_solution
+
+    write_solution(solution_out, result.trajectory, scenario_path, vehicle_preset=scenario.vehicle_preset or "bmw_320i")
+    typer.echo(f"wrote {solution_out} (CommonRoad solution, vehicle model ST)", err=True)
 
 
 @app.command("plan")
@@ -69,14 +88,19 @@ def plan_command(
     plot: Path | None = typer.Option(None, help="write a picture (PNG/SVG) of the scene and the plan"),
     max_expansions: int | None = typer.Option(None, help="deterministic limit on expanded nodes"),
     options: str | None = typer.Option(None, help="more planner options as JSON, e.g. '{\"b_values\": [-1, -0.8]}'"),
+    solution_out: Path | None = typer.Option(None, help="write the plan as a CommonRoad solution XML (XML input)"),
 ) -> None:
     """Plan a fail-safe trajectory to standstill for SCENARIO and print the plan result (JSON)."""
     if planner not in ("tree", "ompl"):
         fail(f"--planner must be 'tree' or 'ompl', got {planner!r}")
+    if solution_out is not None and scenario.suffix.lower() != ".xml":
+        fail(f"--solution-out needs a CommonRoad XML scenario, got {scenario}")
     extra = _parse_options(options)
     if max_expansions is not None:
         extra["max_expansions"] = max_expansions
-    run_plan(scenario, planner=planner, budget_ms=budget_ms, out=out, plot=plot, options=extra)
+    run_plan(
+        scenario, planner=planner, budget_ms=budget_ms, out=out, plot=plot, options=extra, solution_out=solution_out
+    )
 
 
 @app.command("demo")

@@ -342,3 +342,118 @@ def _road(lanelets) -> Road | None:
             holes = [hole for hole in part.interiors if shapely.Polygon(hole).area >= MIN_HOLE_AREA]
             parts.append(shapely.Polygon(part.exterior, holes))
     return Road(tuple(parts))
+
+
+# ------------------------------------------------------------------------------------- solutions (issue 16)
+
+SOLUTION_VEHICLE_TYPES = {"ford_escort": "FORD_ESCORT", "bmw_320i": "BMW_320i", "vw_vanagon": "VW_VANAGON"}
+SOLUTION_VEHICLE_MODEL = "ST"  # the single-track model: its states carry the yaw rate
+DEFAULT_SOLUTION_DT = 0.1  # [s] CommonRoad's usual time step; solution files carry time steps, not seconds
+
+
+def write_solution(
+    path: str | Path,
+    trajectory: np.ndarray,
+    scenario_file: str | Path,
+    *,
+    vehicle_preset: str = DEFAULT_VEHICLE,
+    planning_problem_id: int | None = None,
+) -> Path:
+    """Write ``trajectory`` as a CommonRoad solution of ``scenario_file``'s planning problem.
+
+    Parameters
+    ----------
+    path : the solution ``.xml`` to write.
+    trajectory : (N, 6) ndarray of t [s] (from the planning problem's initial time step), x [m], y [m],
+        psi [rad], v [m/s], yaw_rate [rad/s]; resampled at the scenario's time step (the stop held to the last
+        whole step).
+    scenario_file : the CommonRoad scenario (its id, time step and planning problem).
+    vehicle_preset : the ego's preset, CommonRoad vehicle type 1-3 (``ford_escort``, ``bmw_320i``,
+        ``vw_vanagon``); the vehicle model is the single-track model ST, slip angle 0, steering angle the
+        kinematic ``atan(wheelbase yaw_rate / v)``.
+    """
+    solution = import_extra("commonroad.common.solution", "commonroad", "writing CommonRoad solutions")
+    state_module = import_extra("commonroad.scenario.state", "commonroad", "writing CommonRoad solutions")
+    trajectory_module = import_extra("commonroad.scenario.trajectory", "commonroad", "writing CommonRoad solutions")
+    reader = import_extra("commonroad.common.file_reader", "commonroad", "writing CommonRoad solutions")
+    if vehicle_preset not in SOLUTION_VEHICLE_TYPES:
+        raise InvalidValueError(
+            f"vehicle_preset must be one of {', '.join(SOLUTION_VEHICLE_TYPES)} (CommonRoad vehicle types 1-3), "
+            f"got {vehicle_preset!r}",
+            "vehicle_preset",
+            limit=list(SOLUTION_VEHICLE_TYPES),
+            value=vehicle_preset,
+        )
+    trajectory = np.asarray(trajectory, dtype=float)
+    if trajectory.ndim != 2 or trajectory.shape[1] != 6 or len(trajectory) < 1:
+        raise InvalidValueError(
+            f"trajectory must be an (N, 6) array, got shape {trajectory.shape}", "trajectory", value=trajectory.shape
+        )
+    with _quiet_commonroad():
+        cr_scenario, problem_set = reader.CommonRoadFileReader(str(scenario_file)).open()
+    problems = problem_set.planning_problem_dict
+    problem_id = min(problems) if planning_problem_id is None else planning_problem_id
+    t0 = int(_time_step(problems[problem_id].initial_state.time_step))
+    dt = float(cr_scenario.dt)
+    steps = np.arange(int(math.ceil(trajectory[-1, 0] / dt - 1e-9)) + 1)
+    times = steps * dt
+    psi = np.unwrap(trajectory[:, 3])
+    columns = [np.interp(times, trajectory[:, 0], c) for c in (trajectory[:, 1], trajectory[:, 2], psi)]
+    speed = np.interp(times, trajectory[:, 0], trajectory[:, 4])
+    yaw_rate = np.interp(times, trajectory[:, 0], trajectory[:, 5])
+    wheelbase = VehicleParams.preset(vehicle_preset).wheelbase
+    steering = np.where(speed > 0.05, np.arctan(wheelbase * yaw_rate / np.maximum(speed, 0.05)), 0.0)
+    states = [
+        state_module.STState(
+            position=np.array([columns[0][k], columns[1][k]]),
+            steering_angle=float(steering[k]),
+            velocity=float(speed[k]),
+            orientation=float(columns[2][k]),
+            yaw_rate=float(yaw_rate[k]),
+            slip_angle=0.0,
+            time_step=int(t0 + k),
+        )
+        for k in range(len(steps))
+    ]
+    pps = solution.PlanningProblemSolution(
+        planning_problem_id=problem_id,
+        vehicle_model=getattr(solution.VehicleModel, SOLUTION_VEHICLE_MODEL),
+        vehicle_type=getattr(solution.VehicleType, SOLUTION_VEHICLE_TYPES[vehicle_preset]),
+        cost_function=solution.CostFunction.JB1,
+        trajectory=trajectory_module.Trajectory(initial_time_step=t0, state_list=states),
+    )
+    path = Path(path)
+    document = solution.Solution(cr_scenario.scenario_id, [pps])
+    with _quiet_commonroad():
+        solution.CommonRoadSolutionWriter(document).write_to_file(
+            output_path=str(path.parent), filename=path.name, overwrite=True
+        )
+    return path
+
+
+def read_solution_trajectory(path: str | Path, dt: float = DEFAULT_SOLUTION_DT) -> np.ndarray:
+    """The trajectory of a CommonRoad solution file's first planning-problem solution, ``(N, 6)``: t [s] from its
+    first time step (``dt`` [s] per step: the file has steps only), x, y, psi, v, yaw_rate (the ST state's; for a
+    kinematic model ``v tan(steering_angle) / wheelbase`` of the solution's vehicle type)."""
+    solution = import_extra("commonroad.common.solution", "commonroad", "reading CommonRoad solutions")
+    try:
+        with _quiet_commonroad():
+            document = solution.CommonRoadSolutionReader.open(str(path))
+    except Exception as error:  # commonroad-io raises assorted types for a file that is not a solution
+        raise FileFormatError(f"{path}: not a readable CommonRoad solution file ({error})") from None
+    pps = document.planning_problem_solutions[0]
+    states = pps.trajectory.state_list
+    if len(states) < 2:
+        raise FileFormatError(f"{path}: the solution's trajectory has {len(states)} state(s); at least 2 are needed")
+    preset = {v: k for k, v in SOLUTION_VEHICLE_TYPES.items()}.get(pps.vehicle_type.name, DEFAULT_VEHICLE)
+    wheelbase = VehicleParams.preset(preset).wheelbase
+    first = states[0].time_step
+    rows = []
+    for state in states:
+        v = float(state.velocity)
+        yaw_rate = getattr(state, "yaw_rate", None)
+        if yaw_rate is None:
+            yaw_rate = v * math.tan(float(getattr(state, "steering_angle", 0.0) or 0.0)) / wheelbase
+        x, y = _point(state.position)
+        rows.append([(state.time_step - first) * dt, x, y, float(state.orientation), v, float(yaw_rate)])
+    return np.array(rows)

@@ -1,0 +1,71 @@
+"""CommonRoad round trip: a plan written as a CommonRoad solution (commonroad-io's writer) reads back as the same
+trajectory, and verify takes it as an intended trajectory (Python and ``failsafe plan --solution-out``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("commonroad")
+
+from planner import plan, verify  # noqa: E402
+from scenarios import load_scenario  # noqa: E402
+from scenarios.commonroad import read_solution_trajectory, write_solution  # noqa: E402
+
+SCENARIO = Path("data/commonroad/ZAM_Tutorial-1_1_T-1.xml")
+FAILSAFE = str(Path(sys.executable).parent / "failsafe")
+
+
+def test_solution_writes_reads_back_and_verifies(tmp_path):
+    scenario = load_scenario(SCENARIO)
+    result = plan(scenario, budget_ms=5000.0, max_expansions=200)
+    path = write_solution(tmp_path / "solution.xml", result.trajectory, SCENARIO, vehicle_preset="bmw_320i")
+    text = path.read_text()
+    assert "<vehicleModel>ST</vehicleModel>" in text.replace(" ", "") or "ST" in text
+    back = read_solution_trajectory(path)
+    # the scenario's step (0.1 s) is a multiple of the plan's (0.05 s): the solution's states are plan samples
+    plan_rows = result.trajectory[np.isclose(np.mod(result.trajectory[:, 0] + 1e-9, 0.1), 0.0, atol=1e-6)]
+    n = min(len(plan_rows), len(back))
+    np.testing.assert_allclose(back[:n], plan_rows[:n], atol=1e-9)
+    assert back[-1, 4] == pytest.approx(0.0, abs=1e-9)
+    answer = verify(scenario, path, cycle_s=0.2, budget_ms=5000.0)
+    assert answer.intended_collision is None
+    assert answer.verified, answer.reason
+
+
+def test_cli_plan_solution_out_then_verify(tmp_path):
+    solution = tmp_path / "solution.xml"
+    env = {**os.environ, "NO_COLOR": "1"}
+    done = subprocess.run(
+        [FAILSAFE, "plan", str(SCENARIO), "--budget-ms", "2000", "--out", str(tmp_path / "r.json")]
+        + ["--solution-out", str(solution)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert done.returncode == 0, done.stderr
+    assert solution.is_file()
+    done = subprocess.run(
+        [FAILSAFE, "verify", str(SCENARIO), "--trajectory", str(solution), "--cycle", "0.3"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["branch_time"] == pytest.approx(0.3)
+    bad = subprocess.run(
+        [FAILSAFE, "plan", "scenarios/library/stopped-car-ahead.json", "--solution-out", str(solution)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert bad.returncode == 2 and bad.stderr.startswith("error: ") and "CommonRoad" in bad.stderr
