@@ -70,7 +70,7 @@ def run_plan(
 
 
 def _write_solution(scenario_path: Path, scenario, result, solution_out: Path) -> None:
-    """The plan as a CommonRoad solution (vehicle model ST, the scenario's vehicle type)."""
+    """Write the plan as a CommonRoad solution (vehicle model ST, the scenario's vehicle type)."""
     if result.trajectory.size == 0:
         fail(f"--solution-out: the plan has no trajectory ({result.status.value}: {result.reason})")
     from scenarios.commonroad import write_solution

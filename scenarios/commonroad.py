@@ -432,9 +432,12 @@ def write_solution(
 
 
 def read_solution_trajectory(path: str | Path, dt: float = DEFAULT_SOLUTION_DT) -> np.ndarray:
-    """The trajectory of a CommonRoad solution file's first planning-problem solution, ``(N, 6)``: t [s] from its
-    first time step (``dt`` [s] per step: the file has steps only), x, y, psi, v, yaw_rate (the ST state's; for a
-    kinematic model ``v tan(steering_angle) / wheelbase`` of the solution's vehicle type)."""
+    """Read the trajectory of a CommonRoad solution file's first planning-problem solution.
+
+    Returns an ``(N, 6)`` ndarray: t [s] from its first time step (``dt`` [s] per step: the file has steps only),
+    x [m], y [m], psi [rad], v [m/s], yaw_rate [rad/s] (the ST state's; for a kinematic model
+    ``v tan(steering_angle) / wheelbase`` of the solution's vehicle type).
+    """
     solution = import_extra("commonroad.common.solution", "commonroad", "reading CommonRoad solutions")
     try:
         with _quiet_commonroad():
