@@ -2,8 +2,9 @@
 imports with the documented parameters and attributes, and a real plan's result JSON has the documented keys
 and types.
 
-The contract's names are copied here (tests read nothing outside the repository).  Names that later issues add
-to the contract join these lists when they land.
+The contract's names are copied here (tests read nothing outside the repository).  Of the names this round's
+issues add, those that have landed are listed; ``plan(prediction=...)``, ``POST /v1/occupancy``,
+``failsafe predict`` and ``failsafe plan --solution-out`` join the lists when they land.
 """
 
 from __future__ import annotations
@@ -70,8 +71,8 @@ CONTRACT_NAMES = {
         "ctra_stop_states",
         "braking_area",
     ],
-    "scenarios": ["load_scenario"],
-    "planner": ["plan", "check_trajectories", "validate_trajectory"],
+    "scenarios": ["load_scenario", "predict_occupancy"],
+    "planner": ["plan", "check_trajectories", "validate_trajectory", "verify"],
 }
 # documented leading parameters, in order (later ones and keyword-only extensions may follow)
 SIGNATURES = {
@@ -85,6 +86,8 @@ SIGNATURES = {
     ("planner", "plan"): ["scenario"],
     ("planner", "check_trajectories"): [None, "t", "poses"],  # the first is a scenario (or a prepared world)
     ("planner", "validate_trajectory"): ["scenario", "result_or_trajectory"],
+    ("scenarios", "predict_occupancy"): ["scenario", "horizon_s", "dt", "assumptions"],
+    ("planner", "verify"): ["scenario", "intended", "cycle_s", "prediction", "budget_ms"],
 }
 PRESETS = ("ford_escort", "bmw_320i", "vw_vanagon")
 PLAN_OPTIONS = ("planner", "budget_ms", "dt", "validate", "seed", "actions")
@@ -258,6 +261,8 @@ def test_cli_plan_writes_the_plan_result_json(tmp_path):
         ("plan", ("--planner", "--budget-ms", "--out", "--plot")),
         ("serve", ("--host", "--port", "--workers")),
         ("batch", ("--backend", "--workers", "--out", "--resume")),
+        ("verify", ("--trajectory",)),
+        ("simulate", ()),
     ],
 )
 def test_cli_commands_have_the_documented_options(command, options):
@@ -275,3 +280,4 @@ def test_http_endpoints_are_documented():
     paths = create_app(Settings(workers=1)).openapi()["paths"]  # the document alone: no workers start
     assert "post" in paths["/v1/fail-safe"] and "post" in paths["/v1/primitives"]
     assert "post" in paths["/v1/braking-area"] and "get" in paths["/healthz"]
+    assert "post" in paths["/v1/verify"]
