@@ -156,8 +156,7 @@ def check_obstacle(scenario, occupancy, obstacle, count: int, horizon: float, rn
     world_x = positions[..., 0:1] + cos * local[:, 0] - sin * local[:, 1]  # (N, T, B)
     world_y = positions[..., 1:2] + sin * local[:, 0] + cos * local[:, 1]
     admissible = np.ones(count, dtype=bool)
-    if region is not None:
-        geometry, margin = region
+    for geometry, margin in region or ():
         grown = geometry.buffer(margin) if margin > 0 else geometry
         shapely.prepare(grown)
         for j in range(positions.shape[1]):
@@ -182,23 +181,24 @@ def check_obstacle(scenario, occupancy, obstacle, count: int, horizon: float, rn
 
 
 def region_of(scenario, occupancy, obstacle):
-    """The region the stated on_road / lane_following assumption keeps the body in, with the start's margin."""
+    """The regions the stated on_road / lane_following assumptions keep the body in, each with the start's
+    margin (how far the body sticks out of it at the start); a behaviour must stay in all of them."""
     from scenarios.prediction import start_set
 
     values = occupancy.assumptions
     start = start_set(obstacle)
     body = obstacle.world_polygon_at(start.t)
-    geometry = None
+    geometries = []
     if values["lane_following"]:
         lane_ids = scenario.lanes.corridor(start.reference, start.psi, body)
-        geometry = shapely.union_all([scenario.lanes.lane(i).polygon.buffer(0.01) for i in lane_ids])
-    elif values["on_road"]:
-        geometry = scenario.road.geometry
-    if geometry is None:
-        return None
+        geometries.append(shapely.union_all([scenario.lanes.lane(i).polygon.buffer(0.01) for i in lane_ids]))
+    if values["on_road"]:
+        geometries.append(scenario.road.geometry)
+    regions = []
     boundary = shapely.points(shapely.get_coordinates(shapely.segmentize(body, 0.05)))
-    margin = float(np.max(shapely.distance(geometry, boundary)))
-    return geometry, margin
+    for geometry in geometries:
+        regions.append((geometry, float(np.max(shapely.distance(geometry, boundary)))))
+    return regions or None
 
 
 def check_scenario(scenario, total: int | None, per_obstacle: int | None, horizon: float, seed: int, assumptions=None):

@@ -480,7 +480,7 @@ def _regions(context: _Context, obstacle: Obstacle, start: StartSet, values: dic
     body = _start_body(obstacle, start)
     regions = {}
     if values["on_road"]:
-        margin = math.inf if context.road is None else _protrusion(body, context, context.road_indices)
+        margin = math.inf if context.road is None else _protrusion(body, np.array([context.road]))
         if math.isfinite(margin):
             regions["on_road"] = (context.road_indices, margin)
         else:
@@ -493,7 +493,7 @@ def _regions(context: _Context, obstacle: Obstacle, start: StartSet, values: dic
         margin = math.inf
         if lane_ids is not None:
             indices = context.lane_offset + lanes.piece_indices(lane_ids)
-            margin = _protrusion(body, context, indices)
+            margin = _protrusion(body, np.array([lanes.lane(i).polygon for i in sorted(lane_ids)], dtype=object))
         if math.isfinite(margin):
             regions["lane_following"] = (indices, margin)
         else:
@@ -521,35 +521,29 @@ def _start_body(obstacle: Obstacle, start: StartSet):
     return body
 
 
-def _protrusion(body, context: _Context, indices: np.ndarray) -> float:
-    """An upper bound [m] of how far the body reaches outside the union of the pieces ``indices``.
+def _protrusion(body, polygons: np.ndarray) -> float:
+    """An upper bound [m] of how far the body reaches outside the union of ``polygons`` (the region itself, not
+    its pieces: the pieces contain it, so pieces grown by this margin contain the region grown by it).
 
     The distance to a region is 1-Lipschitz, so its largest value over the body's bounding box is at most the
-    largest value on a grid of spacing h plus h / sqrt(2); the distance to some of the pieces bounds the
-    distance to all from above, so only pieces near the body take part (infinite when none is near).  When every
-    grid point lies in a piece the body counts as inside (pieces are grown over hair-line gaps).
+    largest value on a grid of spacing h plus h / sqrt(2); only polygons near the body take part (the distance to
+    some of them bounds the distance to all from above); infinite when none is near.  When every grid point lies
+    in the region the body counts as inside (hair-line gaps between lanelets are closed by the pieces' growth).
     """
     x0, y0, x1, y1 = body.bounds
     slack = 1.0
-    near = indices[
-        np.all(context.pieces_box[indices] <= (x1 + slack, y1 + slack), axis=1)
-        & np.all(context.pieces_box_hi[indices] >= (x0 - slack, y0 - slack), axis=1)
-    ]
+    near = polygons[shapely.intersects(polygons, shapely.box(x0 - slack, y0 - slack, x1 + slack, y1 + slack))]
     if len(near) == 0:
         return math.inf
-    # Fast path: one convex piece holding every corner holds the body's hull.
-    corners = np.asarray(shapely.convex_hull(body).exterior.coords)
-    if np.all((corners @ PIECE_NORMALS.T)[None] <= context.pieces_limits[near][:, None], axis=(1, 2)).any():
+    if shapely.covers(near, body).any():
         return 0.0
     spacing = 0.2
     xs = np.arange(x0, x1 + spacing, spacing)
     ys = np.arange(y0, y1 + spacing, spacing)
-    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-    inside = np.all((grid @ PIECE_NORMALS.T)[:, None, :] <= context.pieces_limits[near][None], axis=2).any(axis=1)
-    if inside.all():
+    grid = shapely.points(np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2))
+    distances = np.min(shapely.distance(near[None, :], grid[:, None]), axis=1)
+    if not np.any(distances > 0.0):
         return 0.0
-    outside = shapely.points(grid[~inside])
-    distances = np.min(shapely.distance(context.piece_polygons[near][None, :], outside[:, None]), axis=1)
     return float(np.max(distances)) + spacing * math.sqrt(0.5) + 1e-6
 
 
