@@ -144,8 +144,10 @@ class FclScene:
         first_hit: np.ndarray,
         owner: np.ndarray,
     ) -> None:
-        """FCL on the near pairs before each trajectory's first SAT-decided collision, in (trajectory, time, gap)
-        order, stopping at each trajectory's first hit (``first_hit`` and ``owner`` updated in place).
+        """Decide the near pairs with FCL, stopping at each trajectory's first hit.
+
+        The pairs before each trajectory's first SAT-decided collision, in (trajectory, time, gap) order
+        (``first_hit`` and ``owner`` updated in place).
 
         ``poses`` (K, T, 3) are the ego's, ``size`` its (length, width) [m]; ``obstacle_poses`` (N, T, 3) the
         obstacles' on the call's grid; ``part_obstacle`` (P,) each part's obstacle; ``active`` (N,) the obstacles
@@ -220,8 +222,10 @@ class FclScene:
         road_float: np.ndarray,
         first_off: np.ndarray,
     ) -> None:
-        """FCL distance of the near sweeps (rows k, i / gap, margin) to the road's wall mesh, in time order per
-        trajectory, before each trajectory's first off-road interval found so far (``first_off`` in place).
+        """Decide the near road sweeps with FCL's distance to the road's wall mesh.
+
+        Rows k, i / gap, margin, in time order per trajectory, before each trajectory's first off-road interval
+        found so far (``first_off`` in place).
         """
         cand_k, cand_i = road_int.T
         near = np.flatnonzero(cand_i < first_off[cand_k])

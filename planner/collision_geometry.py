@@ -83,8 +83,9 @@ def convex_parts(polygon: shapely.Polygon) -> list[np.ndarray]:
 
 
 def obstacle_parts(obstacle: Any) -> list[tuple[np.ndarray, float]]:
-    """Convex parts of an obstacle's shape in its local frame: (vertices (n, 2) [m], radius [m]); a disc is one
-    vertex at the origin with its radius, a rectangle its four corners, a polygon its convex pieces.
+    """Return the convex parts of an obstacle's shape in its local frame: (vertices (n, 2) [m], radius [m]).
+
+    A disc is one vertex at the origin with its radius, a rectangle its four corners, a polygon its convex pieces.
     """
     shape = obstacle.shape
     if hasattr(shape, "radius"):

@@ -70,8 +70,9 @@ class TimeGrids:
         self.base_grids: dict[float, TimeGrid] = {}  # per step: the uniform grid from t = 0
 
     def get(self, t: np.ndarray) -> TimeGrid:
-        """Return the grid ``t`` (T,) [s]: cached, a slice of a base grid when uniform (up to rounding of t the arrays
-        of the grid computed itself).
+        """Return the grid ``t`` (T,) [s], cached.
+
+        A uniform grid is a slice of a base grid (up to rounding of t the arrays of the grid computed itself).
         """
         key = t.tobytes()
         cached = self.cache.get(key)
@@ -96,8 +97,9 @@ class TimeGrids:
         return cached
 
     def prepare(self, dt: float, duration: float) -> None:
-        """Build the base grid of step ``dt`` up to ``duration`` [s] with the kernel's tables and boxes for all
-        obstacles active.
+        """Build the base grid of step ``dt`` up to ``duration`` [s] now.
+
+        With the kernel's tables and boxes for all obstacles active.
         """
         grid = self.get(np.arange(int(math.ceil(duration / dt)) + 2) * dt)
         base = grid.root
@@ -167,9 +169,10 @@ def compute_grid(world: CollisionWorld, t: np.ndarray) -> TimeGrid:
 
 
 def uniform_grid(t: np.ndarray, max_samples: int) -> tuple[float, int] | None:
-    """(step [s], m0) when ``t`` is (m0 + k) * step for k = 0..T-1 with an integer m0 >= 0 (to 1e-9 of a step)
-    and m0 + T <= ``max_samples``, else None.  The step is rounded to 1e-12 s so that grids of the same dt share
-    one base grid.
+    """Return (step [s], m0) when ``t`` is a uniform grid (m0 + k) * step, else None.
+
+    For k = 0..T-1 with an integer m0 >= 0 (to 1e-9 of a step) and m0 + T <= ``max_samples``.  The step is
+    rounded to 1e-12 s so that grids of the same dt share one base grid.
     """
     if len(t) < 2:
         return None
@@ -213,8 +216,9 @@ def first_pose_grid(grid: TimeGrid, part_obstacle: np.ndarray) -> TimeGrid:
 
 
 def grid_tables(grid: TimeGrid) -> tuple[np.ndarray, np.ndarray]:
-    """Obstacle poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi) of a grid for the
-    kernel (cached on the grid).
+    """Return a grid's obstacle tables for the kernel (cached on the grid).
+
+    Poses (N, T, 5: x, y, psi, cos, sin) and kinks (N, T-1, 2: e_pos, e_psi).
     """
     tables = grid.derived.get("tables")
     if tables is None:
@@ -231,10 +235,11 @@ def grid_tables(grid: TimeGrid) -> tuple[np.ndarray, np.ndarray]:
 
 
 def grid_boxes(world: CollisionWorld, grid: TimeGrid, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World AABBs of the parts (xmin, ymin, xmax, ymax) on a grid, empty (+inf, +inf, -inf, -inf) where the
-    obstacle is absent or not ``active``: per interval (P, T-1, 4) and per time chunk of ``CHUNK`` intervals
-    (P, C, 4).  Not grown by the clearance horizon (the kernel compares the separation with it).  Cached on the
-    grid per set of active obstacles.
+    """Return the world AABBs of the parts on a grid for the kernel (cached per set of active obstacles).
+
+    Boxes (xmin, ymin, xmax, ymax), empty (+inf, +inf, -inf, -inf) where the obstacle is absent or not
+    ``active``: per interval (P, T-1, 4) and per time chunk of ``CHUNK`` intervals (P, C, 4).  Not grown by the
+    clearance horizon (the kernel compares the separation with it).
     """
     key = active.tobytes()
     cached = grid.derived.get(key)

@@ -171,9 +171,10 @@ class CollisionWorld:
         return mask
 
     def prepare(self, dt: float, duration: float) -> None:
-        """Build the obstacle side of every uniform grid k * dt up to ``duration`` [s] now (the base grid that
-        their checks slice, see :meth:`time_grid`, with the kernel's tables and boxes for all obstacles
-        active), e.g. before a time budget starts.
+        """Build the obstacle side of every uniform grid k * dt up to ``duration`` [s] now.
+
+        The base grid that their checks slice (see :meth:`time_grid`), with the kernel's tables and boxes for all
+        obstacles active, e.g. before a time budget starts.
         """
         self.grids.prepare(dt, duration)
 

@@ -53,6 +53,8 @@ RESULT_ASSEMBLY_MS = 1.5  # [ms] building the result after the search, with room
 
 @dataclass(frozen=True, eq=False)
 class Node:
+    """A state of the search tree: the path from the start to it, its edges, its effort and its lower bound."""
+
     steps: int  # t0 = steps * dt
     path: np.ndarray  # (steps + 1, 5) states x, y, psi, v, yaw_rate at 0, dt, ..., t0
     actions: tuple[tuple[float, int, float], ...]  # (b, s, duration) of the edges from the root
@@ -62,6 +64,7 @@ class Node:
 
     @property
     def state(self) -> np.ndarray:
+        """The node's state (5,): x, y, psi, v, yaw_rate at t0."""
         return self.path[-1]
 
 
@@ -266,10 +269,11 @@ class TreePlanner:
         return None
 
     def _take_solutions(self, search: _Search, solutions: list[Candidate], budget: Budget) -> bool:
-        """Make the cheapest of a batch's clear solutions the best when it improves; True when this is the first
-        best of the search.  With validation on, the first best must be one the ST model can follow: the search
-        goes on for one when it cannot (the rejected ones stay fallbacks).  Later improvements are validated at
-        the end, best first, down to this trackable one.
+        """Make the cheapest of a batch's clear solutions the best when it improves.
+
+        Returns True when this is the first best of the search.  With validation on, the first best must be one
+        the ST model can follow: the search goes on for one when it cannot (the rejected ones stay fallbacks).
+        Later improvements are validated at the end, best first, down to this trackable one.
         """
         first_solution = search.best is None and bool(solutions)
         for candidate in sorted(solutions, key=lambda c: c.cost):
@@ -345,8 +349,9 @@ class TreePlanner:
         self._duration_steps = [int(round(d / self.options.dt)) for d in durations]
 
     def _pop_batch(self, open_nodes: list, size: int) -> list[Node]:
-        """Return the best open node and, expanded with it, the next best ones that share its time offset (among the
-        EXPANSION_SCAN best, at most ``size`` in all).  Deterministic: heap order breaks every tie.
+        """Pop the best open node and the next best ones that share its time offset, to expand together.
+
+        Among the EXPANSION_SCAN best, at most ``size`` in all.  Deterministic: heap order breaks every tie.
         """
         _, _, first = heapq.heappop(open_nodes)
         if size == 1 or not open_nodes:
@@ -375,9 +380,11 @@ class TreePlanner:
         return grid
 
     def _reserve_ms(self, slowest_expansion_ms: float, best: Candidate | None) -> float:
-        """Time kept back from the search so that the result is ready within the budget: one more expansion
-        (the slowest so far) and, when validating, an ST validation of the best trajectory (simulation at about
-        VALIDATION_MS_PER_S per second of trajectory plus one collision check, as long as an expansion's).
+        """Return the time [ms] kept back from the search so that the result is ready within the budget.
+
+        One more expansion (the slowest so far) and, when validating, an ST validation of the best trajectory
+        (simulation at about VALIDATION_MS_PER_S per second of trajectory plus one collision check, as long as an
+        expansion's).
         """
         reserve = RESERVE_FACTOR * slowest_expansion_ms + RESULT_ASSEMBLY_MS
         if self.options.validate and best is not None and not self._st_validation:
@@ -385,14 +392,17 @@ class TreePlanner:
         return min(reserve, 0.5 * self.options.budget_ms)
 
     def expand(self, node: Node, best_cost: float):
-        """Completions of ``node`` for every admissible (b, s), checked in one batch; returns
-        (clear solutions, [the best colliding candidate] or [], children with their edge paths).
+        """Expand one node: its completions for every admissible (b, s), checked in one batch.
+
+        Returns (clear solutions, [the best colliding candidate] or [], children with their edge paths).
         """
         return self.expand_batch([node], best_cost)
 
     def expand_batch(self, nodes: list[Node], best_cost: float):
-        """Expand nodes that share their time offset t0 together: all their completions in one evaluation and
-        one collision check (the checker's cost per trajectory falls with the batch size).
+        """Expand nodes that share their time offset t0 together.
+
+        All their completions in one evaluation and one collision check (the checker's cost per trajectory falls
+        with the batch size).
 
         Returns (clear solutions that may improve ``best_cost``, the batch's best colliding candidate by
         :func:`impact_key` (the first of equals) as a list of at most one, children with their edge paths).
@@ -413,8 +423,10 @@ class TreePlanner:
         return solutions, impacts, children
 
     def _completions(self, nodes: list[Node]) -> _Completions | None:
-        """Return the to-stop completions of every admissible (node, action) pair of a batch, collision-checked from t0
-        on, with their first contact times and costs (None when no action is admissible).
+        """Return the to-stop completions of every admissible (node, action) pair of a batch, checked.
+
+        Collision-checked from t0 on, with their first contact times and costs (None when no action is
+        admissible).
         """
         opts = self.options
         dt = opts.dt
@@ -497,8 +509,10 @@ class TreePlanner:
         return solutions
 
     def _impact(self, batch: _Completions) -> tuple[np.ndarray, list[Candidate]]:
-        """Return the first-contact speed of each completion (0 = clear; at the sample nearest to the contact) and the
-        batch's best colliding candidate by :func:`impact_key` as a list of at most one.
+        """Return each completion's first-contact speed and the batch's best colliding candidate.
+
+        The speed is 0 for a clear completion, else taken at the sample nearest to the contact; the candidate (by
+        :func:`impact_key`) comes as a list of at most one.
         """
         promise = np.zeros(batch.b.size)
         impacts = []
@@ -530,9 +544,10 @@ class TreePlanner:
         return promise, impacts
 
     def _children(self, batch: _Completions, promise: np.ndarray, best_cost: float) -> list[tuple[Node, np.ndarray]]:
-        """Return the children of the batch's nodes, with their edge paths (N, 2) [m]: each completion truncated after
-        each edge duration that ends before the stop and before its first contact, faster than MIN_CHILD_SPEED,
-        within the depth, and with a lower bound that may improve on ``best_cost``.
+        """Return the children of the batch's nodes, with their edge paths (N, 2) [m].
+
+        Each completion truncated after each edge duration that ends before the stop and before its first contact,
+        faster than MIN_CHILD_SPEED, within the depth, and with a lower bound that may improve on ``best_cost``.
         """
         opts = self.options
         dt, weights, nodes, completion = opts.dt, opts.weights, batch.nodes, batch.completion
@@ -610,8 +625,10 @@ class TreePlanner:
         stats: dict[str, int],
         edges: tuple[np.ndarray, ...],
     ) -> PlanResult:
-        """Return the first candidate (by cost) whose ST validation passes, trying the next ones while the budget
-        lasts; without validation, or when none passes, the best one (its validation says so).
+        """Return the plan result of the first candidate (by cost) whose ST validation passes.
+
+        The next ones are tried while the budget lasts; without validation, or when none passes, the best one is
+        returned (its validation says so).
         """
         search_ms = budget.elapsed_ms()
         chosen, validation, tried = ranked[0], None, 0
@@ -665,8 +682,9 @@ class TreePlanner:
         )
 
     def _kinds(self, start_rows: np.ndarray, b: list[float], s: list[int]) -> list[str]:
-        """Paper types of the primitives started at ``start_rows`` (one batched evaluation; "?" for a start
-        that rounding made inadmissible).
+        """Return the paper types of the primitives started at ``start_rows``.
+
+        One batched evaluation; "?" for a start that rounding made inadmissible.
         """
         try:
             return [str(kind) for kind in extended_kinds(start_rows, self.params, np.array(b), np.array(s))]
@@ -680,6 +698,7 @@ class TreePlanner:
             return "?"
 
     def inadmissible_reason(self, start: State) -> str:
+        """Return why ``start`` is admissible for no braking factor of the action set (the primitives' message)."""
         weakest = float(self.action_b.max())
         try:
             extended_primitive(start, self.params, weakest, int(self.action_s[0]))
@@ -688,6 +707,7 @@ class TreePlanner:
         return "inadmissible start"
 
     def no_solution(self, reason: str, budget: Budget) -> PlanResult:
+        """Return the ``no_solution`` result with ``reason``."""
         total = budget.elapsed_ms()
         return PlanResult(
             status=PlanStatus.NO_SOLUTION,
@@ -698,6 +718,7 @@ class TreePlanner:
         )
 
     def standing_result(self, path: np.ndarray, budget: Budget) -> PlanResult:
+        """Return the result of a start at rest: collision-free when its footprint touches nothing, else impact."""
         report = check_trajectories(self.world, np.array([0.0]), path[None, :, :3], vehicle_size=self.vehicle_size)
         clear = bool(report.valid[0])
         contact = None
@@ -721,8 +742,9 @@ _KERNELS_LOADED = False
 
 
 def _load_kernels(world: CollisionWorld, params, dt: float) -> None:
-    """Load the compiled kernels (primitives, collision) once per process, in the setup: numba loads (or
-    compiles) them on their first call, which must not fall into the first budget.
+    """Load the compiled kernels (primitives, collision) once per process, in the setup.
+
+    numba loads (or compiles) them on their first call, which must not fall into the first budget.
     """
     global _KERNELS_LOADED
     if _KERNELS_LOADED:
