@@ -36,7 +36,7 @@ from pictures import require_matplotlib, write_batch_plots
 from planner import PlanOptionsError
 from primitives import import_extra
 
-from .app import app, fail
+from .app import app, check_output_dir, fail
 
 
 def _parse_options(values: list[str]) -> dict:
@@ -98,6 +98,7 @@ def batch_command(
         plan_options["max_expansions"] = max_expansions
     if out.exists() and not out.is_dir():
         fail(f"--out {out} exists and is not a directory")
+    check_output_dir(out, "--out")
     try:
         config = BatchConfig(
             backend=backend,

@@ -13,7 +13,7 @@ from planner import PlanOptionsError, plan
 from primitives import FailsafeError, PrimitiveError
 from scenarios import library_paths, load_scenario
 
-from .app import app, fail
+from .app import app, check_output_file, fail, write_file
 
 DEMO_SCENARIO = "stopped-car-ahead-swerve-left"
 
@@ -43,6 +43,9 @@ def run_plan(
     """Load, plan, write the JSON to ``out`` ("-" = stdout) and optionally a picture; one-line errors."""
     if plot is not None:
         require_matplotlib("--plot")  # before planning: a missing extra is said at once
+        check_output_file(plot, "--plot", (".png", ".svg"))
+    if out != "-":
+        check_output_file(Path(out), "--out")
     try:
         scenario = load_scenario(scenario_path)
     except (FailsafeError, OSError) as error:
@@ -55,7 +58,7 @@ def run_plan(
     if out == "-":
         sys.stdout.write(text + "\n")
     else:
-        Path(out).write_text(text + "\n")
+        write_file(Path(out), text + "\n", "--out")
     summary = f"{scenario.name}: {result.status.value} ({result.termination.value}, {result.timing_ms['total']:.1f} ms)"
     if result.contact is not None:
         summary += f", first contact {result.contact.obstacle_id} at {result.contact.speed:.2f} m/s"
@@ -65,7 +68,10 @@ def run_plan(
     if solution_out is not None:
         _write_solution(scenario_path, scenario, result, solution_out)
     if plot is not None:
-        plot_plan(scenario, result, plot)
+        try:
+            plot_plan(scenario, result, plot)
+        except OSError as error:
+            fail(f"--plot {plot}: cannot write ({error.strerror})")
         typer.echo(f"wrote {plot}", err=True)
 
 

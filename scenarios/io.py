@@ -53,12 +53,16 @@ def load_scenario(path: str | Path) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as error:
         raise FileFormatError(f"{path}: cannot read the file ({error.strerror})") from None
+    except UnicodeDecodeError as error:
+        raise FileFormatError(f"{path}: not UTF-8 text (byte {error.start}: {error.reason})") from None
     try:
         document = json.loads(text)
     except json.JSONDecodeError as error:
         raise FileFormatError(
             f"{path}: not valid JSON: {error.msg} at line {error.lineno} column {error.colno}"
         ) from None
+    except RecursionError:
+        raise FileFormatError(f"{path}: JSON nested too deeply to be a scenario file") from None
     return scenario_from_dict(document)
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import secrets
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -30,6 +29,7 @@ from . import convert, tasks, verify_routes, viewer
 from .convert import Rejected
 from .errors import ApiError, Failure, FieldError, failure_of, from_validation_errors
 from .middleware import BodyLimitMiddleware, RequestContextMiddleware, configure_logging
+from .routing import ServiceRoute, check_api_key
 from .schemas import (
     BatchRequest,
     BatchResponse,
@@ -131,30 +131,15 @@ def _wanted_picture(format_: str | None, accept: str) -> str | None:
 # ---------------------------------------------------------------------------------------------------- auth
 
 
-async def _require_api_key(request: Request, settings: SettingsDep) -> None:
-    key = settings.api_key
-    if key is None:
-        return
-    given = request.headers.get("x-api-key")
-    if given is None:
-        authorization = request.headers.get("authorization", "")
-        scheme, _, token = authorization.partition(" ")
-        given = token.strip() if scheme.lower() == "bearer" else None
-    if given is None or not secrets.compare_digest(given.encode(), key.get_secret_value().encode()):
-        item = FieldError(
-            ("header", "x-api-key"),
-            "X-API-Key",
-            "a valid API key is required: send it as 'X-API-Key: <key>' or 'Authorization: Bearer <key>'",
-            "unauthorized",
-        )
-        raise ApiError(Failure(401, item.msg, (item,)))
+async def _require_api_key(request: Request) -> None:
+    check_api_key(request)  # the routes' own check (ServiceRoute) runs first; this one guards the others
 
 
 # -------------------------------------------------------------------------------------------------- routes
 
 
 def _build_router(settings: Settings) -> APIRouter:
-    router = APIRouter(prefix="/v1", tags=["planning"])
+    router = APIRouter(prefix="/v1", tags=["planning"], route_class=ServiceRoute)
 
     @router.post(
         "/fail-safe",

@@ -45,6 +45,21 @@ class Settings(BaseSettings):
     max_area_combinations: int = Field(
         729, ge=1, le=1_000_000, description="sampled combinations of one /v1/braking-area request"
     )
+    parse_thread_bytes: int = Field(
+        65_536, ge=0, le=100_000_000, description="[bytes] bodies above are parsed and validated off the event loop"
+    )
+    read_timeout_s: float = Field(
+        10.0, gt=0.0, le=3_600.0, description="[s] a request's headers and body must arrive within this (slowloris)"
+    )
+    max_header_bytes: int = Field(
+        16_384, ge=1_024, le=10_000_000, description="[bytes] largest request head (request line and headers)"
+    )
+    max_connections: int = Field(
+        256, ge=1, le=100_000, description="concurrent connections and requests; beyond them the server answers 503"
+    )
+    max_queued_tasks: int = Field(
+        64, ge=1, le=100_000, description="plans one request may have waiting for a worker (batch items)"
+    )
     cors_origins: list[str] = Field(default_factory=list, description="allowed CORS origins; empty = CORS off")
     api_key: SecretStr | None = Field(None, description="when set, required as X-API-Key or Bearer token")
     log_level: str = Field("INFO", description="level of the JSON request log")

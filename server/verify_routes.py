@@ -32,6 +32,7 @@ from . import convert
 from .convert import Rejected
 from .errors import ApiError, domain_error, limit_error
 from .layers import split_includes
+from .routing import ServiceRoute
 from .schemas import PlanOptionsIn
 from .settings import Settings
 from .tasks import TaskResult, json_bytes
@@ -134,7 +135,7 @@ def verify_task(
 
 def build_router(settings: Settings, run: Callable[..., Awaitable[TaskResult]]) -> APIRouter:
     """Return the ``/v1/verify`` route; ``run(request, fn, *args, guard_s=, wait_s=, **kwargs)`` calls the pool."""
-    router = APIRouter(prefix="/v1", tags=["verification"])
+    router = APIRouter(prefix="/v1", tags=["verification"], route_class=ServiceRoute)
 
     @router.post(
         "/verify",

@@ -30,6 +30,7 @@ from primitives import PRESET_NAMES, MissingExtraError, VehicleParams
 from scenarios import ScenarioError, library_paths, load_scenario, scenario_from_dict, scenario_to_dict
 
 from .errors import ApiError, Failure, FieldError, error_kind, parse_path
+from .routing import ServiceRoute
 from .schemas import ErrorResponse
 
 VIEWER_DIR = Path(__file__).with_name("viewer")
@@ -175,7 +176,7 @@ def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
 
 def _router(keyed: bool) -> APIRouter:
     auth = (401,) if keyed else ()
-    router = APIRouter(prefix="/v1", tags=["viewer"])
+    router = APIRouter(prefix="/v1", tags=["viewer"], route_class=ServiceRoute)
 
     @router.get(
         "/library",

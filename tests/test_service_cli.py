@@ -1,0 +1,76 @@
+"""The real ``failsafe`` command on bad files and bad output paths: one line on stderr, exit 2, nothing written."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from scenarios import library_paths
+
+SCENARIO = sorted(library_paths())[0]
+FAILSAFE = str(Path(sys.executable).with_name("failsafe"))
+
+
+def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([FAILSAFE, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+
+
+def assert_one_line_error(done: subprocess.CompletedProcess) -> None:
+    assert done.returncode == 2, (done.returncode, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def unwritable_dir(tmp_path: Path) -> Path:
+    if os.geteuid() == 0:  # root writes anywhere on a normal file system; /proc refuses new files
+        return Path("/proc")
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    return locked
+
+
+@pytest.mark.parametrize("kind", ["binary", "invalid-utf8", "deep"])
+def test_plan_on_a_bad_json_file_is_one_line(tmp_path, kind):
+    path = tmp_path / "bad.json"
+    if kind == "binary":
+        path.write_bytes(bytes(range(256)) * 4)
+    elif kind == "invalid-utf8":
+        path.write_bytes(b'{"name": "\xff\xfe"}')
+    else:
+        path.write_text("[" * 100_000 + "]" * 100_000)
+    assert_one_line_error(run("plan", str(path), cwd=tmp_path))
+
+
+@pytest.mark.parametrize("where", ["directory", "missing-folder", "unwritable"])
+def test_plan_out_that_cannot_be_written_is_one_line_before_planning(tmp_path, where):
+    out = {
+        "directory": tmp_path,
+        "missing-folder": tmp_path / "nope" / "plan.json",
+        "unwritable": unwritable_dir(tmp_path) / "plan.json",
+    }[where]
+    done = run("plan", str(SCENARIO), "--out", str(out), cwd=tmp_path)
+    assert_one_line_error(done)
+    assert not out.is_file()
+
+
+@pytest.mark.parametrize("plot", ["x.nope", "adir"])
+def test_plan_plot_path_is_checked_before_planning(tmp_path, plot):
+    (tmp_path / "adir").mkdir()
+    done = run("plan", str(SCENARIO), "--plot", plot, cwd=tmp_path)
+    assert_one_line_error(done)
+    assert done.stdout == ""  # nothing planned, nothing printed
+
+
+@pytest.mark.parametrize("where", ["under-a-file", "unwritable"])
+def test_batch_out_that_cannot_be_made_is_one_line(tmp_path, where):
+    (tmp_path / "afile").write_text("x")
+    out = tmp_path / "afile" / "run" if where == "under-a-file" else unwritable_dir(tmp_path) / "run"
+    done = run("batch", str(SCENARIO), "--out", str(out), "--no-plots", "--no-progress", cwd=tmp_path)
+    assert_one_line_error(done)
+    assert not out.exists()
