@@ -657,10 +657,7 @@ def _branch(scenario, track, findings, branch_time, state, options, started=None
         # the planner has no admissible primitive from there; its answer says so (no_solution, invalid_start)
         result = plan(branched_scenario(scenario, branch_time, state), replace(options, budget_ms=1.0))
         return _Branch(False, result, violation, _violation_reason(violation))
-    budget = options.budget_ms
-    if started is not None:  # the intended check ran in the budget: the plan gets what is left
-        budget = max(1.0, budget - (time.perf_counter() - started) * 1000.0)
-    result = plan(branched_scenario(scenario, branch_time, state), replace(options, budget_ms=budget))
+    result = _plan_in_budget(branched_scenario(scenario, branch_time, state), options, started)
     clear = _clear_fail_safe(result)
     reasons = []
     if violation is not None:
@@ -671,6 +668,22 @@ def _branch(scenario, track, findings, branch_time, state, options, started=None
             why = f"its validation failed: {result.validation.reason}"
         reasons.append(f"no clear fail-safe from the branch state ({why})")
     return _Branch(clear and violation is None, result, violation, "; ".join(reasons))
+
+
+def _plan_in_budget(branched, options: PlanOptions, started: float | None) -> PlanResult:
+    """Plan the fail-safe; with ``started`` (the verification's start) everything since then counts against the
+    budget: the intended check and the collision world of the branched scenario (built anew every cycle, which
+    ``plan`` keeps outside its budget), so that a cycle's verification ends about when its budget does."""
+    if started is None or options.planner != "tree":
+        return plan(branched, options)
+    from .result import Budget, collection_paused
+    from .tree import TreePlanner
+
+    planner = TreePlanner(branched, options)
+    setup_ms = (time.perf_counter() - started) * 1000.0
+    with collection_paused():
+        result = planner.solve(Budget(max(1.0, options.budget_ms - setup_ms)))
+    return replace(result, timing_ms={"setup": setup_ms, **result.timing_ms})
 
 
 def _violation_reason(violation: LimitViolation) -> str:

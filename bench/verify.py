@@ -1,0 +1,71 @@
+"""Benchmark of online verification: one cycle's ``planner.verify`` against its budget, and the latest-branch search.
+
+    .venv/bin/python -m bench.verify [--budget-ms 100] [--generated 20] [--repeats 3]
+
+Scenarios: the CommonRoad files of data/commonroad and ``--generated`` scenarios of seed 1.  Intended trajectory:
+the constant-speed road follower of the closed loop (simulation.intended.RoadFollower) from each initial state,
+4 s.  Each scenario is verified ``--repeats`` times (cycle 0.2 s) after one warm-up call; the first call of a
+scenario pays the scenario's collision world, as every closed-loop cycle does on a new branched scenario.
+
+Targets (issue 16): p95 of one verification <= budget + 10 ms; median of (latest-branch search / one verification)
+<= 5.  Wall-clock times: the machine may be shared, quote the figures with that said.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from planner import verify
+from scenarios import generate_scenarios, load_scenario
+from simulation.intended import RoadFollower
+
+COMMONROAD_DIR = Path(__file__).resolve().parents[1] / "data" / "commonroad"
+
+
+def scenarios(generated: int):
+    out = [("commonroad", load_scenario(path)) for path in sorted(COMMONROAD_DIR.glob("*.xml"))]
+    out += [("generated", s) for s in generate_scenarios(1, generated)]
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budget-ms", type=float, default=100.0)
+    parser.add_argument("--generated", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    rows = []
+    for kind, scenario in scenarios(args.generated):
+        intended = RoadFollower(scenario)(0.0, scenario.initial_state)
+        verify(scenario, intended, cycle_s=0.2, budget_ms=args.budget_ms)  # warm-up: world, kernels
+        once = []
+        for _ in range(args.repeats):
+            started = time.perf_counter()
+            answer = verify(scenario, intended, cycle_s=0.2, budget_ms=args.budget_ms)
+            once.append((time.perf_counter() - started) * 1000.0)
+        started = time.perf_counter()
+        searched = verify(scenario, intended, cycle_s=0.2, budget_ms=args.budget_ms, latest_branch=True)
+        with_search = (time.perf_counter() - started) * 1000.0
+        search_ms = searched.timing_ms.get("latest_branch", with_search)
+        rows.append((kind, scenario.name, once, search_ms, answer.verified, searched.latest_branch_search))
+    for kind in ("commonroad", "generated", "all"):
+        chosen = [r for r in rows if kind == "all" or r[0] == kind]
+        times = np.concatenate([r[2] for r in chosen])
+        ratios = [r[3] / float(np.median(r[2])) for r in chosen]
+        calls = [r[5]["oracle_calls"] for r in chosen]
+        print(
+            f"{kind:10s} scenarios {len(chosen):3d}  verify p50 {np.percentile(times, 50):7.1f} ms  "
+            f"p95 {np.percentile(times, 95):7.1f} ms (target <= {args.budget_ms + 10:.0f})  "
+            f"latest-branch / verify median {np.median(ratios):5.2f} (target <= 5)  "
+            f"oracle calls median {np.median(calls):.0f}  verified {sum(r[4] for r in chosen)}"
+        )
+    worst = sorted(rows, key=lambda r: -max(r[2]))[:5]
+    print("slowest verifications:", ", ".join(f"{r[1]} {max(r[2]):.0f} ms" for r in worst))
+
+
+if __name__ == "__main__":
+    main()
