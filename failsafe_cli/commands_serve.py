@@ -24,11 +24,18 @@ def serve_command(
     from pydantic import ValidationError
 
     from server import Settings, create_app
+    from server.serving import uvicorn_options
 
     try:
         settings = Settings() if workers is None else Settings(workers=workers)
     except ValidationError as error:
         fail(f"bad FAILSAFE_* settings: {error}")
     uvicorn.run(
-        create_app(settings), host=host, port=port, log_level=log_level, access_log=False, timeout_graceful_shutdown=10
+        create_app(settings),
+        host=host,
+        port=port,
+        log_level=log_level,
+        access_log=False,
+        timeout_graceful_shutdown=10,
+        **uvicorn_options(settings),
     )

@@ -65,11 +65,12 @@ class RequestContextMiddleware:
         state = scope.setdefault("state", {})
         state["request_id"] = request_id
         state["arrived"] = arrived
-        status = {"code": 500}
+        status: dict[str, Any] = {"code": 500}
 
         async def send_with_id(message: Message) -> None:
             if message["type"] == "http.response.start":
                 status["code"] = message["status"]
+                status["sent"] = True
                 headers = [(k, v) for k, v in message.get("headers", []) if k.lower() != b"x-request-id"]
                 headers.append((b"x-request-id", request_id.encode("latin-1")))
                 message = {**message, "headers": headers}
@@ -78,11 +79,13 @@ class RequestContextMiddleware:
         try:
             await self.app(scope, receive, send_with_id)
         finally:
+            disconnected = state.get("client_disconnected", False) and not status.get("sent", False)
             fields = {
                 "request_id": request_id,
                 "method": scope.get("method"),
                 "path": scope.get("path"),
-                "status": status["code"],
+                # 499 (nginx's "client closed request"): nothing was answered, and it was not the server's fault
+                "status": 499 if disconnected else status["code"],
                 "duration_ms": round((time.monotonic() - arrived) * 1000.0, 3),
             }
             if "planning_ms" in state:
@@ -92,7 +95,9 @@ class RequestContextMiddleware:
             client = scope.get("client")
             if client:
                 fields["client"] = f"{client[0]}:{client[1]}"
-            self.log.info("request", extra={"fields": fields})
+            if disconnected:
+                fields["client_disconnected"] = True
+            self.log.info("client disconnected" if disconnected else "request", extra={"fields": fields})
 
 
 class BodyLimitMiddleware:
@@ -149,7 +154,8 @@ class BodyLimitMiddleware:
         size = 0
         while True:
             message = await receive()
-            if message["type"] == "http.disconnect":
+            if message["type"] == "http.disconnect":  # the client went away (or timed out) during the upload
+                scope.setdefault("state", {})["client_disconnected"] = True
                 return
             chunk = message.get("body", b"")
             size += len(chunk)
