@@ -27,7 +27,7 @@ from primitives import FailsafeError
 
 from . import convert, tasks, verify_routes, viewer
 from .convert import Rejected
-from .errors import ApiError, Failure, FieldError, failure_of, from_validation_errors
+from .errors import ApiError, Failure, FieldError, failure_of, from_validation_errors, limit_error
 from .middleware import BodyLimitMiddleware, RequestContextMiddleware, configure_logging
 from .routing import ServiceRoute, check_api_key
 from .schemas import (
@@ -50,6 +50,7 @@ log = logging.getLogger("failsafe.server")
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 PICTURE_MEDIA = {"png": "image/png", "svg": "image/svg+xml"}
+DISCONNECT_POLL_S = 0.2  # [s] how often a running batch checks that its client is still there
 SAMPLE_MARGIN_S = 5.0  # [s] hard guard of the (fast) primitive and braking-area tasks
 
 
@@ -84,7 +85,12 @@ async def _run(
 ) -> tasks.TaskResult:
     """Run a task in the pool: ``guard_s`` [s] from when a worker takes it, ``wait_s`` [s] from now at most."""
     try:
-        result: tasks.TaskResult = await _pool(request).run(fn, *args, guard_s=guard_s, wait_s=wait_s, **kwargs)
+        # one group per request: the pool gives the requests waiting for a worker turns, so that a batch cannot
+        # hold every worker while other clients wait
+        group = request.state._state.setdefault("pool_group", object())
+        result: tasks.TaskResult = await _pool(request).run(
+            fn, *args, guard_s=guard_s, wait_s=wait_s, group=group, **kwargs
+        )
     except WorkerTimeout as error:
         raise ApiError(
             Failure(504, f"the worker did not answer in time: {error} (budget + hard_timeout_margin_ms)")
@@ -271,6 +277,16 @@ def _build_router(settings: Settings) -> APIRouter:
                 prepared.append((document, options, options_prefix))
             except Rejected as rejected:
                 prepared.append(rejected.failure)
+        total_ms = sum(p[1]["budget_ms"] for p in prepared if not isinstance(p, Failure))
+        if total_ms > settings.max_batch_budget_ms:
+            failure = limit_error(
+                "scenarios",
+                settings.max_batch_budget_ms,
+                total_ms,
+                f"the items' budgets add up to {total_ms!r} ms; the limit is {settings.max_batch_budget_ms:g} ms "
+                "per request (max_batch_budget_ms): split the batch or lower budget_ms",
+            )
+            raise ApiError(failure)
         rounds = math.ceil(len(prepared) / _pool(request).size)
         longest = max((p[1]["budget_ms"] for p in prepared if not isinstance(p, Failure)), default=0.0)
         wait_s = rounds * (longest + settings.hard_timeout_margin_ms) / 1000.0
@@ -297,7 +313,15 @@ def _build_router(settings: Settings) -> APIRouter:
 
         # Each result arrives serialized by its worker and is spliced in as it is: no second validation and
         # serialization of the trajectories here (the items follow BatchResponse, as the tests check).
-        results = await asyncio.gather(*(one(i, item) for i, item in enumerate(prepared)))
+        work = asyncio.ensure_future(asyncio.gather(*(one(i, item) for i, item in enumerate(prepared))))
+        while not work.done():  # a client that went away gets its queued items dropped (cancelled in the pool)
+            await asyncio.wait([work], timeout=DISCONNECT_POLL_S)
+            if not work.done() and await request.is_disconnected():
+                work.cancel()
+                state = request.state._state
+                state["client_disconnected"] = True
+                raise ApiError(Failure(499, "the client disconnected; its queued batch items were dropped"))
+        results = work.result()
         return Response(content=b'{"results":[' + b",".join(results) + b"]}", media_type="application/json")
 
     return router

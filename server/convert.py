@@ -146,7 +146,7 @@ def plan_options(options: PlanOptionsIn | None, settings: Settings, prefix: str 
                 f"{prefix}.budget_ms",
                 settings.max_budget_ms,
                 budget,
-                f"must be <= {settings.max_budget_ms:g} ms (max_budget_ms of this service), got {budget:g}",
+                f"must be <= {settings.max_budget_ms:g} ms (max_budget_ms of this service), got {budget!r}",
             )
         )
     values["budget_ms"] = float(budget)

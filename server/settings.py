@@ -57,8 +57,8 @@ class Settings(BaseSettings):
     max_connections: int = Field(
         256, ge=1, le=100_000, description="concurrent connections and requests; beyond them the server answers 503"
     )
-    max_queued_tasks: int = Field(
-        64, ge=1, le=100_000, description="plans one request may have waiting for a worker (batch items)"
+    max_batch_budget_ms: float = Field(
+        8_000.0, ge=1.0, le=3_600_000.0, description="[ms] sum of the item budgets of one /v1/batch request"
     )
     cors_origins: list[str] = Field(default_factory=list, description="allowed CORS origins; empty = CORS off")
     api_key: SecretStr | None = Field(None, description="when set, required as X-API-Key or Bearer token")
