@@ -278,12 +278,12 @@ def _build_router(settings: Settings) -> APIRouter:
             except Rejected as rejected:
                 prepared.append(rejected.failure)
         total_ms = sum(p[1]["budget_ms"] for p in prepared if not isinstance(p, Failure))
-        if total_ms > settings.max_batch_budget_ms:
+        if total_ms > settings.batch_budget_limit_ms:
             failure = limit_error(
                 "scenarios",
-                settings.max_batch_budget_ms,
+                settings.batch_budget_limit_ms,
                 total_ms,
-                f"the items' budgets add up to {total_ms!r} ms; the limit is {settings.max_batch_budget_ms:g} ms "
+                f"the items' budgets add up to {total_ms!r} ms; the limit is {settings.batch_budget_limit_ms:g} ms "
                 "per request (max_batch_budget_ms): split the batch or lower budget_ms",
             )
             raise ApiError(failure)

@@ -166,6 +166,8 @@ class BodyLimitMiddleware:
             if not message.get("more_body", False):
                 break
         body = b"".join(chunks)
+        # the budget counts from when the work can start: a slow upload does not use up the request's budget
+        scope.setdefault("state", {})["arrived"] = time.monotonic()
         sent = False
 
         async def replay() -> Message:

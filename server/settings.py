@@ -57,9 +57,18 @@ class Settings(BaseSettings):
     max_connections: int = Field(
         256, ge=1, le=100_000, description="concurrent connections and requests; beyond them the server answers 503"
     )
-    max_batch_budget_ms: float = Field(
-        8_000.0, ge=1.0, le=3_600_000.0, description="[ms] sum of the item budgets of one /v1/batch request"
+    max_batch_budget_ms: float | None = Field(
+        None,
+        ge=1.0,
+        le=3_600_000.0,
+        description="[ms] sum of the item budgets of one /v1/batch request (default: 4 x max_budget_ms)",
     )
+
+    @property
+    def batch_budget_limit_ms(self) -> float:
+        """[ms] The sum of item budgets one batch request may ask for."""
+        return self.max_batch_budget_ms if self.max_batch_budget_ms is not None else 4.0 * self.max_budget_ms
+
     cors_origins: list[str] = Field(default_factory=list, description="allowed CORS origins; empty = CORS off")
     api_key: SecretStr | None = Field(None, description="when set, required as X-API-Key or Bearer token")
     log_level: str = Field("INFO", description="level of the JSON request log")

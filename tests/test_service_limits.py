@@ -9,7 +9,10 @@ import time
 
 import pytest
 
+from scenarios import library_paths
 from server.testing import running_server
+
+LIBRARY = sorted(library_paths())
 
 READ_TIMEOUT_S = 1.0
 CLOSE_WITHIN_S = 30.0  # generous: the server closes after READ_TIMEOUT_S, the test waits at most this
@@ -99,3 +102,26 @@ def test_connections_beyond_the_limit_get_503(server):
         if answers[-1].startswith(b"HTTP/1.1 503"):
             return
     pytest.fail(f"no 503 beyond max_connections: {[a[:40] for a in answers]}")
+
+
+def test_a_slow_upload_keeps_its_budget_and_costs_no_worker(tmp_path):
+    """Headers, then the body 2.5 s later, with a 100 ms budget: planned (the budget counts from the body's
+    arrival), no negative guard, no worker replaced.  Runs on a server whose read timeout exceeds the pause."""
+    document = {**json.loads(LIBRARY[0].read_text()), "options": {"budget_ms": 100.0}}
+    body = json.dumps(document).encode()
+    log_path = tmp_path / "server.log"
+    with running_server(
+        {"FAILSAFE_API_KEY": "", "FAILSAFE_READ_TIMEOUT_S": "30"}, workers=1, log_path=log_path
+    ) as base:
+        host, port = base.removeprefix("http://").split(":")
+        with socket.create_connection((host, int(port)), timeout=60) as sock:
+            head = (
+                "POST /v1/fail-safe HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nConnection: close\r\n"
+                f"Content-Length: {len(body)}\r\n\r\n"
+            )
+            sock.sendall(head.encode())
+            time.sleep(2.5)
+            sock.sendall(body)
+            answer = read_until_closed(sock)
+    assert answer.startswith(b"HTTP/1.1 200"), answer[:400]
+    assert "replacing a worker" not in log_path.read_text()
