@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from planner import PlanStatus, Termination
 from planner.options import DURATION_MAX, OPTION_RANGES
-from scenarios.format import COORDINATE_MAX, SCENARIO_EXAMPLE, ScenarioSpec, StateSpec, VehicleSpec
+from scenarios.format import COORDINATE_MAX, SCENARIO_EXAMPLE, SPEED_MAX, ScenarioSpec, StateSpec, VehicleSpec
 
 _T_RULE_DESCRIPTION = (
     "How the Extended Model's T stretches are evaluated: 'exact' (default; steering at exactly the steering-rate "
@@ -219,6 +219,11 @@ Interval = Annotated[
     Field(min_length=2, max_length=2, description="[lo, hi], lo <= hi"),
 ]
 
+SpeedInterval = Annotated[
+    list[Annotated[float, Field(ge=0.0, le=SPEED_MAX)]],
+    Field(min_length=2, max_length=2, description="[lo, hi], lo <= hi, within the scenario format's speed range"),
+]
+
 
 class IntervalsIn(_Model):
     """Uncertain parameters and start values; each absent one takes the nominal value."""
@@ -232,7 +237,7 @@ class IntervalsIn(_Model):
     r_turn: Interval | None = Field(
         None, description="[lo, hi] of r_turn [m], lo > 0", json_schema_extra={"x-unit": "m"}
     )
-    v0: Interval | None = Field(
+    v0: SpeedInterval | None = Field(
         None,
         description="[lo, hi] of the start speed [m/s], lo > 0",
         json_schema_extra={"x-unit": "m/s"},

@@ -64,3 +64,18 @@ def test_large_invalid_body_is_refused_with_the_field(server):
         assert response.json()["detail"][0]["field"].startswith("obstacles")
         fine = client.post("/v1/fail-safe", content=LIBRARY[0].read_bytes(), headers=JSON)
         assert fine.status_code == 200, fine.text
+
+
+def test_interval_speeds_are_bounded_and_limits_are_exact(server):
+    base, _ = server
+    state = {"x": 0.0, "y": 0.0, "psi": 0.0, "v": 10.0, "yaw_rate": 0.0}
+    body = {"vehicle": {"preset": "ford_escort"}, "state": state, "intervals": {"v0": [1.0, 1e6]}}
+    document = {**json.loads(LIBRARY[0].read_text()), "options": {"budget_ms": 2000.0001}}
+    with httpx.Client(base_url=base, timeout=60.0) as client:
+        area = client.post("/v1/braking-area", json=body)
+        assert area.status_code == 422, area.text[:300]
+        assert area.json()["detail"][0]["field"].startswith("intervals.v0")
+        budget = client.post("/v1/fail-safe", json=document)
+        assert budget.status_code == 422 and "2000.0001" in budget.json()["message"], budget.text
+        preset = client.post("/v1/fail-safe", json={**document, "vehicle": {"preset": "ford_escort", "length": 0}})
+        assert preset.status_code == 422 and preset.json()["detail"][0]["field"] == "vehicle.length", preset.text
