@@ -12,7 +12,10 @@ Policy ``FollowerPolicy.COUNT`` ("count all"): every obstacle counts.
 
 An obstacle is a **follower** when, at t = 0 (the ego's initial state):
 
-- it moves (two or more states; static obstacles and world polygons never are) and is present at t = 0;
+- it moves at t = 0: present then, with a speed above :data:`FOLLOWER_SPEED_MIN` (0.5 m/s) from its recorded
+  course over :data:`FOLLOWER_SPEED_STEP` (0.05 s) after t = 0 (or before, when it leaves at t = 0); a vehicle
+  standing behind the ego cannot run into a braking ego and still counts (static obstacles and world
+  polygons never are followers);
 - its centre is behind the ego: the longitudinal offset in the ego frame is < -length / 2 of the ego
   (behind the ego's rear bumper line);
 - it is roughly in the ego's lane: |lateral offset| in the ego frame <= :data:`FOLLOWER_LATERAL_BOUND` (2.0 m,
@@ -35,6 +38,8 @@ from .model import Scenario
 
 FOLLOWER_LATERAL_BOUND = 2.0  # [m], |lateral offset| of a follower's centre in the ego frame
 FOLLOWER_HEADING_BOUND = math.radians(45.0)  # [rad], largest heading difference of a follower
+FOLLOWER_SPEED_MIN = 0.5  # [m/s], slowest speed at t = 0 of a follower (slower ones stand)
+FOLLOWER_SPEED_STEP = 0.05  # [s], time step of the speed estimate from the recorded course
 
 
 class FollowerPolicy(StrEnum):
@@ -55,10 +60,14 @@ def follower_ids(scenario: Scenario) -> frozenset[str]:
     for obstacle in scenario.obstacles:
         if obstacle.is_static:
             continue
-        poses, present = obstacle.poses_at(np.zeros(1))
-        if not present[0]:
+        step = FOLLOWER_SPEED_STEP
+        poses, present = obstacle.poses_at(np.array([-step, 0.0, step]))
+        if not present[1]:
             continue
-        x, y, psi = poses[0]
+        other = 2 if present[2] else 0
+        if not present[other] or np.hypot(*(poses[other, :2] - poses[1, :2])) <= FOLLOWER_SPEED_MIN * step:
+            continue  # standing at t = 0 (or a single recorded instant): not a follower
+        x, y, psi = poses[1]
         dx, dy = x - ego.x, y - ego.y
         longitudinal = cos_psi * dx + sin_psi * dy
         lateral = -sin_psi * dx + cos_psi * dy

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -74,3 +75,24 @@ def test_batch_out_that_cannot_be_made_is_one_line(tmp_path, where):
     done = run("batch", str(SCENARIO), "--out", str(out), "--no-plots", "--no-progress", cwd=tmp_path)
     assert_one_line_error(done)
     assert not out.exists()
+
+
+def test_a_vehicle_standing_behind_the_ego_is_not_a_follower(tmp_path):
+    """A car standing (two recorded states, same place) so close behind the ego that it touches it at t = 0:
+    not a moving follower, so it is not excluded, and the plan reports the contact with it."""
+    document = json.loads((SCENARIO.parent / "follower-behind.json").read_text())
+    standing = {"t": 0.0, "x": -4.0, "y": 0.0, "psi": 0.0}
+    document["obstacles"] = [
+        {
+            "id": "standing-behind",
+            "shape": {"type": "rectangle", "length": 4.5, "width": 1.8},
+            "states": [standing, {**standing, "t": 5.0}],
+        }
+    ]
+    path = tmp_path / "standing.json"
+    path.write_text(json.dumps(document))
+    done = run("plan", str(path), "--budget-ms", "2000", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert result["status"] != "collision_free", result["status"]
+    assert result["contact"]["obstacle_id"] == "standing-behind"
