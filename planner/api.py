@@ -6,8 +6,10 @@ import time
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
 from .options import PlanOptions
-from .result import Budget, PlanResult, collection_paused
+from .result import Budget, PlanResult, PlanStatus, Termination, collection_paused
 from .tree import TreePlanner
 
 
@@ -23,6 +25,8 @@ def plan(scenario, options: PlanOptions | None = None, **kwargs: Any) -> PlanRes
         options = PlanOptions.from_kwargs(**kwargs)
     elif kwargs:
         raise TypeError("pass either a PlanOptions or keyword options, not both")
+    if scenario.initial_state.v <= 0.0:
+        return _at_rest(scenario, options)
     budget = Budget(options.budget_ms)
     if options.planner == "ompl":
         from .ompl_backend import solve_with_ompl
@@ -35,3 +39,22 @@ def plan(scenario, options: PlanOptions | None = None, **kwargs: Any) -> PlanRes
     with collection_paused():
         result = planner.solve(budget)
     return replace(result, timing_ms={"setup": setup_ms, **result.timing_ms})
+
+
+def _at_rest(scenario, options: PlanOptions) -> PlanResult:
+    """Return the answer for an ego that already stands at t = 0.
+
+    It is stopped, so collision-free by the definition of a fail-safe plan (a search would only report what
+    touches it where it stands).
+    """
+    state = scenario.initial_state
+    trajectory = np.array([[0.0, state.x, state.y, state.psi, 0.0, state.yaw_rate]])
+    return PlanResult(
+        status=PlanStatus.COLLISION_FREE,
+        trajectory=trajectory,
+        cost=0.0,
+        reason="the ego is already at rest at t = 0: nothing to plan",
+        termination=Termination.AT_REST,
+        planner=options.planner,
+        timing_ms={"setup": 0.0, "search": 0.0, "total": 0.0},
+    )

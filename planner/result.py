@@ -35,6 +35,7 @@ class Termination(enum.StrEnum):
     TIMEOUT = "timeout"  # the time budget ran out: best so far
     SOLVED = "solved"  # a solution, not proven optimal (the OMPL backend stops at its first goal state)
     INVALID_START = "invalid_start"
+    AT_REST = "at_rest"  # the ego stands at t = 0: already stopped, nothing to plan
 
 
 @dataclass

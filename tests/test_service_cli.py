@@ -96,3 +96,15 @@ def test_a_vehicle_standing_behind_the_ego_is_not_a_follower(tmp_path):
     result = json.loads(done.stdout)
     assert result["status"] != "collision_free", result["status"]
     assert result["contact"]["obstacle_id"] == "standing-behind"
+
+
+def test_an_ego_at_rest_is_collision_free_and_says_so(tmp_path):
+    document = json.loads((SCENARIO.parent / "stopped-car-ahead.json").read_text())
+    document["initial_state"] = {**document["initial_state"], "v": 0.0}
+    path = tmp_path / "at-rest.json"
+    path.write_text(json.dumps(document))
+    done = run("plan", str(path), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert result["status"] == "collision_free" and result["termination"] == "at_rest", result
+    assert "at rest" in result["reason"]
