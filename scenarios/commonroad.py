@@ -128,11 +128,16 @@ def load_commonroad(
         raise InvalidValueError(f"{path}: initial_state.{error}", "initial_state") from None
 
     obstacles = []
+    ego_recordings = []
     for cr_obstacle in sorted(cr_scenario.obstacles, key=lambda o: o.obstacle_id):
         try:
-            obstacles.append(_obstacle(cr_obstacle, t0, dt))
+            obstacle = _obstacle(cr_obstacle, t0, dt)
         except ScenarioError as error:
             raise error.under(f"obstacle {cr_obstacle.obstacle_id}") from None
+        if cr_obstacle.obstacle_id == planning_problem_id or _is_ego_recording(obstacle, initial_state):
+            ego_recordings.append(obstacle.id)  # the ego's own recording: every plan would "hit" it at t = 0
+            continue
+        obstacles.append(obstacle)
 
     params = VehicleParams.preset(vehicle) if isinstance(vehicle, str) else vehicle
     version = _format_version(path)
@@ -146,10 +151,32 @@ def load_commonroad(
         description=(
             f"CommonRoad {version} scenario {path.stem}, planning problem {planning_problem_id}, "
             f"dt = {dt} s; ego vehicle: {vehicle if isinstance(vehicle, str) else 'custom'}."
+            + (
+                f" Left out obstacle(s) {', '.join(ego_recordings)}: the ego's own recording (the planning "
+                "problem's id or its initial state)."
+                if ego_recordings
+                else ""
+            )
         ),
         source=f"commonroad:{path.name}",
         vehicle_preset=vehicle if isinstance(vehicle, str) else None,
     )
+
+
+EGO_RECORDING_DISTANCE = 0.5  # [m] an obstacle whose centre is this close to the ego's at t = 0 ...
+EGO_RECORDING_HEADING = 0.2  # [rad] ... with this close a heading is the ego's own recording
+
+
+def _is_ego_recording(obstacle: Obstacle, ego: State) -> bool:
+    """Return whether ``obstacle`` starts where and as the ego does (the ego's trajectory recorded as traffic)."""
+    if obstacle.is_static:
+        return False
+    poses, present = obstacle.poses_at(np.zeros(1))
+    if not present[0]:
+        return False
+    x, y, psi = poses[0]
+    heading = abs(math.remainder(psi - ego.psi, 2.0 * math.pi))
+    return math.hypot(x - ego.x, y - ego.y) <= EGO_RECORDING_DISTANCE and heading <= EGO_RECORDING_HEADING
 
 
 def _format_version(path: Path) -> str:

@@ -108,3 +108,38 @@ def test_an_ego_at_rest_is_collision_free_and_says_so(tmp_path):
     result = json.loads(done.stdout)
     assert result["status"] == "collision_free" and result["termination"] == "at_rest", result
     assert "at rest" in result["reason"]
+
+
+EGO_RECORDING = """  <dynamicObstacle id="99">
+    <type>car</type>
+    <shape><rectangle><length>4.5</length><width>1.8</width></rectangle></shape>
+    <initialState>
+      <position><point><x>35.1</x><y>2.1</y></point></position>
+      <orientation><exact>0.0</exact></orientation>
+      <time><exact>0</exact></time>
+      <velocity><exact>12.0</exact></velocity>
+    </initialState>
+    <trajectory>
+      <state>
+        <position><point><x>36.3</x><y>2.1</y></point></position>
+        <orientation><exact>0.0</exact></orientation>
+        <time><exact>1</exact></time>
+        <velocity><exact>12.0</exact></velocity>
+      </state>
+    </trajectory>
+  </dynamicObstacle>
+"""
+
+
+def test_the_egos_own_recording_among_the_obstacles_is_left_out(tmp_path):
+    """A CommonRoad file that lists the ego's recording (the planning problem's initial state) as an obstacle:
+    left out, so the plan does not "hit" it at t = 0."""
+    source = Path(__file__).resolve().parents[1] / "data" / "commonroad" / "DEU_Test-1_1_T-1.xml"
+    text = source.read_text()
+    path = tmp_path / "with-ego-recording.xml"
+    path.write_text(text.replace("  <planningProblem", EGO_RECORDING + "  <planningProblem", 1))
+    done = run("plan", str(path), "--budget-ms", "2000", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert (result.get("contact") or {}).get("obstacle_id") != "99", result.get("contact")
+    assert result["status"] == "collision_free", result["status"]
