@@ -29,7 +29,7 @@ from . import convert, tasks, verify_routes, viewer
 from .convert import Rejected
 from .errors import ApiError, Failure, FieldError, failure_of, from_validation_errors, limit_error
 from .middleware import BodyLimitMiddleware, RequestContextMiddleware, configure_logging
-from .routing import ServiceRoute, check_api_key
+from .routing import ServiceRoute, check_api_key, with_service_limits
 from .schemas import (
     BatchRequest,
     BatchResponse,
@@ -470,7 +470,9 @@ def _body_type(request: Request) -> Any:
 
 def _install_error_handlers(app: FastAPI) -> None:
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-        failure = from_validation_errors(list(exc.errors()), _body_type(request))
+        failure = with_service_limits(
+            from_validation_errors(list(exc.errors()), _body_type(request)), request.app.state.settings
+        )
         return JSONResponse(failure.to_dict(), status_code=422)
 
     async def api_error(request: Request, exc: ApiError) -> JSONResponse:

@@ -29,6 +29,21 @@ def _invalid_json(error: ValueError) -> ApiError:
     return ApiError(Failure(422, msg, (FieldError(("body",), "body", msg, "json_invalid"),)))
 
 
+def with_service_limits(failure: Failure, settings: Any) -> Failure:
+    """``failure`` with a too large ``budget_ms`` citing this service's limit (max_budget_ms), not the schema's
+    wider range."""
+    items = []
+    for item in failure.detail:
+        limit = settings.max_budget_ms
+        cited = f"{limit:g}" in str(item.limit)  # the schema's range already is the service's
+        if item.field.endswith("budget_ms") and item.type in ("less_than_equal", "less_than") and not cited:
+            msg = f"{item.field}: must be <= {limit:g} ms (max_budget_ms of this service), got {item.value!r}"
+            item = FieldError(item.loc, item.field, msg, "limit_exceeded", limit, item.value)
+        items.append(item)
+    message = items[0].msg if items else failure.message
+    return Failure(failure.status_code, message, tuple(items))
+
+
 def parse_body(body: bytes) -> Any:
     """The JSON document of ``body``; :class:`ApiError` (422) for invalid JSON, lone surrogates, invalid UTF-8."""
     try:
@@ -66,14 +81,14 @@ class ServiceRoute(APIRoute):
         body_type = getattr(getattr(self.body_field, "field_info", None), "annotation", None)
         adapter = TypeAdapter(body_type) if body_type is not None else None
 
-        def parse_and_check(body: bytes) -> Any:
+        def parse_and_check(body: bytes, settings: Any) -> Any:
             document = parse_body(body)
             if adapter is not None:
                 try:
                     adapter.validate_python(document)
                 except ValidationError as error:
                     errors = [{**e, "loc": ("body", *e["loc"])} for e in error.errors()]
-                    raise ApiError(from_validation_errors(errors, body_type)) from None
+                    raise ApiError(with_service_limits(from_validation_errors(errors, body_type), settings)) from None
             return document
 
         async def handler(request: Request) -> Response:
@@ -82,7 +97,7 @@ class ServiceRoute(APIRoute):
                 body = await request.body()
                 if body:
                     if len(body) > request.app.state.settings.parse_thread_bytes:
-                        request._json = await asyncio.to_thread(parse_and_check, body)
+                        request._json = await asyncio.to_thread(parse_and_check, body, request.app.state.settings)
                     else:
                         request._json = parse_body(body)
             return await original(request)

@@ -77,5 +77,8 @@ def test_interval_speeds_are_bounded_and_limits_are_exact(server):
         assert area.json()["detail"][0]["field"].startswith("intervals.v0")
         budget = client.post("/v1/fail-safe", json=document)
         assert budget.status_code == 422 and "2000.0001" in budget.json()["message"], budget.text
+        beyond = client.post("/v1/fail-safe", json={**document, "options": {"budget_ms": 70000}})
+        assert beyond.status_code == 422, beyond.text
+        assert beyond.json()["detail"][0]["limit"] == 2000.0 and "60000" not in beyond.text, beyond.text
         preset = client.post("/v1/fail-safe", json={**document, "vehicle": {"preset": "ford_escort", "length": 0}})
         assert preset.status_code == 422 and preset.json()["detail"][0]["field"] == "vehicle.length", preset.text
