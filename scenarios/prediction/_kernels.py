@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from primitives.compiled import njit
 
-@numba.njit(cache=True)
+
+@njit()
 def _clip_half_plane(xs, ys, count, nx, ny, limit, out_x, out_y):
     """Clip the convex polygon ``xs[:count], ys[:count]`` to ``x nx + y ny <= limit`` (Sutherland-Hodgman)."""
     kept = 0
@@ -26,7 +27,7 @@ def _clip_half_plane(xs, ys, count, nx, ny, limit, out_x, out_y):
     return kept
 
 
-@numba.njit(cache=True)
+@njit()
 def clipped_supports(hulls, directions, starts, candidates, margins, piece_normals, piece_limits):
     """Support values of the union of ``hull_i`` clipped by each of its candidate pieces.
 
@@ -100,13 +101,13 @@ def clipped_supports(hulls, directions, starts, candidates, margins, piece_norma
     return result
 
 
-@numba.njit(cache=True)
+@njit()
 def _meet(nx1, ny1, h1, nx2, ny2, h2):
     det = nx1 * ny2 - ny1 * nx2
     return (h1 * ny2 - h2 * ny1) / det, (nx1 * h2 - nx2 * h1) / det
 
 
-@numba.njit(cache=True)
+@njit()
 def half_plane_vertices(support, directions):
     """Vertices of the polygons ``{x : x . directions[i, d] <= support[i, d] for all d}``.
 
