@@ -306,11 +306,9 @@ def _plain_number(value: Any) -> int | float | None:
     return _finite(value)
 
 
-def _object(data: Any, where: str) -> Mapping[str, Any]:
+def _object(data: Any, where: str, what: str = "a plan result") -> Mapping[str, Any]:
     if not isinstance(data, Mapping):
-        raise PlanResultError(
-            f"{where or 'a plan result'} must be an object, got {type(data).__name__}", field=where, value=None
-        )
+        raise PlanResultError(f"{where or what} must be an object, got {type(data).__name__}", field=where, value=None)
     return data
 
 

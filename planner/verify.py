@@ -26,7 +26,8 @@ from primitives.extended import LIMIT_TOLERANCE
 from .api import plan
 from .collision import check_trajectories
 from .options import PlanOptions
-from .result import PlanResult, PlanResultError, PlanStatus, trajectory_from_dict
+from .result import PlanResult, PlanResultError, PlanStatus, _required, trajectory_from_dict
+from .result import _object as _result_object  # the plan result's JSON readers serve the verify result too
 from .validation import ValidationThresholds
 
 PREDICTIONS = ("recorded", "set_based")  # "set_based" needs the planner's set-based prediction (see _check_prediction)
@@ -801,16 +802,7 @@ def _finite(value: Any) -> float | None:
 
 
 def _object(data: Any, where: str) -> Mapping[str, Any]:
-    if not isinstance(data, Mapping):
-        raise PlanResultError(f"{where or 'a verify result'} must be an object, got {type(data).__name__}", field=where)
-    return data
-
-
-def _required(data: Mapping[str, Any], key: str, where: str) -> Any:
-    if key not in data:
-        path = f"{where}.{key}" if where else key
-        raise PlanResultError(f"{path} is missing", field=path)
-    return data[key]
+    return _result_object(data, where, "a verify result")
 
 
 def _number(data: Mapping[str, Any], key: str, where: str) -> float:
